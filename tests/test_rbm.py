@@ -10,6 +10,7 @@ import pytest
 from rbmtransfer import rbm
 from rbmtransfer.rbm import ftrrbm, gibbs, standardise, trrbm
 from rbmtransfer.rbm.parallel_cd import _train_jit
+from rbmtransfer.tasks import _prng
 
 NS, NT, NH, NF = 3, 4, 5, 6
 
@@ -208,11 +209,13 @@ def test_trainer_step_is_sgd_on_cd_gradient_with_fresh_pairing_each_epoch(key):
         k_ep, k_pair, k_chain = jax.random.split(k_ep, 3)
         idx_s, idx_t = rbm.epoch_pairs(k_pair, m, n)
         pairings.append((np.asarray(idx_s), np.asarray(idx_t)))
-        noise = gibbs.uniform16(k_chain, (m // batch, 1, batch, NH))
+        shape = (1, batch, NH)  # one batch's uniforms: k = 1 step of `batch` chains
+        words = _prng.bits(k_chain, (m // batch, gibbs.n_words16(shape)))
         errs = []
         for b in range(m // batch):
             sl = slice(b * batch, (b + 1) * batch)
-            p, err = step(p, noise[b], src[idx_s[sl]], tgt[idx_t[sl]])
+            noise = gibbs.words_to_uniform16(words[b], shape)
+            p, err = step(p, noise, src[idx_s[sl]], tgt[idx_t[sl]])
             errs.append(err)
         recons.append(np.mean(errs))
     np.testing.assert_allclose(hist.recon_error, recons, rtol=1e-4)

@@ -64,6 +64,16 @@ def scaled_phases(params, vs0, h0, vt0, vs1, h1, vt1):
     return v_s, h, v_t, w, xs, xt
 
 
+def weighted_sum(w, x):
+    """`w @ x` for w [N], x [N, d] as a fused multiply-reduce: [d].
+
+    Under vmap over seeds XLA:CPU turns `w @ x` (w shared) into one dot over a transposed
+    copy of every seed's x; the reduction avoids the copy (measured 118 -> 51 us for 32 seeds
+    of [200, 80]).
+    """
+    return jnp.sum(w[:, None] * x, 0)
+
+
 def bias_and_log_var_grads(v, w, bias, log_var, weight_term):
     """Gradients of `sum_n w_n E_n` w.r.t. a Gaussian layer's bias and `log sigma^2`.
 
@@ -78,9 +88,9 @@ def bias_and_log_var_grads(v, w, bias, log_var, weight_term):
     """
     inv_var = jnp.exp(-clamp_log_var(log_var))
     diff = v - bias[None]
-    d_bias = -inv_var * (w @ diff)
+    d_bias = -inv_var * weighted_sum(w, diff)
     # x = v exp(-lv/2): d x / d lv = -x/2, so the interaction contributes weight_term/2.
-    d_lv = -0.5 * inv_var * (w @ jnp.square(diff)) + 0.5 * weight_term
+    d_lv = -0.5 * inv_var * weighted_sum(w, jnp.square(diff)) + 0.5 * weight_term
     return d_bias, clamp_grad(log_var) * d_lv
 
 

@@ -42,11 +42,30 @@ def uniform16(key, shape):
     >>> u.shape, bool((u > 0).all() & (u < 1).all())
     ((3, 5), True)
     """
+    return words_to_uniform16(_prng.bits(key, (n_words16(shape),)), shape)
+
+
+def _size(shape) -> int:
     n = 1
     for s in shape:
         n *= s
-    bits = _prng.bits(key, ((n + 1) // 2,))
-    halves = jnp.concatenate([bits >> 16, bits & 0xFFFF])[:n]
+    return n
+
+
+def n_words16(shape) -> int:
+    """Number of 32-bit words `words_to_uniform16` needs for `shape`."""
+    return (_size(shape) + 1) // 2
+
+
+def words_to_uniform16(words, shape):
+    """Uniforms of `shape` from words [n_words16(shape)]: high halves first, then low halves.
+
+    The trainer draws one epoch's words at once and converts each batch's row of them inside
+    its loop: under vmap over seeds the scan's inputs are transposed to batch-major (a copy),
+    and uint32 words are half the bytes of the float32 uniforms.
+    """
+    chex.assert_shape(words, (n_words16(shape),))
+    halves = jnp.concatenate([words >> 16, words & 0xFFFF])[:_size(shape)]
     return ((halves.astype(jnp.float32) + 0.5) * (1.0 / 65536.0)).reshape(shape)
 
 

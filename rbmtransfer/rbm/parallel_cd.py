@@ -12,8 +12,10 @@ Parallel CD (paper section 3.2, DESIGN.md section 2; NOT Persistent CD). Every e
    pairing changes every epoch, so no row is left out systematically).
    Key schedule (a contract the tests check): epoch e splits the running key into
    `(next, pair_key, chain_key)`; the pairing is `epoch_pairs(pair_key, m, n, paired)` and
-   the hidden layer's uniforms for all the epoch's Gibbs steps are one draw
-   `gibbs.uniform16(chain_key, (n_batches, k, batch_size, n_hidden))`.
+   the random words for all the epoch's Gibbs steps are one draw
+   `words = _prng.bits(chain_key, (n_batches, gibbs.n_words16(shape)))`, batch b's hidden
+   uniforms being `gibbs.words_to_uniform16(words[b], shape)`, `shape = (k, batch_size,
+   n_hidden)`.
 3. For each batch, its `batch_size` chains run CD-k in parallel (`gibbs.run_chains`) and the
    derivatives are averaged over the chains for ONE learning step. The update is the
    gradient of `mean E(data, p(h|data)) - mean E(chain, p(h|chain))` (chain state held
@@ -237,7 +239,8 @@ def train_core(key, model: Any, params, source, target, config: TrainConfig = Tr
 
     def batch_step(carry, inputs):
         params, opt_state = carry
-        noise, idx_s, idx_t = inputs
+        words, idx_s, idx_t = inputs
+        noise = gibbs.words_to_uniform16(words, (config.k, batch, nh))
         vs0, vt0 = source[idx_s], target[idx_t]
         chain = gibbs.run_chains_with_noise(noise, model, params, vs0, vt0,
                                             clip=config.recon_clip)
@@ -268,7 +271,7 @@ def train_core(key, model: Any, params, source, target, config: TrainConfig = Tr
         key, pair_key, chain_key = jax.random.split(s.key, 3)
         idx_s, idx_t = epoch_pairs(pair_key, m, n, config.paired)
         cut = n_batches * batch
-        xs = (gibbs.uniform16(chain_key, (n_batches, config.k, batch, nh)),
+        xs = (_prng.bits(chain_key, (n_batches, gibbs.n_words16((config.k, batch, nh)))),
               idx_s[:cut].reshape(n_batches, batch), idx_t[:cut].reshape(n_batches, batch))
         (params, opt_state), (recons, chain_vs, chain_vt) = jax.lax.scan(
             batch_step, (s.params, s.opt_state), xs)

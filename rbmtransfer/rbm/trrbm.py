@@ -151,4 +151,4 @@ def cd_gradient(params: Params, vs0, h0, vt0, vs1, h1, vt1) -> Params:
     d_c, d_lt = _gaussian.bias_and_log_var_grads(
         v_t, w, params.target_bias, params.target_log_var,
         -jnp.sum(params.weights * d_w, (0, 1)))
-    return Params(d_w, d_a, d_c, -(w @ h), d_ls, d_lt)
+    return Params(d_w, d_a, d_c, -_gaussian.weighted_sum(w, h), d_ls, d_lt)
