@@ -1,5 +1,3 @@
-import sys
+from rbmtransfer.cli import entry
 
-from rbmtransfer.cli import main
-
-sys.exit(main())
+entry()

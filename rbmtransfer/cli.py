@@ -5,12 +5,23 @@ this file only parses arguments and prints the result. A job prints its own huma
 report unless `args.quiet` or `args.json` is set; with `--json` the returned dict is printed
 as one JSON object on stdout (and nothing else goes to stdout). Jobs raise `ValueError` for
 bad input; the CLI turns that into a message on stderr and exit status 2.
+
+`rbmtransfer bench rbm` measures a 32-seed sweep sharded over devices, so the program
+(`entry`: the console script and `python -m rbmtransfer`) runs that job with every CPU core
+exposed as its own XLA host device (`use_all_cpu_cores`; XLA:CPU runs one sweep's batched
+small matrix products on about one core: measured 1.7-2x faster per seed with 2 devices on the
+2-core machine). The other jobs keep JAX's single CPU device: with several host devices the
+experiments' sharded sweep deadlocked inside XLA:CPU (every thread waiting; reproduced with a
+`lax.map` of a LAPACK solve after a large batched product, 2 devices; the RBM trainer alone
+runs fine), see README "Known limitations". A user's own
+`--xla_force_host_platform_device_count` in `XLA_FLAGS` is always left as it is.
 """
 from __future__ import annotations
 
 import argparse
 import importlib
 import json
+import os
 import sys
 from typing import Any, Sequence
 
@@ -25,6 +36,9 @@ JOBS: dict[tuple[str, str], str] = {
     ("run", "mc-cp"): "rbmtransfer.experiments:mc_cp_job",
     ("run", "robustness"): "rbmtransfer.experiments:robustness_job",
 }
+
+# Jobs run with one XLA host device per CPU core (see the module docstring).
+ALL_CORES_JOBS = {("bench", "rbm")}
 
 _HELP = {
     "bench": "benchmarks against peers measured in the same run",
@@ -87,5 +101,34 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+_DEVICE_COUNT_FLAG = "--xla_force_host_platform_device_count"
+
+
+def use_all_cpu_cores() -> bool:
+    """Asks XLA for one host (CPU) device per available core; True if it set the flag.
+
+    Only possible before JAX starts its CPU backend (it reads `XLA_FLAGS` then): does nothing
+    if the backend is already up, if `XLA_FLAGS` already sets the device count, or on a
+    single-core host. Other platforms (GPU) are unaffected.
+    """
+    from jax._src import xla_bridge  # backend state; no public query that does not start it
+
+    flags = os.environ.get("XLA_FLAGS", "")
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    if _DEVICE_COUNT_FLAG in flags or xla_bridge.backends_are_initialized() or (cores or 1) < 2:
+        return False
+    os.environ["XLA_FLAGS"] = f"{flags} {_DEVICE_COUNT_FLAG}={cores}".strip()
+    return True
+
+
+def entry() -> None:
+    """The program: `main()` on `sys.argv` (after `use_all_cpu_cores()` for the jobs in
+    `ALL_CORES_JOBS`), exiting with its status."""
+    argv = sys.argv[1:]
+    if tuple(argv[:2]) in ALL_CORES_JOBS:
+        use_all_cpu_cores()
+    sys.exit(main(argv))
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

@@ -9,18 +9,25 @@ sizes (the cost of an epoch does not depend on the values).
   pairing, sampling, SGD+momentum and weight decay.
 - jax single seed: `rbmtransfer.rbm.train_core` jitted, running a fixed number of epochs
   (no early stop); per-epoch time = run time / epochs, compile excluded (reported apart).
-- jax sweep32: the same, `jax.vmap`ped over 32 seeds in one kernel; reported per seed.
+- jax sweep32: the same for 32 seeds in one jitted call through `rbmtransfer.sweep` (vmapped
+  over seeds, sharded over all local devices: under the `rbmtransfer` program one XLA host
+  device per CPU core, see `rbmtransfer.cli`); reported per seed. Also measured on the first
+  device alone (`jax_sweep32_one_device_per_seed_epoch_ms`: one core's worth, as the NumPy
+  peer, which runs these small products on one core).
 - trrbm: the full-tensor model's epoch (single seed).
 - train to plateau: `rbmtransfer.rbm.fit` with the default `TrainConfig` (standardise, init,
   train until the reconstruction-error plateau), compile included; it is measured first, in
   a fresh process state for its shapes.
 
 All JAX and NumPy timings are taken in the same process, round-robin over `REPEATS`
-repetitions (the machine is shared), and the median is reported, as wall time (the ratios)
-and as process CPU time (`cpu_epoch_ms`, less disturbed by other load).
+repetitions; the ratios use each runner's fastest repetition (the machine is shared: other
+load only ever adds time, so the minimum is the least disturbed estimate, for every runner
+alike), and the medians are reported too (`median_epoch_ms`), as is process CPU time
+(`cpu_epoch_ms`, median; it counts every core a runner keeps busy).
 """
 from __future__ import annotations
 
+import functools
 import json
 import os
 import sys
@@ -34,7 +41,7 @@ M_SOURCE, N_TARGET, D_SOURCE, D_TARGET = 3000, 2000, 5, 9
 N_HIDDEN, N_FACTORS, BATCH = 80, 25, 100
 EPOCHS = 20       # epochs per timed JAX call
 SWEEP = 32
-REPEATS = 5
+REPEATS = 7
 GOALS = {"ratio_single": 1.0, "ratio_sweep32": 3.0, "train_to_plateau_s": 5.0}
 
 
@@ -118,24 +125,24 @@ def _numpy_runner(source, target):
     return run
 
 
-def _jax_runner(model, params, source, target, sweep: int = 0):
-    from rbmtransfer import rbm
+def _jax_runner(model, params, source, target, sweep_devices=None):
+    """A runner for `EPOCHS` epochs of one seed, or of `SWEEP` seeds over `sweep_devices`."""
+    from rbmtransfer import rbm, sweep
 
     cfg = rbm.TrainConfig(max_epochs=EPOCHS, patience=EPOCHS + 1, min_rel_improvement=-1e9)
-    core = lambda key, p: rbm.train_core(key, model, p, source, target, cfg)  # noqa: E731
-    if sweep:
-        fn = jax.jit(jax.vmap(core))
-        keys = jax.random.split(jax.random.key(0), sweep)
-        params = jax.tree.map(lambda x: jnp.broadcast_to(x, (sweep,) + x.shape), params)
-    else:
-        fn = jax.jit(core)
-        keys = jax.random.key(0)
+    core = functools.partial(rbm.train_core, model=model, params=params, source=source,
+                             target=target, config=cfg)
+    if sweep_devices is None:
+        fn, args = jax.jit(core), (jax.random.key(0),)
+    else:  # what `sweep.run(core, SWEEP, devices=...)` runs, compiled ahead to time it apart
+        fn, sharding = sweep._sweep_fn(core, tuple(sweep_devices))
+        args = (jax.device_put(np.arange(SWEEP, dtype=np.uint32), sharding),)
     t = time.perf_counter()
-    compiled = fn.lower(keys, params).compile()
+    compiled = fn.lower(*args).compile()
     compile_s = time.perf_counter() - t
 
     def run():
-        out = compiled(keys, params)
+        out = compiled(*args)
         jax.block_until_ready(out)
         assert int(np.min(np.asarray(out[1].epochs_run))) == EPOCHS
 
@@ -171,7 +178,9 @@ def measure(log=lambda msg: None) -> dict:
     log("compiling...")
     runners = {"numpy": _numpy_runner(source, target)}
     runners["jax"], c1 = _jax_runner(rbm.ftrrbm, fp, src_j, tgt_j)
-    runners["sweep"], c32 = _jax_runner(rbm.ftrrbm, fp, src_j, tgt_j, sweep=SWEEP)
+    devices = jax.local_devices()
+    runners["sweep"], c32 = _jax_runner(rbm.ftrrbm, fp, src_j, tgt_j, devices)
+    runners["sweep_1dev"], _ = _jax_runner(rbm.ftrrbm, fp, src_j, tgt_j, devices[:1])
     runners["trrbm"], ct = _jax_runner(rbm.trrbm, tp, src_j, tgt_j)
     for run in runners.values():  # warm-up
         run()
@@ -184,22 +193,31 @@ def measure(log=lambda msg: None) -> dict:
             run()
             times[name].append(time.perf_counter() - t)
             cpu[name].append(time.process_time() - c)
-    ms = {name: 1e3 * float(np.median(v)) / EPOCHS for name, v in times.items()}
+    ms = {name: 1e3 * float(np.min(v)) / EPOCHS for name, v in times.items()}
+    median_ms = {name: 1e3 * float(np.median(v)) / EPOCHS for name, v in times.items()}
     # CPU time too: on a shared machine wall time includes waiting for a core.
     cpu_ms = {name: 1e3 * float(np.median(v)) / EPOCHS for name, v in cpu.items()}
     sweep_per_seed = ms["sweep"] / SWEEP
     return {
         "size": {"source": [M_SOURCE, D_SOURCE], "target": [N_TARGET, D_TARGET],
                  "hidden": N_HIDDEN, "factors": N_FACTORS, "batch": BATCH, "k": 1},
-        "device": jax.devices()[0].device_kind, "repeats": REPEATS, "epochs_per_call": EPOCHS,
+        "device": jax.devices()[0].device_kind, "sweep_devices": len(devices),
+        "repeats": REPEATS, "epochs_per_call": EPOCHS, "statistic": "min over repeats",
         "numpy_epoch_ms": ms["numpy"],
         "jax_epoch_ms": ms["jax"],
         "jax_sweep32_per_seed_epoch_ms": sweep_per_seed,
+        "jax_sweep32_one_device_per_seed_epoch_ms": ms["sweep_1dev"] / SWEEP,
         "jax_trrbm_epoch_ms": ms["trrbm"],
         "ratio_single": ms["numpy"] / ms["jax"],
         "ratio_sweep32": ms["numpy"] / sweep_per_seed,
+        "ratio_sweep32_one_device": ms["numpy"] * SWEEP / ms["sweep_1dev"],
+        "median_epoch_ms": {"numpy": median_ms["numpy"], "jax": median_ms["jax"],
+                            "jax_sweep32_per_seed": median_ms["sweep"] / SWEEP,
+                            "jax_sweep32_one_device_per_seed": median_ms["sweep_1dev"] / SWEEP,
+                            "jax_trrbm": median_ms["trrbm"]},
         "cpu_epoch_ms": {"numpy": cpu_ms["numpy"], "jax": cpu_ms["jax"],
                          "jax_sweep32_per_seed": cpu_ms["sweep"] / SWEEP,
+                         "jax_sweep32_one_device_per_seed": cpu_ms["sweep_1dev"] / SWEEP,
                          "jax_trrbm": cpu_ms["trrbm"]},
         "compile_s": {"ftrrbm": c1, "ftrrbm_sweep32": c32, "trrbm": ct},
         "train_to_plateau_s": plateau_s,
@@ -218,13 +236,15 @@ def job(args) -> dict:
         lambda msg: print(msg, file=sys.stderr))
     r = measure(log=log)
     if not quiet:
-        print(f"FTrRBM parallel-CD epoch, IP->CP size, CD-1, median of {r['repeats']} "
-              f"({r['device']}):")
+        print(f"FTrRBM parallel-CD epoch, IP->CP size, CD-1, fastest of {r['repeats']} "
+              f"({r['device']}, sweep over {r['sweep_devices']} device(s)):")
         print(f"  numpy               {r['numpy_epoch_ms']:8.2f} ms/epoch")
         print(f"  jax, 1 seed         {r['jax_epoch_ms']:8.2f} ms/epoch -> ratio "
               f"{r['ratio_single']:.2f}x (goal >= {GOALS['ratio_single']}x)")
         print(f"  jax, 32-seed sweep  {r['jax_sweep32_per_seed_epoch_ms']:8.2f} ms/epoch/seed -> "
               f"ratio {r['ratio_sweep32']:.2f}x (goal >= {GOALS['ratio_sweep32']}x)")
+        print(f"    on one device     {r['jax_sweep32_one_device_per_seed_epoch_ms']:8.2f} "
+              f"ms/epoch/seed -> ratio {r['ratio_sweep32_one_device']:.2f}x")
         print(f"  jax TrRBM, 1 seed   {r['jax_trrbm_epoch_ms']:8.2f} ms/epoch")
         print(f"  train to plateau    {r['train_to_plateau_s']:8.2f} s incl. compile, "
               f"{r['epochs_to_plateau']} epochs, recon {r['recon_error_first_epoch']:.2f} -> "

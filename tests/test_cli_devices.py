@@ -1,0 +1,68 @@
+"""The program's host-device setup (`rbmtransfer.cli.use_all_cpu_cores`, `entry`)."""
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from rbmtransfer import cli
+
+_SCRIPT = textwrap.dedent("""
+    import functools, json, os
+    from rbmtransfer import cli
+    set_flag = cli.use_all_cpu_cores()
+    import jax, numpy as np
+    from rbmtransfer import rbm, sweep
+    k1, k2, k3 = jax.random.split(jax.random.key(0), 3)
+    src, tgt = jax.random.normal(k1, (40, 5)), jax.random.normal(k2, (30, 9))
+    fn = functools.partial(rbm.train_core, model=rbm.ftrrbm,
+                           params=rbm.ftrrbm.init(k3, 5, 9, 8, 4), source=src, target=tgt,
+                           config=rbm.TrainConfig(batch_size=10, max_epochs=3))
+    n = 2 * jax.local_device_count()  # two seeds per device, no padding
+    many = sweep.run(fn, n)
+    one = sweep.run(fn, n, devices=jax.local_devices()[:1])
+    same = all(np.array_equal(a, b, equal_nan=True) for a, b in
+               zip(jax.tree.leaves(many), jax.tree.leaves(one)))
+    print(json.dumps({"set_flag": set_flag, "devices": jax.local_device_count(),
+                      "devices_used": len(jax.tree.leaves(many)[0].sharding.device_set),
+                      "same": same, "cores": len(os.sched_getaffinity(0))}))
+""")
+
+
+def test_all_cores_become_devices_and_rbm_sweep_results_do_not_change():
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env["JAX_PLATFORMS"] = "cpu"
+    proc = subprocess.run([sys.executable, "-c", _SCRIPT], env=env, capture_output=True,
+                          text=True, timeout=180)
+    assert proc.returncode == 0, proc.stderr
+    got = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert got["devices"] == got["cores"]
+    assert got["set_flag"] == (got["cores"] >= 2)
+    assert got["devices_used"] == got["devices"]
+    assert got["same"]  # the trainer's per-seed results do not depend on the device count
+
+
+def test_use_all_cpu_cores_leaves_a_started_backend_and_user_flags_alone(monkeypatch):
+    import jax
+
+    jax.devices()  # the backend is up in this process
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_enable_fast_math=false")
+    assert cli.use_all_cpu_cores() is False
+    assert os.environ["XLA_FLAGS"] == "--xla_cpu_enable_fast_math=false"
+
+
+@pytest.mark.parametrize("argv, all_cores", [(["bench", "rbm", "--json"], True),
+                                             (["run", "ip-cp", "--quiet"], False),
+                                             (["bench", "lspi"], False)])
+def test_entry_uses_all_cores_only_for_the_listed_jobs(monkeypatch, argv, all_cores):
+    calls, seen = [], []
+    monkeypatch.setattr(cli, "use_all_cpu_cores", lambda: calls.append(1) or True)
+    monkeypatch.setattr(cli, "main", lambda a: seen.append(a) or 0)
+    monkeypatch.setattr(sys, "argv", ["rbmtransfer", *argv])
+    with pytest.raises(SystemExit) as exit_info:
+        cli.entry()
+    assert exit_info.value.code == 0
+    assert seen == [argv]
+    assert bool(calls) == all_cores
