@@ -87,9 +87,16 @@ def bench():
         rows.append(("bench rbm: FTrRBM CD-1 epoch, IP->CP size, one seed",
                      f"{r['jax_epoch_ms']:.1f} ms", f"NumPy {r['numpy_epoch_ms']:.1f} ms",
                      f"{r['ratio_single']:.2f}x", ">= 1x"))
-        rows.append(("bench rbm: same, 32 seeds vmapped, per seed",
+        n_dev = r.get("sweep_devices", 1)
+        rows.append((f"bench rbm: same, 32 seeds vmapped and sharded over {n_dev} host "
+                     f"device(s) (the {n_dev} cores), per seed",
                      f"{r['jax_sweep32_per_seed_epoch_ms']:.1f} ms", f"NumPy {r['numpy_epoch_ms']:.1f} ms",
                      f"{r['ratio_sweep32']:.2f}x", ">= 3x"))
+        if "jax_sweep32_one_device_per_seed_epoch_ms" in r:
+            rows.append(("bench rbm: same 32-seed sweep on one device (one core's worth), per seed",
+                         f"{r['jax_sweep32_one_device_per_seed_epoch_ms']:.1f} ms",
+                         f"NumPy {r['numpy_epoch_ms']:.1f} ms",
+                         f"{r['ratio_sweep32_one_device']:.2f}x", ""))
         rows.append(("bench rbm: full TrRBM epoch", f"{r['jax_trrbm_epoch_ms']:.1f} ms", "", "", ""))
         rows.append(("bench rbm: paper-size training to plateau, compile included",
                      f"{r['train_to_plateau_s']:.1f} s ({r['epochs_to_plateau']} epochs, recon "
