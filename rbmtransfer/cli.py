@@ -10,11 +10,12 @@ bad input; the CLI turns that into a message on stderr and exit status 2.
 (`entry`: the console script and `python -m rbmtransfer`) runs that job with every CPU core
 exposed as its own XLA host device (`use_all_cpu_cores`; XLA:CPU runs one sweep's batched
 small matrix products on about one core: measured 1.7-2x faster per seed with 2 devices on the
-2-core machine). The other jobs keep JAX's single CPU device: with several host devices the
-experiments' sharded sweep deadlocked inside XLA:CPU (every thread waiting; reproduced with a
-`lax.map` of a LAPACK solve after a large batched product, 2 devices; the RBM trainer alone
-runs fine), see README "Known limitations". A user's own
-`--xla_force_host_platform_device_count` in `XLA_FLAGS` is always left as it is.
+2-core machine). The other jobs keep JAX's single CPU device for now: their sweeps hung with
+several host devices until the cause, jaxlib's batched LAPACK kernels blocking XLA:CPU's
+thread-pool workers, was found and worked around (`rbmtransfer._linalg`); since then
+`run ip-cp --small` completes on 2 devices, but the full experiments were not re-verified
+there. A user's own `--xla_force_host_platform_device_count` in `XLA_FLAGS` is always left
+as it is.
 """
 from __future__ import annotations
 

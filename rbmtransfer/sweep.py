@@ -9,12 +9,10 @@ seed's result does not depend on the device count or on which other seeds share 
 
 On a multi-core CPU, XLA runs one sweep's small batched products on about one core, so
 several host devices (one per core) speed a sweep up: the 32-seed RBM training sweep of
-`rbmtransfer bench rbm` ran about 2x faster per seed on 2 devices than on 1. Caveat (jaxlib
-0.10.2, XLA:CPU): with 2 host devices the experiments' sweeps, which run LSPI (LAPACK solves
-inside loops), deadlocked (every thread waiting, no error); the RBM trainer's sweeps ran
-fine. The `rbmtransfer` program therefore uses several host devices only for `bench rbm`.
-
-`summarise(x)` turns per-seed results into a mean and a 95% Student-t interval for reports.
+`rbmtransfer bench rbm` ran about 2x faster per seed on 2 devices than on 1. (Sweeps that
+call LAPACK used to hang with several host devices, and the robustness study even on one:
+jaxlib's batched LAPACK kernels block XLA:CPU's pool workers; `rbmtransfer._linalg` calls
+them one matrix at a time, see there.)
 """
 from __future__ import annotations
 

@@ -25,6 +25,7 @@ import chex
 import jax
 import jax.numpy as jnp
 
+from rbmtransfer import _linalg
 from rbmtransfer._checks import check_array
 
 __all__ = ["sparse_codes", "learn_dictionary", "lasso_objective"]
@@ -36,7 +37,7 @@ def _lipschitz(dictionary: chex.Array) -> chex.Array:
     """Largest eigenvalue of `D D^T`, through the smaller of the two Gram matrices."""
     k, d = dictionary.shape
     gram = dictionary.T @ dictionary if d <= k else dictionary @ dictionary.T
-    return jnp.maximum(jnp.linalg.eigvalsh(gram)[-1], _TINY)
+    return jnp.maximum(_linalg.eigvalsh(gram)[-1], _TINY)
 
 
 def _soft_threshold(z: chex.Array, t) -> chex.Array:
@@ -148,7 +149,7 @@ def learn_dictionary(key: chex.PRNGKey, x: chex.Array, n_atoms: int, lam, n_iter
         dictionary, codes = carry
         codes = code_all(dictionary, x, lam, n_code_iter, codes)           # [n, k]
         ctc = codes.T @ codes + ridge * jnp.eye(n_atoms, dtype=x.dtype)
-        new = jnp.linalg.solve(ctc, codes.T @ x)                          # [k, d]
+        new = _linalg.solve(ctc, codes.T @ x)                              # [k, d]
         return (_normalise_rows(new, dictionary), codes), None
 
     codes0 = jnp.zeros((n, n_atoms), x.dtype)

@@ -30,8 +30,8 @@ import chex
 import jax
 import jax.numpy as jnp
 import optax
-from jax.scipy.linalg import solve_triangular
 
+from rbmtransfer import _linalg
 from rbmtransfer._checks import check_array
 
 __all__ = ["GPState", "fit_sparse_gp", "predict", "negative_log_marginal_likelihood"]
@@ -71,13 +71,15 @@ def _terms(hyper: GPHyper, x: chex.Array, y: chex.Array, approximation: str, jit
 
     The triangular factors are inverted once against the `[M, M]` identity and then applied by
     matrix products: on CPU this runs about twice as fast as triangular solves against the
-    `[M, n]` right-hand side (measured), and `M` is small enough for explicit inverses.
+    `[M, n]` right-hand side (measured), and `M` is small enough for explicit inverses. The
+    Cholesky factors and inverses are plain-XLA loops (`rbmtransfer._linalg`): jaxlib's batched
+    LAPACK kernels can deadlock XLA:CPU's thread pool, and these are differentiated.
     """
     m = hyper.inducing.shape[0]
     eye = jnp.eye(m, dtype=x.dtype)
     signal, noise = jnp.exp(hyper.log_signal), jnp.exp(hyper.log_noise)
     kuu = _rbf(hyper, hyper.inducing, hyper.inducing) + jitter * signal * eye
-    chol_inv = solve_triangular(jnp.linalg.cholesky(kuu), eye, lower=True)      # L^-1
+    chol_inv = _linalg.lower_inverse(_linalg.cholesky_xla(kuu))                # L^-1
     v = chol_inv @ _rbf(hyper, hyper.inducing, x)                              # [M, n]
     if approximation == "fitc":
         # Kff's diagonal is `signal` for the RBF kernel; clip rounding below zero.
@@ -85,8 +87,8 @@ def _terms(hyper: GPHyper, x: chex.Array, y: chex.Array, approximation: str, jit
     else:
         lam = jnp.full(x.shape[:1], noise, x.dtype)
     v_scaled = v / lam[None, :]
-    chol_b = jnp.linalg.cholesky(eye + v_scaled @ v.T)
-    chol_b_inv = solve_triangular(chol_b, eye, lower=True)                     # LB^-1
+    chol_b = _linalg.cholesky_xla(eye + v_scaled @ v.T)
+    chol_b_inv = _linalg.lower_inverse(chol_b)                                 # LB^-1
     beta = chol_b_inv @ (v_scaled @ y)                                         # [M]
     return chol_inv, chol_b, chol_b_inv, beta, lam
 

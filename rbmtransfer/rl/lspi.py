@@ -44,6 +44,7 @@ import chex
 import jax
 import jax.numpy as jnp
 
+from rbmtransfer import _linalg
 from rbmtransfer._checks import check_array, check_choice, check_positive
 from rbmtransfer.rl.basis import Basis
 from rbmtransfer.tasks import _validate
@@ -164,23 +165,6 @@ def _segment_outer_sum(keys: Array, x: Array, y: Array, num_segments: int,
     return jax.ops.segment_sum(g, seg_of_chunk, num_segments=s + 1)[:s]
 
 
-def _lower_inverse(low: Array) -> Array:
-    """[A, k, k] inverses of lower-triangular [A, k, k] `low` by forward substitution.
-
-    A `fori_loop` over the k rows in plain XLA ops: LAPACK's triangular solve on the same
-    3 x 82 x 82 identity took ~30 ms inside the jitted LSPI on the 2-core CPU (0.2 ms alone).
-    """
-    chex.assert_rank(low, 3)
-    k = low.shape[-1]
-    eye = jnp.eye(k, dtype=low.dtype)
-
-    def row(i, x):   # x_i = (e_i - L[i, :i] x[:i]) / L[i, i]; rows >= i of x are still 0
-        xi = (eye[i][None, :] - jnp.einsum("aj,ajm->am", low[:, i, :], x)) / low[:, i, i][:, None]
-        return x.at[:, i, :].set(xi)
-
-    return jax.lax.fori_loop(0, k, row, jnp.zeros_like(low))
-
-
 def _lower_solve(low: Array, low_inv: Array, b: Array) -> Array:
     """`L_a^{-1} b_a` per action by matmuls with the explicit inverse and one refinement step.
 
@@ -237,18 +221,18 @@ def _prepare(transitions: Transitions, mask: Array, basis: Basis, num_actions: i
         xa = onehot.T[:, :, None] * (x_tm1 * scale)[None, :, :]        # [A, n, k]
         ridge_rows = jnp.sqrt(jnp.asarray(ridge, dtype)) * jnp.eye(k, dtype=dtype)
         aug = jnp.concatenate([xa, jnp.broadcast_to(ridge_rows, (num_actions, k, k))], axis=1)
-        q, r = jnp.linalg.qr(aug)                                      # [A, n+k, k], [A, k, k]
+        q, r = _linalg.qr(aug)                                         # [A, n+k, k], [A, k, k]
         q_tm1 = jnp.einsum("na,ank->nk", onehot, q[:, :n])
     elif solver == "cholesky":
         xs = x_tm1 * scale
         c = (_segment_outer_sum(a, xs, xs, num_actions, chunk)
              + ridge * jnp.eye(k, dtype=dtype)[None, :, :])
-        low = jnp.linalg.cholesky(c)                                   # C_a = L L^T, R = L^T
+        low = _linalg.cholesky(c)                                      # C_a = L L^T, R = L^T
         r = jnp.swapaxes(low, 1, 2)
         # R^{-T} = L^{-1} goes onto the k x (A k) blocks in `_solve`, not onto the n feature
         # rows here: LAPACK's triangular solve with [A, k, n] right-hand sides took 10-45 ms
         # of a ~130 ms LSPI solve on the 2-core CPU bench.
-        low_inv = _lower_inverse(low)
+        low_inv = _linalg.lower_inverse(low)
         b_a = jnp.einsum("na,nk->ak", onehot, xs * (transitions.r_t.astype(dtype) * scale)[:, None])
         beta = _lower_solve(low, low_inv, b_a[:, :, None])[:, :, 0]
         return _Stats(xs, x_t, a, r, beta.reshape(-1), scale, low, low_inv)
@@ -276,7 +260,7 @@ def _solve(stats: _Stats, weights_policy: Array, num_actions: int, gamma,
     r = jnp.einsum("ab,aij->aibj", eye_a, stats.r_blocks)
     size = num_actions * k
     # A w = b  <=>  R^T (R - gamma E) w = R^T beta  <=>  (R - gamma E) w = beta.
-    return jnp.linalg.solve((r - gamma * e).reshape(size, size), stats.beta)
+    return _linalg.solve((r - gamma * e).reshape(size, size), stats.beta)
 
 
 def lstdq(transitions: Transitions, mask: Array, weights_policy: Array, basis: Basis,
