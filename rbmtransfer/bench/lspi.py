@@ -184,8 +184,10 @@ def run(num_samples: int = NUM_SAMPLES, batch: int = BATCH, reps: int = 5, seed:
 
 
 def job(args) -> dict:
-    """CLI entry: `rbmtransfer bench lspi [--json] [--quiet]`."""
-    return run(quiet=bool(args.quiet or args.json))
+    """CLI entry: `rbmtransfer bench lspi [--json] [--quiet] [--out DIR]`."""
+    from rbmtransfer.bench import write_json
+
+    return write_json(args, "lspi", run(quiet=bool(args.quiet or args.json)))
 
 
 if __name__ == "__main__":  # pragma: no cover

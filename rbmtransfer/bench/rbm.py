@@ -28,14 +28,14 @@ alike), and the medians are reported too (`median_epoch_ms`), as is process CPU 
 from __future__ import annotations
 
 import functools
-import json
-import os
 import sys
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from rbmtransfer.bench import write_json
 
 M_SOURCE, N_TARGET, D_SOURCE, D_TARGET = 3000, 2000, 5, 9
 N_HIDDEN, N_FACTORS, BATCH = 80, 25, 100
@@ -249,9 +249,4 @@ def job(args) -> dict:
         print(f"  train to plateau    {r['train_to_plateau_s']:8.2f} s incl. compile, "
               f"{r['epochs_to_plateau']} epochs, recon {r['recon_error_first_epoch']:.2f} -> "
               f"{r['recon_error_best']:.2f} (goal <= {GOALS['train_to_plateau_s']} s)")
-    out = getattr(args, "out", None)
-    if out:
-        os.makedirs(out, exist_ok=True)
-        with open(os.path.join(out, "bench_rbm.json"), "w") as f:
-            json.dump(r, f, indent=2)
-    return r
+    return write_json(args, "rbm", r)

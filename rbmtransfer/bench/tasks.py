@@ -17,7 +17,6 @@ so are ratios of process CPU time, which a busy shared machine disturbs less tha
 """
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
@@ -25,6 +24,8 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from rbmtransfer.bench import write_json
 
 NUM_ENVS = 1024
 NUM_STEPS = 1000
@@ -168,9 +169,4 @@ def job(args) -> dict:
         cpu_gx = result["cpu_ratio_vs_gymnax"]
         print(f"  by CPU time: {result['cpu_ratio_vs_gymnasium']:.1f}x gymnasium"
               + ("" if cpu_gx is None else f", {cpu_gx:.1f}x gymnax"))
-    out = getattr(args, "out", None)
-    if out:
-        os.makedirs(out, exist_ok=True)
-        with open(os.path.join(out, "bench_tasks.json"), "w") as f:
-            json.dump(result, f, indent=2)
-    return result
+    return write_json(args, "tasks", result)
