@@ -8,10 +8,10 @@ run the pieces, and the program hangs with every thread waiting and no error. Se
 `BlockingCounter::Wait` while the robustness study's first sweep hung; the same stop hit the
 experiments' sweeps with 2 host devices. A kernel given one matrix runs inline, so:
 
-- `cholesky`, `qr`, `solve`, `eigvalsh`: the LAPACK routines applied one matrix per call. Leading axes and
-  `jax.vmap` both become loops (`jax.lax.map`, `jax.custom_batching.sequential_vmap`). Not
-  reverse-mode differentiable (custom_vmap); for code that takes no gradient (LSPI, the
-  sparse-coding dictionary update).
+- `cholesky`, `qr`, `solve`, `eigvalsh`: the LAPACK routines applied one matrix per call.
+  Leading axes and `jax.vmap` both become loops (`jax.lax.map`,
+  `jax.custom_batching.sequential_vmap`). Not reverse-mode differentiable (custom_vmap); for
+  code that takes no gradient (LSPI, the sparse-coding dictionary update).
 - `cholesky_xla`, `lower_inverse`: plain-XLA loops (no LAPACK at all), differentiable; for the
   sparse GP, whose hyperparameters are fitted by gradient descent through them.
 """

@@ -17,14 +17,17 @@ def _spd(key, batch=(4,), k=6):
     return jnp.einsum("...nj,...nk->...jk", a, a) + jnp.broadcast_to(jnp.eye(k), batch + (k, k))
 
 
+_LAPACK_PRIMITIVES = ("cholesky", "lu", "qr", "householder_product", "geqrf", "eigh",
+                      "triangular_solve")
+
+
 def _lapack_operand_ranks(fn, *args):
     """Ranks of the matrix operands of the LAPACK primitives in fn's jaxpr (all sub-jaxprs)."""
     ranks = []
 
     def walk(jaxpr):
         for eqn in jaxpr.eqns:
-            if eqn.primitive.name in ("cholesky", "lu", "qr", "householder_product", "geqrf", "eigh",
-                                      "triangular_solve"):
+            if eqn.primitive.name in _LAPACK_PRIMITIVES:
                 ranks.append(eqn.invars[0].aval.ndim)
             for p in eqn.params.values():
                 for j in (p if isinstance(p, (list, tuple)) else [p]):
@@ -65,8 +68,8 @@ def test_lower_inverse_and_cholesky_xla_match_lapack_and_differentiate(key):
     c = _spd(key)
     low = jnp.linalg.cholesky(c)
     np.testing.assert_allclose(jax.vmap(_linalg.cholesky_xla)(c), low, rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(_linalg.lower_inverse(low) @ low, jnp.broadcast_to(jnp.eye(6), c.shape),
-                               atol=1e-5)
+    eye = jnp.broadcast_to(jnp.eye(6), c.shape)
+    np.testing.assert_allclose(_linalg.lower_inverse(low) @ low, eye, atol=1e-5)
     f_xla = lambda a: jnp.sum(jnp.sin(_linalg.lower_inverse(_linalg.cholesky_xla(a))))  # noqa: E731
     f_ref = lambda a: jnp.sum(jnp.sin(jnp.linalg.inv(jnp.linalg.cholesky(a))))  # noqa: E731
     g_xla, g_ref = jax.grad(f_xla)(c[0]), jax.grad(f_ref)(c[0])

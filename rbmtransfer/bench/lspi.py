@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rbmtransfer.bench import write_json
 from rbmtransfer.rl.basis import CARTPOLE_CENTRES, CARTPOLE_SIGMA2, cartpole_basis, grid_centres
 from rbmtransfer.rl.lspi import LSPIConfig, lspi, lstdq
 
@@ -185,8 +186,6 @@ def run(num_samples: int = NUM_SAMPLES, batch: int = BATCH, reps: int = 5, seed:
 
 def job(args) -> dict:
     """CLI entry: `rbmtransfer bench lspi [--json] [--quiet] [--out DIR]`."""
-    from rbmtransfer.bench import write_json
-
     return write_json(args, "lspi", run(quiet=bool(args.quiet or args.json)))
 
 
