@@ -5,7 +5,12 @@ seed axis is split over the local devices with `jax.shard_map` on a one-axis `Me
 same code uses one CPU, a GPU, or a multi-device host (e.g. `XLA_FLAGS=
 --xla_force_host_platform_device_count=4`) without change. Each device runs `jax.vmap(fn)`
 on its own block of seeds, and the key of a seed depends on the integer seed alone, so a
-seed's result does not depend on the device count or on which other seeds share the sweep.
+seed draws the same random numbers whatever the device count and whatever other seeds share
+the sweep. Its floating-point results can still differ in the last bits: XLA compiles a
+different program for a different per-device batch, and long RL loops amplify rounding
+(measured at the full IP->CP experiment, 20 seeds on 2 devices vs 1: the means of the
+control steps moved by up to 0.6 steps of ~1000 for random samples, 8 of ~95 for FTrRBM and
+227 for the random-source control, whose seeds spread over +-500; same conclusions). At the small sizes the tests check, the results are bit-identical.
 
 On a multi-core CPU, XLA runs one sweep's small batched products on about one core, so
 several host devices (one per core) speed a sweep up: the 32-seed RBM training sweep of
@@ -57,8 +62,9 @@ def run(fn: Callable[[jax.Array], Any], seeds: int | Sequence[int] | np.ndarray,
 
     The seed axis is padded (by repeating the last seed) to a multiple of the device count,
     split evenly over the devices with `jax.shard_map`, and the padding is dropped from the
-    result. The key of seed `s` is `jax.random.key(s)`, so per-seed results are the same
-    whatever the device count and whatever other seeds are in the sweep. The sweep is jitted
+    result. The key of seed `s` is `jax.random.key(s)`, so a seed's random numbers are the
+    same whatever the device count and other seeds (its results, up to float rounding: see
+    the module docstring). The sweep is jitted
     once per `fn` object and padded seed count: pass the same function object (not a fresh
     lambda) to reuse the compiled code.
 

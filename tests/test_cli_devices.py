@@ -41,7 +41,7 @@ def test_all_cores_become_devices_and_rbm_sweep_results_do_not_change():
     assert got["devices"] == got["cores"]
     assert got["set_flag"] == (got["cores"] >= 2)
     assert got["devices_used"] == got["devices"]
-    assert got["same"]  # the trainer's per-seed results do not depend on the device count
+    assert got["same"]  # at this size the trainer's per-seed results are bit-identical
 
 
 def test_use_all_cpu_cores_leaves_a_started_backend_and_user_flags_alone(monkeypatch):
