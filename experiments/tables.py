@@ -22,6 +22,12 @@ def _pm(mean, ci, digits=0):
     return f"{mean:.{digits}f} ± {ci:.{digits}f}"
 
 
+def _header(first, sizes):
+    """The header rows of a table with one column per sample count."""
+    print(f"{first} | " + " | ".join(str(s) for s in sizes))
+    print("---|" + "---|" * len(sizes))
+
+
 def figures(name):
     d = _load(f"{name}/{name}.json")
     if d is None:
@@ -29,8 +35,7 @@ def figures(name):
     sizes = d["samples"]
     print(f"\n#### {name.replace('_', '->').upper()} ({d['n_seeds']} seeds, mean ± 95% CI)\n")
     for metric, digits in (("lspi_iterations", 1), ("control_steps", 0)):
-        print(f"{metric.replace('_', ' ')} | " + " | ".join(str(s) for s in sizes))
-        print("---|" + "---|" * len(sizes))
+        _header(metric.replace("_", " "), sizes)
         for method, v in d[metric].items():
             cells = (["n/a"] * len(sizes) if v is None else
                      [_pm(m, c, digits) for m, c in zip(v["mean"], v["ci95"])])
@@ -62,8 +67,7 @@ def robustness(source):
         return
     sizes = d["samples"]
     print(f"\n#### Robustness, {source.upper()}->CP: control steps (mean ± 95% CI)\n")
-    print("method | " + " | ".join(str(s) for s in sizes))
-    print("---|" + "---|" * len(sizes))
+    _header("method", sizes)
     for key, v in d["control_steps"].items():
         if v is None:
             continue
