@@ -10,7 +10,8 @@ the sweep. Its floating-point results can still differ in the last bits: XLA com
 different program for a different per-device batch, and long RL loops amplify rounding
 (measured at the full IP->CP experiment, 20 seeds on 2 devices vs 1: the means of the
 control steps moved by up to 0.6 steps of ~1000 for random samples, 8 of ~95 for FTrRBM and
-227 for the random-source control, whose seeds spread over +-500; same conclusions). At the small sizes the tests check, the results are bit-identical.
+227 for the random-source control, whose seeds spread over +-500; same conclusions). At
+the small sizes the tests check, the results are bit-identical.
 
 On a multi-core CPU, XLA runs one sweep's small batched products on about one core, so
 several host devices (one per core) speed a sweep up: the 32-seed RBM training sweep of
