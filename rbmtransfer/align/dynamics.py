@@ -1,0 +1,140 @@
+"""A one-step model of a task's dynamics, fitted on its own random triplets.
+
+`ridge_dynamics(degree, ridge)` returns a `DynamicsModel` (optax style: a NamedTuple of pure
+functions). Its state `RidgeDynamics` is a pytree: per action, a ridge regression of the
+change `s' - s` on all monomials of the standardised state up to `degree`. It also keeps
+what every score built on it needs: the spread of the real changes (the per-variable
+normaliser, so that a score cannot be won by shrinking the changes) and the box the
+training states lie in (outside it the polynomial extrapolates and is not trusted).
+
+>>> import jax
+>>> from rbmtransfer import tasks, transfer
+>>> cp, cpp = tasks.make("cartpole")
+>>> data = transfer.random_triplets(jax.random.key(0), cp, cpp, 500)
+>>> model = ridge_dynamics()
+>>> state = model.fit(data, cpp.action_values)
+>>> model.predict(state, data[0, :4], jax.nn.one_hot(1, 3)).shape
+(4,)
+"""
+from __future__ import annotations
+
+import itertools
+from typing import Callable, NamedTuple
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rbmtransfer import _linalg
+
+Array = jax.Array
+
+
+class RidgeDynamics(NamedTuple):
+    """A fitted per-action polynomial ridge model of `s' - s` (a pytree).
+
+    Attributes:
+        s_mean, s_scale: [d] standardiser of the states the features are built from.
+        weights: [num_actions, n_features, d] ridge coefficients per action.
+        delta_std: [d] standard deviation of the real changes `s' - s` in the data.
+        residual_std: [d] in-sample root-mean-square residual per variable.
+        low, high: [d] per-variable minimum and maximum of the training states.
+        action_values: [num_actions] physical value of each action index.
+    """
+    s_mean: Array
+    s_scale: Array
+    weights: Array
+    delta_std: Array
+    residual_std: Array
+    low: Array
+    high: Array
+    action_values: Array
+
+
+class DynamicsModel(NamedTuple):
+    """`fit(triplets [n, 2d+1], action_values [A]) -> state`;
+    `predict(state, s [d], action_probs [A]) -> [d]` expected change `s' - s` (unbatched; a
+    one-hot `action_probs` is a hard action)."""
+    fit: Callable
+    predict: Callable
+
+
+def monomials(d: int, degree: int) -> np.ndarray:
+    """Exponent rows [n_features, d] of every monomial of `d` variables up to `degree`.
+
+    >>> monomials(2, 2).tolist()
+    [[0, 0], [1, 0], [0, 1], [2, 0], [1, 1], [0, 2]]
+    """
+    rows = []
+    for k in range(degree + 1):
+        for combo in itertools.combinations_with_replacement(range(d), k):
+            rows.append(np.bincount(np.asarray(combo, np.int64), minlength=d))
+    return np.asarray(rows, np.int32).reshape(-1, d)
+
+
+def _features(z: Array, exponents: np.ndarray) -> Array:
+    """[n_features] monomials of one standardised state `z` [d] (products of integer powers
+    gathered at static indices: much cheaper on CPU than `z ** exponents`)."""
+    degree = int(exponents.max(initial=0))
+    powers = [jnp.ones_like(z)]
+    for _ in range(degree):
+        powers.append(powers[-1] * z)
+    table = jnp.stack(powers)                                   # [degree + 1, d]
+    cols = np.broadcast_to(np.arange(z.shape[0]), exponents.shape)
+    return jnp.prod(table[exponents, cols], axis=1)
+
+
+def ridge_dynamics(degree: int = 3, ridge: float = 1e-3) -> DynamicsModel:
+    """Per-action ridge regression of `s' - s` on monomials of the standardised `s`.
+
+    Args:
+        degree: highest total degree of the monomials (3: cubic, enough for one Euler step
+          of Cart-Pole's trigonometric dynamics near the data).
+        ridge: penalty on the coefficients, relative to the per-action sample count.
+
+    Returns:
+        `DynamicsModel`.
+    """
+    if isinstance(degree, bool) or not isinstance(degree, int) or degree < 1:
+        raise ValueError(f"degree must be a positive integer, got {degree!r}")
+    if not (isinstance(ridge, (int, float)) and ridge > 0):
+        raise ValueError(f"ridge must be a positive number, got {ridge!r}")
+
+    def fit(triplets: Array, action_values: Array) -> RidgeDynamics:
+        chex.assert_rank(triplets, 2)
+        d = (triplets.shape[1] - 1) // 2
+        values = jnp.asarray(action_values, jnp.float32)
+        num_actions = values.shape[0]
+        s, a_val, s_next = triplets[:, :d], triplets[:, d], triplets[:, d + 1:]
+        delta = s_next - s
+        a = jnp.argmin(jnp.abs(a_val[:, None] - values[None, :]), axis=1)
+        s_mean = jnp.mean(s, axis=0)
+        s_std = jnp.std(s, axis=0)
+        s_scale = jnp.where(s_std > 1e-8, s_std, 1.0)
+        exps = monomials(d, degree)
+        phi = jax.vmap(lambda x: _features((x - s_mean) / s_scale, exps))(s)
+        onehot = jax.nn.one_hot(a, num_actions, dtype=phi.dtype)          # [n, A]
+        count = jnp.sum(onehot, axis=0)                                    # [A]
+        gram = jnp.einsum("na,nf,ng->afg", onehot, phi, phi)
+        rhs = jnp.einsum("na,nf,nd->afd", onehot, phi, delta)
+        eye = jnp.eye(phi.shape[1], dtype=phi.dtype)[None]
+        lam = ridge * jnp.maximum(count, 1.0)[:, None, None]
+        # One small system per action (LAPACK one matrix per call, see rbmtransfer._linalg).
+        weights = jax.lax.map(lambda ab: _linalg.solve(*ab), (gram + lam * eye, rhs))
+        pred = jnp.einsum("nf,afd,na->nd", phi, weights, onehot)
+        return RidgeDynamics(
+            s_mean=s_mean, s_scale=s_scale, weights=weights,
+            delta_std=jnp.maximum(jnp.std(delta, axis=0), 1e-8),
+            residual_std=jnp.sqrt(jnp.mean((pred - delta) ** 2, axis=0)),
+            low=jnp.min(s, axis=0), high=jnp.max(s, axis=0), action_values=values)
+
+    def predict(state: RidgeDynamics, s: Array, action_probs: Array) -> Array:
+        d = state.s_mean.shape[0]
+        chex.assert_shape(s, (d,))
+        chex.assert_shape(action_probs, (state.weights.shape[0],))
+        phi = _features((s - state.s_mean) / state.s_scale, monomials(d, degree))
+        w = jnp.tensordot(action_probs, state.weights, axes=1)             # [F, d]
+        return phi @ w
+
+    return DynamicsModel(fit=fit, predict=predict)

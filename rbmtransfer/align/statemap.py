@@ -1,0 +1,271 @@
+"""An inter-task state-and-action map, how it maps triplets, and the scores that judge it.
+
+A `StateMap` sends a source state `s` [ds] to the target state
+`where(mapped, matrix @ s + offset, fill)` [dt]: `mapped` marks the target variables that have
+a source counterpart; the others (`fill`) come from a real target transition, so the
+unmapped part of a mapped transition is real target motion. Actions go through
+`action_probs` [n_source_actions, n_target_actions] (one-hot rows for a hard assignment).
+
+Scores (lower is better), all over a batch of source transitions `Rows`:
+
+- `dynamics_error`: the target model's error on the mapped change `s' - s`, per mapped
+  variable normalised by the target's own spread of that change, on the mapped states that
+  lie inside the target data's box (where the model is trusted), plus a collapse penalty
+  `relu(1 - std(mapped change) / std(target change))^2` per variable: a map that squeezes
+  everything onto a fixed point of the target dynamics reproduces none of the target's
+  motion and pays up to 1 per variable.
+- `reward_agreement` (higher is better): balanced accuracy of "the source reward is in the
+  upper half of its range" against "the mapped transition is good in the target": by
+  default not terminated by the target's own `terminated` (`target_outcome="terminated"`),
+  or a target reward in the upper half of the target data's range (`"reward"`, for targets
+  without failure states). A termination boundary pins a scale that the dynamics cannot:
+  the dynamics of a pendulum stay consistent under many scalings, but only one makes the
+  source's "balanced" region land on the target's "not failed" one. (Random target data
+  need not contain a single failure: Cart-Pole's random triplets here are the first steps
+  of episodes started upright, so the boundary comes from `terminated`, not from the data.)
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import chex
+import jax
+import jax.numpy as jnp
+
+from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics
+
+Array = jax.Array
+
+# Width of the soft edge of the target data's box, as a fraction of each variable's range.
+_BOX_EDGE = 0.02
+# Margin added on each side of the box, as a fraction of the range.
+_BOX_MARGIN = 0.05
+# Fewer (soft) rows than this inside the box make a candidate's dynamics error unreliable.
+MIN_ROWS_IN_BOX = 10.0
+# Penalty that makes an unreliable candidate lose to any reliable one.
+UNRELIABLE = 1e3
+
+
+class StateMap(NamedTuple):
+    """A source->target map (a pytree; see the module docstring).
+
+    Attributes:
+        matrix: [dt, ds] linear part on the mapped target variables.
+        offset: [dt] constant part.
+        mapped: [dt] float, 1 where the target variable has a source counterpart.
+        action_probs: [n_source_actions, n_target_actions] rows sum to 1.
+    """
+    matrix: Array
+    offset: Array
+    mapped: Array
+    action_probs: Array
+
+
+class Rows(NamedTuple):
+    """Source transitions to score a map on, with their fills (leading axis `n`).
+
+    Attributes:
+        s_tm1, s_t: [n, ds] source states.
+        a_tm1: [n] int32 source action indices.
+        r_t: [n] source rewards (zeros when the learner is not reward-aware).
+        fill_tm1, fill_t: [n, dt] a real target transition per row for the unmapped variables.
+    """
+    s_tm1: Array
+    a_tm1: Array
+    s_t: Array
+    r_t: Array
+    fill_tm1: Array
+    fill_t: Array
+
+
+class Outcome(NamedTuple):
+    """Thresholds of the reward-agreement score (from the data; pytree).
+
+    Attributes:
+        source_mid: [] midpoint of the source rewards' range.
+        source_varies: [] bool, both sides of `source_mid` hold at least 1% of the rows.
+        target_mid: [] midpoint of the target data's reward range.
+    """
+    source_mid: Array
+    source_varies: Array
+    target_mid: Array
+
+
+def map_states(smap: StateMap, s: Array, fill: Array) -> Array:
+    """Maps one source state `s` [ds] to a target state [dt] (`fill` [dt] where unmapped)."""
+    chex.assert_rank([s, fill], 1)
+    return jnp.where(smap.mapped > 0, smap.matrix @ s + smap.offset, fill)
+
+
+def _box_weight(model: RidgeDynamics, s: Array) -> Array:
+    """[] soft indicator that target state `s` [d] lies inside the model's data box."""
+    span = jnp.maximum(model.high - model.low, 1e-6)
+    lo, hi = model.low - _BOX_MARGIN * span, model.high + _BOX_MARGIN * span
+    edge = _BOX_EDGE * span
+    inside = jax.nn.sigmoid((s - lo) / edge) * jax.nn.sigmoid((hi - s) / edge)
+    return jnp.prod(inside)
+
+
+def mapped_rows(smap: StateMap, rows: Rows) -> tuple[Array, Array, Array]:
+    """Maps every row: `(s_tm1 [n, dt], action_probs [n, n_ta], s_t [n, dt])`."""
+    ms = jax.vmap(map_states, (None, 0, 0))
+    return (ms(smap, rows.s_tm1, rows.fill_tm1), smap.action_probs[rows.a_tm1],
+            ms(smap, rows.s_t, rows.fill_t))
+
+
+# Most target-model steps one source step may span (a static bound: the rollouts are scans).
+MAX_STEPS = 3
+
+
+def rollout_changes(model: DynamicsModel, mstate: RidgeDynamics, s: Array,
+                    action_probs: Array) -> Array:
+    """[MAX_STEPS, d] change of the target model's state after 1, 2, ... steps from `s` [d],
+    the action (distribution `action_probs` [A]) held."""
+    span = mstate.high - mstate.low
+    lo, hi = mstate.low - span, mstate.high + span
+
+    def body(x, _):
+        # The polynomial is only evaluated within one box-width of its data: far outside it
+        # a cubic grows without bound and would overflow in a few steps.
+        x = x + model.predict(mstate, jnp.clip(x, lo, hi), action_probs)
+        return x, x - s
+    return jax.lax.scan(body, s, None, length=MAX_STEPS)[1]
+
+
+def rollout_change(model: DynamicsModel, mstate: RidgeDynamics, s: Array, action_probs: Array,
+                   steps) -> Array:
+    """[d] change after `steps` ([] int in [1, MAX_STEPS], may be traced) model steps."""
+    return rollout_changes(model, mstate, s, action_probs)[steps - 1]
+
+
+def normalised_error(change: Array, pred: Array, w: Array, mstate: RidgeDynamics,
+                     mapped: Array, steps) -> Array:
+    """[] the dynamics score of mapped changes `change` [n, dt] against model changes `pred`
+    [n, dt] over `steps` target steps, rows weighted by `w` [n] (module docstring)."""
+    total = jnp.sum(w)
+    wn = w / jnp.maximum(total, 1e-6)
+    norm = steps * mstate.delta_std
+    sq = jnp.where(wn[:, None] > 0, (pred - change) ** 2, 0.0)
+    err = jnp.sum(wn[:, None] * sq, axis=0) / norm ** 2                          # [dt]
+    mean = jnp.sum(wn[:, None] * change, axis=0)
+    std = jnp.sqrt(jnp.sum(wn[:, None] * (change - mean[None, :]) ** 2, axis=0) + 1e-12)
+    collapse = jax.nn.relu(1.0 - std / norm) ** 2
+    score = jnp.sum(mapped * (err + collapse)) / jnp.maximum(jnp.sum(mapped), 1.0)
+    return jnp.where(total >= MIN_ROWS_IN_BOX, score, UNRELIABLE + score)
+
+
+def box_weights(mstate: RidgeDynamics, s: Array) -> Array:
+    """[n] soft indicators that the target states `s` [n, d] lie in the model's data box."""
+    return jax.vmap(_box_weight, (None, 0))(mstate, s)
+
+
+def dynamics_error(model: DynamicsModel, mstate: RidgeDynamics, smap: StateMap,
+                   rows: Rows, steps: int = 1) -> Array:
+    """[] normalised dynamics error plus collapse penalty of `smap` on `rows` (module doc);
+    one source step is compared with `steps` target-model steps."""
+    s_tm1, p, s_t = mapped_rows(smap, rows)
+    pred = jax.vmap(rollout_change, (None, None, 0, 0, None))(model, mstate, s_tm1, p, steps)
+    return normalised_error(s_t - s_tm1, pred, box_weights(mstate, s_tm1), mstate,
+                            smap.mapped, steps)
+
+
+def fit_outcome(source_rewards: Array, target_rewards: Array) -> Outcome:
+    """The reward-agreement thresholds from the source rows' rewards [n] and the target data's
+    rewards [m]."""
+    lo, hi = jnp.min(source_rewards), jnp.max(source_rewards)
+    mid = 0.5 * (lo + hi)
+    frac = jnp.mean(source_rewards > mid)
+    return Outcome(source_mid=mid, source_varies=(frac >= 0.01) & (frac <= 0.99),
+                   target_mid=0.5 * (jnp.min(target_rewards) + jnp.max(target_rewards)))
+
+
+def target_good(outcome: Outcome, r_t: Array, terminated_t: Array, target_outcome: str):
+    """Bool "the mapped transition is good in the target" (module docstring)."""
+    if target_outcome == "terminated":
+        return jnp.logical_not(terminated_t)
+    return r_t > outcome.target_mid
+
+
+def balanced_accuracy(pred: Array, truth: Array) -> Array:
+    """[] balanced accuracy of boolean `pred` against `truth` [n]; 0.5 when a class is empty."""
+    pos, neg = truth, jnp.logical_not(truth)
+    n_pos, n_neg = jnp.sum(pos), jnp.sum(neg)
+    tpr = jnp.sum(pred & pos) / jnp.maximum(n_pos, 1)
+    tnr = jnp.sum(jnp.logical_not(pred) & neg) / jnp.maximum(n_neg, 1)
+    return jnp.where((n_pos > 0) & (n_neg > 0), 0.5 * (tpr + tnr), 0.5)
+
+
+def reward_agreement(smap: StateMap, rows: Rows, outcome: Outcome, target, target_params,
+                     target_outcome: str = "terminated") -> Array:
+    """[] balanced accuracy of source reward against target outcome of the mapped rows.
+
+    0.5 (no information) when the source reward barely varies (`outcome.source_varies`).
+    """
+    s_tm1, p, s_t = mapped_rows(smap, rows)
+    a = jnp.argmax(p, axis=1)
+    r = jax.vmap(target.reward, (0, 0, 0, None))(s_tm1, a, s_t, target_params)
+    term = jax.vmap(target.terminated, (0, None))(s_t, target_params)
+    good_t = target_good(outcome, r, term, target_outcome)
+    good_s = rows.r_t > outcome.source_mid
+    return jnp.where(outcome.source_varies, balanced_accuracy(good_t, good_s), 0.5)
+
+
+def decode_actions(values: Array, action_column: Array) -> Array:
+    """[n] int32 index of the action value nearest each entry of `action_column` [n]."""
+    return jnp.argmin(jnp.abs(action_column[:, None] - values[None, :]), axis=1).astype(
+        jnp.int32)
+
+
+def score_rows(key: Array, source: Array, target_data: Array, n_rows: int,
+               source_action_values: Array, source_reward=None) -> Rows:
+    """Up to `n_rows` random source triplets as `Rows`, each with a random real target row as
+    its fill; `source_reward(s, a, s') -> r` labels them (zeros when None)."""
+    ds = (source.shape[1] - 1) // 2
+    dt = (target_data.shape[1] - 1) // 2
+    k_rows, k_fill = jax.random.split(key)
+    n = min(n_rows, source.shape[0])
+    pick = jax.random.permutation(k_rows, source.shape[0])[:n]
+    src = source[pick]
+    fill = target_data[jax.random.randint(k_fill, (n,), 0, target_data.shape[0])]
+    a = decode_actions(source_action_values, src[:, ds])
+    s_tm1, s_t = src[:, :ds], src[:, ds + 1:]
+    r = (jnp.zeros((n,), jnp.float32) if source_reward is None
+         else jax.vmap(source_reward)(s_tm1, a, s_t).astype(jnp.float32))
+    return Rows(s_tm1=s_tm1, a_tm1=a, s_t=s_t, r_t=r, fill_tm1=fill[:, :dt],
+                fill_t=fill[:, dt + 1:])
+
+
+def transfer_triplets(key: Array, smap: StateMap, model: DynamicsModel, mstate: RidgeDynamics,
+                      target_data: Array, source: Array, source_action_values: Array,
+                      next_state: str, steps=1) -> Array:
+    """Maps source triplets [p, 2ds+1] to target triplets [p, 2dt+1] (physical units).
+
+    Actions take the most probable target action of `smap.action_probs`; the unmapped
+    target variables are filled from a random row of `target_data`. `next_state` is
+    "mapped" (`s'` mapped from the source's `s'`) or "model" (`s' = s + model(s, a)` for every
+    target variable: the mapping supplies the state and action, the target model the
+    outcome, rolled `steps` target steps per source step).
+    """
+    chex.assert_rank([source, target_data], 2)
+    ds = (source.shape[1] - 1) // 2
+    dt = (target_data.shape[1] - 1) // 2
+    p = source.shape[0]
+    n_ta = smap.action_probs.shape[1]
+    fill = target_data[jax.random.randint(key, (p,), 0, target_data.shape[0])]
+    a_src = decode_actions(source_action_values, source[:, ds])
+    a_t = jnp.argmax(smap.action_probs, axis=1)[a_src]
+    ms = jax.vmap(map_states, (None, 0, 0))
+    s_tm1 = ms(smap, source[:, :ds], fill[:, :dt])
+    if next_state == "model":
+        onehot = jax.nn.one_hot(a_t, n_ta, dtype=s_tm1.dtype)
+        s_t = s_tm1 + jax.vmap(rollout_change, (None, None, 0, 0, None))(
+            model, mstate, s_tm1, onehot, steps)
+    else:
+        s_t = ms(smap, source[:, ds + 1:], fill[:, dt + 1:])
+    force = mstate.action_values[a_t]
+    return jnp.concatenate([s_tm1, force[:, None], s_t], axis=1)
+
+
+def tile_rows(data: Array, p: int) -> Array:
+    """[p, w] rows of `data` [n, w] in order, repeated as often as needed (row i = i mod n)."""
+    return data[jnp.arange(p) % data.shape[0]]
