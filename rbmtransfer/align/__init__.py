@@ -15,14 +15,17 @@ transitions. Each learner is an `rbmtransfer.mapping.Mapping` (`fit(key, source,
   (`paired`).
 - `statemap`: the map representation and the scores.
 """
-from rbmtransfer.align import dynamics, search, statemap
+from rbmtransfer.align import dynamics, paired, refine, search, statemap
 from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics, ridge_dynamics
+from rbmtransfer.align.paired import PairedState, nearest_rows, paired_rbm_mapping
+from rbmtransfer.align.refine import RefinedState, refined_mapping
 from rbmtransfer.align.search import (Correspondence, SearchState, candidate_family, describe,
                                       master_mapping, search_mapping)
 from rbmtransfer.align.statemap import StateMap
 
 __all__ = [
-    "Correspondence", "DynamicsModel", "RidgeDynamics", "SearchState", "StateMap",
-    "candidate_family", "describe", "dynamics", "master_mapping", "ridge_dynamics", "search",
-    "search_mapping", "statemap",
+    "Correspondence", "DynamicsModel", "PairedState", "RefinedState", "RidgeDynamics",
+    "SearchState", "StateMap", "candidate_family", "describe", "dynamics", "master_mapping",
+    "nearest_rows", "paired", "paired_rbm_mapping", "refine", "refined_mapping",
+    "ridge_dynamics", "search", "search_mapping", "statemap",
 ]

@@ -457,7 +457,7 @@ def search_mapping(source, source_params, target, target_params, *,
         reward_aware, coarse_scales, fine_octaves, sweeps, n_top, tolerance, max_null_ratio,
         n_score_rows, next_state, fallback, target_outcome))
     model = ridge_dynamics() if model is None else model
-    return _hard_mapping(source, source_params, target, target_params, settings, model, name,
+    return hard_mapping(source, source_params, target, target_params, settings, model, name,
                          search_core)
 
 
@@ -475,7 +475,7 @@ def min_target_rows(dt: int) -> int:
     return 2 * len(list(itertools.combinations_with_replacement(range(dt + 1), 3)))
 
 
-def _hard_mapping(source, source_params, target, target_params, settings, model, name,
+def hard_mapping(source, source_params, target, target_params, settings, model, name,
                   core) -> Mapping:
     """The `Mapping` around a fit `core(key, source, target_data, ...) -> state` whose state
     has `choice` or a `StateMap` via `statemap_of`, `model`, `target_data`, `informative`."""
