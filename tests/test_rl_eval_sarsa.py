@@ -3,11 +3,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rbmtransfer.rl.basis import lp_pendulum_basis, tile_coding
+from rbmtransfer.rl.basis import cartpole_basis, lp_pendulum_basis, tile_coding
 from rbmtransfer.rl.evaluation import evaluate
 from rbmtransfer.rl.lspi import LSPIConfig, online_lspi
 from rbmtransfer.rl.sarsa import SarsaConfig, sarsa_policy, source_setup, train_sarsa
-from rbmtransfer.tasks import make
+from rbmtransfer.tasks import make, random_transitions
 
 
 def _manual_steps(task, params, s0, policy, cap):
@@ -74,3 +74,22 @@ def test_online_lspi_counts_real_samples():
     assert res.samples_used.tolist() == [0, 40, 80]
     assert res.mean_steps.shape == (3,) and np.all(np.asarray(res.mean_steps) >= 1)
     assert np.all(np.asarray(res.iterations) >= 1)
+
+
+def test_online_lspi_explores_uniformly_until_there_is_data():
+    """From nothing, zero weights are greedy for action 0: only uniform exploration gives the
+    other actions samples (their weight blocks stay exactly zero without it)."""
+    task, params = make("cartpole")
+    basis = cartpole_basis()
+    empty = random_transitions(jax.random.key(3), task, params, 20)
+
+    def run(uniform):
+        return jax.jit(lambda k: online_lspi(
+            k, task, params, basis, LSPIConfig(gamma=0.95, max_iterations=3),
+            (empty, jnp.zeros((20,), bool)), num_rounds=1, samples_per_round=40, num_envs=4,
+            explore_epsilon=0.0, n_eval_starts=2, eval_cap=20,
+            explore_uniform_until_data=uniform))(jax.random.key(0))
+
+    blocks = lambda res: np.abs(np.asarray(res.weights).reshape(3, -1)).sum(1)
+    assert blocks(run(False))[1:].tolist() == [0.0, 0.0]
+    assert np.all(blocks(run(True)) > 0)

@@ -5,7 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from rbmtransfer.experiments import figures
+from rbmtransfer.experiments import figures, offline
+from rbmtransfer.experiments import preset as fig_preset
 
 
 def _args(tmp_path, **kw):
@@ -17,9 +18,9 @@ def _args(tmp_path, **kw):
 
 def _check_layout(res, preset):
     assert res["samples"] == list(preset.sizes)
-    assert res["methods"] == list(figures.METHODS)
+    assert res["methods"] == list(fig_preset.METHODS)
     for key in ("lspi_iterations", "control_steps"):
-        assert set(res[key]) == set(figures.METHODS)
+        assert set(res[key]) == set(fig_preset.METHODS)
         for m in preset.methods:
             block = res[key][m]
             assert len(block["mean"]) == len(block["ci95"]) == len(preset.sizes)
@@ -40,7 +41,7 @@ def _check_layout(res, preset):
 
 
 def test_ip_cp_small_job_layout_files_and_same_seed_same_numbers(tmp_path):
-    preset = figures.preset("ip_cp", small=True)
+    preset = fig_preset.preset("ip_cp", small=True)
     res = figures.ip_cp_job(_args(tmp_path))
     _check_layout(res, preset)
     assert (tmp_path / "ip_cp.json").exists() and (tmp_path / "ip_cp.png").exists()
@@ -55,7 +56,7 @@ def test_ip_cp_small_job_layout_files_and_same_seed_same_numbers(tmp_path):
 
 
 def test_mc_cp_small_job_marks_hand_coded_not_applicable(tmp_path):
-    preset = figures.preset("mc_cp", small=True)
+    preset = fig_preset.preset("mc_cp", small=True)
     res = figures.mc_cp_job(_args(tmp_path, seeds=1))
     _check_layout(res, preset)
     assert res["lspi_iterations"]["hand_coded"] is None
@@ -68,14 +69,14 @@ def test_transfer_sets_are_target_samples(key):
     import jax.numpy as jnp
     from rbmtransfer import tasks
 
-    p = figures.preset("ip_cp", small=True)
-    setup = figures.cached_setup(p)
+    p = fig_preset.preset("ip_cp", small=True)
+    setup = fig_preset.cached_setup(p)
     policy = lambda s: (s[0] + 0.3 * s[1] < 0).astype(jnp.int32)
 
     @jax.jit
     def sets_of(key):
-        maps, _, _ = figures.fit_mappings(key, setup)
-        return figures.transfer_sets(key, setup, maps, policy)[0]
+        maps, _, _ = offline.fit_mappings(key, setup)
+        return offline.transfer_sets(key, setup, maps, policy)[0]
 
     sets = sets_of(key)
     n_m, n = len(p.methods), p.n_transfer
@@ -90,6 +91,6 @@ def test_transfer_sets_are_target_samples(key):
 
 def test_bad_arguments(tmp_path):
     with pytest.raises(ValueError, match="experiment"):
-        figures.preset("ip_mc")
+        fig_preset.preset("ip_mc")
     with pytest.raises(ValueError, match="seeds"):
         figures.ip_cp_job(_args(tmp_path, seeds=0))

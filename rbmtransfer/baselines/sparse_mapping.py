@@ -44,6 +44,7 @@ from rbmtransfer._checks import check_array, check_choice, check_positive
 from rbmtransfer.baselines.sparse_coding import learn_dictionary, sparse_codes
 from rbmtransfer.baselines.sparse_gp import GPState, fit_sparse_gp, predict
 from rbmtransfer.mapping import Mapping
+from rbmtransfer.rbm import standardise
 
 __all__ = ["SparseMappingConfig", "SparseMappingState", "sparse_coded_mapping",
            "nearest_code_pairs", "align_atoms"]
@@ -143,13 +144,6 @@ def align_atoms(dictionary: chex.Array, codes: chex.Array):
     return (dictionary * sign[:, None])[order], (codes * sign[None, :])[:, order]
 
 
-def _scaler(x):
-    mean = jnp.mean(x, 0)
-    std = jnp.std(x, 0)
-    # A constant column (e.g. a single action value) would divide by zero; leave it unscaled.
-    return mean, jnp.where(std > 1e-6, std, 1.0)
-
-
 def _codes(config: SparseMappingConfig, key, x):
     dictionary = learn_dictionary(key, x, config.n_atoms, config.lam, config.n_dict_iter,
                                   config.n_code_iter)
@@ -163,23 +157,26 @@ def _codes(config: SparseMappingConfig, key, x):
 def _fit(config: SparseMappingConfig, key, source, target) -> SparseMappingState:
     chex.assert_rank([source, target], [2, 2])
     k_src, k_tgt, k_gp = jax.random.split(key, 3)
-    s_mean, s_std = _scaler(source)
-    t_mean, t_std = _scaler(target)
-    s = (source - s_mean[None, :]) / s_std[None, :]
-    t = (target - t_mean[None, :]) / t_std[None, :]
+    # A column with std at most 1e-6 (constant up to round-off, e.g. a single action value)
+    # is left unscaled rather than divided by almost zero.
+    s_scaler = standardise.fit(source, min_std=1e-6)
+    t_scaler = standardise.fit(target, min_std=1e-6)
+    s, t = standardise.transform(s_scaler, source), standardise.transform(t_scaler, target)
     t_dict, t_codes = _codes(config, k_tgt, t)
     s_dict, s_codes = _codes(config, k_src, s)
     pairs = nearest_code_pairs(s_codes, t_codes, config.chunk_size)
     gp = fit_sparse_gp(k_gp, s, t[pairs], config.n_inducing, config.n_gp_steps,
                        config.gp_learning_rate, config.n_gp_opt, config.optimise_inducing,
                        config.approximation)
-    return SparseMappingState(s_mean, s_std, t_mean, t_std, s_dict, t_dict, pairs, gp)
+    return SparseMappingState(s_scaler.mean, s_scaler.scale, t_scaler.mean, t_scaler.scale,
+                              s_dict, t_dict, pairs, gp)
 
 
 def _apply(state: SparseMappingState, source):
-    s = (source - state.source_mean[None, :]) / state.source_std[None, :]
+    s = standardise.transform(standardise.Standardiser(state.source_mean, state.source_std),
+                              source)
     t = jax.vmap(predict, in_axes=(None, 0))(state.gp, s)
-    return t * state.target_std[None, :] + state.target_mean[None, :]
+    return standardise.inverse(standardise.Standardiser(state.target_mean, state.target_std), t)
 
 
 _fit_jit = jax.jit(_fit, static_argnums=0)

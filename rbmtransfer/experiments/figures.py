@@ -1,480 +1,44 @@
-"""Paper Figures 3 and 4: IP -> CP and MC -> CP transfer with LSPI, and their controls.
+"""Paper Figures 3 and 4 as CLI jobs: IP -> CP and MC -> CP transfer with LSPI, and controls.
 
-For every seed (one jittable function of the key, vmapped over seeds by
-`rbmtransfer.sweep.run`):
-
-1. random source and target triplets (IP->CP: 3000 / 2000; MC->CP: 4000 / 2000);
-2. the FTrRBM mapping (IP->CP: 80 hidden, 25 factors; MC->CP: 120 / 33) and the full TrRBM
-   (same hidden size) learnt from them;
-3. a near-optimal source policy by SARSA and `n_transfer` (10000) source transitions sampled
-   greedily with it;
-4. one padded set of `n_transfer` target transitions per method:
-
-   - `ftrrbm`: the greedy source samples through the FTrRBM (the paper's method);
-   - `random`: random Cart-Pole transitions (no transfer, the paper's baseline);
-   - `hand_coded`: the greedy source samples through the hand-coded mapping
-     (`rbmtransfer.baselines.hand_coded`; IP->CP only: there is no meaningful hand mapping
-     from Mountain Car to Cart-Pole, so MC->CP reports it as not applicable);
-   - `ftrrbm_random_source`: random source samples (not near-optimal) through the FTrRBM:
-     does the source policy's knowledge matter?
-   - `ftrrbm_shuffled_source`: the greedy source samples with every column permuted
-     independently across samples (`transfer.shuffle_columns`), through the FTrRBM: each
-     source dimension keeps its marginal distribution but the joint structure (which action
-     the policy takes in which state, which next state follows) is destroyed. If the mapping
-     carried no information from its source layer this control would match `ftrrbm`.
-     (Shuffling the source rows while the mapping is learnt would be a no-op: parallel CD
-     already re-pairs source and target samples at random every epoch.)
-   - `trrbm`: the greedy source samples through the full (unfactored) TrRBM;
-
-   all labelled with Cart-Pole's own reward and termination functions, rows in random order;
-5. LSPI on the first {1000, 2000, 5000, 8000, 10000} rows of every set (a mask over one padded
-   set: one compiled solver), from zero weights; iterations to converge and the control steps
-   of the greedy policy (mean balancing steps over `n_eval_starts` Cart-Pole reset states,
-   3000-step cap; the same start states for every method of a seed);
-6. transition fidelity of every set (diagnostic, never used for learning).
-
-Then, per seed, online LSPI in the real target task starting from the first `online_init`
-FTrRBM-transferred samples versus from nothing: learning curves of control steps against real
-target samples used, the wall time per round, and Taylor & Stone's transfer metrics on them.
+`rbmtransfer run ip-cp|mc-cp` runs, for every seed, the offline experiment
+(`rbmtransfer.experiments.offline`: mappings, transferred sets per method, LSPI on each,
+transition fidelity) and then online LSPI in the real target task from the first
+`online_init` FTrRBM-transferred samples versus from nothing
+(`rbmtransfer.experiments.online`): learning curves of control steps against real target
+samples used, the wall time per round, and Taylor & Stone's transfer metrics on them. Sizes
+are in `rbmtransfer.experiments.preset`; this module sweeps the seeds, summarises them into
+the JSON report and draws the plots.
 """
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import os
 import pathlib
 import sys
 import time
-from typing import Any, NamedTuple
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-
-from rbmtransfer import metrics, sweep, tasks, transfer
-from rbmtransfer.baselines.hand_coded import hand_coded_mapping
-from rbmtransfer.rl.lspi import LSPIConfig, greedy_action, lspi
-from rbmtransfer.rl.basis import cartpole_basis
-from rbmtransfer.tasks import Transitions
-
-Array = jax.Array
-
-METHODS = ("ftrrbm", "random", "hand_coded", "ftrrbm_random_source", "ftrrbm_shuffled_source",
-           "trrbm")
-
-# The paper's reported numbers (for the report beside ours).
-PAPER = {
-    "ip_cp": {"lspi_iterations": {"5000": {"ftrrbm": 9, "random": 12},
-                                  "8000": {"ftrrbm": 17, "random": 19}},
-              "minutes_to_near_optimal": {"ftrrbm": 17, "random": 22}},
-    "mc_cp": {"lspi_iterations": {"5000": {"ftrrbm": 10, "random": 12}},
-              "minutes_to_near_optimal": {"ftrrbm": 18, "random": 22}},
-}
-
-
-class Preset(NamedTuple):
-    """Sizes of one experiment (hashable, static under jit).
-
-    Attributes:
-        experiment: "ip_cp" or "mc_cp".
-        source: source task name ("pendulum" or "mountain_car"); the target is "cartpole".
-        n_source_random, n_target_random: random triplets the mappings learn from.
-        n_hidden, n_factors: RBM sizes (the TrRBM uses `n_hidden` too).
-        sizes: transferred sample counts LSPI is run on.
-        n_eval_starts: Cart-Pole start states each greedy policy is evaluated from.
-        cap: balancing-step cap of the evaluation.
-        lspi_max_iterations: LSPI's iteration cap (above the paper's largest count, 19).
-        rbm_max_epochs: the RBM trainer's epoch cap (it stops earlier on a plateau).
-        online_init: transferred samples that seed the online learner.
-        online_rounds: rounds of online LSPI (collect, solve, evaluate).
-        online_batch: real target samples collected per round.
-        online_epsilon: exploration rate of the online learner's epsilon-greedy collection.
-        threshold: control steps counted as near-optimal (for samples-to-threshold).
-        hand_coded: whether a hand-coded mapping exists for this pair.
-        sarsa_episodes: SARSA training episodes of the source policy; None uses the validated
-          defaults of `rbmtransfer.rl.sarsa.source_setup` (`rbmtransfer validate sarsa`).
-        sarsa_episode_steps: SARSA episode step cap; None uses the validated default.
-    """
-    experiment: str
-    source: str
-    n_source_random: int
-    n_target_random: int
-    n_hidden: int
-    n_factors: int
-    sizes: tuple = (1000, 2000, 5000, 8000, 10000)
-    n_eval_starts: int = 10
-    cap: int = 3000
-    lspi_max_iterations: int = 40
-    rbm_max_epochs: int = 500
-    online_init: int = 5000
-    online_rounds: int = 10
-    online_batch: int = 500
-    online_epsilon: float = 0.1
-    threshold: float = 2700.0
-    hand_coded: bool = True
-    sarsa_episodes: int | None = None
-    sarsa_episode_steps: int | None = None
-
-    @property
-    def n_transfer(self) -> int:
-        return max(self.sizes)
-
-    @property
-    def methods(self) -> tuple:
-        return tuple(m for m in METHODS if self.hand_coded or m != "hand_coded")
-
-
-_SMALL = dict(n_source_random=300, n_target_random=200, n_hidden=16, n_factors=8,
-              sizes=(100, 200), n_eval_starts=2, cap=100, lspi_max_iterations=8,
-              rbm_max_epochs=4, online_init=100, online_rounds=2, online_batch=50,
-              threshold=90.0, sarsa_episodes=3, sarsa_episode_steps=100)
-
-
-def preset(experiment: str, small: bool = False) -> Preset:
-    """The paper's sizes for "ip_cp" / "mc_cp" (or tiny ones for smoke tests).
-
-    >>> preset("mc_cp").n_hidden, preset("ip_cp", small=True).sizes
-    (120, (100, 200))
-    """
-    if experiment == "ip_cp":
-        p = Preset("ip_cp", "pendulum", 3000, 2000, 80, 25)
-    elif experiment == "mc_cp":
-        p = Preset("mc_cp", "mountain_car", 4000, 2000, 120, 33, hand_coded=False)
-    else:
-        raise ValueError(f"unknown experiment {experiment!r}; expected 'ip_cp' or 'mc_cp'")
-    return p._replace(**_SMALL) if small else p
-
-
-# --------------------------------------------------------------------------------------------
-# One seed.
-
-
-class Setup(NamedTuple):
-    """The static objects of one experiment: tasks, mappings, basis, solver settings."""
-    preset: Preset
-    source: Any
-    source_params: Any
-    target: Any
-    target_params: Any
-    ftrrbm: Any
-    trrbm: Any
-    hand_coded: Any
-    basis: Any
-    num_actions: int
-    lspi_config: Any
-
-
-def make_setup(p: Preset) -> Setup:
-    """Builds the tasks, mappings and solver settings of a preset (host side, once)."""
-    from rbmtransfer.rbm import TrainConfig, ftrrbm, rbm_mapping, trrbm
-
-    source, source_params = tasks.make(p.source)
-    target, target_params = tasks.make("cartpole")
-    rbm_config = TrainConfig(max_epochs=p.rbm_max_epochs)
-    return Setup(
-        preset=p, source=source, source_params=source_params, target=target,
-        target_params=target_params,
-        ftrrbm=rbm_mapping(ftrrbm, p.n_hidden, p.n_factors, rbm_config, name="ftrrbm"),
-        trrbm=rbm_mapping(trrbm, p.n_hidden, None, rbm_config, name="trrbm"),
-        hand_coded=hand_coded_mapping() if p.hand_coded else None,
-        basis=cartpole_basis(), num_actions=int(target_params.action_values.shape[0]),
-        # Cholesky: the fast LSTDQ factorisation, accurate at the default ridge 1e-3 on this
-        # basis (rbmtransfer.rl.lspi); the QR form costs several times more per solve.
-        lspi_config=LSPIConfig(gamma=float(target_params.gamma),
-                               max_iterations=p.lspi_max_iterations, solver="cholesky"))
-
-
-class Mappings(NamedTuple):
-    """The fitted mapping states of one seed (what `--save` writes)."""
-    ftrrbm: Any
-    trrbm: Any
-
-
-def fit_mappings(key: Array, setup: Setup) -> tuple[Mappings, Array, Array]:
-    """Random source/target triplets and the FTrRBM and TrRBM fitted on them (one seed).
-
-    Returns:
-        `(Mappings, source_random [m, ns], target_random [n, nt])`.
-    """
-    p = setup.preset
-    k_s, k_t, k_f, k_tr = jax.random.split(key, 4)
-    src = transfer.random_triplets(k_s, setup.source, setup.source_params, p.n_source_random)
-    tgt = transfer.random_triplets(k_t, setup.target, setup.target_params, p.n_target_random)
-    return Mappings(setup.ftrrbm.fit(k_f, src, tgt), setup.trrbm.fit(k_tr, src, tgt)), src, tgt
-
-
-def transfer_sets(key: Array, setup: Setup, maps: Mappings, policy) -> tuple:
-    """One padded target sample set per method (stacked `[n_methods, n_transfer]`).
-
-    Args:
-        key: PRNG key.
-        setup: `make_setup(...)`.
-        maps: the seed's fitted mappings.
-        policy: the near-optimal source policy, `policy(obs) -> [] int`.
-
-    Returns:
-        `(sets, greedy)`: `sets` is `Transitions` with leaves
-        `[len(setup.preset.methods), n_transfer, ...]`, the rows of each set in random order
-        (so the first `n` rows are a random subset); `greedy` the source `Transitions`
-        sampled with the policy.
-    """
-    p = setup.preset
-    n = p.n_transfer
-    ks = jax.random.split(key, 12)
-    tgt, tgtp = setup.target, setup.target_params
-    greedy = transfer.policy_transitions(ks[0], setup.source, setup.source_params, policy, n)
-    greedy_tr = tasks.to_triplets(greedy, setup.source_params)
-
-    # The three FTrRBM inputs go through the mapping in one call (one Gibbs chain compiled).
-    ftr_inputs = {"ftrrbm": greedy_tr}
-    if "ftrrbm_random_source" in p.methods:
-        ftr_inputs["ftrrbm_random_source"] = transfer.random_triplets(
-            ks[5], setup.source, setup.source_params, n)
-    if "ftrrbm_shuffled_source" in p.methods:
-        ftr_inputs["ftrrbm_shuffled_source"] = transfer.shuffle_columns(ks[7], greedy_tr)
-    ftr_out = transfer.transfer(ks[3], setup.ftrrbm, maps.ftrrbm,
-                                jnp.concatenate(list(ftr_inputs.values())), tgt, tgtp)
-    ftr_sets = {name: jax.tree.map(lambda x: x[i * n:(i + 1) * n], ftr_out)
-                for i, name in enumerate(ftr_inputs)}
-
-    def make(method):
-        if method in ftr_sets:
-            return ftr_sets[method]
-        if method == "random":
-            return transfer.shuffle_rows(ks[1], tasks.random_transitions(ks[2], tgt, tgtp, n))
-        if method == "hand_coded":
-            state = setup.hand_coded.fit(None, greedy_tr, jnp.zeros((1, 2 * tgt.state_dim + 1)))
-            return transfer.transfer(ks[4], setup.hand_coded, state, greedy_tr, tgt, tgtp)
-        if method == "trrbm":
-            return transfer.transfer(ks[9], setup.trrbm, maps.trrbm, greedy_tr, tgt, tgtp)
-        raise ValueError(f"unknown method {method!r}")
-
-    sets = [make(m) for m in p.methods]
-    return jax.tree.map(lambda *xs: jnp.stack(xs), *sets), greedy
-
-
-def greedy_policy(setup: Setup, weights: Array):
-    """The greedy Cart-Pole policy of LSPI weights, `policy(obs) -> [] int`."""
-    return lambda s: greedy_action(weights, setup.basis, setup.num_actions, s)
-
-
-def control_steps(key: Array, setup: Setup, weights: Array) -> Array:
-    """Mean balancing steps of the greedy policy of `weights` over `n_eval_starts` resets.
-
-    Each start runs until the pole fails or the cap (`preset.cap`) is reached
-    (`rbmtransfer.rl.evaluation.evaluate`). The same key gives the same start states, so all
-    methods of a seed are compared on the same starts.
-
-    Returns:
-        [] float32.
-    """
-    from rbmtransfer.rl.evaluation import evaluate
-
-    p = setup.preset
-    res = evaluate(key, setup.target, setup.target_params, greedy_policy(setup, weights),
-                   p.n_eval_starts, cap=p.cap)
-    return jnp.mean(res.steps.astype(jnp.float32))
-
-
-class OfflineResult(NamedTuple):
-    """Per-seed results of the offline experiment (add a leading seed axis when swept).
-
-    Attributes:
-        iterations: [n_methods, n_sizes] int32 LSPI iterations.
-        converged: [n_methods, n_sizes] bool.
-        control_steps: [n_methods, n_sizes] float32 mean balancing steps.
-        fidelity: [n_methods] float32 normalised transition-fidelity error.
-        fidelity_rmse: [n_methods, d] per-dimension RMSE of s' against the true dynamics.
-        source_reward: [] mean source reward of the greedy source samples (policy quality).
-        recon_error: [2] final (best-epoch) reconstruction error of the FTrRBM and TrRBM.
-        epochs: [2] int32 epochs the FTrRBM and TrRBM trained.
-        finite: [2] bool, whether each RBM trained without a non-finite value.
-    """
-    iterations: Array
-    converged: Array
-    control_steps: Array
-    fidelity: Array
-    fidelity_rmse: Array
-    source_reward: Array
-    recon_error: Array
-    epochs: Array
-    finite: Array
-
-
-def solve_sets(key: Array, setup: Setup, sets) -> tuple:
-    """LSPI on the first `n` rows of every set for every `n` in `preset.sizes`; evaluation.
-
-    Every (method, sample count) pair is solved one after the other (`lax.map` over one
-    padded set per method with prefix masks: one compiled solver). Not vmapped: LSPI's
-    batched QR and grouped products run several times slower per solve under `vmap` on CPU
-    (measured), and sequential solves also bound the memory.
-
-    Returns:
-        `(LSPIResult with leaves [n_methods, n_sizes, ...], control steps [n_methods, n_sizes])`.
-    """
-    p = setup.preset
-    masks = transfer.prefix_masks(p.n_transfer, p.sizes)
-    k_eval = key
-
-    n_methods, n_sizes = len(p.methods), len(p.sizes)
-
-    def one(i):
-        tr = jax.tree.map(lambda x: x[i // n_sizes], sets)
-        return lspi(tr, setup.basis, setup.num_actions, setup.lspi_config,
-                    mask=masks[i % n_sizes])
-
-    res = jax.lax.map(one, jnp.arange(n_methods * n_sizes))
-    steps = jax.vmap(lambda w: control_steps(k_eval, setup, w))(res.weights)
-    shape = lambda x: x.reshape((n_methods, n_sizes) + x.shape[1:])
-    return jax.tree.map(shape, res), shape(steps)
-
-
-def source_policy(key: Array, setup: Setup):
-    """The near-optimal source policy, learnt by SARSA for this seed.
-
-    The validated SARSA setup of the source task (`rbmtransfer.rl.sarsa.source_setup`), with
-    the preset's episode counts where set (only the `--small` smoke preset does).
-
-    Returns:
-        `policy(obs) -> [] int` (greedy in the learnt Q), jittable inside the seed function.
-    """
-    from rbmtransfer.rl.sarsa import sarsa_policy, source_setup, train_sarsa
-
-    p = setup.preset
-    src = source_setup(p.source)
-    config = src.config
-    if p.sarsa_episodes is not None:
-        config = config._replace(num_episodes=p.sarsa_episodes)
-    if p.sarsa_episode_steps is not None:
-        config = config._replace(max_episode_steps=p.sarsa_episode_steps)
-    task, params = tasks.make(src.task_name, src.preset)
-    weights, _ = train_sarsa(key, task, params, src.features, config)
-    return sarsa_policy(weights, src.features)
-
-
-def offline_seed(key: Array, setup: Setup, maps: Mappings | None = None) -> tuple:
-    """The offline experiment for one seed (Figures 3/4 and the controls); jittable.
-
-    Args:
-        key: the seed's key.
-        setup: `make_setup(preset)`.
-        maps: fitted mappings to reuse (`--load`); fitted here when None.
-
-    Returns:
-        `(OfflineResult, maps, online_batch)`: `online_batch` is the first
-        `preset.online_init` FTrRBM-transferred transitions (the online learner's start).
-    """
-    p = setup.preset
-    k_map, k_pol, k_sets, k_solve, k_fid, k_ref = jax.random.split(key, 6)
-    if maps is None:
-        maps, _, _ = fit_mappings(k_map, setup)
-    policy = source_policy(k_pol, setup)
-    sets, greedy = transfer_sets(k_sets, setup, maps, policy)
-    res, steps = solve_sets(k_solve, setup, sets)
-    reference = tasks.random_transitions(k_ref, setup.target, setup.target_params, 2000)
-    fid = jax.vmap(lambda tr: transfer.transition_fidelity(
-        k_fid, tr, setup.target, setup.target_params, reference))(sets)
-    hist = (maps.ftrrbm.history, maps.trrbm.history)
-    best = lambda h: h.recon_error[jnp.maximum(h.best_epoch, 0)]
-    out = OfflineResult(
-        iterations=res.iterations, converged=res.converged, control_steps=steps,
-        fidelity=fid.normalised, fidelity_rmse=fid.rmse,
-        source_reward=jnp.mean(greedy.r_t),
-        recon_error=jnp.stack([best(h) for h in hist]),
-        epochs=jnp.stack([h.epochs_run for h in hist]),
-        finite=jnp.stack([h.finite for h in hist]))
-    ftr = p.methods.index("ftrrbm")
-    online_batch = jax.tree.map(lambda x: x[ftr, :p.online_init], sets)
-    return out, maps, online_batch
-
-
-class OnlineResult(NamedTuple):
-    """Per-seed online learning curve (leading seed axis when swept).
-
-    Attributes:
-        samples: [online_rounds + 1] real target samples used at each point.
-        control_steps: [online_rounds + 1] mean balancing steps of the greedy policy.
-        iterations: [online_rounds + 1] LSPI iterations of each round's solve.
-    """
-    samples: Array
-    control_steps: Array
-    iterations: Array
-
-
-def online_seed(key: Array, setup: Setup, init: Transitions, init_mask: Array) -> OnlineResult:
-    """Online LSPI in the real target task from an initial batch (maybe empty); jittable.
-
-    Round 0 solves LSPI on the initial batch (an empty batch gives zero weights). Each round
-    then collects `online_batch` real Cart-Pole transitions with the epsilon-greedy policy of
-    the current weights (uniformly random while the buffer is empty; 10 environments from
-    reset), adds them to one padded buffer
-    (`online_init + online_rounds * online_batch` rows, mask marks the filled rows), re-solves
-    LSPI warm-started from the current weights and evaluates the greedy policy.
-
-    Why not `rbmtransfer.rl.online_lspi`: its collection is epsilon-greedy from the first
-    round, and the greedy policy of zero weights is "always action 0", so the learner
-    without transfer would spend its first round pushing the cart one way; exploring
-    uniformly until the buffer holds a sample keeps that baseline fair.
-
-    Args:
-        key: PRNG key.
-        setup: `make_setup(preset)`.
-        init: `Transitions` [online_init] initial batch (e.g. transferred samples).
-        init_mask: [online_init] bool, which rows of `init` to use (all False: from nothing).
-
-    Returns:
-        `OnlineResult`.
-    """
-    p = setup.preset
-    n0, m, rounds = p.online_init, p.online_batch, p.online_rounds
-    size = n0 + rounds * m
-    n_envs = min(10, m)
-    steps_per_env = -(-m // n_envs)
-    pad = lambda x: jnp.concatenate([x, jnp.zeros((size - n0,) + x.shape[1:], x.dtype)])
-    buf = jax.tree.map(pad, init)
-    mask = jnp.concatenate([init_mask, jnp.zeros((size - n0,), bool)])
-    nsa = setup.num_actions
-
-    def solve(buf, mask, w):
-        return lspi(buf, setup.basis, nsa, setup.lspi_config, mask=mask, init_weights=w)
-
-    k0, k_eval, k_rounds = jax.random.split(key, 3)
-    res0 = solve(buf, mask, jnp.zeros((nsa * setup.basis.num_features,)))
-    y0 = control_steps(k_eval, setup, res0.weights)
-
-    def round_(carry, inputs):
-        buf, mask, w = carry
-        r, k = inputs
-
-        def explore(k, s):
-            k_e, k_a = jax.random.split(k)
-            greedy = greedy_action(w, setup.basis, nsa, s)
-            rand = jax.random.randint(k_a, (), 0, nsa)
-            # Before any sample exists the learner explores uniformly at random.
-            eps = jnp.where(jnp.any(mask), p.online_epsilon, 1.0)
-            return jnp.where(jax.random.uniform(k_e) < eps, rand, greedy)
-
-        new, _ = tasks.rollout(k, setup.target, setup.target_params, explore, n_envs,
-                               steps_per_env, with_key=True)
-        new = jax.tree.map(lambda x: x.reshape((n_envs * steps_per_env,) + x.shape[2:])[:m], new)
-        start = n0 + r * m
-        buf = jax.tree.map(lambda b, x: jax.lax.dynamic_update_slice_in_dim(b, x, start, 0),
-                           buf, new)
-        mask = jax.lax.dynamic_update_slice_in_dim(mask, jnp.ones((m,), bool), start, 0)
-        res = solve(buf, mask, w)
-        y = control_steps(k_eval, setup, res.weights)
-        return (buf, mask, res.weights), (y, res.iterations)
-
-    _, (ys, its) = jax.lax.scan(round_, (buf, mask, res0.weights),
-                                (jnp.arange(rounds), jax.random.split(k_rounds, rounds)))
-    return OnlineResult(samples=jnp.arange(rounds + 1, dtype=jnp.float32) * m,
-                        control_steps=jnp.concatenate([y0[None], ys]),
-                        iterations=jnp.concatenate([res0.iterations[None], its]))
-
-
-# --------------------------------------------------------------------------------------------
-# The sweep over seeds and the report.
+from tqdm import tqdm
+
+from rbmtransfer import io, metrics, sweep
+from rbmtransfer.experiments.offline import (Mappings, OfflineResult, control_steps,
+                                             fit_mappings, offline_seed, solve_sets,
+                                             source_policy, transfer_sets)
+from rbmtransfer.experiments.online import online_seed
+from rbmtransfer.experiments.preset import (METHODS, PAPER, Preset, Setup, cached_setup,
+                                            make_setup, preset)
+from rbmtransfer.experiments.report import clean, fmt, stat, write_results
+
+# Re-exported: the experiment's pieces stay reachable from the job module.
+__all__ = [
+    "METHODS", "PAPER", "Mappings", "OfflineResult", "Preset", "Setup", "cached_setup",
+    "control_steps", "fit_mappings", "ip_cp_job", "job", "make_setup", "mc_cp_job",
+    "offline_seed", "online_seed", "plot", "preset", "run", "solve_sets", "source_policy",
+    "summarise", "transfer_sets", "write_results",
+]
 
 
 def run(p: Preset, seeds, *, progress: bool = True, maps: Mappings | None = None) -> dict:
@@ -496,8 +60,6 @@ def run(p: Preset, seeds, *, progress: bool = True, maps: Mappings | None = None
         dict with `offline` (OfflineResult of NumPy arrays `[n_seeds, ...]`), `maps`,
         `online_transfer`, `online_nothing` (OnlineResult of NumPy arrays) and `wall_s`.
     """
-    from tqdm import tqdm
-
     seeds = np.arange(seeds) if isinstance(seeds, (int, np.integer)) else np.asarray(seeds)
     setup = cached_setup(p)
     bar = tqdm(total=4, desc=p.experiment, file=sys.stderr, disable=not progress,
@@ -561,29 +123,6 @@ def _offline_fn(setup: Setup):
     return _OFFLINE_FNS[setup.preset]
 
 
-_SETUPS: dict = {}
-
-
-def cached_setup(p: Preset) -> Setup:
-    """`make_setup(p)`, built once per preset (its functions key the compile caches)."""
-    if p not in _SETUPS:
-        _SETUPS[p] = make_setup(p)
-    return _SETUPS[p]
-
-
-def _stat(x, axis=0) -> dict:
-    mean, ci = sweep.summarise(np.asarray(x, np.float64), axis=axis)
-    return {"mean": _clean(mean), "ci95": _clean(ci)}
-
-
-def _clean(x):
-    """NumPy -> JSON-able lists/floats with NaN and inf as None."""
-    x = np.asarray(x, np.float64)
-    if x.ndim == 0:
-        return float(x) if np.isfinite(x) else None
-    return [_clean(v) for v in x]
-
-
 def summarise(p: Preset, raw: dict) -> dict:
     """The JSON report of `run`'s per-seed results (layout in the module's `JOB_DOC`)."""
     off = raw["offline"]
@@ -602,25 +141,25 @@ def summarise(p: Preset, raw: dict) -> dict:
         for m in METHODS:
             if m in methods:
                 vals = arr[:, methods.index(m)]
-                block[m] = ({"mean": _clean(vals.mean(0))} if key == "converged_fraction"
-                            else _stat(vals))
+                block[m] = ({"mean": clean(vals.mean(0))} if key == "converged_fraction"
+                            else stat(vals))
             else:
                 block[m] = None
         res[key] = block
     d_names = ["x", "x_dot", "theta", "theta_dot"]
     res["transition_fidelity"] = {
         m: (None if m not in methods else {
-            "normalised_error": _stat(off.fidelity[:, methods.index(m)]),
-            "rmse": dict(zip(d_names, _clean(off.fidelity_rmse[:, methods.index(m)].mean(0))))})
+            "normalised_error": stat(off.fidelity[:, methods.index(m)]),
+            "rmse": dict(zip(d_names, clean(off.fidelity_rmse[:, methods.index(m)].mean(0))))})
         for m in METHODS}
     res["not_applicable"] = na
 
     # Online learning curves and Taylor & Stone metrics (transfer = from the FTrRBM batch).
     on_t, on_b = raw["online_transfer"], raw["online_nothing"]
-    x = on_t.samples[0]
+    x = on_t.samples_used[0].astype(np.float32)
     tm = jax.vmap(lambda yt, yb: metrics.transfer_metrics(
         jnp.asarray(x), yt, yb, p.threshold, last=2))(
-        jnp.asarray(on_t.control_steps), jnp.asarray(on_b.control_steps))
+        jnp.asarray(on_t.mean_steps), jnp.asarray(on_b.mean_steps))
     tm = jax.tree.map(np.asarray, tm)
     n = len(raw["seeds"])
     wall = raw["wall_s"]
@@ -638,31 +177,31 @@ def summarise(p: Preset, raw: dict) -> dict:
     res["transfer_metrics"] = {
         "x": "real Cart-Pole samples used by online LSPI",
         "threshold_control_steps": p.threshold,
-        "jumpstart": _stat(tm.jumpstart),
-        "asymptotic_performance_transfer": _stat(tm.asymptotic_transfer),
-        "asymptotic_performance_nothing": _stat(tm.asymptotic_base),
-        "asymptotic_gain": _stat(tm.asymptotic_gain),
-        "total_reward_transfer": _stat(tm.total_reward_transfer),
-        "total_reward_nothing": _stat(tm.total_reward_base),
-        "transfer_ratio": _stat(np.where(np.isfinite(tm.transfer_ratio), tm.transfer_ratio,
+        "jumpstart": stat(tm.jumpstart),
+        "asymptotic_performance_transfer": stat(tm.asymptotic_transfer),
+        "asymptotic_performance_nothing": stat(tm.asymptotic_base),
+        "asymptotic_gain": stat(tm.asymptotic_gain),
+        "total_reward_transfer": stat(tm.total_reward_transfer),
+        "total_reward_nothing": stat(tm.total_reward_base),
+        "transfer_ratio": stat(np.where(np.isfinite(tm.transfer_ratio), tm.transfer_ratio,
                                          np.nan)),
         "samples_to_threshold_transfer": reached(tm.threshold_transfer, "transfer"),
         "samples_to_threshold_nothing": reached(tm.threshold_base, "nothing"),
     }
     res["online"] = {
-        "samples": _clean(x),
-        "from_transfer": _stat(on_t.control_steps),
-        "from_nothing": _stat(on_b.control_steps),
-        "lspi_iterations_from_transfer": _stat(on_t.iterations),
-        "lspi_iterations_from_nothing": _stat(on_b.iterations),
+        "samples": clean(x),
+        "from_transfer": stat(on_t.mean_steps),
+        "from_nothing": stat(on_b.mean_steps),
+        "lspi_iterations_from_transfer": stat(on_t.iterations),
+        "lspi_iterations_from_nothing": stat(on_b.iterations),
         "seconds_per_round_per_seed": per_round,
         "initial_transferred_samples": p.online_init,
     }
     res["mappings"] = {
-        name: {"recon_error": _stat(off.recon_error[:, i]), "epochs": _stat(off.epochs[:, i]),
+        name: {"recon_error": stat(off.recon_error[:, i]), "epochs": stat(off.epochs[:, i]),
                "all_finite": bool(off.finite[:, i].all())}
         for i, name in enumerate(("ftrrbm", "trrbm"))}
-    res["source_policy"] = {"mean_reward_of_greedy_samples": _stat(off.source_reward)}
+    res["source_policy"] = {"mean_reward_of_greedy_samples": stat(off.source_reward)}
     res["paper"] = PAPER[p.experiment]
     res["wall_s"] = {k: round(float(v), 3) for k, v in wall.items()}
     res["machine"] = {"devices": [str(d) for d in jax.devices()], "cpu_count": os.cpu_count(),
@@ -742,31 +281,23 @@ def _report(res: dict) -> str:
             if block is None:
                 lines.append(m.ljust(24) + "  n/a: " + res["not_applicable"].get(m, ""))
                 continue
-            cells = "".join(f"{_fmt(a, b):>14}" for a, b in zip(block["mean"], block["ci95"]))
+            cells = "".join(f"{fmt(a, b):>14}" for a, b in zip(block["mean"], block["ci95"]))
             lines.append(m.ljust(24) + cells)
     tm = res["transfer_metrics"]
     lines += ["", "online LSPI (Taylor & Stone metrics, transfer vs nothing):",
-              f"  jumpstart {_fmt(**tm['jumpstart'])}, transfer ratio "
-              f"{_fmt(**tm['transfer_ratio'])}, asymptotic gain {_fmt(**tm['asymptotic_gain'])}",
+              f"  jumpstart {fmt(**tm['jumpstart'])}, transfer ratio "
+              f"{fmt(**tm['transfer_ratio'])}, asymptotic gain {fmt(**tm['asymptotic_gain'])}",
               f"  samples to {tm['threshold_control_steps']:.0f} steps: transfer "
               f"{tm['samples_to_threshold_transfer']}, nothing {tm['samples_to_threshold_nothing']}"]
     lines += ["", "transition fidelity (normalised error, 0 = true dynamics):"]
     for m, v in res["transition_fidelity"].items():
         if v is not None:
-            lines.append(f"  {m:24s}{_fmt(**v['normalised_error'])}")
+            lines.append(f"  {m:24s}{fmt(**v['normalised_error'])}")
     return "\n".join(lines)
-
-
-def _fmt(mean, ci95) -> str:
-    if mean is None:
-        return "-"
-    return f"{mean:.1f}" + ("" if ci95 is None else f"+-{ci95:.1f}")
 
 
 def job(experiment: str, args: argparse.Namespace) -> dict:
     """The `rbmtransfer run ip-cp|mc-cp` job (see `ip_cp_job`)."""
-    from rbmtransfer import io
-
     seeds = 20 if args.seeds is None else args.seeds
     if seeds < 1:
         raise ValueError(f"--seeds must be a positive integer, got {seeds}")
@@ -798,17 +329,6 @@ def job(experiment: str, args: argparse.Namespace) -> dict:
         res["saved"] = str(save)
     res["loaded"] = getattr(args, "load", None)
     return write_results(res, out_dir / f"{experiment}.json", _report, args)
-
-
-def write_results(res: dict, path: pathlib.Path, report, args: argparse.Namespace) -> dict:
-    """Writes a job's result JSON (beside its plots), prints `report(res)` unless --quiet or
-    --json, and returns `res` with its "json" path (shared by every `run` job)."""
-    path.write_text(json.dumps(res, indent=1))
-    res["json"] = str(path)
-    if not (args.quiet or args.json):
-        print(report(res))
-        print(f"\nwrote {path} and {', '.join(res['plots'])}")
-    return res
 
 
 def ip_cp_job(args: argparse.Namespace) -> dict:

@@ -22,9 +22,9 @@ For every seed (one jittable function of the key, vmapped over seeds by
    `hand_coded` (the expert mapping of `rbmtransfer.baselines.hand_coded`, also independent of
    the target count; Mountain Car has no meaningful hand mapping to Cart-Pole);
 5. LSPI from zero weights on the first {1000, 2000, ..., 10000} rows of every set (prefix masks
-   over one padded set: one compiled solver, `figures.solve_sets`), and the control steps of
+   over one padded set: one compiled solver, `offline.solve_sets`), and the control steps of
    its greedy policy: mean balancing steps over `n_eval_starts` Cart-Pole resets, 3000-step
-   cap, the same start states for every method of a seed (`figures.control_steps`).
+   cap, the same start states for every method of a seed (`offline.control_steps`).
 
 All methods run on the same seeds, so besides each method's mean and 95% interval the report
 gives the paired difference FTrRBM - sparse coding per seed (mean and 95% interval).
@@ -50,9 +50,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from tqdm import tqdm
+
 from rbmtransfer import sweep, tasks, transfer
 from rbmtransfer.baselines.sparse_mapping import sparse_coded_mapping
-from rbmtransfer.experiments import figures
+from rbmtransfer.experiments import preset as figures_preset
+from rbmtransfer.experiments.offline import solve_sets
+from rbmtransfer.experiments.report import fmt, stat, write_results
+from rbmtransfer.rl import sarsa
 
 Array = jax.Array
 
@@ -79,7 +84,7 @@ class Preset(NamedTuple):
 
     Attributes:
         source: "ip" or "mc".
-        figures: the Figures 3/4 preset (`figures.Preset`) this study reuses: tasks, FTrRBM
+        figures: the Figures 3/4 preset (`rbmtransfer.experiments.preset.Preset`) this study reuses: tasks, FTrRBM
           sizes, random source count, evaluation cap and starts, LSPI and RBM caps; its
           `sizes` are replaced by this study's transferred sample counts.
         target_counts: random target samples each mapping learns from.
@@ -122,7 +127,7 @@ def preset(source: str, small: bool = False) -> Preset:
     if source not in _SOURCES:
         raise ValueError(f"--source must be 'ip' or 'mc', got {source!r}")
     sizes = tuple(range(1000, 10001, 1000))
-    fp = figures.preset(_SOURCES[source], small=small)
+    fp = figures_preset.preset(_SOURCES[source], small=small)
     if not small:
         return Preset(source, fp._replace(sizes=sizes))
     # One target count and no GP hyperparameter steps: compile time dominates a smoke run.
@@ -142,7 +147,7 @@ class Setup(NamedTuple):
 
 def make_setup(p: Preset) -> Setup:
     """Builds the tasks, mappings and solver settings of a preset (host side, once)."""
-    return Setup(p, figures.make_setup(p.figures), sparse_coded_mapping(**dict(p.sparse)))
+    return Setup(p, figures_preset.make_setup(p.figures), sparse_coded_mapping(**dict(p.sparse)))
 
 
 class SeedResult(NamedTuple):
@@ -166,36 +171,26 @@ class SeedResult(NamedTuple):
     source_reward: Array
 
 
-def _source_policy(key: Array, p: Preset):
-    from rbmtransfer.rl import sarsa
-
-    name = p.figures.source
-    if p.sarsa_episodes is None:
-        return sarsa.source_policy(key, name)[0]
-    # Smoke runs only: fewer episodes (the policy is then far from near-optimal).
-    setup = sarsa.source_setup(name)
-    task, params = tasks.make(setup.task_name, setup.preset)
-    weights, _ = sarsa.train_sarsa(key, task, params, setup.features,
-                                   setup.config._replace(num_episodes=p.sarsa_episodes))
-    return sarsa.sarsa_policy(weights, setup.features)
-
-
 def seed_result(key: Array, setup: Setup) -> SeedResult:
     """The whole study for one seed (steps 1-5 of the module doc); jittable, vmappable."""
     p, fig = setup.preset, setup.fig
     fp = p.figures
     n = max(p.sizes)
     tgt, tgtp = fig.target, fig.target_params
-    ks = jax.random.split(key, 10)
-    src = transfer.random_triplets(ks[0], fig.source, fig.source_params, fp.n_source_random)
-    tgt_all = transfer.random_triplets(ks[1], tgt, tgtp, max(p.target_counts))
-    policy = _source_policy(ks[2], p)
-    greedy = transfer.policy_transitions(ks[3], fig.source, fig.source_params, policy, n)
+    # Ten slots of which nine are used: the slot of each use fixes its random numbers, so the
+    # recorded results reproduce; the last slot is spare.
+    (k_src, k_tgt, k_policy, k_greedy, k_fits, k_random_order, k_random, k_hand, k_solve,
+     _) = jax.random.split(key, 10)
+    src = transfer.random_triplets(k_src, fig.source, fig.source_params, fp.n_source_random)
+    tgt_all = transfer.random_triplets(k_tgt, tgt, tgtp, max(p.target_counts))
+    # Smoke presets set fewer episodes (the policy is then far from near-optimal).
+    policy = sarsa.source_policy(k_policy, fp.source, num_episodes=p.sarsa_episodes)[0]
+    greedy = transfer.policy_transitions(k_greedy, fig.source, fig.source_params, policy, n)
     greedy_tr = tasks.to_triplets(greedy, fig.source_params)
 
     sets, recon, epochs, finite = [], [], [], []
     for i, n_t in enumerate(p.target_counts):
-        k_f, k_s, k_fa, k_sa = jax.random.split(jax.random.fold_in(ks[4], i), 4)
+        k_f, k_s, k_fa, k_sa = jax.random.split(jax.random.fold_in(k_fits, i), 4)
         tgt_n = tgt_all[:n_t]
         ftr = fig.ftrrbm.fit(k_f, src, tgt_n)
         sc = setup.sparse.fit(k_s, src, tgt_n)
@@ -205,12 +200,13 @@ def seed_result(key: Array, setup: Setup) -> SeedResult:
         recon.append(h.recon_error[jnp.maximum(h.best_epoch, 0)])
         epochs.append(h.epochs_run)
         finite.append(h.finite)
-    sets.append(transfer.shuffle_rows(ks[5], tasks.random_transitions(ks[6], tgt, tgtp, n)))
+    sets.append(transfer.shuffle_rows(k_random_order,
+                                      tasks.random_transitions(k_random, tgt, tgtp, n)))
     if fp.hand_coded:
         state = fig.hand_coded.fit(None, greedy_tr, jnp.zeros((1, 2 * tgt.state_dim + 1)))
-        sets.append(transfer.transfer(ks[7], fig.hand_coded, state, greedy_tr, tgt, tgtp))
+        sets.append(transfer.transfer(k_hand, fig.hand_coded, state, greedy_tr, tgt, tgtp))
     stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *sets)
-    res, steps = figures.solve_sets(ks[8], fig, stacked)
+    res, steps = solve_sets(k_solve, fig, stacked)
     return SeedResult(control_steps=steps, iterations=res.iterations, converged=res.converged,
                       recon_error=jnp.stack(recon), epochs=jnp.stack(epochs),
                       finite=jnp.stack(finite), source_reward=jnp.mean(greedy.r_t))
@@ -246,8 +242,6 @@ def run(p: Preset, seeds, *, chunk: int | None = None, progress: bool = True) ->
         dict with `result` (SeedResult of NumPy arrays `[n_seeds, ...]`), `seeds` and `wall_s`
         (`first_chunk` includes the compile; `total`).
     """
-    from tqdm import tqdm
-
     seeds = np.arange(seeds) if isinstance(seeds, (int, np.integer)) else np.asarray(seeds)
     chunk = len(seeds) if chunk is None else max(1, min(int(chunk), len(seeds)))
     fn = _seed_fn(make_setup(p))
@@ -268,10 +262,6 @@ def run(p: Preset, seeds, *, chunk: int | None = None, progress: bool = True) ->
     wall["total"] = time.perf_counter() - t_all
     result = jax.tree.map(lambda *xs: np.concatenate(xs), *parts)
     return {"result": result, "seeds": seeds, "wall_s": wall, "chunk": chunk}
-
-
-def _stat(x) -> dict:
-    return figures._stat(x)
 
 
 def summarise(p: Preset, raw: dict) -> dict:
@@ -301,19 +291,19 @@ def summarise(p: Preset, raw: dict) -> dict:
         for m in p.methods:
             idx = names.index(f"{n_t}/{m}" if f"{n_t}/{m}" in names else m)
             key = f"{p.source}/{n_t}/{m}"
-            blocks["control_steps"][key] = _stat(r.control_steps[:, idx])
-            blocks["lspi_iterations"][key] = _stat(r.iterations[:, idx])
+            blocks["control_steps"][key] = stat(r.control_steps[:, idx])
+            blocks["lspi_iterations"][key] = stat(r.iterations[:, idx])
         d = (r.control_steps[:, names.index(f"{n_t}/ftrrbm")]
              - r.control_steps[:, names.index(f"{n_t}/sparse_coding")])
         blocks.setdefault("paired_difference_ftrrbm_minus_sparse", {})[
-            f"{p.source}/{n_t}"] = _stat(d)
+            f"{p.source}/{n_t}"] = stat(d)
     res.update(blocks)
     res["ftrrbm_training"] = {
-        f"{p.source}/{n_t}": {"recon_error": _stat(r.recon_error[:, i]),
-                               "epochs": _stat(r.epochs[:, i]),
+        f"{p.source}/{n_t}": {"recon_error": stat(r.recon_error[:, i]),
+                               "epochs": stat(r.epochs[:, i]),
                                "all_finite": bool(r.finite[:, i].all())}
         for i, n_t in enumerate(p.target_counts)}
-    res["source_policy"] = {"mean_reward_of_greedy_samples": _stat(r.source_reward)}
+    res["source_policy"] = {"mean_reward_of_greedy_samples": stat(r.source_reward)}
     res["paper"] = PAPER[p.source]
     res["wall_s"] = {k: round(float(v), 3) for k, v in raw["wall_s"].items()}
     res["machine"] = {"devices": [str(d) for d in jax.devices()], "cpu_count": os.cpu_count(),
@@ -379,10 +369,10 @@ def _report(res: dict) -> str:
         for m in res["methods"]:
             b = res["control_steps"][f"{src}/{n_t}/{m}"]
             lines.append(f"{n_t}/{m}".ljust(22) + "".join(
-                f"{figures._fmt(a, c):>12}" for a, c in zip(b["mean"], b["ci95"])))
+                f"{fmt(a, c):>12}" for a, c in zip(b["mean"], b["ci95"])))
         b = res["paired_difference_ftrrbm_minus_sparse"][f"{src}/{n_t}"]
         lines.append(f"{n_t}/ftr - sparse".ljust(22) + "".join(
-            f"{figures._fmt(a, c):>12}" for a, c in zip(b["mean"], b["ci95"])))
+            f"{fmt(a, c):>12}" for a, c in zip(b["mean"], b["ci95"])))
     lines.append(f"paper (1000 target samples): {res['paper']['1000']}")
     return "\n".join(lines)
 
@@ -421,4 +411,4 @@ def robustness_job(args: argparse.Namespace) -> dict:
     res["small"] = small
     out_dir.mkdir(parents=True, exist_ok=True)
     res["plots"] = plot(res, out_dir)
-    return figures.write_results(res, out_dir / f"robustness_{source}.json", _report, args)
+    return write_results(res, out_dir / f"robustness_{source}.json", _report, args)

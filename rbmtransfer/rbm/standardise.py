@@ -18,8 +18,11 @@ class Standardiser(NamedTuple):
     scale: chex.Array  # [d], > 0
 
 
-def fit(x) -> Standardiser:
+def fit(x, min_std: float = 1e-8) -> Standardiser:
     """Fits a `Standardiser` to the rows of `x` [n, d].
+
+    A dimension whose standard deviation is at most `min_std` (constant in the data) gets
+    scale 1 instead of dividing by (nearly) zero.
 
     >>> s = fit(jnp.array([[0.0, 5.0], [2.0, 5.0]]))
     >>> s.mean.tolist(), s.scale.tolist()
@@ -27,7 +30,7 @@ def fit(x) -> Standardiser:
     """
     chex.assert_rank(x, 2)
     std = jnp.std(x, axis=0)
-    return Standardiser(jnp.mean(x, axis=0), jnp.where(std > 1e-8, std, 1.0))
+    return Standardiser(jnp.mean(x, axis=0), jnp.where(std > min_std, std, 1.0))
 
 
 def identity(d: int) -> Standardiser:

@@ -419,7 +419,8 @@ def online_lspi(key: Array, task, params, basis: Basis, config: LSPIConfig,
                 initial: tuple[Transitions, Array] | None = None, *, num_rounds: int = 10,
                 samples_per_round: int = 1000, num_envs: int = 10,
                 explore_epsilon: float = 0.1, n_eval_starts: int = 20, eval_cap: int = 3000,
-                warm_start: bool = True) -> OnlineLSPIResult:
+                warm_start: bool = True,
+                explore_uniform_until_data: bool = False) -> OnlineLSPIResult:
     """LSPI that alternates collecting real target samples and re-solving (paper section 5).
 
     Round 0 solves on the `initial` batch alone (e.g. transferred samples; none gives the
@@ -448,6 +449,10 @@ def online_lspi(key: Array, task, params, basis: Basis, config: LSPIConfig,
         n_eval_starts: greedy evaluation rollouts per solve.
         eval_cap: step cap of each evaluation rollout.
         warm_start: start each solve from the previous weights.
+        explore_uniform_until_data: collect with uniformly random actions while the buffer
+          holds no sample (an empty or all-masked `initial` batch before the first round).
+          The greedy policy of zero weights is "always action 0", so without this a learner
+          starting from nothing spends its first round pushing one way.
 
     Returns:
         `OnlineLSPIResult`.
@@ -513,12 +518,12 @@ def online_lspi(key: Array, task, params, basis: Basis, config: LSPIConfig,
     vstep = jax.vmap(task.step, in_axes=(0, 0, 0, None))
     vreset = jax.vmap(task.reset, in_axes=(0, None))
 
-    def collect(env, w, key):
+    def collect(env, w, epsilon, key):
         def body(env, k):
             k_a, k_e, k_s, k_r = jax.random.split(k, 4)
             greedy = jax.vmap(lambda s: greedy_action(w, basis, num_actions, s))(env.s)
             rand = jax.random.randint(k_a, (num_envs,), 0, num_actions)
-            explore = jax.random.uniform(k_e, (num_envs,)) < explore_epsilon
+            explore = jax.random.uniform(k_e, (num_envs,)) < epsilon
             a = jnp.where(explore, rand, greedy).astype(jnp.int32)
             env_t, s_t, r_t, term, trunc = vstep(jax.random.split(k_s, num_envs), env, a, params)
             fresh, _ = vreset(jax.random.split(k_r, num_envs), params)
@@ -534,7 +539,10 @@ def online_lspi(key: Array, task, params, basis: Basis, config: LSPIConfig,
         env, buffer, mask, w = carry
         r, k = inp
         k_c, k_e = jax.random.split(k)
-        env, new = collect(env, w, k_c)
+        epsilon = explore_epsilon
+        if explore_uniform_until_data:
+            epsilon = jnp.where(jnp.any(mask), explore_epsilon, 1.0)
+        env, new = collect(env, w, epsilon, k_c)
         start = n0 + r * samples_per_round
         buffer = jax.tree.map(
             lambda b, x: jax.lax.dynamic_update_slice_in_dim(b, x.astype(b.dtype), start, 0),

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 from rbmtransfer._checks import check_array, check_choice, check_positive
 from rbmtransfer.rl.basis import Basis, tile_coding
 from rbmtransfer.tasks import _validate
+from rbmtransfer.tasks import make
 from rbmtransfer.tasks._types import Task
 
 Array = jax.Array
@@ -217,37 +218,63 @@ def source_setup(name: str) -> SourceSetup:
     return SOURCE_SETUPS[name]()
 
 
-def train_source(key: Array, name: str) -> tuple[Array, SarsaHistory]:
+def _source_config(setup: SourceSetup, num_episodes, max_episode_steps) -> SarsaConfig:
+    config = setup.config
+    if num_episodes is not None:
+        config = config._replace(num_episodes=num_episodes)
+    if max_episode_steps is not None:
+        config = config._replace(max_episode_steps=max_episode_steps)
+    return config
+
+
+def train_source(key: Array, name: str, *, num_episodes: int | None = None,
+                 max_episode_steps: int | None = None) -> tuple[Array, SarsaHistory]:
     """Trains the near-optimal source policy of `name` with the validated defaults.
 
-    Jittable for one key with `name` static (`jax.jit(train_source, static_argnums=1)`) and
-    vmappable over keys (seeds). The greedy policy is `sarsa_policy(weights,
-    source_setup(name).features)`.
-
-    Returns:
-        `(weights [num_actions, k], SarsaHistory)`.
-    """
-    from rbmtransfer.tasks import make
-
-    setup = source_setup(name)
-    task, params = make(setup.task_name, setup.preset)
-    return train_sarsa(key, task, params, setup.features, setup.config)
-
-
-def source_policy(key: Array, name: str) -> tuple[Callable[[Array], Array], dict]:
-    """Convenience: trains the source policy for one key and returns it with its record.
+    The one source-policy trainer of the experiments. Jittable for one key with `name` and
+    the overrides static (`jax.jit(train_source, static_argnames=...)`) and vmappable over
+    keys (seeds). The greedy policy is `sarsa_policy(weights, source_setup(name).features)`.
 
     Args:
         key: PRNG key.
         name: "pendulum" or "mountain_car".
+        num_episodes: overrides the validated episode count (smoke runs use a few).
+        max_episode_steps: overrides the validated episode step cap.
+
+    Returns:
+        `(weights [num_actions, k], SarsaHistory)`.
+    """
+    setup = source_setup(name)
+    task, params = make(setup.task_name, setup.preset)
+    return train_sarsa(key, task, params, setup.features,
+                       _source_config(setup, num_episodes, max_episode_steps))
+
+
+_train_source_jit = jax.jit(train_source,
+                            static_argnames=("name", "num_episodes", "max_episode_steps"))
+
+
+def source_policy(key: Array, name: str, *, num_episodes: int | None = None,
+                  max_episode_steps: int | None = None
+                  ) -> tuple[Callable[[Array], Array], dict]:
+    """Trains the source policy for one key (`train_source`) and returns it with its record.
+
+    Usable eagerly or inside a caller's jit/vmap (the key may be traced).
+
+    Args:
+        key: PRNG key.
+        name: "pendulum" or "mountain_car".
+        num_episodes, max_episode_steps: as in `train_source`.
 
     Returns:
         `(policy, info)`: `policy(s [d]) -> [] int32` greedy action (pure, jittable), and
         `info` with `weights`, `features`, `history` and `episodes_trained`.
     """
     setup = source_setup(name)
-    check_positive("num_episodes", setup.config.num_episodes, integer=True)
-    weights, history = jax.jit(train_source, static_argnums=1)(key, name)
+    config = _source_config(setup, num_episodes, max_episode_steps)
+    check_positive("num_episodes", config.num_episodes, integer=True)
+    weights, history = _train_source_jit(key, name=name, num_episodes=num_episodes,
+                                         max_episode_steps=max_episode_steps)
     info = {"weights": weights, "features": setup.features, "history": history,
-            "episodes_trained": setup.config.num_episodes}
+            "episodes_trained": config.num_episodes}
     return sarsa_policy(weights, setup.features), info

@@ -1,0 +1,249 @@
+"""The offline experiment of paper Figures 3 and 4 for one seed (jittable, vmappable).
+
+For every seed (one jittable function of the key, `offline_seed`, vmapped over seeds by
+`rbmtransfer.sweep.run`; sizes from `rbmtransfer.experiments.preset`):
+
+1. random source and target triplets (IP->CP: 3000 / 2000; MC->CP: 4000 / 2000);
+2. the FTrRBM mapping (IP->CP: 80 hidden, 25 factors; MC->CP: 120 / 33) and the full TrRBM
+   (same hidden size) learnt from them;
+3. a near-optimal source policy by SARSA and `n_transfer` (10000) source transitions sampled
+   greedily with it;
+4. one padded set of `n_transfer` target transitions per method:
+
+   - `ftrrbm`: the greedy source samples through the FTrRBM (the paper's method);
+   - `random`: random Cart-Pole transitions (no transfer, the paper's baseline);
+   - `hand_coded`: the greedy source samples through the hand-coded mapping
+     (`rbmtransfer.baselines.hand_coded`; IP->CP only: there is no meaningful hand mapping
+     from Mountain Car to Cart-Pole, so MC->CP reports it as not applicable);
+   - `ftrrbm_random_source`: random source samples (not near-optimal) through the FTrRBM:
+     does the source policy's knowledge matter?
+   - `ftrrbm_shuffled_source`: the greedy source samples with every column permuted
+     independently across samples (`transfer.shuffle_columns`), through the FTrRBM: each
+     source dimension keeps its marginal distribution but the joint structure (which action
+     the policy takes in which state, which next state follows) is destroyed. If the mapping
+     carried no information from its source layer this control would match `ftrrbm`.
+     (Shuffling the source rows while the mapping is learnt would be a no-op: parallel CD
+     already re-pairs source and target samples at random every epoch.)
+   - `trrbm`: the greedy source samples through the full (unfactored) TrRBM;
+
+   all labelled with Cart-Pole's own reward and termination functions, rows in random order;
+5. LSPI on the first {1000, 2000, 5000, 8000, 10000} rows of every set (a mask over one padded
+   set: one compiled solver), from zero weights; iterations to converge and the control steps
+   of the greedy policy (mean balancing steps over `n_eval_starts` Cart-Pole reset states,
+   3000-step cap; the same start states for every method of a seed);
+6. transition fidelity of every set (diagnostic, never used for learning).
+
+`offline_seed` also returns the first `online_init` FTrRBM-transferred samples: the start of
+the online learner (`rbmtransfer.experiments.online`).
+"""
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from rbmtransfer import tasks, transfer
+from rbmtransfer.experiments.preset import Setup
+from rbmtransfer.rl import sarsa
+from rbmtransfer.rl.evaluation import evaluate
+from rbmtransfer.rl.lspi import greedy_action, lspi
+
+Array = jax.Array
+
+
+class Mappings(NamedTuple):
+    """The fitted mapping states of one seed (what `--save` writes)."""
+    ftrrbm: Any
+    trrbm: Any
+
+
+def fit_mappings(key: Array, setup: Setup) -> tuple[Mappings, Array, Array]:
+    """Random source/target triplets and the FTrRBM and TrRBM fitted on them (one seed).
+
+    Returns:
+        `(Mappings, source_random [m, ns], target_random [n, nt])`.
+    """
+    p = setup.preset
+    k_s, k_t, k_f, k_tr = jax.random.split(key, 4)
+    src = transfer.random_triplets(k_s, setup.source, setup.source_params, p.n_source_random)
+    tgt = transfer.random_triplets(k_t, setup.target, setup.target_params, p.n_target_random)
+    return Mappings(setup.ftrrbm.fit(k_f, src, tgt), setup.trrbm.fit(k_tr, src, tgt)), src, tgt
+
+
+def transfer_sets(key: Array, setup: Setup, maps: Mappings, policy) -> tuple:
+    """One padded target sample set per method (stacked `[n_methods, n_transfer]`).
+
+    Args:
+        key: PRNG key.
+        setup: `make_setup(...)`.
+        maps: the seed's fitted mappings.
+        policy: the near-optimal source policy, `policy(obs) -> [] int`.
+
+    Returns:
+        `(sets, greedy)`: `sets` is `Transitions` with leaves
+        `[len(setup.preset.methods), n_transfer, ...]`, the rows of each set in random order
+        (so the first `n` rows are a random subset); `greedy` the source `Transitions`
+        sampled with the policy.
+    """
+    p = setup.preset
+    n = p.n_transfer
+    # Twelve slots of which eight are used: the slot of each use fixes its random numbers,
+    # so the recorded offline results reproduce; the unused slots are spare.
+    (k_greedy, k_random_order, k_random, k_ftr, k_hand, k_random_source, _, k_shuffle, _,
+     k_trrbm, _, _) = jax.random.split(key, 12)
+    tgt, tgtp = setup.target, setup.target_params
+    greedy = transfer.policy_transitions(k_greedy, setup.source, setup.source_params, policy, n)
+    greedy_tr = tasks.to_triplets(greedy, setup.source_params)
+
+    # The three FTrRBM inputs go through the mapping in one call (one Gibbs chain compiled).
+    ftr_inputs = {"ftrrbm": greedy_tr}
+    if "ftrrbm_random_source" in p.methods:
+        ftr_inputs["ftrrbm_random_source"] = transfer.random_triplets(
+            k_random_source, setup.source, setup.source_params, n)
+    if "ftrrbm_shuffled_source" in p.methods:
+        ftr_inputs["ftrrbm_shuffled_source"] = transfer.shuffle_columns(k_shuffle, greedy_tr)
+    ftr_out = transfer.transfer(k_ftr, setup.ftrrbm, maps.ftrrbm,
+                                jnp.concatenate(list(ftr_inputs.values())), tgt, tgtp)
+    ftr_sets = {name: jax.tree.map(lambda x: x[i * n:(i + 1) * n], ftr_out)
+                for i, name in enumerate(ftr_inputs)}
+
+    def make(method):
+        if method in ftr_sets:
+            return ftr_sets[method]
+        if method == "random":
+            return transfer.shuffle_rows(k_random_order, tasks.random_transitions(k_random, tgt, tgtp, n))
+        if method == "hand_coded":
+            state = setup.hand_coded.fit(None, greedy_tr, jnp.zeros((1, 2 * tgt.state_dim + 1)))
+            return transfer.transfer(k_hand, setup.hand_coded, state, greedy_tr, tgt, tgtp)
+        if method == "trrbm":
+            return transfer.transfer(k_trrbm, setup.trrbm, maps.trrbm, greedy_tr, tgt, tgtp)
+        raise ValueError(f"unknown method {method!r}")
+
+    sets = [make(m) for m in p.methods]
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *sets), greedy
+
+
+def greedy_policy(setup: Setup, weights: Array):
+    """The greedy Cart-Pole policy of LSPI weights, `policy(obs) -> [] int`."""
+    return lambda s: greedy_action(weights, setup.basis, setup.num_actions, s)
+
+
+def control_steps(key: Array, setup: Setup, weights: Array) -> Array:
+    """Mean balancing steps of the greedy policy of `weights` over `n_eval_starts` resets.
+
+    Each start runs until the pole fails or the cap (`preset.cap`) is reached
+    (`rbmtransfer.rl.evaluation.evaluate`). The same key gives the same start states, so all
+    methods of a seed are compared on the same starts.
+
+    Returns:
+        [] float32.
+    """
+    p = setup.preset
+    res = evaluate(key, setup.target, setup.target_params, greedy_policy(setup, weights),
+                   p.n_eval_starts, cap=p.cap)
+    return jnp.mean(res.steps.astype(jnp.float32))
+
+
+class OfflineResult(NamedTuple):
+    """Per-seed results of the offline experiment (add a leading seed axis when swept).
+
+    Attributes:
+        iterations: [n_methods, n_sizes] int32 LSPI iterations.
+        converged: [n_methods, n_sizes] bool.
+        control_steps: [n_methods, n_sizes] float32 mean balancing steps.
+        fidelity: [n_methods] float32 normalised transition-fidelity error.
+        fidelity_rmse: [n_methods, d] per-dimension RMSE of s' against the true dynamics.
+        source_reward: [] mean source reward of the greedy source samples (policy quality).
+        recon_error: [2] final (best-epoch) reconstruction error of the FTrRBM and TrRBM.
+        epochs: [2] int32 epochs the FTrRBM and TrRBM trained.
+        finite: [2] bool, whether each RBM trained without a non-finite value.
+    """
+    iterations: Array
+    converged: Array
+    control_steps: Array
+    fidelity: Array
+    fidelity_rmse: Array
+    source_reward: Array
+    recon_error: Array
+    epochs: Array
+    finite: Array
+
+
+def solve_sets(key: Array, setup: Setup, sets) -> tuple:
+    """LSPI on the first `n` rows of every set for every `n` in `preset.sizes`; evaluation.
+
+    Every (method, sample count) pair is solved one after the other (`lax.map` over one
+    padded set per method with prefix masks: one compiled solver). Not vmapped: LSPI's
+    batched QR and grouped products run several times slower per solve under `vmap` on CPU
+    (measured), and sequential solves also bound the memory.
+
+    Returns:
+        `(LSPIResult with leaves [n_methods, n_sizes, ...], control steps [n_methods, n_sizes])`.
+    """
+    p = setup.preset
+    masks = transfer.prefix_masks(p.n_transfer, p.sizes)
+    k_eval = key
+
+    n_methods, n_sizes = len(p.methods), len(p.sizes)
+
+    def one(i):
+        tr = jax.tree.map(lambda x: x[i // n_sizes], sets)
+        return lspi(tr, setup.basis, setup.num_actions, setup.lspi_config,
+                    mask=masks[i % n_sizes])
+
+    res = jax.lax.map(one, jnp.arange(n_methods * n_sizes))
+    steps = jax.vmap(lambda w: control_steps(k_eval, setup, w))(res.weights)
+    shape = lambda x: x.reshape((n_methods, n_sizes) + x.shape[1:])
+    return jax.tree.map(shape, res), shape(steps)
+
+
+def source_policy(key: Array, setup: Setup):
+    """The near-optimal source policy, learnt by SARSA for this seed.
+
+    The validated SARSA setup of the source task (`rbmtransfer.rl.sarsa.source_setup`), with
+    the preset's episode counts where set (only the `--small` smoke preset does).
+
+    Returns:
+        `policy(obs) -> [] int` (greedy in the learnt Q), jittable inside the seed function.
+    """
+    p = setup.preset
+    return sarsa.source_policy(key, p.source, num_episodes=p.sarsa_episodes,
+                               max_episode_steps=p.sarsa_episode_steps)[0]
+
+
+def offline_seed(key: Array, setup: Setup, maps: Mappings | None = None) -> tuple:
+    """The offline experiment for one seed (Figures 3/4 and the controls); jittable.
+
+    Args:
+        key: the seed's key.
+        setup: `make_setup(preset)`.
+        maps: fitted mappings to reuse (`--load`); fitted here when None.
+
+    Returns:
+        `(OfflineResult, maps, online_batch)`: `online_batch` is the first
+        `preset.online_init` FTrRBM-transferred transitions (the online learner's start).
+    """
+    p = setup.preset
+    k_map, k_pol, k_sets, k_solve, k_fid, k_ref = jax.random.split(key, 6)
+    if maps is None:
+        maps, _, _ = fit_mappings(k_map, setup)
+    policy = source_policy(k_pol, setup)
+    sets, greedy = transfer_sets(k_sets, setup, maps, policy)
+    res, steps = solve_sets(k_solve, setup, sets)
+    reference = tasks.random_transitions(k_ref, setup.target, setup.target_params, 2000)
+    fid = jax.vmap(lambda tr: transfer.transition_fidelity(
+        k_fid, tr, setup.target, setup.target_params, reference))(sets)
+    hist = (maps.ftrrbm.history, maps.trrbm.history)
+    best = lambda h: h.recon_error[jnp.maximum(h.best_epoch, 0)]
+    out = OfflineResult(
+        iterations=res.iterations, converged=res.converged, control_steps=steps,
+        fidelity=fid.normalised, fidelity_rmse=fid.rmse,
+        source_reward=jnp.mean(greedy.r_t),
+        recon_error=jnp.stack([best(h) for h in hist]),
+        epochs=jnp.stack([h.epochs_run for h in hist]),
+        finite=jnp.stack([h.finite for h in hist]))
+    ftr = p.methods.index("ftrrbm")
+    online_batch = jax.tree.map(lambda x: x[ftr, :p.online_init], sets)
+    return out, maps, online_batch
+
