@@ -34,6 +34,7 @@ import numpy as np
 
 from rbmtransfer import tasks as _tasks
 from rbmtransfer.mapping import Mapping
+from rbmtransfer.rl.lspi import lspi
 from rbmtransfer.tasks import Task, Transitions
 
 Array = jax.Array
@@ -301,8 +302,6 @@ def algorithm1(key: Array, source: Task, source_params, target: Task, target_par
     >>> res.transitions.s_t.shape, res.lspi.weights.shape
     ((200, 4), (246,))
     """
-    from rbmtransfer.rl.lspi import lspi
-
     k_s, k_t, k_fit, k_pol, k_map = jax.random.split(key, 5)
     src = random_triplets(k_s, source, source_params, n_source_random)
     tgt = random_triplets(k_t, target, target_params, n_target_random)

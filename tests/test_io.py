@@ -157,7 +157,7 @@ def _rewrite_meta(path, edit):
 
 
 def test_rbmtransfer_classes_resolve_by_import(tmp_path):
-    from rbmtransfer.tasks._types import TaskState
+    from rbmtransfer._types import TaskState
     path = tmp_path / "ts.npz"
     io.save(path, TaskState(jnp.zeros(4), jnp.int32(3)), kind="x")
     loaded, _ = io.load(path)

@@ -10,7 +10,7 @@ import pytest
 from rbmtransfer import rbm
 from rbmtransfer.rbm import ftrrbm, gibbs, standardise, trrbm
 from rbmtransfer.rbm.parallel_cd import _train_jit
-from rbmtransfer.tasks import _prng
+from rbmtransfer import _prng
 
 NS, NT, NH, NF = 3, 4, 5, 6
 

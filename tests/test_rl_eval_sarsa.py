@@ -5,7 +5,8 @@ import numpy as np
 
 from rbmtransfer.rl.basis import cartpole_basis, lp_pendulum_basis, tile_coding
 from rbmtransfer.rl.evaluation import evaluate
-from rbmtransfer.rl.lspi import LSPIConfig, online_lspi
+from rbmtransfer.rl.lspi import LSPIConfig
+from rbmtransfer.rl.online import online_lspi
 from rbmtransfer.rl.sarsa import SarsaConfig, sarsa_policy, source_setup, train_sarsa
 from rbmtransfer.tasks import make, random_transitions
 

@@ -10,7 +10,7 @@ from gymnasium.utils.env_checker import check_env
 
 from rbmtransfer.tasks import (TaskState, collect_transitions, make, random_episodes,
                                random_transitions, rollout, to_gymnasium, to_triplets)
-from rbmtransfer.tasks import _prng
+from rbmtransfer import _prng
 
 
 # One sampler shape for most tests (each distinct task/size compiles once): cart-pole,

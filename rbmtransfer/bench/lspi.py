@@ -23,6 +23,7 @@ import numpy as np
 from rbmtransfer.bench import write_json
 from rbmtransfer.rl.basis import CARTPOLE_CENTRES, CARTPOLE_SIGMA2, cartpole_basis, grid_centres
 from rbmtransfer.rl.lspi import LSPIConfig, lspi, lstdq
+from rbmtransfer.tasks import make, random_transitions
 
 NUM_SAMPLES = 10_000
 BATCH = 32
@@ -94,8 +95,6 @@ def _median_time(fn, reps: int) -> float:
 def run(num_samples: int = NUM_SAMPLES, batch: int = BATCH, reps: int = 5, seed: int = 0,
         quiet: bool = True) -> dict:
     """Runs the benchmark; returns the figures (see the module docstring)."""
-    from rbmtransfer.tasks import make, random_transitions
-
     task, params = make("cartpole")
     num_actions = int(params.action_values.shape[0])
     basis = cartpole_basis()

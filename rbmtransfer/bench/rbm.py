@@ -35,7 +35,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rbmtransfer import rbm, sweep
 from rbmtransfer.bench import write_json
+from rbmtransfer.rbm import standardise
 
 M_SOURCE, N_TARGET, D_SOURCE, D_TARGET = 3000, 2000, 5, 9
 N_HIDDEN, N_FACTORS, BATCH = 80, 25, 100
@@ -127,8 +129,6 @@ def _numpy_runner(source, target):
 
 def _jax_runner(model, params, source, target, sweep_devices=None):
     """A runner for `EPOCHS` epochs of one seed, or of `SWEEP` seeds over `sweep_devices`."""
-    from rbmtransfer import rbm, sweep
-
     cfg = rbm.TrainConfig(max_epochs=EPOCHS, patience=EPOCHS + 1, min_rel_improvement=-1e9)
     core = functools.partial(rbm.train_core, model=model, params=params, source=source,
                              target=target, config=cfg)
@@ -150,8 +150,6 @@ def _jax_runner(model, params, source, target, sweep_devices=None):
 
 
 def _train_to_plateau(source, target):
-    from rbmtransfer import rbm
-
     t = time.perf_counter()
     state = rbm.fit(jax.random.key(0), rbm.ftrrbm, source, target, N_HIDDEN, N_FACTORS)
     jax.block_until_ready(state)
@@ -163,9 +161,6 @@ def _train_to_plateau(source, target):
 
 def measure(log=lambda msg: None) -> dict:
     """Runs all the measurements; returns the JSON-able result dict."""
-    from rbmtransfer import rbm
-    from rbmtransfer.rbm import standardise
-
     src_raw, tgt_raw = _data()
     log("training to plateau (compile included)...")
     plateau_s, epochs, best_epoch, r0, rbest = _train_to_plateau(src_raw, tgt_raw)

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rbmtransfer.bench import write_json
+from rbmtransfer.tasks import make, random_transitions
 
 NUM_ENVS = 1024
 NUM_STEPS = 1000
@@ -34,8 +35,6 @@ GOALS = {"ratio_vs_gymnasium": 3.0, "ratio_vs_gymnax": 5.0}
 
 
 def _project_runner(num_envs: int, num_steps: int):
-    from rbmtransfer.tasks import make, random_transitions
-
     task, params = make("cartpole", "gymnasium")
     n = num_envs * num_steps
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 import jax
 
 from rbmtransfer.experiments.preset import Setup
-from rbmtransfer.rl.lspi import OnlineLSPIResult, online_lspi
+from rbmtransfer.rl.online import OnlineLSPIResult, online_lspi
 from rbmtransfer.tasks import Transitions
 
 Array = jax.Array

@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rbmtransfer.tasks import _prng
+from rbmtransfer import _prng
 
 LOG_VAR_MIN = -4.0  # sigma^2 >= 0.018 on standardised data
 LOG_VAR_MAX = 2.0   # sigma^2 <= 7.4

@@ -13,7 +13,7 @@ is `h ~ p(h | vs, vt); vt <- E[vt | vs, h]`.
 Sampling the hidden layer is a large part of an epoch on CPU and JAX's threefry PRNG costs about
 9 ns per 32-bit number there, so each hidden unit's Bernoulli draw uses a 16-bit uniform (two per
 32-bit word; resolution 2^-16, far below any effect on CD): this halves the PRNG cost (measured:
-2.0 -> 1.2 ms per IP->CP epoch), and the words come from `rbmtransfer.tasks._prng.bits`, the
+2.0 -> 1.2 ms per IP->CP epoch), and the words come from `rbmtransfer._prng.bits`, the
 same Threefry-2x32 hash unrolled so XLA fuses it (measured 0.9 -> 0.3 ms per IP->CP epoch's
 120k words; its values differ from `jax.random.bits` for the same key). JAX's 'rbg'/
 'unsafe_rbg' PRNGs were measured slower on this CPU (3.9 and 5.6 ms), so the default threefry
@@ -25,7 +25,7 @@ import chex
 import jax
 import jax.numpy as jnp
 
-from rbmtransfer.tasks import _prng
+from rbmtransfer import _prng
 
 
 class Chain(NamedTuple):

@@ -21,7 +21,6 @@ from rbmtransfer import _checks
 from rbmtransfer import mapping as _mapping
 from rbmtransfer.rbm import gibbs, standardise
 from rbmtransfer.rbm import parallel_cd as _train
-from rbmtransfer.tasks import _validate
 
 DEFAULT_TRANSFER_STEPS = 10
 
@@ -109,7 +108,7 @@ def fit(key, model: Any, source, target, n_hidden: int, n_factors: Optional[int]
     >>> transfer(k2, ftrrbm, st, jnp.ones((3, 5)), 5).shape
     (3, 9)
     """
-    _validate.check_key("key", key)
+    _checks.check_key("key", key)
     _train.check_model(model)
     _check_sizes(model, n_hidden, n_factors)
     _train.check_config(config)
@@ -156,7 +155,7 @@ def map_source_to_target(key, model: Any, state, source_triplets, k: int = DEFAU
             width. Concrete (not traced) triplets must also be non-empty and finite; under a
             trace only the static shapes are checked.
     """
-    _validate.check_key("key", key)
+    _checks.check_key("key", key)
     _train.check_model(model)
     _checks.check_positive("k", k, integer=True)
     if isinstance(state, TrainedMapping):

@@ -67,8 +67,7 @@ import optax
 
 from rbmtransfer import _checks
 from rbmtransfer.rbm import _gaussian, gibbs
-from rbmtransfer.tasks import _prng
-from rbmtransfer.tasks import _validate
+from rbmtransfer import _prng
 
 # The functions a three-way model module must provide (`check_model`).
 MODEL_INTERFACE = ("init", "energy", "free_energy", "hidden_probs", "source_mean", "target_mean")
@@ -332,8 +331,8 @@ def check_config(config: TrainConfig) -> TrainConfig:
         _checks.check_positive(f"config.{name}", getattr(config, name), integer=True)
     if config.optimizer is None:
         _checks.check_positive("config.learning_rate", config.learning_rate)
-        _validate.check_in_range("config.momentum", config.momentum, 0.0)
-        _validate.check_in_range("config.weight_decay", config.weight_decay, 0.0)
+        _checks.check_in_range("config.momentum", config.momentum, 0.0)
+        _checks.check_in_range("config.weight_decay", config.weight_decay, 0.0)
         if config.max_grad_norm is not None:
             _checks.check_positive("config.max_grad_norm", config.max_grad_norm)
     elif not (callable(getattr(config.optimizer, "init", None))
@@ -406,7 +405,7 @@ def train(key, model: Any, params, source, target, config: TrainConfig = TrainCo
     >>> int(h.epochs_run), bool(h.finite)
     (3, True)
     """
-    _validate.check_key("key", key)
+    _checks.check_key("key", key)
     source, target = check_inputs(model, params, source, target, config)
     params, history = _train_jit(key, model, params, source, target, config)
     raise_if_diverged(history, config)

@@ -1,4 +1,4 @@
-"""Reinforcement learning: basis functions, LSTDQ/LSPI, SARSA(lambda), greedy evaluation.
+"""Reinforcement learning: basis functions, LSTDQ/LSPI, online LSPI, SARSA(lambda), evaluation.
 
 Public API (re-exported by name): `Basis`, `rbf_basis`, `grid_centres`,
 `state_action_features`, `tile_coding`, `lp_pendulum_basis`, `cartpole_basis`;
@@ -10,8 +10,8 @@ Public API (re-exported by name): `Basis`, `rbf_basis`, `grid_centres`,
 from rbmtransfer.rl.basis import (Basis, cartpole_basis, grid_centres, lp_pendulum_basis,
                                   rbf_basis, state_action_features, tile_coding)
 from rbmtransfer.rl.evaluation import EvalResult, evaluate, greedy_policy
-from rbmtransfer.rl.lspi import (LSPIConfig, LSPIResult, OnlineLSPIResult, greedy_action, lspi,
-                                 lstdq, online_lspi, q_values)
+from rbmtransfer.rl.lspi import LSPIConfig, LSPIResult, greedy_action, lspi, lstdq, q_values
+from rbmtransfer.rl.online import OnlineLSPIResult, online_lspi
 from rbmtransfer.rl.sarsa import (SarsaConfig, SarsaHistory, SourceSetup, sarsa_policy,
                                   source_policy, source_setup, train_sarsa, train_source)
 

@@ -17,8 +17,8 @@ import jax.numpy as jnp
 from rbmtransfer._checks import check_array, check_positive
 from rbmtransfer.rl.basis import Basis
 from rbmtransfer.rl.lspi import greedy_action
-from rbmtransfer.tasks import _validate
-from rbmtransfer.tasks._types import Task
+from rbmtransfer import _checks
+from rbmtransfer._types import Task
 
 Array = jax.Array
 
@@ -66,9 +66,9 @@ def evaluate(key: Array, task: Task, params, policy: Callable[[Array], Array], n
     >>> bool((res.steps < 100).all())   # always pushing right fails quickly
     True
     """
-    _validate.check_key("key", key)
-    _validate.check_task("task", task)
-    _validate.num_actions_of("params", params)
+    _checks.check_key("key", key)
+    _checks.check_task("task", task)
+    _checks.num_actions_of("params", params)
     if not callable(policy):
         raise ValueError(f"policy must be callable policy(s) -> action, got {type(policy).__name__}")
     check_positive("n_starts", n_starts, integer=True)

@@ -25,9 +25,9 @@ import jax.numpy as jnp
 
 from rbmtransfer._checks import check_array, check_choice, check_positive
 from rbmtransfer.rl.basis import Basis, tile_coding
-from rbmtransfer.tasks import _validate
+from rbmtransfer import _checks
 from rbmtransfer.tasks import make
-from rbmtransfer.tasks._types import Task
+from rbmtransfer._types import Task
 
 Array = jax.Array
 
@@ -81,10 +81,10 @@ def _check_config(config) -> None:
     check_positive("config.num_episodes", config.num_episodes, integer=True)
     check_positive("config.max_episode_steps", config.max_episode_steps, integer=True)
     check_positive("config.alpha", config.alpha)
-    _validate.check_in_range("config.lam", config.lam, 0.0, 1.0)
-    _validate.check_in_range("config.epsilon", config.epsilon, 0.0, 1.0)
+    _checks.check_in_range("config.lam", config.lam, 0.0, 1.0)
+    _checks.check_in_range("config.epsilon", config.epsilon, 0.0, 1.0)
     if config.gamma is not None:
-        _validate.check_in_range("config.gamma", config.gamma, 0.0, 1.0)
+        _checks.check_in_range("config.gamma", config.gamma, 0.0, 1.0)
 
 
 def train_sarsa(key: Array, task: Task, params, features: Basis,
@@ -115,13 +115,13 @@ def train_sarsa(key: Array, task: Task, params, features: Basis,
     >>> w.shape, hist.steps.tolist()
     ((2, 100), [50, 50])
     """
-    _validate.check_key("key", key)
-    _validate.check_task("task", task)
-    num_actions = _validate.num_actions_of("params", params)
+    _checks.check_key("key", key)
+    _checks.check_task("task", task)
+    num_actions = _checks.num_actions_of("params", params)
     if not isinstance(features, Basis):
         raise ValueError(f"features must be a Basis (e.g. tile_coding(...)), got "
                          f"{type(features).__name__}")
-    _validate.check_features("features.features", features.features, task.state_dim)
+    _checks.check_features("features.features", features.features, task.state_dim)
     _check_config(config)
     k = features.num_features
     gamma = jnp.asarray(params.gamma if config.gamma is None else config.gamma, jnp.float32)

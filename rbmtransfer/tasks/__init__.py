@@ -16,10 +16,11 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from rbmtransfer import _checks
 from rbmtransfer._checks import check_array, check_choice
-from rbmtransfer.tasks import _validate, cartpole, lp_pendulum, mountain_car, pendulum
+from rbmtransfer._types import Task, TaskState, Transitions
+from rbmtransfer.tasks import cartpole, lp_pendulum, mountain_car, pendulum
 from rbmtransfer.tasks._base import angle_normalize
-from rbmtransfer.tasks._types import Task, TaskState, Transitions
 
 Array = jax.Array
 
@@ -82,8 +83,8 @@ def to_triplets(transitions: Transitions, params) -> Array:
     >>> to_triplets(tr, p)[:, 4]
     Array([-10.,   0.,  10.], dtype=float32)
     """
-    _validate.check_transitions("transitions", transitions,
-                                num_actions=_validate.num_actions_of("params", params))
+    _checks.check_transitions("transitions", transitions,
+                                num_actions=_checks.num_actions_of("params", params))
     s_tm1 = jnp.asarray(transitions.s_tm1, jnp.float32)
     s_t = jnp.asarray(transitions.s_t, jnp.float32)
     a_tm1 = jnp.asarray(transitions.a_tm1)

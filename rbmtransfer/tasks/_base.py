@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from rbmtransfer._checks import check_actions, check_array
-from rbmtransfer.tasks import _prng
-from rbmtransfer.tasks._types import Task, TaskState
+from rbmtransfer import _prng
+from rbmtransfer._types import Task, TaskState
 
 Array = jax.Array
 
@@ -23,7 +23,7 @@ def uniform_reset(key: Array, params) -> tuple[TaskState, Array]:
 
     Every task resets this way, so widening the box (`params._replace(reset_low=...,
     reset_high=...)`) is how a user gets random samples that cover more of the state space.
-    The numbers come from the fused threefry of `rbmtransfer.tasks._prng` (reproducible per
+    The numbers come from the fused threefry of `rbmtransfer._prng` (reproducible per
     key; several times cheaper than `jax.random.uniform` on CPU).
 
     Returns:

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rbmtransfer._checks import check_positive
-from rbmtransfer.tasks._types import Task, TaskState, Transitions
+from rbmtransfer._types import Task, TaskState, Transitions
 
 Array = jax.Array
 
@@ -94,7 +94,7 @@ def to_gymnasium(name: str, preset: str = "paper") -> JaxTaskEnv:
     >>> obs.shape, int(env.action_space.n), env.unwrapped.action_values.tolist()
     ((4,), 3, [-10.0, 0.0, 10.0])
     """
-    from rbmtransfer.tasks import make
+    from rbmtransfer.tasks import make  # the package imports this module: a cycle at import time
 
     task, params = make(name, preset)
     return JaxTaskEnv(task, params)

@@ -20,7 +20,7 @@ import chex
 import jax
 import jax.numpy as jnp
 
-from rbmtransfer.tasks import _prng
+from rbmtransfer import _prng
 from rbmtransfer.tasks._base import action_value, make_task
 
 Array = jax.Array

@@ -12,17 +12,17 @@ import jax
 import jax.numpy as jnp
 
 from rbmtransfer._checks import check_positive
-from rbmtransfer.tasks import _prng, _validate
-from rbmtransfer.tasks._types import Task, TaskState, Transitions
+from rbmtransfer import _checks, _prng
+from rbmtransfer._types import Task, TaskState, Transitions
 
 Array = jax.Array
 
 
 def _check_common(key, task, params) -> None:
     # Host checks shared by the samplers (shapes/types only: no device work, trace-safe).
-    _validate.check_key("key", key)
-    _validate.check_task("task", task)
-    _validate.num_actions_of("params", params)
+    _checks.check_key("key", key)
+    _checks.check_task("task", task)
+    _checks.num_actions_of("params", params)
 
 
 def _num_actions(params) -> int:
@@ -182,7 +182,7 @@ def random_transitions(key: Array, task: Task, params, n: int, num_envs: int = 2
     different `num_envs` gives a different, equally valid, sample. Actions use 1 random bit
     each for two actions (log2(n) bits for n a power of two, else 16 bits: each action's
     probability is then off from 1/n by under 2^-16); random numbers come from the fused
-    threefry of `rbmtransfer.tasks._prng`.
+    threefry of `rbmtransfer._prng`.
 
     Args:
         key: PRNG key.

@@ -33,7 +33,9 @@ import numpy as np
 from rbmtransfer.rl.basis import lp_pendulum_basis
 from rbmtransfer.rl.evaluation import evaluate, greedy_policy
 from rbmtransfer.rl.lspi import LSPIConfig, lspi
-from rbmtransfer.rl.sarsa import sarsa_policy, source_setup, train_sarsa
+from rbmtransfer.rl.sarsa import sarsa_policy, source_setup, train_source
+from rbmtransfer.sweep import summarise
+from rbmtransfer.tasks import make, random_episodes
 
 EPISODES = (50, 100, 200, 400, 700, 1000)
 PUBLISHED_MEAN_STEPS_1000 = 2850.0
@@ -43,7 +45,6 @@ DEFAULT_OUT = os.path.join("experiments", "results")
 
 
 def _summarise(x: np.ndarray):
-    from rbmtransfer.sweep import summarise
     mean, ci = summarise(x, axis=0)
     return np.atleast_1d(mean), np.atleast_1d(ci)
 
@@ -57,8 +58,6 @@ def _out_dir(args) -> str:
 def run_lspi(seeds: int = 20, n_starts: int = 100, cap: int = 3000, seed: int = 0,
              episodes=EPISODES, ridge: float = LP_RIDGE) -> dict:
     """The L&P pendulum study; returns per-size means, 95% intervals and per-run details."""
-    from rbmtransfer.tasks import make, random_episodes
-
     task, params = make("lp_pendulum")
     basis = lp_pendulum_basis()
     num_actions = int(params.action_values.shape[0])
@@ -162,16 +161,14 @@ def lspi_job(args) -> dict:
 
 def run_sarsa(seeds: int = 8, n_starts: int = 100, seed: int = 0) -> dict:
     """Trains and evaluates both source policies over `seeds` seeds."""
-    from rbmtransfer.tasks import make
-
     out = {"seeds": int(seeds), "n_starts": int(n_starts), "episodes_trained": {}}
     for name in ("pendulum", "mountain_car"):
         setup = source_setup(name)
         task, params = make(setup.task_name, setup.preset)
 
-        def run(key, setup=setup, task=task, params=params):
+        def run(key, name=name, setup=setup, task=task, params=params):
             k_train, k_eval = jax.random.split(key)
-            w, hist = train_sarsa(k_train, task, params, setup.features, setup.config)
+            w, hist = train_source(k_train, name)
             ev = evaluate(k_eval, task, params, sarsa_policy(w, setup.features), n_starts,
                           cap=1000)
             return ev.steps, ev.returns, hist.steps
@@ -228,7 +225,3 @@ def sarsa_job(args) -> dict:
               f"{'PASS' if res['mountain_car_passed'] else 'FAIL'})")
     return res
 
-
-if __name__ == "__main__":  # pragma: no cover
-    from rbmtransfer.cli import main
-    sys.exit(main(["validate"] + sys.argv[1:]))
