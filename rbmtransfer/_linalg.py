@@ -3,10 +3,9 @@
 jaxlib's CPU LAPACK kernels split a batch of matrices over XLA's intra-op thread pool and block
 the calling pool worker until the pieces are done (`ParallelBatchMap`). When every worker does
 that at once (two batched solves running concurrently on the 2-core CPU) no worker is left to
-run the pieces, and the program hangs with every thread waiting and no error. Seen in gdb
-(jaxlib 0.10.2): both `tf_XLAEigen` workers in `lapack_strsm_ffi` -> `ParallelBatchMap` ->
-`BlockingCounter::Wait` while the robustness study's first sweep hung; the same stop hit the
-experiments' sweeps with 2 host devices. A kernel given one matrix runs inline, so:
+run the pieces, and the program hangs with every thread waiting and no error (in gdb, jaxlib
+0.10.2: both `tf_XLAEigen` workers in `lapack_strsm_ffi` -> `ParallelBatchMap` ->
+`BlockingCounter::Wait`). A kernel given one matrix runs inline, so:
 
 - `cholesky`, `qr`, `solve`, `eigvalsh`: the LAPACK routines applied one matrix per call.
   Leading axes and `jax.vmap` both become loops (`jax.lax.map`,

@@ -10,13 +10,11 @@ bad input; the CLI turns that into a message on stderr and exit status 2.
 (`entry`: the console script and `python -m rbmtransfer`) runs that job with every CPU core
 exposed as its own XLA host device (`use_all_cpu_cores`; XLA:CPU runs one sweep's batched
 small matrix products on about one core: measured 1.7-2x faster per seed with 2 devices on the
-2-core machine). The other jobs keep JAX's single CPU device for now: their sweeps hung with
-several host devices until the cause, jaxlib's batched LAPACK kernels blocking XLA:CPU's
-thread-pool workers, was found and worked around (`rbmtransfer._linalg`). A full `run ip-cp`
-now completes on 2 devices (2.8 instead of 3.7 minutes), but its float results differ from
-the 1-device run in the last bits, which RL amplifies (see `rbmtransfer.sweep`), so the
-recorded results would depend on the core count; they stay on one device. A user's own `--xla_force_host_platform_device_count` in `XLA_FLAGS` is always left
-as it is.
+2-core machine). The other jobs keep JAX's single CPU device: a full `run ip-cp` on 2 devices
+is faster (measured 2.8 instead of 3.7 minutes), but its float results differ from the
+1-device run in the last bits, which RL amplifies (see `rbmtransfer.sweep`), so the recorded
+results would depend on the core count. A user's own `--xla_force_host_platform_device_count`
+in `XLA_FLAGS` is always left as it is.
 """
 from __future__ import annotations
 

@@ -15,10 +15,9 @@ the small sizes the tests check, the results are bit-identical.
 
 On a multi-core CPU, XLA runs one sweep's small batched products on about one core, so
 several host devices (one per core) speed a sweep up: the 32-seed RBM training sweep of
-`rbmtransfer bench rbm` ran about 2x faster per seed on 2 devices than on 1. (Sweeps that
-call LAPACK used to hang with several host devices, and the robustness study even on one:
-jaxlib's batched LAPACK kernels block XLA:CPU's pool workers; `rbmtransfer._linalg` calls
-them one matrix at a time, see there.)
+`rbmtransfer bench rbm` ran about 2x faster per seed on 2 devices than on 1. Code inside a
+sweep calls LAPACK through `rbmtransfer._linalg`, one matrix at a time: jaxlib's batched
+LAPACK kernels block XLA:CPU's pool workers and can deadlock the pool (see there).
 """
 from __future__ import annotations
 

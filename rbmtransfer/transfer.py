@@ -10,8 +10,8 @@ The pieces, each jittable and composable in user code:
    a (near-)optimal source policy.
 4. `transfer(key, mapping, state, source_triplets, target, target_params)`: the mapped
    triplets, actions snapped to the target's action set, labelled with the target task's
-   own `reward` and `terminated` functions (the mapping carries no rewards, DESIGN.md
-   section 2) -> target `Transitions`.
+   own `reward` and `terminated` functions (the mapping carries no rewards, paper section 7)
+   -> target `Transitions`.
 5. LSPI on those transitions (`rbmtransfer.rl.lspi`), with `prefix_masks` to solve several
    sample counts from one padded set without recompiling.
 

@@ -1,4 +1,4 @@
-"""Issue 7, "Bad input": every public entry point rejects bad arguments early and by name.
+"""Bad input: every public entry point rejects bad arguments early and by name.
 
 Each case asserts a `ValueError` whose message names the argument, and that it comes back
 before anything heavy runs: `_fails` measures the process CPU time of the failing call

@@ -5,7 +5,7 @@ RECONSTRUCTED from the paper's published description, not from its code or full 
 is available here): the AAMAS 2012 abstract ("sparse coding, sparse projection learning and
 sparse Gaussian processes"), its EUMAS 2011 companion's abstract ("sparse pseudo-input Gaussian
 processes") and the ECML 2013 paper's summary ("we relied on a Euclidean distance correlation
-between source task and target task triplets"). The steps, as in issue 6:
+between source task and target task triplets"). The steps:
 
 1. Standardise source triplets `[m, ns]` and target triplets `[n, nt]` (scalers kept in the
    state; outputs are returned in target physical units).

@@ -33,7 +33,7 @@ Cost. All seeds run in one `sweep.run` call by default (vmapped; the sets of a s
 after the other through `lax.map`, the 10 sample counts are vmapped: 10 LSPI solves on
 10000-row padded sets per seed at a time). `run(..., chunk=c)` splits the seeds into calls of
 `c` (one compile; a seed's result does not depend on the chunking, `sweep.run` keys each seed
-by its integer alone), but see `run` for the hang observed with several calls. The prefix
+by its integer alone). The prefix
 masks make every sample count cost a full 10000-row solve (the price of compiling once).
 Measured wall times are in the JSON (`wall_s`, with the machine's load average).
 """
@@ -233,9 +233,7 @@ def run(p: Preset, seeds, *, chunk: int | None = None, progress: bool = True) ->
         p: the preset.
         seeds: int count or list of int seeds.
         chunk: seeds per sweep call (memory and progress granularity); default all seeds in
-          one call. (Measured: at the full sizes, the SECOND call of the compiled sweep hung
-          in an XLA:CPU futex wait, 0% CPU, in 2 of 2 runs, IP and MC; the single call that
-          `figures` also makes did not. Smaller chunks are kept for tests and memory.)
+          one call.
         progress: tqdm bar on stderr.
 
     Returns:

@@ -2,7 +2,7 @@
 
 Variances are parameterised as `log sigma^2` and clamped to [LOG_VAR_MIN, LOG_VAR_MAX] wherever
 they are used (and by the trainer after every update), so a learnt variance can never collapse
-to zero or blow up (DESIGN.md section 2: never learn sigma directly).
+to zero or blow up (sigma itself is never the learnt parameter).
 """
 import jax
 import jax.numpy as jnp

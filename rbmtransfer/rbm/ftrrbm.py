@@ -5,7 +5,9 @@ The three-way tensor is factored as `W_ijk = sum_f Ws[f, i] Wh[f, j] Wt[f, k]`, 
     E(vs, h, vt) = sum_i (vs_i - a_i)^2 / (2 ss_i^2) + sum_k (vt_k - c_k)^2 / (2 st_k^2)
                    - sum_j b_j h_j - sum_f (Ws xs)_f (Wh h)_f (Wt xt)_f,   xs = vs/ss, xt = vt/st
 
-(corrected signs, DESIGN.md section 2; biases named by layer). `to_full` gives the equivalent
+(the standard Gaussian-Bernoulli signs: the paper writes the Gaussian terms with a minus sign,
+which makes the energy unbounded below; biases are named by layer, as the paper swaps the
+names b and c between sections). `to_full` gives the equivalent
 `trrbm.Params`. All functions are written for ONE unbatched example; batch with `jax.vmap`.
 
 Initial scale: each factor's gradient is a product of the other two projections, so the

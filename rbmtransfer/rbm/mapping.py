@@ -4,7 +4,7 @@
 fitted on the training triplets (and the training history), so `map_source_to_target` takes
 and returns triplets in the tasks' own units.
 
-Transfer inference (DESIGN.md section 2): clamp the source layer to the standardised source
+Transfer inference: clamp the source layer to the standardised source
 triplet, start the target layer at the target data mean (0 in standardised units) or at given
 triplets, alternate `h ~ p(h | vs, vt)` and `vt = E[vt | vs, h]` for k steps and return the final
 mean. Hidden states from training are never reused.

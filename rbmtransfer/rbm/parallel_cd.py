@@ -1,6 +1,6 @@
 """The paper's Parallel Contrastive Divergence trainer, one for any three-way model.
 
-Parallel CD (paper section 3.2, DESIGN.md section 2; NOT Persistent CD). Every epoch:
+Parallel CD (paper section 3.2; NOT Persistent CD). Every epoch:
 
 1. A fresh random pairing is drawn: with `m` source and `n` target rows the epoch has
    `N = max(m, n)` pairs, source row `perm_s[i] % m` with target row `perm_t[i] % n` for two

@@ -1,4 +1,4 @@
-"""TrRBM: the full three-way RBM (paper section 3.1) with the corrected energy of DESIGN.md 2.
+"""TrRBM: the full three-way RBM (paper section 3.1), with the standard Gaussian-Bernoulli energy.
 
     E(vs, h, vt) = sum_i (vs_i - a_i)^2 / (2 ss_i^2) + sum_k (vt_k - c_k)^2 / (2 st_k^2)
                    - sum_j b_j h_j - sum_ijk W_ijk (vs_i / ss_i) h_j (vt_k / st_k)

@@ -44,7 +44,7 @@ def make(name: str, preset: str = "paper"):
 
     Args:
         name: one of "pendulum", "cartpole", "mountain_car", "lp_pendulum".
-        preset: "paper" (DESIGN.md section 3) or "gymnasium" (the physics, actions and reward
+        preset: "paper" (the paper's actions, rewards and horizons) or "gymnasium" (the physics, actions and reward
           of Pendulum-v1 / CartPole-v1 / MountainCar-v0; not for "lp_pendulum").
 
     Returns:

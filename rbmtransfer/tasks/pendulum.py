@@ -7,7 +7,8 @@ clipped to `max_torque`:
 then `theta' = theta + theta_dot' dt` (dt 0.05, m = l = 1). No terminal states.
 
 The paper gives only the torques {-10, +10} N m and the reward; the equations above are our
-choice (DESIGN.md section 3). With u = 10 the torque term (3/(m l^2) u = 30 rad/s^2) beats
+choice: gymnasium's, so the physics can be checked against `Pendulum-v1` for torques inside
+its own bound. With u = 10 the torque term (3/(m l^2) u = 30 rad/s^2) beats
 the largest gravity term (3 g / (2 l) = 14.7 rad/s^2), so the pendulum is controllable from
 any angle.
 
