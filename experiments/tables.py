@@ -47,10 +47,11 @@ def figures(name):
             f"{n} samples: FTrRBM {v['ftrrbm']} vs random {v['random']}"
             for n, v in paper["lspi_iterations"].items()))
     m = d["transfer_metrics"]
-    print(f"\nonline LSPI (x = {m['x']}): jumpstart {_pm(m['jumpstart']['mean'], m['jumpstart']['ci95'])}, "
-          f"asymptote transfer {_pm(m['asymptotic_performance_transfer']['mean'], m['asymptotic_performance_transfer']['ci95'])} "
-          f"vs nothing {_pm(m['asymptotic_performance_nothing']['mean'], m['asymptotic_performance_nothing']['ci95'])}, "
-          f"transfer ratio {_pm(m['transfer_ratio']['mean'], m['transfer_ratio']['ci95'], 2)}, "
+    stat = lambda key, digits=0: _pm(m[key]["mean"], m[key]["ci95"], digits)
+    print(f"\nonline LSPI (x = {m['x']}): jumpstart {stat('jumpstart')}, "
+          f"asymptote transfer {stat('asymptotic_performance_transfer')} "
+          f"vs nothing {stat('asymptotic_performance_nothing')}, "
+          f"transfer ratio {stat('transfer_ratio', 2)}, "
           f"seeds reaching {m['threshold_control_steps']:.0f} steps: transfer "
           f"{m['samples_to_threshold_transfer']['reached_fraction']:.2f}, nothing "
           f"{m['samples_to_threshold_nothing']['reached_fraction']:.2f}")
@@ -82,7 +83,8 @@ def bench():
     t = _load("bench_tasks.json")
     if t:
         rows.append(("bench tasks: random-action Cart-Pole, 1024 envs x 1000 steps",
-                     f"{t['project_steps_per_s'] / 1e6:.1f} M steps/s (compile {t['compile_s']:.1f} s)",
+                     f"{t['project_steps_per_s'] / 1e6:.1f} M steps/s "
+                     f"(compile {t['compile_s']:.1f} s)",
                      f"gymnasium vector {t['gymnasium_vector_steps_per_s'] / 1e6:.1f} M/s, gymnax "
                      f"{(t['gymnax_steps_per_s'] or 0) / 1e6:.1f} M/s",
                      f"{t['ratio_vs_gymnasium']:.1f}x / {t['ratio_vs_gymnax']:.1f}x", "3x / 5x"))
@@ -94,14 +96,16 @@ def bench():
         n_dev = r.get("sweep_devices", 1)
         rows.append((f"bench rbm: same, 32 seeds vmapped and sharded over {n_dev} host "
                      f"device(s) (the {n_dev} cores), per seed",
-                     f"{r['jax_sweep32_per_seed_epoch_ms']:.1f} ms", f"NumPy {r['numpy_epoch_ms']:.1f} ms",
+                     f"{r['jax_sweep32_per_seed_epoch_ms']:.1f} ms",
+                     f"NumPy {r['numpy_epoch_ms']:.1f} ms",
                      f"{r['ratio_sweep32']:.2f}x", ">= 3x"))
         if "jax_sweep32_one_device_per_seed_epoch_ms" in r:
             rows.append(("bench rbm: same 32-seed sweep on one device (one core's worth), per seed",
                          f"{r['jax_sweep32_one_device_per_seed_epoch_ms']:.1f} ms",
                          f"NumPy {r['numpy_epoch_ms']:.1f} ms",
                          f"{r['ratio_sweep32_one_device']:.2f}x", ""))
-        rows.append(("bench rbm: full TrRBM epoch", f"{r['jax_trrbm_epoch_ms']:.1f} ms", "", "", ""))
+        rows.append(("bench rbm: full TrRBM epoch", f"{r['jax_trrbm_epoch_ms']:.1f} ms", "", "",
+                     ""))
         rows.append(("bench rbm: paper-size training to plateau, compile included",
                      f"{r['train_to_plateau_s']:.1f} s ({r['epochs_to_plateau']} epochs, recon "
                      f"{r['recon_error_first_epoch']:.1f} -> {r['recon_error_best']:.1f})",
@@ -114,7 +118,8 @@ def bench():
                      f"NumPy float64 {ls['numpy_solve_ms']:.0f} ms", f"{ls['ratio_single']:.1f}x",
                      ">= 5x"))
         rows.append(("bench lspi: 32 solves vmapped, per solve",
-                     f"{ls['jax_batch32_per_solve_ms']:.0f} ms", f"NumPy {ls['numpy_solve_ms']:.0f} ms",
+                     f"{ls['jax_batch32_per_solve_ms']:.0f} ms",
+                     f"NumPy {ls['numpy_solve_ms']:.0f} ms",
                      f"{ls['ratio_batch32']:.1f}x", ""))
     print("\nwhat | rbmtransfer | peer (same run) | ratio | goal")
     print("---|---|---|---|---")
@@ -135,10 +140,11 @@ def validate():
               f"passed (>= {d['target_mean_steps_1000']:.0f}): {d['passed']}")
     s = _load("validate_sarsa.json")
     if s:
+        pm = lambda key, digits: _pm(s[key], s[f"{key}_ci95"], digits)
         print(f"\nSARSA ({s['seeds']} seeds): pendulum upright fraction "
-              f"{_pm(s['pendulum_upright_fraction'], s['pendulum_upright_fraction_ci95'], 3)} after "
+              f"{pm('pendulum_upright_fraction', 3)} after "
               f"{s['episodes_trained']['pendulum']} episodes; Mountain Car steps to goal "
-              f"{_pm(s['mountain_car_mean_steps_to_goal'], s['mountain_car_mean_steps_to_goal_ci95'], 1)} "
+              f"{pm('mountain_car_mean_steps_to_goal', 1)} "
               f"after {s['episodes_trained']['mountain_car']} episodes (goal reached in "
               f"{s['mountain_car_reached_goal_fraction']:.1%} of evaluation rollouts)")
 

@@ -16,12 +16,10 @@ Subpackages (each re-exports its public API by name):
 >>> task.state_dim
 4
 """
-__version__ = "0.1.0"
+from rbmtransfer import baselines, io, mapping, metrics, rbm, rl, sweep, tasks, transfer
+from rbmtransfer.mapping import Mapping
 
-from rbmtransfer import mapping, tasks  # noqa: E402  (tasks first: the rest builds on it)
-from rbmtransfer import rbm, rl  # noqa: E402
-from rbmtransfer import baselines, io, metrics, sweep, transfer  # noqa: E402
-from rbmtransfer.mapping import Mapping  # noqa: E402
+__version__ = "0.1.0"
 
 __all__ = [
     "Mapping", "__version__", "baselines", "io", "mapping", "metrics", "rbm", "rl", "sweep",

@@ -133,7 +133,8 @@ def check_seeds(name: str, seeds) -> np.ndarray:
     array([ 7, 11], dtype=uint32)
     """
     if isinstance(seeds, (bool, np.bool_)):
-        raise ValueError(f"{name} must be a positive count or a list of integer seeds, got {seeds!r}")
+        raise ValueError(f"{name} must be a positive count or a list of integer seeds, "
+                         f"got {seeds!r}")
     if isinstance(seeds, (int, np.integer)):
         if seeds < 1:
             raise ValueError(f"{name} as a count must be at least 1, got {seeds}")
@@ -145,7 +146,8 @@ def check_seeds(name: str, seeds) -> np.ndarray:
     try:
         arr = np.asarray(seeds)
     except Exception as err:  # noqa: BLE001 - reported as a clear ValueError
-        raise ValueError(f"{name} must be a count or a list of integer seeds, got {seeds!r}") from err
+        raise ValueError(f"{name} must be a count or a list of integer seeds, "
+                         f"got {seeds!r}") from err
     if arr.ndim != 1:
         raise ValueError(f"{name} must be a 1-d list of seeds, got shape {arr.shape}")
     if arr.size == 0:

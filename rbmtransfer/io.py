@@ -37,7 +37,8 @@ import pathlib
 import re
 import tempfile
 import warnings
-from typing import Any, Iterable, Mapping as MappingT
+from typing import Any, Iterable
+from typing import Mapping as MappingT
 
 import jax
 import jax.numpy as jnp
@@ -87,7 +88,8 @@ def _encode(x, path: str, arrays: list, classes: dict | None = None):
             values, kind = [getattr(x, f) for f in fields], "dataclass"
         return {"type": kind, "module": cls.__module__, "qualname": cls.__qualname__,
                 "fields": fields,
-                "children": [_encode(v, f"{path}.{f}", arrays, classes) for f, v in zip(fields, values)]}
+                "children": [_encode(v, f"{path}.{f}", arrays, classes)
+                             for f, v in zip(fields, values)]}
     if isinstance(x, (tuple, list)):
         return {"type": type(x).__name__ if type(x) in (tuple, list) else _unsupported(x, path),
                 "children": [_encode(v, f"{path}[{i}]", arrays, classes) for i, v in enumerate(x)]}
@@ -194,7 +196,8 @@ def save(path, state, *, kind: str, config: MappingT[str, Any] | None = None,
     tree = _encode(state, "", arrays)
     meta = {"format": FORMAT, "format_version": FORMAT_VERSION,
             "library_version": _library_version(), "kind": kind, "config": config_json,
-            "created_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            "created_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(
+                timespec="seconds"),
             "tree": tree}
     members = {_leaf_name(i): a for i, a in enumerate(arrays)}
     members[_META] = np.frombuffer(json.dumps(meta).encode("utf-8"), dtype=np.uint8)
@@ -368,7 +371,8 @@ def _resolve_class(node, path, registry):
         cls = obj
     fields = list(node["fields"])
     if node["type"] == "namedtuple":
-        ok = isinstance(cls, type) and issubclass(cls, tuple) and list(getattr(cls, "_fields", ())) == fields
+        ok = (isinstance(cls, type) and issubclass(cls, tuple)
+              and list(getattr(cls, "_fields", ())) == fields)
         have = list(getattr(cls, "_fields", ()))
     else:
         ok = dataclasses.is_dataclass(cls) and isinstance(cls, type)
@@ -394,7 +398,8 @@ def _build(node, path, leaves, registry):
                   for f, c in zip(node["fields"], node["children"])]
         return cls(*values) if t == "namedtuple" else cls(**dict(zip(node["fields"], values)))
     if t in ("tuple", "list"):
-        items = [_build(c, f"{path}[{i}]", leaves, registry) for i, c in enumerate(node["children"])]
+        items = [_build(c, f"{path}[{i}]", leaves, registry)
+                 for i, c in enumerate(node["children"])]
         return tuple(items) if t == "tuple" else items
     return {k: _build(c, f"{path}[{k!r}]", leaves, registry)
             for k, c in zip(node["keys"], node["children"])}
@@ -415,8 +420,9 @@ def _compare(want, found, path, problems):
     """Appends a line per difference between template node `want` and file node `found`."""
     where = f"state{path}" if path else "state"
     tw, tf = want["type"], found["type"]
-    same_kind = tw == tf and (tw not in ("namedtuple", "dataclass") or
-                              (want["module"], want["qualname"]) == (found["module"], found["qualname"]))
+    same_kind = tw == tf and (
+        tw not in ("namedtuple", "dataclass")
+        or (want["module"], want["qualname"]) == (found["module"], found["qualname"]))
     if not same_kind:
         problems.append(f"{where}: expected {_describe(want)}, found {_describe(found)}")
         return
@@ -440,7 +446,8 @@ def _compare(want, found, path, problems):
         for k in f:
             if k not in w:
                 sub = f"{path}.{k}" if tw != "dict" else f"{path}[{k!r}]"
-                problems.append(f"state{sub}: in the file ({_describe(f[k])}) but not in the template")
+                problems.append(f"state{sub}: in the file ({_describe(f[k])}) but not in the "
+                                "template")
     elif tw in ("tuple", "list"):
         cw, cf = want["children"], found["children"]
         if len(cw) != len(cf):
@@ -502,7 +509,8 @@ def load(path, *, like=None, kind: str | None = None, allowed: Iterable[type] = 
                                  + "\n  ".join(problems))
         state = _build(meta["tree"], "", leaves, registry)
     except (KeyError, TypeError, AttributeError, IndexError) as err:
-        raise _bad_file(path, f"its tree structure is malformed ({type(err).__name__}: {err})") from err
+        raise _bad_file(path, f"its tree structure is malformed "
+                              f"({type(err).__name__}: {err})") from err
     info = {"kind": meta["kind"], "config": meta["config"], "version": meta["library_version"],
             "format_version": meta["format_version"], "created_utc": meta.get("created_utc")}
     return state, info

@@ -26,7 +26,6 @@ import math
 from typing import Any, Callable, Sequence
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
@@ -39,7 +38,7 @@ _AXIS = "seed"
 
 @functools.lru_cache(maxsize=128)
 def _sweep_fn(fn: Callable[[jax.Array], Any], devices: tuple) -> tuple[Callable, NamedSharding]:
-    """Builds (once per `fn` and device set) the jitted, sharded, vmapped sweep and its input sharding.
+    """Builds (once per `fn` and device set) the jitted, sharded, vmapped sweep and its sharding.
 
     jit then compiles once per padded number of seeds; the cache keeps it across calls.
     """
@@ -156,7 +155,8 @@ def summarise(x, axis: int = 0) -> tuple[np.ndarray, np.ndarray]:
     if x.ndim == 0:
         raise ValueError("x must have a seed axis, got a scalar")
     if not -x.ndim <= axis < x.ndim:
-        raise ValueError(f"axis must be in [{-x.ndim}, {x.ndim}) for x of shape {x.shape}, got {axis}")
+        raise ValueError(f"axis must be in [{-x.ndim}, {x.ndim}) for x of shape {x.shape}, "
+                         f"got {axis}")
     n = x.shape[axis]
     if n == 0:
         raise ValueError(f"x must hold at least one value along axis {axis}, got shape {x.shape}")

@@ -16,7 +16,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from rbmtransfer import baselines, cli, io, rbm, rl, sweep, tasks, transfer
 from rbmtransfer.baselines import sparse_coding, sparse_gp, sparse_mapping
@@ -110,7 +111,8 @@ def test_rollout_bad_args(kwargs, match):
 
 
 @pytest.mark.parametrize("fields, match", [
-    ({"a_tm1": np.array([0, 1, 2, 3])}, r"transitions\.a_tm1 must lie in \[0, 3\), got values in \[0, 3\]"),
+    ({"a_tm1": np.array([0, 1, 2, 3])},
+     r"transitions\.a_tm1 must lie in \[0, 3\), got values in \[0, 3\]"),
     ({"a_tm1": np.array([-1, 0, 0, 0])}, r"transitions\.a_tm1 must lie in \[0, 3\)"),
     ({"a_tm1": np.zeros(4, np.float32)}, r"transitions\.a_tm1 must hold integer action indices"),
     ({"a_tm1": np.zeros(3, np.int32)}, r"transitions\.a_tm1 must have shape \(4\)"),
@@ -140,7 +142,8 @@ def test_to_triplets_under_jit_checks_shapes_only():
 
 
 @pytest.mark.parametrize("triplets, match", [
-    (np.zeros((3, 8)), r"triplets must have an odd width"), (np.zeros(9), r"triplets must be a 2-d"),
+    (np.zeros((3, 8)), r"triplets must have an odd width"),
+    (np.zeros(9), r"triplets must be a 2-d"),
     (np.zeros((3, 1)), r"triplets must have an odd width"),
     (np.full((2, 9), np.nan), r"triplets must be finite"),
 ])
@@ -153,8 +156,8 @@ def test_step_out_of_range_action_is_an_error_outside_jit():
     for a in (3, -1, np.int32(99)):
         _fails(r"^action must lie in \[0, 3\)", CP.step, KEY, state, a, CPP)
     _fails(r"^action must hold integer action indices", CP.step, KEY, state, 1.0, CPP)
-    _fails(r"^state\.s must have shape \(4\)", CP.step, KEY, tasks.TaskState(jnp.zeros(3), jnp.int32(0)),
-           0, CPP)
+    _fails(r"^state\.s must have shape \(4\)", CP.step, KEY,
+           tasks.TaskState(jnp.zeros(3), jnp.int32(0)), 0, CPP)
     # Under vmap/jit the index is a tracer: only static checks run (none at run time).
     out = jax.eval_shape(jax.vmap(CP.step, in_axes=(None, None, 0, None)), KEY, state,
                          jnp.array([0, 7]), CPP)
@@ -191,7 +194,8 @@ def test_collect_transitions_accepts_numpy_integer_actions():
     ({"transitions": _tr(d=3)}, r"^basis\.features does not accept a state of dimension 3"),
     ({"transitions": _tr(n=0)}, r"^transitions\.s_tm1 must hold at least 1 rows"),
     ({"transitions": _tr(r_t=np.zeros(3))}, r"^transitions\.r_t must have shape \(4\)"),
-    ({"transitions": _tr(a_tm1=np.array([0, 1, 2, 3]))}, r"^transitions\.a_tm1 must lie in \[0, 3\)"),
+    ({"transitions": _tr(a_tm1=np.array([0, 1, 2, 3]))},
+     r"^transitions\.a_tm1 must lie in \[0, 3\)"),
     ({"transitions": _tr(s_t=np.full((4, 4), np.nan))}, r"^transitions\.s_t must be finite"),
     ({"transitions": _tr(r_t=np.array([0, np.inf, 0, 0]))}, r"^transitions\.r_t must be finite"),
     ({"mask": np.ones(3, bool)}, r"^mask must have shape \(4\)"),
@@ -280,7 +284,8 @@ def test_evaluate_bad_input(kwargs, match):
     ({"config": LSPI._replace(ridge=-1.0)}, r"^config\.ridge must be"),
     ({"basis": MC_TILES}, r"^basis\.features does not accept a state of dimension 4"),
     ({"initial": (_tr(d=2), np.ones(4, bool))}, r"^initial\.s_tm1 must have shape \(n, 4\)"),
-    ({"initial": (_tr(a_tm1=np.array([0, 0, 0, 4])), np.ones(4, bool))}, r"^initial\.a_tm1 must lie"),
+    ({"initial": (_tr(a_tm1=np.array([0, 0, 0, 4])), np.ones(4, bool))},
+     r"^initial\.a_tm1 must lie"),
     ({"initial": (_tr(), np.ones(2, bool))}, r"^mask must have shape \(4\)"),
     ({"initial": _tr()}, r"^initial must be a \(Transitions, mask\) pair"),
 ])
@@ -318,7 +323,8 @@ def test_train_sarsa_bad_features_and_names():
     (rl.rbf_basis, (np.zeros(3),), r"^centres must be a non-empty \[c, d\] array"),
     (rl.rbf_basis, (np.zeros((0, 2)),), r"^centres must be a non-empty"),
     (rl.rbf_basis, (np.full((2, 2), np.nan),), r"^centres must be finite"),
-    (rl.rbf_basis, (np.zeros((2, 2)), [1.0, 2.0, 3.0]), r"^sigma2 must be a scalar or have shape \(2,\)"),
+    (rl.rbf_basis, (np.zeros((2, 2)), [1.0, 2.0, 3.0]),
+     r"^sigma2 must be a scalar or have shape \(2,\)"),
     (rl.rbf_basis, (np.zeros((2, 2)), 0.0), r"^sigma2 must be positive"),
     (rl.rbf_basis, (np.zeros((2, 2)), np.inf), r"^sigma2 must be positive and finite"),
     (rl.grid_centres, ([],), r"^per_dim must hold"),
@@ -331,7 +337,8 @@ def test_train_sarsa_bad_features_and_names():
     (rl.tile_coding, ([0.0], [1.0], 2.5), r"^num_tilings must be a positive integer"),
     (rl.tile_coding, ([0.0], [1.0], 2, 0), r"^tiles_per_dim must be positive"),
     (rl.tile_coding, ([0.0], [1.0], 2, 2.5), r"^tiles_per_dim must be an int"),
-    (rl.tile_coding, ([0.0, 0.0], [1.0, 1.0], 2, [2, 2, 2]), r"^tiles_per_dim must be an int or 2 ints"),
+    (rl.tile_coding, ([0.0, 0.0], [1.0, 1.0], 2, [2, 2, 2]),
+     r"^tiles_per_dim must be an int or 2 ints"),
     (rl.tile_coding, ([0.0], [1.0], 2, 2, [True, False]), r"^wrap must be a bool or 1 bools"),
 ])
 def test_basis_bad_args(fn, args, match):
@@ -460,8 +467,8 @@ def test_sparse_building_blocks_name_bad_shapes():
     _fails(r"^x must be a 2-d array", sparse_coding.learn_dictionary, KEY, jnp.zeros(4), 2, 0.1)
     _fails(r"^y must have shape \(10, n\)", sparse_gp.fit_sparse_gp, KEY, jnp.zeros((10, 2)),
            jnp.zeros((9, 1)), n_inducing=4)
-    _fails(r"n_inducing \(12\) must not exceed the number of points \(10\)", sparse_gp.fit_sparse_gp,
-           KEY, jnp.zeros((10, 2)), jnp.zeros((10, 1)), n_inducing=12)
+    _fails(r"n_inducing \(12\) must not exceed the number of points \(10\)",
+           sparse_gp.fit_sparse_gp, KEY, jnp.zeros((10, 2)), jnp.zeros((10, 1)), n_inducing=12)
 
 
 # =================================================================== sweep, io and the CLI
@@ -539,7 +546,8 @@ def _transitions_case(draw):
     old = getattr(tr, field).shape
     if draw(st.booleans()) or len(old) == 1:  # change a length (or add an axis)
         axis = draw(st.integers(0, len(old) - 1))
-        delta = draw(st.sampled_from([-1, 1, 2])) if old[axis] > 1 else draw(st.sampled_from([1, 2]))
+        deltas = [-1, 1, 2] if old[axis] > 1 else [1, 2]
+        delta = draw(st.sampled_from(deltas))
         shape = tuple(s + delta if i == axis else s for i, s in enumerate(old))
         if draw(st.booleans()) and len(old) == 1:
             shape = old + (draw(st.integers(1, 3)),)

@@ -3,10 +3,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from rbmtransfer._checks import check_actions, check_array, check_choice, check_positive, check_seeds
-
+from rbmtransfer._checks import (
+    check_actions,
+    check_array,
+    check_choice,
+    check_positive,
+    check_seeds,
+)
 
 # ------------------------------------------------------------------------------ check_array
 
@@ -74,7 +80,8 @@ def _spec_and_shape(draw):
 
 
 @settings(max_examples=200, deadline=None)
-@given(_spec_and_shape(), st.one_of(st.none(), st.integers(0, 4)), st.one_of(st.none(), st.integers(0, 3)),
+@given(_spec_and_shape(), st.one_of(st.none(), st.integers(0, 4)),
+       st.one_of(st.none(), st.integers(0, 3)),
        st.sampled_from(["source", "target_triplets", "s_tm1"]))
 def test_check_array_accepts_exactly_the_matching_shapes(spec_shape, ndim, min_len, name):
     spec, shape = spec_shape
@@ -100,14 +107,17 @@ def test_check_array_finite_property(values):
     if np.isfinite(x).all():
         check_array("v", x)
     else:
-        with pytest.raises(ValueError, match=r"v must be finite, found .* at index \(%d,\)" % int(np.argmin(np.isfinite(x)))):
+        first = int(np.argmin(np.isfinite(x)))
+        match = r"v must be finite, found .* at index \(%d,\)" % first
+        with pytest.raises(ValueError, match=match):
             check_array("v", x)
 
 
 # --------------------------------------------------------------------------- check_positive
 
-@pytest.mark.parametrize("value, integer", [(80, True), (np.int32(3), True), (0.1, False), (2, False),
-                                            (np.float32(1e-3), False), (jnp.float32(0.5), False)])
+@pytest.mark.parametrize("value, integer", [
+    (80, True), (np.int32(3), True), (0.1, False), (2, False), (np.float32(1e-3), False),
+    (jnp.float32(0.5), False)])
 def test_check_positive_accepts(value, integer):
     assert check_positive("lr", value, integer=integer) is value
 
@@ -135,8 +145,8 @@ def test_check_positive_passes_tracers_through():
 
 def test_check_choice():
     assert check_choice("preset", "paper", ("paper", "gymnasium")) == "paper"
-    with pytest.raises(ValueError, match=r"unknown preset 'papr'; expected one of 'paper', 'gymnasium' "
-                                         r"\(did you mean 'paper'\?\)"):
+    with pytest.raises(ValueError, match=r"unknown preset 'papr'; expected one of 'paper', "
+                                         r"'gymnasium' \(did you mean 'paper'\?\)"):
         check_choice("preset", "papr", ("paper", "gymnasium"))
     with pytest.raises(ValueError, match=r"unknown preset 'zzz'; expected one of 'paper'$"):
         check_choice("preset", "zzz", ["paper"])

@@ -126,7 +126,8 @@ def test_kind_check(saved):
 
 def test_classes_outside_the_package_need_an_explicit_allowance(saved):
     path, _ = saved
-    with pytest.raises(ValueError, match=r"not part of the rbmtransfer package; pass it in allowed"):
+    with pytest.raises(ValueError,
+                       match=r"not part of the rbmtransfer package; pass it in allowed"):
         io.load(path)
 
 
@@ -141,8 +142,10 @@ def test_recorded_class_paths_cannot_import_foreign_modules(tmp_path):
     with pytest.raises(ValueError, match="not part of the rbmtransfer package"):
         io.load(path)
     # A real rbmtransfer class whose fields differ is refused with both field lists.
-    _rewrite_meta(path, lambda m: m["tree"].update(module="rbmtransfer.mapping", qualname="Mapping"))
-    with pytest.raises(ValueError, match=r"now has fields \['name', 'fit', 'apply'\], the file has \['w', 'b'\]"):
+    _rewrite_meta(path, lambda m: m["tree"].update(module="rbmtransfer.mapping",
+                                                   qualname="Mapping"))
+    with pytest.raises(ValueError, match=r"now has fields \['name', 'fit', 'apply'\], "
+                                         r"the file has \['w', 'b'\]"):
         io.load(path)
 
 

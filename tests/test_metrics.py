@@ -6,7 +6,6 @@ import pytest
 
 from rbmtransfer import metrics
 
-
 X = jnp.array([0., 100., 200., 300., 400.])
 # Transfer starts higher, reaches 3000 at x=200; the baseline only at x=400.
 Y_T = jnp.array([1000., 2000., 3000., 3000., 3000.])

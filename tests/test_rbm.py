@@ -7,10 +7,9 @@ import numpy as np
 import optax
 import pytest
 
-from rbmtransfer import rbm
+from rbmtransfer import _prng, rbm
 from rbmtransfer.rbm import ftrrbm, gibbs, standardise, trrbm
 from rbmtransfer.rbm.parallel_cd import _train_jit
-from rbmtransfer import _prng
 
 NS, NT, NH, NF = 3, 4, 5, 6
 

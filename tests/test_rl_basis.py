@@ -6,8 +6,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rbmtransfer.rl.basis import (cartpole_basis, grid_centres, lp_pendulum_basis, rbf_basis,
-                                  state_action_features, tile_coding)
+from rbmtransfer.rl.basis import (
+    cartpole_basis,
+    grid_centres,
+    lp_pendulum_basis,
+    rbf_basis,
+    state_action_features,
+    tile_coding,
+)
 
 
 def test_grid_centres_order_and_shape():

@@ -6,8 +6,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rbmtransfer.baselines.sparse_gp import (GPHyper, fit_sparse_gp,
-                                             negative_log_marginal_likelihood, predict)
+from rbmtransfer.baselines.sparse_gp import (
+    GPHyper,
+    fit_sparse_gp,
+    negative_log_marginal_likelihood,
+    predict,
+)
 
 NOISE = 0.1
 

@@ -4,8 +4,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rbmtransfer.baselines.sparse_mapping import (SparseMappingState, align_atoms,
-                                                  nearest_code_pairs, sparse_coded_mapping)
+from rbmtransfer.baselines.sparse_mapping import (
+    SparseMappingState,
+    align_atoms,
+    nearest_code_pairs,
+    sparse_coded_mapping,
+)
 from rbmtransfer.mapping import Mapping
 
 

@@ -60,7 +60,8 @@ def test_a_seed_result_does_not_depend_on_the_other_seeds():
 def test_large_seed_uses_the_same_key_as_jax_random_key():
     seed = 2**32 - 1
     out = sweep.run(lambda key: jax.random.key_data(key), [seed])
-    np.testing.assert_array_equal(np.asarray(out[0]), np.asarray(jax.random.key_data(jax.random.key(seed))))
+    expected = jax.random.key_data(jax.random.key(seed))
+    np.testing.assert_array_equal(np.asarray(out[0]), np.asarray(expected))
 
 
 @pytest.mark.parametrize("bad, match", [
@@ -145,7 +146,8 @@ _FOUR_DEVICE_SCRIPT = textwrap.dedent("""
 
 
 def test_four_devices_give_the_same_per_seed_results_as_one():
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4",
+               JAX_PLATFORMS="cpu")
     script = _FOUR_DEVICE_SCRIPT.format(tests_dir=os.path.dirname(__file__))
     proc = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True,
                           timeout=120)

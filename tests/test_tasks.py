@@ -7,8 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rbmtransfer.tasks import (NAMES, PRESETS, Transitions, from_triplets, make,
-                               to_triplets)
+from rbmtransfer.tasks import NAMES, PRESETS, Transitions, from_triplets, make, to_triplets
 
 
 def _one_step_parity(name, gym_id, set_state, get_state, gym_action, n_starts, n_steps, seed):

@@ -1,5 +1,4 @@
 """Tests of the samplers (random transitions, padded episodes, rollouts) and gymnasium interop."""
-import functools
 
 import gymnasium as gym
 import jax
@@ -8,10 +7,16 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from rbmtransfer.tasks import (TaskState, collect_transitions, make, random_episodes,
-                               random_transitions, rollout, to_gymnasium, to_triplets)
 from rbmtransfer import _prng
-
+from rbmtransfer.tasks import (
+    collect_transitions,
+    make,
+    random_episodes,
+    random_transitions,
+    rollout,
+    to_gymnasium,
+    to_triplets,
+)
 
 # One sampler shape for most tests (each distinct task/size compiles once): cart-pole,
 # 20 environments, 1990 rows = 99 full steps and a partial last one.
@@ -80,7 +85,8 @@ def test_action_bits_map_uniformly():
     from rbmtransfer.tasks.sampling import _actions_from_words
     words = _prng.bits(jax.random.key(3), (4000,))
     for n in (2, 3, 4, 5):
-        a = np.asarray(_actions_from_words(words, 4000 * (32 // max(1, (n - 1).bit_length() if n & (n - 1) == 0 else 16)), n))
+        bits = (n - 1).bit_length() if n & (n - 1) == 0 else 16
+        a = np.asarray(_actions_from_words(words, 4000 * (32 // max(1, bits)), n))
         assert a.min() == 0 and a.max() == n - 1
         np.testing.assert_allclose(np.bincount(a) / a.size, 1 / n, atol=0.01)
 
@@ -198,7 +204,8 @@ def test_bad_sizes_raise(key):
 def test_adapter_passes_check_env(name, preset):
     env = to_gymnasium(name, preset)
     check_env(env, skip_render_check=True)
-    assert np.array_equal(env.unwrapped.action_values, np.asarray(make(name, preset)[1].action_values))
+    values = np.asarray(make(name, preset)[1].action_values)
+    assert np.array_equal(env.unwrapped.action_values, values)
 
 
 def test_adapter_follows_the_task_and_truncates():

@@ -67,6 +67,7 @@ def test_transfer_sets_are_target_samples(key):
     """Every method's set has Cart-Pole shapes, actions and rewards."""
     import jax
     import jax.numpy as jnp
+
     from rbmtransfer import tasks
 
     p = fig_preset.preset("ip_cp", small=True)

@@ -1,4 +1,5 @@
-"""baselines."""
-from rbmtransfer.baselines.hand_coded import HandCodedState, hand_coded_mapping  # noqa: E402,F401
-from rbmtransfer.baselines.sparse_mapping import (SparseMappingState,  # noqa: E402,F401
-                                                  sparse_coded_mapping)
+"""Baselines: the hand-coded and the sparse-coded inter-task mappings."""
+from rbmtransfer.baselines.hand_coded import HandCodedState, hand_coded_mapping
+from rbmtransfer.baselines.sparse_mapping import SparseMappingState, sparse_coded_mapping
+
+__all__ = ["HandCodedState", "SparseMappingState", "hand_coded_mapping", "sparse_coded_mapping"]

@@ -58,8 +58,8 @@ def map_pendulum_triplet(state: HandCodedState, vs: Array) -> Array:
         [9] `[0, 0, theta, theta_dot, force, 0, 0, theta', theta_dot']`.
 
     >>> st = HandCodedState(jnp.float32(-1.), jnp.float32(10.))
-    >>> map_pendulum_triplet(st, jnp.array([.1, .2, 10., .11, .3])).tolist()
-    [0.0, 0.0, 0.10000000149011612, 0.20000000298023224, -10.0, 0.0, 0.0, 0.10999999940395355, 0.30000001192092896]
+    >>> [round(v, 4) for v in map_pendulum_triplet(st, jnp.array([.1, .2, 10., .11, .3])).tolist()]
+    [0.0, 0.0, 0.1, 0.2, -10.0, 0.0, 0.0, 0.11, 0.3]
     """
     chex.assert_shape(vs, (5,))
     zero = jnp.zeros((), vs.dtype)

@@ -155,7 +155,8 @@ def fit_sparse_gp(key: chex.PRNGKey, x: chex.Array, y: chex.Array, n_inducing: i
     check_array("x", x, ndim=2, min_len=1, finite=False)
     check_array("y", y, ndim=2, shape=(x.shape[0], None), finite=False)
     if approximation not in _APPROXIMATIONS:
-        raise ValueError(f"unknown approximation {approximation!r}; expected one of {_APPROXIMATIONS}")
+        raise ValueError(f"unknown approximation {approximation!r}; expected one of "
+                         f"{_APPROXIMATIONS}")
     n, din = x.shape
     if n_inducing > n:
         raise ValueError(f"n_inducing ({n_inducing}) must not exceed the number of points ({n})")

@@ -24,12 +24,26 @@ import numpy as np
 from tqdm import tqdm
 
 from rbmtransfer import io, metrics, sweep
-from rbmtransfer.experiments.offline import (Mappings, OfflineResult, control_steps,
-                                             fit_mappings, offline_seed, solve_sets,
-                                             source_policy, transfer_sets)
+from rbmtransfer.experiments.offline import (
+    Mappings,
+    OfflineResult,
+    control_steps,
+    fit_mappings,
+    offline_seed,
+    solve_sets,
+    source_policy,
+    transfer_sets,
+)
 from rbmtransfer.experiments.online import online_seed
-from rbmtransfer.experiments.preset import (METHODS, PAPER, Preset, Setup, cached_setup,
-                                            make_setup, preset)
+from rbmtransfer.experiments.preset import (
+    METHODS,
+    PAPER,
+    Preset,
+    Setup,
+    cached_setup,
+    make_setup,
+    preset,
+)
 from rbmtransfer.experiments.report import clean, fmt, stat, write_results
 
 # Re-exported: the experiment's pieces stay reachable from the job module.
@@ -97,9 +111,9 @@ def run(p: Preset, seeds, *, progress: bool = True, maps: Mappings | None = None
     wall["total"] = time.perf_counter() - t_all
     bar.close()
     to_np = lambda tree: jax.tree.map(np.asarray, tree)
-    return {"offline": to_np(out), "maps": maps_out, "online_transfer": to_np(results["online_transfer"]),
-            "online_nothing": to_np(results["online_nothing"]), "wall_s": wall,
-            "seeds": seeds}
+    return {"offline": to_np(out), "maps": maps_out,
+            "online_transfer": to_np(results["online_transfer"]),
+            "online_nothing": to_np(results["online_nothing"]), "wall_s": wall, "seeds": seeds}
 
 
 _OFFLINE_FNS: dict = {}
@@ -288,7 +302,8 @@ def _report(res: dict) -> str:
               f"  jumpstart {fmt(**tm['jumpstart'])}, transfer ratio "
               f"{fmt(**tm['transfer_ratio'])}, asymptotic gain {fmt(**tm['asymptotic_gain'])}",
               f"  samples to {tm['threshold_control_steps']:.0f} steps: transfer "
-              f"{tm['samples_to_threshold_transfer']}, nothing {tm['samples_to_threshold_nothing']}"]
+              f"{tm['samples_to_threshold_transfer']}, "
+              f"nothing {tm['samples_to_threshold_nothing']}"]
     lines += ["", "transition fidelity (normalised error, 0 = true dynamics):"]
     for m, v in res["transition_fidelity"].items():
         if v is not None:

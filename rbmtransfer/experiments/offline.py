@@ -112,7 +112,8 @@ def transfer_sets(key: Array, setup: Setup, maps: Mappings, policy) -> tuple:
         if method in ftr_sets:
             return ftr_sets[method]
         if method == "random":
-            return transfer.shuffle_rows(k_random_order, tasks.random_transitions(k_random, tgt, tgtp, n))
+            return transfer.shuffle_rows(k_random_order,
+                                         tasks.random_transitions(k_random, tgt, tgtp, n))
         if method == "hand_coded":
             state = setup.hand_coded.fit(None, greedy_tr, jnp.zeros((1, 2 * tgt.state_dim + 1)))
             return transfer.transfer(k_hand, setup.hand_coded, state, greedy_tr, tgt, tgtp)

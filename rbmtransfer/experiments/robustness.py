@@ -49,7 +49,6 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-
 from tqdm import tqdm
 
 from rbmtransfer import sweep, tasks, transfer
@@ -84,9 +83,9 @@ class Preset(NamedTuple):
 
     Attributes:
         source: "ip" or "mc".
-        figures: the Figures 3/4 preset (`rbmtransfer.experiments.preset.Preset`) this study reuses: tasks, FTrRBM
-          sizes, random source count, evaluation cap and starts, LSPI and RBM caps; its
-          `sizes` are replaced by this study's transferred sample counts.
+        figures: the Figures 3/4 preset (`rbmtransfer.experiments.preset.Preset`) this study
+          reuses: tasks, FTrRBM sizes, random source count, evaluation cap and starts, LSPI and
+          RBM caps; its `sizes` are replaced by this study's transferred sample counts.
         target_counts: random target samples each mapping learns from.
         sparse: keyword arguments of `sparse_coded_mapping` (as a tuple of pairs).
         sarsa_episodes: SARSA episodes of the source policy (None: the validated default).

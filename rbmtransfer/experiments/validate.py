@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 import time
 
 import jax
@@ -215,7 +214,8 @@ def sarsa_job(args) -> dict:
         ep = res["episodes_trained"]
         print(f"SARSA(lambda) source policies ({res['seeds']} seeds, {res['n_starts']} starts)")
         print(f" pendulum ({ep['pendulum']} episodes): upright fraction "
-              f"{res['pendulum_upright_fraction']:.3f} +- {res['pendulum_upright_fraction_ci95']:.3f}"
+              f"{res['pendulum_upright_fraction']:.3f} +- "
+              f"{res['pendulum_upright_fraction_ci95']:.3f}"
               f" (worst seed {min(res['pendulum_upright_fraction_per_seed']):.3f}; "
               f"target >= 0.95: {'PASS' if res['pendulum_passed'] else 'FAIL'})")
         print(f" mountain car ({ep['mountain_car']} episodes): steps to goal "

@@ -7,11 +7,17 @@ trains; `map_source_to_target` transfers triplets; `rbm_mapping` wraps it all as
 """
 from rbmtransfer.rbm import ftrrbm, gibbs, parallel_cd, standardise, trrbm
 from rbmtransfer.rbm.gibbs import Chain, run_chains
-from rbmtransfer.rbm.mapping import (TrainedMapping, fit, fit_core, map_source_to_target,
-                                     rbm_mapping)
+from rbmtransfer.rbm.mapping import TrainedMapping, fit, fit_core, map_source_to_target, rbm_mapping
+from rbmtransfer.rbm.parallel_cd import (
+    History,
+    TrainConfig,
+    cd_loss,
+    epoch_pairs,
+    make_optimizer,
+    train,
+    train_core,
+)
 from rbmtransfer.rbm.standardise import Standardiser
-from rbmtransfer.rbm.parallel_cd import (History, TrainConfig, cd_loss, epoch_pairs,
-                                         make_optimizer, train, train_core)
 
 __all__ = [
     "Chain", "History", "Standardiser", "TrainConfig", "TrainedMapping", "cd_loss",

@@ -65,9 +65,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from rbmtransfer import _checks
+from rbmtransfer import _checks, _prng
 from rbmtransfer.rbm import _gaussian, gibbs
-from rbmtransfer import _prng
 
 # The functions a three-way model module must provide (`check_model`).
 MODEL_INTERFACE = ("init", "energy", "free_energy", "hidden_probs", "source_mean", "target_mean")

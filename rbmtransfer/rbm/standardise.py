@@ -1,10 +1,10 @@
 """Per-dimension standardisation of triplets, fitted on the training data and kept with the model.
 
 The RBMs' Gaussian visible units have sigma = 1 by default, which is only sensible on data of
-unit scale, so every visible dimension is shifted by its training mean and divided by its training standard
-deviation; the mapping's output is mapped back with `inverse`. A dimension that is constant in
-the training data (std below `1e-8`) gets scale 1, so it maps to 0 and back without dividing
-by zero.
+unit scale, so every visible dimension is shifted by its training mean and divided by its
+training standard deviation; the mapping's output is mapped back with `inverse`. A dimension
+that is constant in the training data (std below `1e-8`) gets scale 1, so it maps to 0 and back
+without dividing by zero.
 """
 from typing import NamedTuple
 

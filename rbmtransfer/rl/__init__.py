@@ -7,13 +7,28 @@ Public API (re-exported by name): `Basis`, `rbf_basis`, `grid_centres`,
 `SarsaHistory`, `train_sarsa`, `sarsa_policy`, `source_setup`, `train_source`,
 `source_policy`.
 """
-from rbmtransfer.rl.basis import (Basis, cartpole_basis, grid_centres, lp_pendulum_basis,
-                                  rbf_basis, state_action_features, tile_coding)
+from rbmtransfer.rl.basis import (
+    Basis,
+    cartpole_basis,
+    grid_centres,
+    lp_pendulum_basis,
+    rbf_basis,
+    state_action_features,
+    tile_coding,
+)
 from rbmtransfer.rl.evaluation import EvalResult, evaluate, greedy_policy
 from rbmtransfer.rl.lspi import LSPIConfig, LSPIResult, greedy_action, lspi, lstdq, q_values
 from rbmtransfer.rl.online import OnlineLSPIResult, online_lspi
-from rbmtransfer.rl.sarsa import (SarsaConfig, SarsaHistory, SourceSetup, sarsa_policy,
-                                  source_policy, source_setup, train_sarsa, train_source)
+from rbmtransfer.rl.sarsa import (
+    SarsaConfig,
+    SarsaHistory,
+    SourceSetup,
+    sarsa_policy,
+    source_policy,
+    source_setup,
+    train_sarsa,
+    train_source,
+)
 
 __all__ = [
     "Basis", "EvalResult", "LSPIConfig", "LSPIResult", "OnlineLSPIResult", "SarsaConfig",

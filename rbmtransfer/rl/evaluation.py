@@ -14,11 +14,11 @@ import chex
 import jax
 import jax.numpy as jnp
 
+from rbmtransfer import _checks
 from rbmtransfer._checks import check_array, check_positive
+from rbmtransfer._types import Task
 from rbmtransfer.rl.basis import Basis
 from rbmtransfer.rl.lspi import greedy_action
-from rbmtransfer import _checks
-from rbmtransfer._types import Task
 
 Array = jax.Array
 
@@ -70,7 +70,8 @@ def evaluate(key: Array, task: Task, params, policy: Callable[[Array], Array], n
     _checks.check_task("task", task)
     _checks.num_actions_of("params", params)
     if not callable(policy):
-        raise ValueError(f"policy must be callable policy(s) -> action, got {type(policy).__name__}")
+        raise ValueError(f"policy must be callable policy(s) -> action, got "
+                         f"{type(policy).__name__}")
     check_positive("n_starts", n_starts, integer=True)
     check_positive("cap", cap, integer=True)
     if starts is not None:

@@ -16,20 +16,20 @@ balancing ~600-1900 steps, 1e-8..1e-6 only 20-230), while the L&P pendulum needs
 tests and in `rbmtransfer bench lspi`. Bootstrapping stops only on
 `terminated_t`: a truncated (horizon) transition still bootstraps.
 
-Square-root form. `phi(s, a) = e_a (x) phi(s)` is block-sparse, so `A = C - gamma D` with
-`C = blockdiag_a(C_a) + ridge I` fixed over the iterations and `D` made of `(a, pi(s'))`
-blocks of `sum phi(s) phi(s')^T / N`. `C_a = R_a^T R_a` is factored once per sample set
+Square-root form. `phi(s, a) = e_a (x) phi(s)` is block-sparse, so `A = C - gamma D` with `C =
+blockdiag_a(C_a) + ridge I` fixed over the iterations and `D` made of `(a, pi(s'))` blocks of
+`sum phi(s) phi(s')^T / N`. `C_a = R_a^T R_a` is factored once per sample set
 (`solver="cholesky"`, the default: Cholesky of `C` from the fast grouped product, with the
 normal-equation float32 accuracy `eps * cond(Phi)^2`; or `solver="qr"`: Householder QR of the
 feature rows stacked on `sqrt(ridge) I`, error about `eps * cond(Phi)`, which is what lets
-float32 LSPI reproduce the L&P pendulum at a tiny ridge, but slow on XLA's CPU backend). Each iteration then solves
-`(R - gamma R^{-T} D) w = R^{-T} b`, which is exactly `A w = b`. The blocks of
-`R^{-T} D` come from `_segment_outer_sum` (for "cholesky" on the raw features, then
+float32 LSPI reproduce the L&P pendulum at a tiny ridge, but slow on XLA's CPU backend). Each
+iteration then solves `(R - gamma R^{-T} D) w = R^{-T} b`, which is exactly `A w = b`. The
+blocks of `R^{-T} D` come from `_segment_outer_sum` (for "cholesky" on the raw features, then
 multiplied by the explicit `L_a^{-1} = R_a^{-T}` with one refinement step, all in XLA ops:
 LAPACK triangular solves inside the jitted loop were the slow part on CPU): each sample
-contributes to one block, so a counting sort with static shapes groups samples by block into chunks and one batched matmul
-forms them all, about `2 n k^2` flops per iteration instead of the `2 n (num_actions k)^2` of
-the dense product (9x fewer for 3 actions).
+contributes to one block, so a counting sort with static shapes groups samples by block into
+chunks and one batched matmul forms them all, about `2 n k^2` flops per iteration instead of
+the `2 n (num_actions k)^2` of the dense product (9x fewer for 3 actions).
 
 LSPI repeats LSTDQ with the greedy policy of the last weights inside `lax.while_loop` until
 the L2 norm of the weight change falls below `epsilon` or `max_iterations` is reached. When
@@ -44,11 +44,10 @@ import chex
 import jax
 import jax.numpy as jnp
 
-from rbmtransfer import _linalg
+from rbmtransfer import _checks, _linalg
 from rbmtransfer._checks import check_array, check_choice, check_positive
-from rbmtransfer.rl.basis import Basis
-from rbmtransfer import _checks
 from rbmtransfer._types import Transitions
+from rbmtransfer.rl.basis import Basis
 
 Array = jax.Array
 

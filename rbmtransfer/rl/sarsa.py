@@ -23,11 +23,11 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from rbmtransfer._checks import check_array, check_choice, check_positive
-from rbmtransfer.rl.basis import Basis, tile_coding
 from rbmtransfer import _checks
-from rbmtransfer.tasks import make
+from rbmtransfer._checks import check_array, check_choice, check_positive
 from rbmtransfer._types import Task
+from rbmtransfer.rl.basis import Basis, tile_coding
+from rbmtransfer.tasks import make
 
 Array = jax.Array
 

@@ -21,6 +21,8 @@ from rbmtransfer._checks import check_array, check_choice
 from rbmtransfer._types import Task, TaskState, Transitions
 from rbmtransfer.tasks import cartpole, lp_pendulum, mountain_car, pendulum
 from rbmtransfer.tasks._base import angle_normalize
+from rbmtransfer.tasks.gym_interop import JaxTaskEnv, collect_transitions, to_gymnasium
+from rbmtransfer.tasks.sampling import EpisodeStats, random_episodes, random_transitions, rollout
 
 Array = jax.Array
 
@@ -44,8 +46,9 @@ def make(name: str, preset: str = "paper"):
 
     Args:
         name: one of "pendulum", "cartpole", "mountain_car", "lp_pendulum".
-        preset: "paper" (the paper's actions, rewards and horizons) or "gymnasium" (the physics, actions and reward
-          of Pendulum-v1 / CartPole-v1 / MountainCar-v0; not for "lp_pendulum").
+        preset: "paper" (the paper's actions, rewards and horizons) or "gymnasium" (the
+          physics, actions and reward of Pendulum-v1 / CartPole-v1 / MountainCar-v0; not for
+          "lp_pendulum").
 
     Returns:
         `(Task, params NamedTuple)`.
@@ -119,10 +122,6 @@ def from_triplets(triplets: Array, params) -> tuple[Array, Array, Array]:
     return triplets[:, :d], a, triplets[:, d + 1:]
 
 
-from rbmtransfer.tasks.sampling import (  # noqa: E402
-    EpisodeStats, random_episodes, random_transitions, rollout)
-from rbmtransfer.tasks.gym_interop import (  # noqa: E402
-    JaxTaskEnv, collect_transitions, to_gymnasium)
 
 __all__ = [
     "NAMES", "PRESETS", "EpisodeStats", "JaxTaskEnv", "Task", "TaskState", "Transitions",

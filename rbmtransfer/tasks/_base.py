@@ -6,8 +6,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rbmtransfer._checks import check_actions, check_array
 from rbmtransfer import _prng
+from rbmtransfer._checks import check_actions, check_array
 from rbmtransfer._types import Task, TaskState
 
 Array = jax.Array

@@ -11,8 +11,8 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from rbmtransfer._checks import check_positive
 from rbmtransfer import _checks, _prng
+from rbmtransfer._checks import check_positive
 from rbmtransfer._types import Task, TaskState, Transitions
 
 Array = jax.Array
