@@ -15,10 +15,9 @@ the small sizes the tests check, the results are bit-identical.
 
 On a multi-core CPU, XLA runs one sweep's small batched products on about one core, so
 several host devices (one per core) speed a sweep up: the 32-seed RBM training sweep of
-`rbmtransfer bench rbm` ran about 2x faster per seed on 2 devices than on 1. (Sweeps that
-call LAPACK used to hang with several host devices, and the robustness study even on one:
-jaxlib's batched LAPACK kernels block XLA:CPU's pool workers; `rbmtransfer._linalg` calls
-them one matrix at a time, see there.)
+`rbmtransfer bench rbm` ran about 2x faster per seed on 2 devices than on 1. Code inside a
+sweep calls LAPACK through `rbmtransfer._linalg`, one matrix at a time: jaxlib's batched
+LAPACK kernels block XLA:CPU's pool workers and can deadlock the pool (see there).
 """
 from __future__ import annotations
 
@@ -27,7 +26,6 @@ import math
 from typing import Any, Callable, Sequence
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
@@ -40,7 +38,7 @@ _AXIS = "seed"
 
 @functools.lru_cache(maxsize=128)
 def _sweep_fn(fn: Callable[[jax.Array], Any], devices: tuple) -> tuple[Callable, NamedSharding]:
-    """Builds (once per `fn` and device set) the jitted, sharded, vmapped sweep and its input sharding.
+    """Builds (once per `fn` and device set) the jitted, sharded, vmapped sweep and its sharding.
 
     jit then compiles once per padded number of seeds; the cache keeps it across calls.
     """
@@ -157,7 +155,8 @@ def summarise(x, axis: int = 0) -> tuple[np.ndarray, np.ndarray]:
     if x.ndim == 0:
         raise ValueError("x must have a seed axis, got a scalar")
     if not -x.ndim <= axis < x.ndim:
-        raise ValueError(f"axis must be in [{-x.ndim}, {x.ndim}) for x of shape {x.shape}, got {axis}")
+        raise ValueError(f"axis must be in [{-x.ndim}, {x.ndim}) for x of shape {x.shape}, "
+                         f"got {axis}")
     n = x.shape[axis]
     if n == 0:
         raise ValueError(f"x must hold at least one value along axis {axis}, got shape {x.shape}")

@@ -2,13 +2,13 @@
 
 Variances are parameterised as `log sigma^2` and clamped to [LOG_VAR_MIN, LOG_VAR_MAX] wherever
 they are used (and by the trainer after every update), so a learnt variance can never collapse
-to zero or blow up (DESIGN.md section 2: never learn sigma directly).
+to zero or blow up (sigma itself is never the learnt parameter).
 """
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rbmtransfer.tasks import _prng
+from rbmtransfer import _prng
 
 LOG_VAR_MIN = -4.0  # sigma^2 >= 0.018 on standardised data
 LOG_VAR_MAX = 2.0   # sigma^2 <= 7.4

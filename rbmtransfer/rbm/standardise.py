@@ -1,10 +1,10 @@
 """Per-dimension standardisation of triplets, fitted on the training data and kept with the model.
 
-The RBMs assume sigma = 1 Gaussian visible units on standardised data (DESIGN.md section 2),
-so every visible dimension is shifted by its training mean and divided by its training standard
-deviation; the mapping's output is mapped back with `inverse`. A dimension that is constant in
-the training data (std below `1e-8`) gets scale 1, so it maps to 0 and back without dividing
-by zero.
+The RBMs' Gaussian visible units have sigma = 1 by default, which is only sensible on data of
+unit scale, so every visible dimension is shifted by its training mean and divided by its
+training standard deviation; the mapping's output is mapped back with `inverse`. A dimension
+that is constant in the training data (std below `1e-8`) gets scale 1, so it maps to 0 and back
+without dividing by zero.
 """
 from typing import NamedTuple
 
@@ -18,8 +18,11 @@ class Standardiser(NamedTuple):
     scale: chex.Array  # [d], > 0
 
 
-def fit(x) -> Standardiser:
+def fit(x, min_std: float = 1e-8) -> Standardiser:
     """Fits a `Standardiser` to the rows of `x` [n, d].
+
+    A dimension whose standard deviation is at most `min_std` (constant in the data) gets
+    scale 1 instead of dividing by (nearly) zero.
 
     >>> s = fit(jnp.array([[0.0, 5.0], [2.0, 5.0]]))
     >>> s.mean.tolist(), s.scale.tolist()
@@ -27,7 +30,7 @@ def fit(x) -> Standardiser:
     """
     chex.assert_rank(x, 2)
     std = jnp.std(x, axis=0)
-    return Standardiser(jnp.mean(x, axis=0), jnp.where(std > 1e-8, std, 1.0))
+    return Standardiser(jnp.mean(x, axis=0), jnp.where(std > min_std, std, 1.0))
 
 
 def identity(d: int) -> Standardiser:

@@ -16,10 +16,13 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from rbmtransfer import _checks
 from rbmtransfer._checks import check_array, check_choice
-from rbmtransfer.tasks import _validate, cartpole, lp_pendulum, mountain_car, pendulum
+from rbmtransfer._types import Task, TaskState, Transitions
+from rbmtransfer.tasks import cartpole, lp_pendulum, mountain_car, pendulum
 from rbmtransfer.tasks._base import angle_normalize
-from rbmtransfer.tasks._types import Task, TaskState, Transitions
+from rbmtransfer.tasks.gym_interop import JaxTaskEnv, collect_transitions, to_gymnasium
+from rbmtransfer.tasks.sampling import EpisodeStats, random_episodes, random_transitions, rollout
 
 Array = jax.Array
 
@@ -43,8 +46,9 @@ def make(name: str, preset: str = "paper"):
 
     Args:
         name: one of "pendulum", "cartpole", "mountain_car", "lp_pendulum".
-        preset: "paper" (DESIGN.md section 3) or "gymnasium" (the physics, actions and reward
-          of Pendulum-v1 / CartPole-v1 / MountainCar-v0; not for "lp_pendulum").
+        preset: "paper" (the paper's actions, rewards and horizons) or "gymnasium" (the
+          physics, actions and reward of Pendulum-v1 / CartPole-v1 / MountainCar-v0; not for
+          "lp_pendulum").
 
     Returns:
         `(Task, params NamedTuple)`.
@@ -82,8 +86,8 @@ def to_triplets(transitions: Transitions, params) -> Array:
     >>> to_triplets(tr, p)[:, 4]
     Array([-10.,   0.,  10.], dtype=float32)
     """
-    _validate.check_transitions("transitions", transitions,
-                                num_actions=_validate.num_actions_of("params", params))
+    _checks.check_transitions("transitions", transitions,
+                                num_actions=_checks.num_actions_of("params", params))
     s_tm1 = jnp.asarray(transitions.s_tm1, jnp.float32)
     s_t = jnp.asarray(transitions.s_t, jnp.float32)
     a_tm1 = jnp.asarray(transitions.a_tm1)
@@ -118,10 +122,6 @@ def from_triplets(triplets: Array, params) -> tuple[Array, Array, Array]:
     return triplets[:, :d], a, triplets[:, d + 1:]
 
 
-from rbmtransfer.tasks.sampling import (  # noqa: E402
-    EpisodeStats, random_episodes, random_transitions, rollout)
-from rbmtransfer.tasks.gym_interop import (  # noqa: E402
-    JaxTaskEnv, collect_transitions, to_gymnasium)
 
 __all__ = [
     "NAMES", "PRESETS", "EpisodeStats", "JaxTaskEnv", "Task", "TaskState", "Transitions",
