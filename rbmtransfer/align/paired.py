@@ -48,6 +48,26 @@ def nearest_rows(queries: Array, rows: Array) -> Array:
     return jnp.argmin(d2, axis=1).astype(jnp.int32)
 
 
+def paired_rbm(model: Any, n_hidden: int, n_factors: Optional[int],
+               config: TrainConfig = TrainConfig(), k: int = DEFAULT_TRANSFER_STEPS,
+               name: str = "ftrrbm_paired", **init_kwargs) -> Mapping:
+    """The RBM `Mapping` of `paired_rbm_mapping`: trained on fixed pairs (row i with row i)."""
+    return rbm_mapping(model, n_hidden, n_factors, config._replace(paired=True), k, name,
+                       **init_kwargs)
+
+
+def train_on_pairs(key: Array, rbm: Mapping, aligner: Mapping, aligner_state: Any,
+                   source: Array, target: Array) -> PairedState:
+    """Pairs every source row with the target row nearest its image under the fitted aligner
+    and trains `rbm` (`paired_rbm(...)`) on those pairs."""
+    k_map, k_rbm = jax.random.split(key)
+    image = aligner.apply(k_map, aligner_state, source)
+    scaler = standardise.fit(target)
+    idx = nearest_rows(standardise.transform(scaler, image),
+                       standardise.transform(scaler, target))
+    return PairedState(aligner_state, rbm.fit(k_rbm, source, target[idx]), idx)
+
+
 def paired_rbm_mapping(model: Any, n_hidden: int, n_factors: Optional[int], aligner: Mapping,
                        config: TrainConfig = TrainConfig(), k: int = DEFAULT_TRANSFER_STEPS,
                        name: str = "ftrrbm_paired", **init_kwargs) -> Mapping:
@@ -69,17 +89,12 @@ def paired_rbm_mapping(model: Any, n_hidden: int, n_factors: Optional[int], alig
     if not isinstance(aligner, Mapping):
         raise ValueError(f"aligner must be an rbmtransfer.mapping.Mapping, got "
                          f"{type(aligner).__name__}")
-    rbm = rbm_mapping(model, n_hidden, n_factors, config._replace(paired=True), k, name,
-                      **init_kwargs)
+    rbm = paired_rbm(model, n_hidden, n_factors, config, k, name, **init_kwargs)
 
     def fit(key, source, target):
-        k_align, k_map, k_rbm = jax.random.split(key, 3)
+        k_align, k_pairs = jax.random.split(key)
         a_state = aligner.fit(k_align, source, target)
-        image = aligner.apply(k_map, a_state, source)
-        scaler = standardise.fit(target)
-        idx = nearest_rows(standardise.transform(scaler, image),
-                           standardise.transform(scaler, target))
-        return PairedState(a_state, rbm.fit(k_rbm, source, target[idx]), idx)
+        return train_on_pairs(k_pairs, rbm, aligner, a_state, source, target)
 
     def apply(key, state, source):
         return rbm.apply(key, state.rbm, source)

@@ -24,6 +24,7 @@ import numpy as np
 from tqdm import tqdm
 
 from rbmtransfer import io, metrics, sweep
+from rbmtransfer.experiments import aligned
 from rbmtransfer.experiments.offline import (
     Mappings,
     OfflineResult,
@@ -84,10 +85,10 @@ def run(p: Preset, seeds, *, progress: bool = True, maps: Mappings | None = None
     bar.set_postfix_str(f"mapping, transfer, LSPI x {len(seeds)} seeds (compile + run)")
     t = time.perf_counter()
     if maps is None:
-        out, maps_out, batch = sweep.run(_offline_fn(setup), seeds)
+        out, maps_out, batch, diag = sweep.run(_offline_fn(setup), seeds)
     else:
         keys = jax.vmap(jax.random.key)(jnp.asarray(seeds, jnp.uint32))
-        out, maps_out, batch = jax.jit(jax.vmap(
+        out, maps_out, batch, diag = jax.jit(jax.vmap(
             lambda k, m: offline_seed(k, setup, m)))(keys, maps)
     out, batch = jax.block_until_ready((out, batch))
     wall["offline_sweep"] = time.perf_counter() - t
@@ -111,7 +112,7 @@ def run(p: Preset, seeds, *, progress: bool = True, maps: Mappings | None = None
     wall["total"] = time.perf_counter() - t_all
     bar.close()
     to_np = lambda tree: jax.tree.map(np.asarray, tree)
-    return {"offline": to_np(out), "maps": maps_out,
+    return {"offline": to_np(out), "maps": maps_out, "diagnostics": to_np(diag),
             "online_transfer": to_np(results["online_transfer"]),
             "online_nothing": to_np(results["online_nothing"]), "wall_s": wall, "seeds": seeds}
 
@@ -135,6 +136,65 @@ def _offline_fn(setup: Setup):
     if setup.preset not in _OFFLINE_FNS:
         _OFFLINE_FNS[setup.preset] = lambda key: offline_seed(key, setup)
     return _OFFLINE_FNS[setup.preset]
+
+
+def _matches_hand_coded(slots, signs, actions) -> np.ndarray:
+    """[n_seeds] bool: the correspondence is the hand-coded IP->CP one (theta -> theta,
+    theta_dot -> theta_dot, torque -> force of the opposite sign) or its mirror image (both
+    signs flipped, force of the same sign)."""
+    slots_ok = np.all(slots == np.array([2, 3]), axis=-1)
+    plain = np.all(signs > 0, axis=-1) & np.all(actions == np.array([2, 0]), axis=-1)
+    mirror = np.all(signs < 0, axis=-1) & np.all(actions == np.array([0, 2]), axis=-1)
+    return slots_ok & (plain | mirror)
+
+
+def align_report(p: Preset, raw: dict) -> dict:
+    """Per-seed values of every method, paired differences and the learners' choices."""
+    off, diag = raw["offline"], raw["diagnostics"]
+    methods = p.methods
+    per_seed = {
+        "seeds": [int(s) for s in raw["seeds"]],
+        "control_steps": {m: clean(off.control_steps[:, i]) for i, m in enumerate(methods)},
+        "lspi_iterations": {m: clean(off.iterations[:, i]) for i, m in enumerate(methods)},
+        "converged": {m: off.converged[:, i].astype(int).tolist()
+                      for i, m in enumerate(methods)},
+        "transition_fidelity": {m: clean(off.fidelity[:, i]) for i, m in enumerate(methods)},
+    }
+    col = lambda m: off.control_steps[:, methods.index(m)]
+    pairs = {}
+    for m in ("search", "refined", "search_plus_target", "ftrrbm_paired", "master",
+              "search_dynamics_only", "search_model"):
+        for base in ("random", "hand_coded", "ftrrbm"):
+            if base in methods:
+                pairs[f"{m} - {base}"] = stat(col(m) - col(base))
+    if "hand_coded" in methods:
+        for m in ("search", "refined"):
+            pairs[f"{m} / hand_coded"] = {"ratio_of_means": clean(col(m).mean(0)
+                                                                  / col("hand_coded").mean(0))}
+    learners = {}
+    for i, name in enumerate(aligned.LEARNERS):
+        entry = {
+            "slots": diag.slots[:, i].tolist(), "signs": diag.signs[:, i].tolist(),
+            "scales": clean(diag.scales[:, i]), "actions": diag.actions[:, i].tolist(),
+            "steps": diag.steps[:, i].tolist(), "score": clean(diag.score[:, i]),
+            "null_score": clean(diag.null_score[:, i]), "ratio": clean(diag.ratio[:, i]),
+            "reward_agreement": clean(diag.reward_agreement[:, i]),
+            "informative": diag.informative[:, i].tolist(),
+            "informative_fraction": float(diag.informative[:, i].mean()),
+            "ratio_stat": stat(diag.ratio[:, i]),
+        }
+        if p.hand_coded:
+            hc = _matches_hand_coded(diag.slots[:, i], diag.signs[:, i], diag.actions[:, i])
+            entry["hand_coded_or_mirror_fraction"] = float(hc.mean())
+        learners[name] = entry
+    learners["refined"] = {"matrix": clean(diag.refined_matrix),
+                           "actions": diag.refined_actions.tolist()}
+    learners["search_filtered_kept_fraction"] = stat(diag.filtered_kept)
+    learners["ftrrbm_paired_all_finite"] = bool(diag.paired_finite.all())
+    learners["reward_changes_choice_fraction"] = float(np.mean(np.any(
+        (diag.slots[:, 0] != diag.slots[:, 1]) | (diag.signs[:, 0] != diag.signs[:, 1]),
+        axis=-1) | np.any(diag.actions[:, 0] != diag.actions[:, 1], axis=-1)))
+    return {"per_seed": per_seed, "paired_differences": pairs, "align": learners}
 
 
 def summarise(p: Preset, raw: dict) -> dict:
@@ -167,6 +227,7 @@ def summarise(p: Preset, raw: dict) -> dict:
             "rmse": dict(zip(d_names, clean(off.fidelity_rmse[:, methods.index(m)].mean(0))))})
         for m in METHODS}
     res["not_applicable"] = na
+    res.update(align_report(p, raw))
 
     # Online learning curves and Taylor & Stone metrics (transfer = from the FTrRBM batch).
     on_t, on_b = raw["online_transfer"], raw["online_nothing"]
@@ -226,7 +287,12 @@ def summarise(p: Preset, raw: dict) -> dict:
 
 _LABELS = {"ftrrbm": "FTrRBM transfer", "random": "random target samples (no transfer)",
            "hand_coded": "hand-coded mapping", "ftrrbm_random_source": "FTrRBM, random source",
-           "ftrrbm_shuffled_source": "FTrRBM, shuffled source", "trrbm": "full TrRBM"}
+           "ftrrbm_shuffled_source": "FTrRBM, shuffled source", "trrbm": "full TrRBM",
+           "search": "learned correspondence (search)", "refined": "learned, refined",
+           "ftrrbm_paired": "FTrRBM on search-proposed pairs",
+           "search_plus_target": "search + the real target samples",
+           "master": "MASTER (scale 1)", "search_no_dynamics": "search, no-dynamics control",
+           "search_random_candidate": "random candidate control"}
 
 
 def plot(res: dict, out_dir: pathlib.Path) -> list[str]:
@@ -245,7 +311,7 @@ def plot(res: dict, out_dir: pathlib.Path) -> list[str]:
                              % res["preset"]["cap"])):
         for m in METHODS:
             block = res[key].get(m)
-            if block is None:
+            if block is None or m not in _LABELS:
                 continue
             mean = np.array(block["mean"], dtype=float)
             ci = np.array([np.nan if c is None else c for c in block["ci95"]], dtype=float)

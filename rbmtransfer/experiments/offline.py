@@ -44,6 +44,7 @@ import jax
 import jax.numpy as jnp
 
 from rbmtransfer import tasks, transfer
+from rbmtransfer.experiments import aligned
 from rbmtransfer.experiments.preset import Setup
 from rbmtransfer.rl import sarsa
 from rbmtransfer.rl.evaluation import evaluate
@@ -64,14 +65,23 @@ def fit_mappings(key: Array, setup: Setup) -> tuple[Mappings, Array, Array]:
     Returns:
         `(Mappings, source_random [m, ns], target_random [n, nt])`.
     """
-    p = setup.preset
-    k_s, k_t, k_f, k_tr = jax.random.split(key, 4)
-    src = transfer.random_triplets(k_s, setup.source, setup.source_params, p.n_source_random)
-    tgt = transfer.random_triplets(k_t, setup.target, setup.target_params, p.n_target_random)
+    _, _, k_f, k_tr = jax.random.split(key, 4)
+    src, tgt = random_data(key, setup)
     return Mappings(setup.ftrrbm.fit(k_f, src, tgt), setup.trrbm.fit(k_tr, src, tgt)), src, tgt
 
 
-def transfer_sets(key: Array, setup: Setup, maps: Mappings, policy) -> tuple:
+def random_data(key: Array, setup: Setup) -> tuple[Array, Array]:
+    """The seed's random source [m, ns] and target [n, nt] triplets (the key `fit_mappings`
+    gets, so loaded mappings see the same data)."""
+    p = setup.preset
+    k_s, k_t, _, _ = jax.random.split(key, 4)
+    src = transfer.random_triplets(k_s, setup.source, setup.source_params, p.n_source_random)
+    tgt = transfer.random_triplets(k_t, setup.target, setup.target_params, p.n_target_random)
+    return src, tgt
+
+
+def transfer_sets(key: Array, setup: Setup, maps: Mappings, policy, src_random: Array,
+                  tgt_random: Array) -> tuple:
     """One padded target sample set per method (stacked `[n_methods, n_transfer]`).
 
     Args:
@@ -79,18 +89,22 @@ def transfer_sets(key: Array, setup: Setup, maps: Mappings, policy) -> tuple:
         setup: `make_setup(...)`.
         maps: the seed's fitted mappings.
         policy: the near-optimal source policy, `policy(obs) -> [] int`.
+        src_random, tgt_random: the random source and target triplets the mappings learnt
+          from.
 
     Returns:
-        `(sets, greedy)`: `sets` is `Transitions` with leaves
+        `(sets, valid, greedy, diagnostics)`: `sets` is `Transitions` with leaves
         `[len(setup.preset.methods), n_transfer, ...]`, the rows of each set in random order
-        (so the first `n` rows are a random subset); `greedy` the source `Transitions`
-        sampled with the policy.
+        (so the first `n` rows are a random subset; see `aligned` for the exceptions);
+        `valid` [n_methods, n_transfer] bool the rows LSPI may use; `greedy` the source
+        `Transitions` sampled with the policy; `diagnostics` the
+        `aligned.AlignDiagnostics`.
     """
     p = setup.preset
     n = p.n_transfer
-    # Twelve slots of which eight are used: the slot of each use fixes its random numbers,
+    # Twelve slots of which nine are used: the slot of each use fixes its random numbers,
     # so the recorded offline results reproduce; the unused slots are spare.
-    (k_greedy, k_random_order, k_random, k_ftr, k_hand, k_random_source, _, k_shuffle, _,
+    (k_greedy, k_random_order, k_random, k_ftr, k_hand, k_random_source, k_align, k_shuffle, _,
      k_trrbm, _, _) = jax.random.split(key, 12)
     tgt, tgtp = setup.target, setup.target_params
     greedy = transfer.policy_transitions(k_greedy, setup.source, setup.source_params, policy, n)
@@ -121,8 +135,11 @@ def transfer_sets(key: Array, setup: Setup, maps: Mappings, policy) -> tuple:
             return transfer.transfer(k_trrbm, setup.trrbm, maps.trrbm, greedy_tr, tgt, tgtp)
         raise ValueError(f"unknown method {method!r}")
 
-    sets = [make(m) for m in p.methods]
-    return jax.tree.map(lambda *xs: jnp.stack(xs), *sets), greedy
+    align_sets, align_valid, diag = aligned.aligned_sets(
+        k_align, setup, setup.align, src_random, tgt_random, greedy_tr, n)
+    sets = [align_sets[m] if m in align_sets else make(m) for m in p.methods]
+    valid = jnp.stack([align_valid.get(m, jnp.ones((n,), bool)) for m in p.methods])
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *sets), valid, greedy, diag
 
 
 def greedy_policy(setup: Setup, weights: Array):
@@ -171,7 +188,7 @@ class OfflineResult(NamedTuple):
     finite: Array
 
 
-def solve_sets(key: Array, setup: Setup, sets) -> tuple:
+def solve_sets(key: Array, setup: Setup, sets, valid: Array | None = None) -> tuple:
     """LSPI on the first `n` rows of every set for every `n` in `preset.sizes`; evaluation.
 
     Every (method, sample count) pair is solved one after the other (`lax.map` over one
@@ -179,19 +196,24 @@ def solve_sets(key: Array, setup: Setup, sets) -> tuple:
     batched QR and grouped products run several times slower per solve under `vmap` on CPU
     (measured), and sequential solves also bound the memory.
 
+    `valid` ([n_sets, n_transfer] bool, default all True) removes rows from every prefix (a
+    filtered set).
+
     Returns:
-        `(LSPIResult with leaves [n_methods, n_sizes, ...], control steps [n_methods, n_sizes])`.
+        `(LSPIResult with leaves [n_sets, n_sizes, ...], control steps [n_sets, n_sizes])`.
     """
     p = setup.preset
     masks = transfer.prefix_masks(p.n_transfer, p.sizes)
     k_eval = key
 
-    n_methods, n_sizes = len(p.methods), len(p.sizes)
+    n_methods, n_sizes = sets.a_tm1.shape[0], len(p.sizes)
+    if valid is None:
+        valid = jnp.ones((n_methods, p.n_transfer), bool)
 
     def one(i):
         tr = jax.tree.map(lambda x: x[i // n_sizes], sets)
         return lspi(tr, setup.basis, setup.num_actions, setup.lspi_config,
-                    mask=masks[i % n_sizes])
+                    mask=masks[i % n_sizes] & valid[i // n_sizes])
 
     res = jax.lax.map(one, jnp.arange(n_methods * n_sizes))
     steps = jax.vmap(lambda w: control_steps(k_eval, setup, w))(res.weights)
@@ -222,16 +244,20 @@ def offline_seed(key: Array, setup: Setup, maps: Mappings | None = None) -> tupl
         maps: fitted mappings to reuse (`--load`); fitted here when None.
 
     Returns:
-        `(OfflineResult, maps, online_batch)`: `online_batch` is the first
-        `preset.online_init` FTrRBM-transferred transitions (the online learner's start).
+        `(OfflineResult, maps, online_batch, diagnostics)`: `online_batch` is the first
+        `preset.online_init` FTrRBM-transferred transitions (the online learner's start);
+        `diagnostics` what the learned-correspondence mappings chose
+        (`aligned.AlignDiagnostics`).
     """
     p = setup.preset
     k_map, k_pol, k_sets, k_solve, k_fid, k_ref = jax.random.split(key, 6)
     if maps is None:
-        maps, _, _ = fit_mappings(k_map, setup)
+        maps, src, tgt = fit_mappings(k_map, setup)
+    else:
+        src, tgt = random_data(k_map, setup)
     policy = source_policy(k_pol, setup)
-    sets, greedy = transfer_sets(k_sets, setup, maps, policy)
-    res, steps = solve_sets(k_solve, setup, sets)
+    sets, valid, greedy, diag = transfer_sets(k_sets, setup, maps, policy, src, tgt)
+    res, steps = solve_sets(k_solve, setup, sets, valid)
     reference = tasks.random_transitions(k_ref, setup.target, setup.target_params, 2000)
     fid = jax.vmap(lambda tr: transfer.transition_fidelity(
         k_fid, tr, setup.target, setup.target_params, reference))(sets)
@@ -246,5 +272,5 @@ def offline_seed(key: Array, setup: Setup, maps: Mappings | None = None) -> tupl
         finite=jnp.stack([h.finite for h in hist]))
     ftr = p.methods.index("ftrrbm")
     online_batch = jax.tree.map(lambda x: x[ftr, :p.online_init], sets)
-    return out, maps, online_batch
+    return out, maps, online_batch, diag
 

@@ -12,10 +12,15 @@ from rbmtransfer import tasks
 from rbmtransfer.baselines.hand_coded import hand_coded_mapping
 from rbmtransfer.rbm import TrainConfig, ftrrbm, rbm_mapping, trrbm
 from rbmtransfer.rl.basis import cartpole_basis
+from rbmtransfer.experiments.aligned import METHODS as ALIGN_METHODS
+from rbmtransfer.experiments.aligned import AlignSetup, make_align_setup
 from rbmtransfer.rl.lspi import LSPIConfig
 
-METHODS = ("ftrrbm", "random", "hand_coded", "ftrrbm_random_source", "ftrrbm_shuffled_source",
-           "trrbm")
+PAPER_METHODS = ("ftrrbm", "random", "hand_coded", "ftrrbm_random_source",
+                 "ftrrbm_shuffled_source", "trrbm")
+# The paper's rows, then the learned-correspondence rows and their controls
+# (`rbmtransfer.experiments.aligned`).
+METHODS = PAPER_METHODS + ALIGN_METHODS
 
 # The paper's reported numbers (for the report beside ours).
 PAPER = {
@@ -113,6 +118,7 @@ class Setup(NamedTuple):
     basis: Any
     num_actions: int
     lspi_config: Any
+    align: AlignSetup
 
 
 def make_setup(p: Preset) -> Setup:
@@ -130,7 +136,9 @@ def make_setup(p: Preset) -> Setup:
         # Cholesky: the fast LSTDQ factorisation, accurate at the default ridge 1e-3 on this
         # basis (rbmtransfer.rl.lspi); the QR form costs several times more per solve.
         lspi_config=LSPIConfig(gamma=float(target_params.gamma),
-                               max_iterations=p.lspi_max_iterations, solver="cholesky"))
+                               max_iterations=p.lspi_max_iterations, solver="cholesky"),
+        align=make_align_setup(source, source_params, target, target_params, p.n_hidden,
+                               p.n_factors, p.rbm_max_epochs))
 
 
 _SETUPS: dict = {}
