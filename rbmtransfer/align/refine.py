@@ -2,7 +2,8 @@
 from the best candidates of `search_mapping` by gradient descent (optax).
 
 Each of the search's `n_restarts` best candidates starts one restart (vmapped): its hard
-map becomes a full affine map `matrix @ s + offset` on the mapped target variables and
+map becomes an affine map `matrix @ s + offset` on the mapped target variables (by default
+`matrix` keeps the candidate's slots, `structure="slots"`; `"full"` frees every entry) and
 action logits (`4 x one-hot`). The loss is
 
 - the search's dynamics score (`statemap.dynamics_error`, differentiable through the soft
@@ -31,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from rbmtransfer._checks import check_positive
+from rbmtransfer._checks import check_choice, check_positive
 from rbmtransfer.align import search as _search
 from rbmtransfer.align import statemap as sm
 from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics, ridge_dynamics
@@ -73,6 +74,7 @@ class RefineSettings(NamedTuple):
     anchor_weight: float = 1.0
     n_mmd_rows: int = 256
     n_rows: int = 300
+    structure: str = "slots"
 
 
 def _mmd2(x: Array, y: Array) -> Array:
@@ -89,8 +91,8 @@ class _Params(NamedTuple):
     inv_offset: Array  # [ds]
 
 
-def _soft_map(p: _Params, mapped: Array) -> sm.StateMap:
-    return sm.StateMap(p.matrix * mapped[:, None], p.offset * mapped, mapped,
+def _soft_map(p: _Params, mapped: Array, pattern: Array) -> sm.StateMap:
+    return sm.StateMap(p.matrix * pattern, p.offset * mapped, mapped,
                        jax.nn.softmax(p.logits, axis=-1))
 
 
@@ -129,16 +131,21 @@ def refine_from_search(key, st: _search.SearchState, source, target_data, source
     mmd_src = s_states[jax.random.permutation(k_a, source.shape[0])[:n_mmd]]
     mmd_tgt = t_states[jax.random.permutation(k_b, target_data.shape[0])[:n_mmd]]
 
-    def init(c: _search.Correspondence) -> tuple[_Params, Array, Array, Array]:
+    def init(c: _search.Correspondence):
         smap = _search.to_statemap(c, dt, n_ta)
+        if settings.structure == "slots":
+            pattern = (smap.matrix != 0).astype(jnp.float32)
+        else:
+            pattern = smap.mapped[:, None] * jnp.ones((1, ds), jnp.float32)
         inverse = jnp.where(smap.matrix.T != 0, 1.0 / jnp.where(smap.matrix.T != 0,
                                                                   smap.matrix.T, 1.0), 0.0)
         p = _Params(smap.matrix, smap.offset, 4.0 * smap.action_probs, inverse,
                     jnp.zeros((ds,), jnp.float32))
-        return p, smap.mapped, jnp.log(c.scales), c.steps
+        return p, (smap.mapped, pattern), jnp.log(c.scales), c.steps
 
-    def loss_fn(p: _Params, mapped, log_scale0, steps):
-        smap = _soft_map(p, mapped)
+    def loss_fn(p: _Params, masks, log_scale0, steps):
+        mapped, pattern = masks
+        smap = _soft_map(p, mapped, pattern)
         loss = sm.dynamics_error(model, st.model, smap, rows, steps)
         m = mapped > 0
         if settings.mmd_weight > 0:
@@ -154,7 +161,7 @@ def refine_from_search(key, st: _search.SearchState, source, target_data, source
                    + jnp.mean(jnp.where(m[None], ((fwd - mmd_tgt) / t_std[None]) ** 2, 0.0)))
             loss = loss + settings.cycle_weight * cyc
         if settings.anchor_weight > 0:
-            col = jnp.sqrt(jnp.sum(p.matrix ** 2, axis=0) + 1e-12)                # [ds]
+            col = jnp.sqrt(jnp.sum((p.matrix * pattern) ** 2, axis=0) + 1e-12)    # [ds]
             loss = loss + settings.anchor_weight * jnp.mean((jnp.log(col) - log_scale0) ** 2)
         return loss
 
@@ -174,12 +181,12 @@ def refine_from_search(key, st: _search.SearchState, source, target_data, source
         final = loss_fn(p, mapped, log_scale0, steps)
         return p, mapped, jnp.where(jnp.isfinite(final), final, jnp.inf)
 
-    ps, mappeds, losses = jax.vmap(run)(starts)
+    ps, masks, losses = jax.vmap(run)(starts)
     w = jnp.argmin(losses).astype(jnp.int32)
     p = jax.tree.map(lambda x: x[w], ps)
-    mapped = mappeds[w]
+    mapped, pattern = masks[0][w], masks[1][w]
     hard = jax.nn.one_hot(jnp.argmax(p.logits, axis=-1), n_ta, dtype=jnp.float32)
-    smap = sm.StateMap(p.matrix * mapped[:, None], p.offset * mapped, mapped, hard)
+    smap = sm.StateMap(p.matrix * pattern, p.offset * mapped, mapped, hard)
     choice = jax.tree.map(lambda x: x[w], starts)
     return RefinedState(statemap=smap, choice=choice, losses=losses, winner=w, search=st,
                         informative=st.informative, model=st.model, target_data=target_data)
@@ -188,7 +195,7 @@ def refine_from_search(key, st: _search.SearchState, source, target_data, source
 def refined_mapping(source, source_params, target, target_params, *, n_restarts: int = 4,
                     steps: int = 200, learning_rate: float = 1e-2, mmd_weight: float = 0.1,
                     cycle_weight: float = 0.0, anchor_weight: float = 1.0,
-                    next_state: str = "mapped", fallback: bool = True,
+                    structure: str = "slots", next_state: str = "mapped", fallback: bool = True,
                     model: DynamicsModel | None = None, name: str = "refined",
                     **search_kwargs) -> Mapping:
     """A `Mapping` that refines the search's best candidates continuously (module docstring).
@@ -199,6 +206,11 @@ def refined_mapping(source, source_params, target, target_params, *, n_restarts:
         steps: Adam steps per restart.
         learning_rate: Adam's learning rate.
         mmd_weight, cycle_weight, anchor_weight: weights of the loss terms (>= 0).
+        structure: "slots" (default): each source variable keeps the target variable its
+          candidate gave it, with a continuous signed scale, plus an offset per mapped
+          target variable; "full": every mapped target variable an affine function of all
+          source variables. (On development seeds 100-103 of IP->CP, "full" mixed the
+          pendulum's angle into the pole's angular velocity and its samples were useless.)
         next_state, fallback: as `search_mapping`.
         model: the target dynamics model (default `ridge_dynamics()`).
         name: the mapping's name.
@@ -216,8 +228,9 @@ def refined_mapping(source, source_params, target, target_params, *, n_restarts:
             raise ValueError(f"{nm} must be a number >= 0, got {v!r}")
     search_settings = _search.check_settings(_search.SearchSettings(
         next_state=next_state, fallback=fallback, **search_kwargs))
+    check_choice("structure", structure, ("slots", "full"))
     settings = RefineSettings(n_restarts, steps, float(learning_rate), float(mmd_weight),
-                              float(cycle_weight), float(anchor_weight))
+                              float(cycle_weight), float(anchor_weight), structure=structure)
     model = ridge_dynamics() if model is None else model
 
     def core(key, src, tgt, s_task, s_params, t_task, t_params, ss, mdl):

@@ -290,8 +290,8 @@ def _search(scorer: _Scorer, family: Correspondence, coarse: tuple, fine_octaves
             cur, cur_dyn, cur_ba, ba_ref = carry
             i, factors = inp
             scales = jnp.repeat(cur.scales[:, None, :], nf, axis=1)
-            col = jax.nn.one_hot(i, ds, dtype=jnp.float32)
-            scales = scales * (1.0 + (factors[None, :, None] - 1.0) * col[None, None, :])
+            col = jnp.arange(ds) == i
+            scales = scales * jnp.where(col[None, None, :], factors[None, :, None], 1.0)
             rep = lambda x: jnp.repeat(x[:, None], nf, 1).reshape((k * nf,) + x.shape[1:])
             dyn, st, ba = _chunked_map(
                 lambda a, b, c, d: jax.tree.map(lambda x: x[0], scorer(a, b, c, d[None])),

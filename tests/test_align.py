@@ -1,0 +1,221 @@
+"""rbmtransfer.align: the learned correspondence recovers a known transform, resists collapse,
+is deterministic and composable (jit, vmap), and rejects bad input early."""
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rbmtransfer import align, tasks, transfer
+from rbmtransfer.align import statemap as sm
+from rbmtransfer.align.search import Correspondence, to_statemap
+from rbmtransfer.tasks._base import make_task
+
+# Source variable i = SIGNS[i] * SCALES[i] * base variable PERM[i]; source action a is base
+# action ACTION_PERM[a]. The inverse (what the search must find): source variable i -> target
+# variable PERM[i], sign SIGNS[i], scale 1 / SCALES[i]; source action a -> ACTION_PERM[a].
+PERM = np.array([1, 0])
+SIGNS = np.array([-1.0, 1.0], np.float32)
+SCALES = np.array([2.0, 0.5], np.float32)
+ACTION_PERM = np.array([1, 0])
+
+
+def transformed_copy(base, base_params, scales=SCALES):
+    """`base` seen through the transform above, built from the base task's own functions."""
+    gain = jnp.asarray(SIGNS * scales)
+    perm = jnp.asarray(PERM)
+    inv = jnp.asarray(np.argsort(PERM))
+
+    def to_src(s):
+        return gain * s[perm]
+
+    def to_base(x):
+        return (x / gain)[inv]
+
+    params = base_params._replace(
+        action_values=jnp.asarray(base_params.action_values)[jnp.asarray(ACTION_PERM)])
+
+    def dynamics(key, s, a, p):
+        return to_src(base.dynamics(key, to_base(s), a, p))
+
+    def reward(s, a, s2, p):
+        return base.reward(to_base(s), a, to_base(s2), p)
+
+    def terminated(s2, p):
+        return base.terminated(to_base(s2), p)
+
+    def reset(key, p):
+        state, _ = base.reset(key, p)
+        s = to_src(state.s)
+        return state._replace(s=s), s
+
+    return make_task("transformed", base.state_dim, dynamics, reward, terminated, reset), params
+
+
+def asymmetric_pendulum():
+    """The paper pendulum with torques {-10, +4}: unequal torques break its mirror symmetry,
+    so exactly one correspondence (not also its mirror image) reproduces the dynamics."""
+    base, params = tasks.make("pendulum")
+    return base, params._replace(action_values=jnp.array([-10.0, 4.0], jnp.float32))
+
+
+@pytest.fixture(scope="module")
+def pair():
+    base, base_params = asymmetric_pendulum()
+    src_task, src_params = transformed_copy(base, base_params)
+    k1, k2 = jax.random.split(jax.random.key(7))
+    src = transfer.random_triplets(k1, src_task, src_params, 1500)
+    tgt = transfer.random_triplets(k2, base, base_params, 1500)
+    return base, base_params, src_task, src_params, src, tgt
+
+
+def test_search_recovers_the_inverse_transform_exactly(pair):
+    base, bp, st_task, sp, src, tgt = pair
+    m = align.search_mapping(st_task, sp, base, bp, reward_aware=False)
+    st = m.fit(jax.random.key(0), src, tgt)
+    c = jax.tree.map(np.asarray, st.choice)
+    np.testing.assert_array_equal(c.slots, PERM)
+    np.testing.assert_array_equal(c.signs, SIGNS)
+    # The grid holds the true scales: equal up to float32 rounding of the grid's factors.
+    np.testing.assert_allclose(c.scales, 1.0 / SCALES, rtol=1e-6)
+    np.testing.assert_array_equal(c.actions, ACTION_PERM)
+    assert int(c.steps) == 1
+    assert bool(st.informative) and float(st.ratio) < 0.1
+    # Mapped source triplets are the base task's own transitions.
+    out = m.apply(jax.random.key(1), st, src[:50])
+    d = base.state_dim
+    np.testing.assert_allclose(out[:, :d], jax.vmap(lambda x: (x / (SIGNS * SCALES))[
+        np.argsort(PERM)])(src[:50, :d]), rtol=1e-5, atol=1e-5)
+    assert "far better than its null" in align.describe(st)
+
+
+def test_reward_aware_search_agrees_on_the_synthetic_pair(pair):
+    base, bp, st_task, sp, src, tgt = pair
+    st = align.search_mapping(st_task, sp, base, bp).fit(jax.random.key(0), src, tgt)
+    np.testing.assert_array_equal(np.asarray(st.choice.slots), PERM)
+    np.testing.assert_array_equal(np.asarray(st.choice.actions), ACTION_PERM)
+
+
+@pytest.mark.parametrize("structure", ["slots", "full"])
+def test_refined_recovers_off_grid_scales_within_a_few_percent(structure):
+    base, bp = asymmetric_pendulum()
+    scales = np.array([1.7, 0.6], np.float32)        # inverse 0.588, 1.667: off the grid
+    st_task, sp = transformed_copy(base, bp, scales)
+    k1, k2 = jax.random.split(jax.random.key(3))
+    src = transfer.random_triplets(k1, st_task, sp, 1500)
+    tgt = transfer.random_triplets(k2, base, bp, 1500)
+    m = align.refined_mapping(st_task, sp, base, bp, reward_aware=False, mmd_weight=0.0,
+                              anchor_weight=0.0, steps=300, structure=structure)
+    st = m.fit(jax.random.key(0), src, tgt)
+    matrix = np.asarray(st.statemap.matrix)
+    got = matrix[PERM, np.arange(2)] * SIGNS         # the recovered inverse scales
+    np.testing.assert_allclose(got, 1.0 / scales, rtol=0.03)
+    np.testing.assert_array_equal(np.argmax(np.asarray(st.statemap.action_probs), 1),
+                                  ACTION_PERM)
+
+
+def test_collapse_onto_a_fixed_point_scores_worse_than_the_truth():
+    cp, cpp = tasks.make("cartpole")
+    k1, k2, k3 = jax.random.split(jax.random.key(11), 3)
+    tgt = transfer.random_triplets(k1, cp, cpp, 2000)
+    src = transfer.random_triplets(k2, cp, cpp, 2000)
+    model = align.ridge_dynamics()
+    mstate = model.fit(tgt, cpp.action_values)
+    rows = sm.score_rows(k3, src, tgt, 1000, cpp.action_values)
+    truth = to_statemap(Correspondence(jnp.arange(4), jnp.ones(4), jnp.ones(4),
+                                       jnp.arange(3), 1), 4, 3)
+    # Every state to the upright rest state, every action to zero force: a fixed point.
+    collapse = truth._replace(matrix=jnp.zeros((4, 4)),
+                              action_probs=jax.nn.one_hot(jnp.array([1, 1, 1]), 3))
+    shrink = truth._replace(matrix=0.05 * jnp.eye(4))
+    e_true = float(sm.dynamics_error(model, mstate, truth, rows))
+    assert e_true < 0.05
+    assert float(sm.dynamics_error(model, mstate, collapse, rows)) > 10 * e_true
+    assert float(sm.dynamics_error(model, mstate, shrink, rows)) > 10 * e_true
+
+
+def test_dynamics_model_explains_cartpole_inside_its_data():
+    cp, cpp = tasks.make("cartpole")
+    data = transfer.random_triplets(jax.random.key(0), cp, cpp, 2000)
+    test = transfer.random_triplets(jax.random.key(1), cp, cpp, 500)
+    model = align.ridge_dynamics()
+    st = model.fit(data, cpp.action_values)
+    a = sm.decode_actions(cpp.action_values, test[:, 4])
+    pred = jax.vmap(model.predict, (None, 0, 0))(st, test[:, :4], jax.nn.one_hot(a, 3))
+    err = (pred - (test[:, 5:] - test[:, :4])) / st.delta_std[None, :]
+    assert float(jnp.sqrt(jnp.mean(err ** 2))) < 0.05
+
+
+def test_same_key_same_result_jit_equals_eager_vmap_equals_loop(pair):
+    base, bp, st_task, sp, src, tgt = pair
+    m = align.search_mapping(st_task, sp, base, bp, n_score_rows=300, n_top=2, sweeps=1)
+    keys = jax.random.split(jax.random.key(5), 2)
+    a = m.fit(keys[0], src, tgt)
+    b = m.fit(keys[0], src, tgt)
+    c = jax.jit(m.fit)(keys[0], src, tgt)
+    for x, y in ((a, b), (a, c)):
+        jax.tree.map(np.testing.assert_array_equal, x.choice, y.choice)
+        np.testing.assert_allclose(float(x.score), float(y.score), rtol=1e-5)
+    srcs = jnp.stack([src, src[::-1]])
+    tgts = jnp.stack([tgt, tgt[::-1]])
+    batched = jax.vmap(m.fit)(keys, srcs, tgts)
+    for i in range(2):
+        one = m.fit(keys[i], srcs[i], tgts[i])
+        jax.tree.map(np.testing.assert_array_equal, one.choice,
+                     jax.tree.map(lambda x: x[i], batched.choice))
+        np.testing.assert_allclose(float(one.score), float(batched.score[i]), rtol=1e-4)
+    out = jax.jit(m.apply)(keys[1], a, src[:20])
+    np.testing.assert_array_equal(out, m.apply(keys[1], a, src[:20]))
+
+
+def test_fallback_returns_the_real_target_samples(pair):
+    base, bp, st_task, sp, src, tgt = pair
+    m = align.search_mapping(st_task, sp, base, bp, reward_aware=False, n_top=2, sweeps=1,
+                             max_null_ratio=1e-9)     # nothing can pass: forced fallback
+    st = m.fit(jax.random.key(0), src, tgt)
+    assert not bool(st.informative)
+    assert "NO better than its null" in align.describe(st)
+    out = m.apply(jax.random.key(1), st, jnp.concatenate([src, src])[:2000])
+    np.testing.assert_array_equal(out, tgt[jnp.arange(2000) % tgt.shape[0]])
+
+
+def test_bad_input_is_rejected_before_any_compile(pair):
+    base, bp, st_task, sp, src, tgt = pair
+    cp, cpp = tasks.make("cartpole")
+    with pytest.raises(ValueError, match="cannot map 4 source state variables"):
+        align.search_mapping(cp, cpp, base, bp)
+    m = align.search_mapping(st_task, sp, base, bp)
+    t = time.perf_counter()
+    with pytest.raises(ValueError, match="target must have shape"):
+        m.fit(jax.random.key(0), src, src[:, :3])
+    with pytest.raises(ValueError, match="target must hold at least"):
+        m.fit(jax.random.key(0), src, tgt[:5])
+    with pytest.raises(ValueError, match="source must be finite"):
+        m.fit(jax.random.key(0), src.at[3, 1].set(jnp.nan), tgt)
+    with pytest.raises(ValueError, match="next_state"):
+        align.search_mapping(st_task, sp, base, bp, next_state="oracle")
+    with pytest.raises(ValueError, match="coarse_scales"):
+        align.search_mapping(st_task, sp, base, bp, coarse_scales=(0.0,))
+    with pytest.raises(ValueError, match="anchor_weight"):
+        align.refined_mapping(st_task, sp, base, bp, anchor_weight=-1.0)
+    # Host checks only: a compile of the search would take seconds.
+    assert time.perf_counter() - t < 2.0
+
+
+def test_paired_rbm_trains_on_nearest_target_rows(pair):
+    from rbmtransfer.rbm import TrainConfig, ftrrbm
+
+    base, bp, st_task, sp, src, tgt = pair
+    aligner = align.search_mapping(st_task, sp, base, bp, reward_aware=False, n_top=2,
+                                   sweeps=1)
+    m = align.paired_rbm_mapping(ftrrbm, 8, 4, aligner, TrainConfig(max_epochs=3))
+    st = m.fit(jax.random.key(0), src[:400], tgt[:400])
+    # The proposed partner of a source row is the real target row nearest its image.
+    image = aligner.apply(jax.random.key(0), st.aligner, src[:400])
+    assert st.pair_index.shape == (400,)
+    d_pair = jnp.sum((image[:, :2] - tgt[st.pair_index, :2]) ** 2, 1)
+    d_rand = jnp.sum((image[:, :2] - tgt[jnp.arange(400)[::-1], :2]) ** 2, 1)
+    assert float(jnp.mean(d_pair)) < 0.1 * float(jnp.mean(d_rand))
+    assert m.apply(jax.random.key(1), st, src[:7]).shape == (7, 5)
+    assert bool(st.rbm.history.finite)
