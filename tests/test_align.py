@@ -219,3 +219,18 @@ def test_paired_rbm_trains_on_nearest_target_rows(pair):
     assert float(jnp.mean(d_pair)) < 0.1 * float(jnp.mean(d_rand))
     assert m.apply(jax.random.key(1), st, src[:7]).shape == (7, 5)
     assert bool(st.rbm.history.finite)
+
+
+def test_switching_the_reward_off_gives_the_dynamics_only_search(pair):
+    from rbmtransfer.align import search as search_module
+
+    base, bp, st_task, sp, src, tgt = pair
+    kw = dict(n_score_rows=300, n_top=2, sweeps=1)
+    blind = align.search_mapping(st_task, sp, base, bp, reward_aware=False, **kw)
+    settings = search_module.check_settings(search_module.SearchSettings(**kw))
+    a = blind.fit(jax.random.key(2), src, tgt)
+    b = jax.jit(lambda k: search_module.search_core(
+        k, src, tgt, st_task, sp, base, bp, settings, align.ridge_dynamics(),
+        jnp.array(False)))(jax.random.key(2))
+    jax.tree.map(np.testing.assert_array_equal, a.choice, b.choice)
+    np.testing.assert_allclose(float(a.score), float(b.score), rtol=1e-5)

@@ -375,8 +375,12 @@ def _is_traced(*xs) -> bool:
 
 def search_core(key: Array, source: Array, target_data: Array, source_task, source_params,
                 target, target_params, settings: SearchSettings,
-                model: DynamicsModel) -> SearchState:
-    """Pure, jittable `fit` of `search_mapping` (no host checks)."""
+                model: DynamicsModel, use_reward: Array | None = None) -> SearchState:
+    """Pure, jittable `fit` of `search_mapping` (no host checks).
+
+    `use_reward` ([] bool, may be traced) switches a reward-aware search's reward agreement
+    off (False gives the dynamics-only choice), so that both variants can share one vmapped
+    call."""
     ds, dt = source_task.state_dim, target.state_dim
     s_vals = jnp.asarray(source_params.action_values, jnp.float32)
     t_vals = jnp.asarray(target_params.action_values, jnp.float32)
@@ -390,6 +394,8 @@ def search_core(key: Array, source: Array, target_data: Array, source_task, sour
     rows = sm.score_rows(k_rows, source, target_data, settings.n_score_rows, s_vals, reward)
     r_t, _ = _target_labels(target, target_params, target_data, dt)
     outcome = sm.fit_outcome(rows.r_t, r_t)
+    if use_reward is not None:
+        outcome = outcome._replace(source_varies=outcome.source_varies & use_reward)
     scorer = _Scorer(model, mstate, rows, outcome, target, target_params, dt, n_ta,
                      settings.reward_aware, settings.target_outcome)
     args = (family, settings.coarse_scales, settings.fine_octaves, settings.sweeps,
@@ -401,6 +407,9 @@ def search_core(key: Array, source: Array, target_data: Array, source_task, sour
     r_null = rows.r_t if reward is None else jax.vmap(reward)(rows.s_tm1, rows.a_tm1, s_t_null)
     null_rows = rows._replace(s_t=s_t_null, r_t=jnp.asarray(r_null, jnp.float32))
     null_outcome = sm.fit_outcome(null_rows.r_t, r_t)
+    if use_reward is not None:
+        null_outcome = null_outcome._replace(
+            source_varies=null_outcome.source_varies & use_reward)
     both = jax.tree.map(lambda a, b: jnp.stack([a, b]), (rows, outcome),
                         (null_rows, null_outcome))
     out = jax.vmap(lambda r, o: _search(scorer._replace(rows=r, outcome=o), *args))(*both)

@@ -170,11 +170,14 @@ def aligned_sets(key: Array, setup, aset: AlignSetup, src: Array, tgt: Array,
     ds = setup.source.state_dim
     perm = jax.random.permutation(k_nodyn_perm, src.shape[0])
     src_nodyn = src.at[:, ds + 1:].set(src[perm, ds + 1:])
-    # The search and its no-dynamics control in one vmapped call (one compiled search).
-    both = jax.vmap(aset.search.fit)(jnp.stack([k_fit, k_fit_nodyn]),
-                                     jnp.stack([src, src_nodyn]), jnp.stack([tgt, tgt]))
-    st, st_nodyn = (jax.tree.map(lambda x: x[i], both) for i in (0, 1))
-    st_dyn = aset.search_dynamics_only.fit(k_fit_dyn, src, tgt)
+    # The search, its no-dynamics control and its dynamics-only variant (the reward agreement
+    # switched off) in one vmapped call: one compiled search.
+    fit3 = jax.vmap(lambda k, s, use: _search.search_core(
+        k, s, tgt, setup.source, setup.source_params, tt, tp, _search.SearchSettings(),
+        _MODEL, use))
+    three = fit3(jnp.stack([k_fit, k_fit_nodyn, k_fit_dyn]), jnp.stack([src, src_nodyn, src]),
+                 jnp.array([True, True, False]))
+    st, st_nodyn, st_dyn = (jax.tree.map(lambda x: x[i], three) for i in range(3))
     st_master = aset.master.fit(k_fit_master, src, tgt)
     # The refined map and the paired FTrRBM start from this seed's search.
     st_ref = refine.refine_from_search(k_fit_ref, st, src, tgt, setup.source,
