@@ -13,6 +13,11 @@ control steps moved by up to 0.6 steps of ~1000 for random samples, 8 of ~95 for
 227 for the random-source control, whose seeds spread over +-500; same conclusions). At
 the small sizes the tests check, the results are bit-identical.
 
+`run(fn, seeds, chunk=c)` runs the seeds `c` at a time (one compiled call, reused for every
+chunk), so a sweep's memory is bounded by one chunk; `chunk_for_memory` picks `c` from a
+per-seed footprint and the host's memory, and a per-chunk callback can report progress and
+save partial results (`rbmtransfer.experiments.checkpoint`).
+
 On a multi-core CPU, XLA runs one sweep's small batched products on about one core, so
 several host devices (one per core) speed a sweep up: the 32-seed RBM training sweep of
 `rbmtransfer bench rbm` ran about 2x faster per seed on 2 devices than on 1. (Sweeps that
@@ -24,6 +29,7 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 from typing import Any, Callable, Sequence
 
 import jax
@@ -33,7 +39,8 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from rbmtransfer._checks import check_seeds
 
-__all__ = ["run", "summarise", "t_quantile_975"]
+__all__ = ["check_chunk", "chunk_for_memory", "physical_memory_bytes", "run", "summarise",
+           "t_quantile_975"]
 
 _AXIS = "seed"
 
@@ -57,17 +64,56 @@ def _sweep_fn(fn: Callable[[jax.Array], Any], devices: tuple) -> tuple[Callable,
     return jax.jit(sharded), NamedSharding(mesh, spec)
 
 
-def run(fn: Callable[[jax.Array], Any], seeds: int | Sequence[int] | np.ndarray, *,
-        devices: Sequence[jax.Device] | None = None) -> Any:
-    """Runs `fn(key)` for every seed, vmapped and sharded over devices, in one jitted call.
+def check_chunk(chunk) -> int | None:
+    """Checks a chunk size (seeds per sweep call): None or a positive int; returns it.
 
-    The seed axis is padded (by repeating the last seed) to a multiple of the device count,
-    split evenly over the devices with `jax.shard_map`, and the padding is dropped from the
-    result. The key of seed `s` is `jax.random.key(s)`, so a seed's random numbers are the
-    same whatever the device count and other seeds (its results, up to float rounding: see
-    the module docstring). The sweep is jitted
-    once per `fn` object and padded seed count: pass the same function object (not a fresh
-    lambda) to reuse the compiled code.
+    >>> check_chunk(8), check_chunk(None)
+    (8, None)
+    """
+    if chunk is None:
+        return None
+    if isinstance(chunk, (bool, np.bool_)) or not isinstance(chunk, (int, np.integer)):
+        raise ValueError(f"chunk must be a positive integer (seeds per call) or None, "
+                         f"got {chunk!r}")
+    if chunk < 1:
+        raise ValueError(f"chunk must be a positive integer (seeds per call), got {chunk}")
+    return int(chunk)
+
+
+def _to_host(x):
+    # PRNG key arrays have no NumPy form; they stay JAX arrays.
+    return x if jnp.issubdtype(x.dtype, jax.dtypes.extended) else np.asarray(x)
+
+
+def _concat(*xs):
+    if isinstance(xs[0], np.ndarray):
+        return np.concatenate(xs)
+    return jnp.concatenate(xs)
+
+
+def run(fn: Callable[[jax.Array], Any], seeds: int | Sequence[int] | np.ndarray, *,
+        devices: Sequence[jax.Device] | None = None, chunk: int | None = None,
+        callback: Callable[[np.ndarray, Any], Any] | None = None) -> Any:
+    """Runs `fn(key)` for every seed, vmapped and sharded over devices, in jitted calls.
+
+    Without `chunk`, all seeds go in one call. The seed axis is padded (by repeating the
+    last seed) to a multiple of the device count, split evenly over the devices with
+    `jax.shard_map`, and the padding is dropped from the result. The key of seed `s` is
+    `jax.random.key(s)`, so a seed's random numbers are the same whatever the device count,
+    chunking and other seeds (its results, up to float rounding: see the module docstring).
+
+    With `chunk`, the seeds go in calls of `chunk` seeds each (in order; the last chunk is
+    padded by repeating its last seed), so the memory a sweep holds at once is one chunk's
+    and not all seeds'. Every chunk has the same shape, so it is compiled once and reused.
+    A seed's result is the unchunked one, bit for bit where the per-device batch
+    (`ceil(chunk / n_devices)`) gives the same program (always at the tests' sizes; at
+    large sizes XLA may round differently for another batch size, see the module
+    docstring). After each chunk, `callback(block_seeds, block_out)` gets that chunk's
+    seeds `[k]` and results (leaves `[k, ...]`, padding dropped): a place to report
+    progress and save partial results; an exception there stops the sweep.
+
+    The sweep is jitted once per `fn` object and padded call size: pass the same function
+    object (not a fresh lambda) to reuse the compiled code.
 
     Args:
         fn: per-seed function `fn(key) -> pytree of arrays`, written for one unbatched seed
@@ -75,34 +121,114 @@ def run(fn: Callable[[jax.Array], Any], seeds: int | Sequence[int] | np.ndarray,
         seeds: an int `n` (seeds 0..n-1) or a 1-d list/array of integer seeds in
             [0, 2**32) (repeats allowed).
         devices: devices to shard over; default all of `jax.local_devices()`.
+        chunk: seeds per call (a positive int); None (default) or at least the number of
+            seeds: one call.
+        callback: optional `callback(block_seeds [k] uint32, block_out)`, called after each
+            call (once without chunking).
 
     Returns:
         The pytree `fn` returns, each leaf with a new leading axis `[n_seeds, ...]` in the
-        order of `seeds`. Without padding the leaves stay sharded over the devices.
+        order of `seeds`. From one call, the leaves stay JAX arrays (sharded over the
+        devices when there is no padding); from several chunks, they are NumPy arrays
+        gathered on the host after each chunk (PRNG key leaves stay JAX arrays).
 
     Raises:
-        ValueError: `seeds` empty, negative, non-integer, too large, or not 1-d.
+        ValueError: `seeds` empty, negative, non-integer, too large, or not 1-d; `chunk`
+            not a positive integer; `fn` or `callback` not callable. Raised before any
+            compilation.
 
     >>> out = run(lambda key: jax.random.uniform(key, (2,)), 3)
     >>> out.shape
     (3, 2)
     >>> bool(jnp.all(out[1] == jax.random.uniform(jax.random.key(1), (2,))))
     True
+    >>> done = []
+    >>> chunked = run(lambda key: jax.random.uniform(key, (2,)), 5, chunk=2,
+    ...               callback=lambda block, out: done.append(block.tolist()))
+    >>> chunked.shape, done
+    ((5, 2), [[0, 1], [2, 3], [4]])
     """
     seeds = check_seeds("seeds", seeds)
+    chunk = check_chunk(chunk)
     if not callable(fn):
         raise ValueError(f"fn must be a callable fn(key) -> pytree, got {type(fn).__name__}")
+    if callback is not None and not callable(callback):
+        raise ValueError(f"callback must be callable or None, got {type(callback).__name__}")
     devices = tuple(jax.local_devices() if devices is None else devices)
     if not devices:
         raise ValueError("devices must name at least one device")
     n, n_dev = len(seeds), len(devices)
-    n_pad = -(-n // n_dev) * n_dev
-    padded = np.concatenate([seeds, np.full(n_pad - n, seeds[-1], seeds.dtype)])
     sweep, sharding = _sweep_fn(fn, devices)
-    out = sweep(jax.device_put(padded, sharding))
-    if n_pad == n:
+
+    def call(block, size):  # block: [k <= size] seeds, one padded call of `size`
+        padded = np.concatenate([block, np.full(size - len(block), block[-1], block.dtype)])
+        out = sweep(jax.device_put(padded, sharding))
+        if size == len(block):
+            return out
+        return jax.tree_util.tree_map(lambda x: x[:len(block)], out)
+
+    if chunk is None or chunk >= n:
+        out = call(seeds, -(-n // n_dev) * n_dev)
+        if callback is not None:
+            callback(seeds, out)
         return out
-    return jax.tree_util.tree_map(lambda x: x[:n], out)
+    size = -(-chunk // n_dev) * n_dev
+    parts = []
+    for start in range(0, n, chunk):
+        block = seeds[start:start + chunk]
+        out = jax.tree_util.tree_map(_to_host, call(block, size))
+        parts.append(out)
+        if callback is not None:
+            callback(block, out)
+    return jax.tree_util.tree_map(_concat, *parts)
+
+
+def physical_memory_bytes() -> int:
+    """This host's physical memory in bytes, or the cgroup (v2) limit where that is lower.
+
+    >>> physical_memory_bytes() > 0
+    True
+    """
+    total = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    try:  # a container's limit; "max" (no limit) or no cgroup v2: keep the host's
+        with open("/sys/fs/cgroup/memory.max") as f:
+            total = min(total, int(f.read().strip()))
+    except (OSError, ValueError):
+        pass
+    return int(total)
+
+
+def chunk_for_memory(seed_bytes: float, *, fixed_bytes: float = 0.0, fraction: float = 0.5,
+                     total_bytes: int | None = None) -> int:
+    """The most seeds per chunk whose estimated peak memory fits in a share of the memory.
+
+    The peak of a chunk of `c` seeds is estimated as `fixed_bytes + c * seed_bytes` (a
+    process's memory before its first seed, plus a per-seed footprint: both measured per
+    job, see the jobs' `SEED_BYTES`), and `c` is the largest count with that estimate at
+    most `fraction * total_bytes`; at least 1.
+
+    Args:
+        seed_bytes: estimated peak bytes per seed of one call (> 0).
+        fixed_bytes: estimated bytes that do not grow with the seeds (>= 0).
+        fraction: share of the memory a sweep may use, in (0, 1].
+        total_bytes: the memory; default `physical_memory_bytes()`.
+
+    Returns:
+        A positive int chunk size.
+
+    >>> chunk_for_memory(0.25e9, fixed_bytes=1e9, total_bytes=24e9)
+    44
+    >>> chunk_for_memory(1e9, fixed_bytes=5e9, total_bytes=8e9)
+    1
+    """
+    if not (isinstance(seed_bytes, (int, float)) and seed_bytes > 0):
+        raise ValueError(f"seed_bytes must be a positive number, got {seed_bytes!r}")
+    if not (isinstance(fixed_bytes, (int, float)) and fixed_bytes >= 0):
+        raise ValueError(f"fixed_bytes must be a number >= 0, got {fixed_bytes!r}")
+    if not (isinstance(fraction, (int, float)) and 0 < fraction <= 1):
+        raise ValueError(f"fraction must lie in (0, 1], got {fraction!r}")
+    total = physical_memory_bytes() if total_bytes is None else total_bytes
+    return max(1, int((fraction * total - fixed_bytes) // seed_bytes))
 
 
 # Two-sided 95% Student-t quantiles t_{0.975, df} for df = 1..30 (standard table values,

@@ -93,6 +93,92 @@ def test_jit_traces_once_per_fn_and_seed_count():
     assert len(traces) == 2
 
 
+@pytest.mark.parametrize("chunk", [1, 3, 4, 8, 20])
+def test_chunked_equals_unchunked_per_seed(chunk):
+    whole = sweep.run(per_seed, 8)
+    chunked = sweep.run(per_seed, 8, chunk=chunk)  # 3: chunks 3, 3, 2 (the last one padded)
+    for name in whole:
+        assert chunked[name].shape == whole[name].shape
+        np.testing.assert_array_equal(np.asarray(chunked[name]), np.asarray(whole[name]),
+                                      err_msg=name)
+
+
+def test_uneven_last_chunk_keeps_order_and_calls_back_per_chunk():
+    seeds = [9, 4, 7, 1, 3]
+    calls = []
+    out = sweep.run(per_seed, seeds, chunk=2,
+                    callback=lambda block, res: calls.append((block.tolist(), res["h"].shape)))
+    assert calls == [([9, 4], (2, 3)), ([7, 1], (2, 3)), ([3], (1, 3))]
+    ref = _reference(seeds)
+    assert isinstance(out["h"], np.ndarray) and out["h"].shape == (5, 3)
+    for name in ref:
+        np.testing.assert_allclose(out[name], ref[name], rtol=1e-6, atol=1e-7)
+
+
+def test_chunks_reuse_one_compiled_call():
+    traces = []
+
+    def fn(key):
+        traces.append(1)  # runs only while tracing
+        return jax.random.uniform(key, (2,))
+
+    sweep.run(fn, 10, chunk=4)  # chunks of 4, 4 and 2 (padded to 4): one trace
+    assert len(traces) == 1
+    sweep.run(fn, list(range(20, 32)), chunk=4)  # other seeds, same chunk: still one
+    assert len(traces) == 1
+    sweep.run(fn, 4)  # one call of 4 seeds: the same shape as a chunk
+    assert len(traces) == 1
+
+
+def test_callback_exception_stops_the_sweep_after_the_finished_chunks():
+    done = []
+
+    def callback(block, out):
+        done.append(block.tolist())
+        if len(done) == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        sweep.run(per_seed, 7, chunk=3, callback=callback)
+    assert done == [[0, 1, 2], [3, 4, 5]]
+
+
+def test_callback_without_chunk_is_called_once():
+    calls = []
+    out = sweep.run(per_seed, 3, callback=lambda block, res: calls.append(block.tolist()))
+    assert calls == [[0, 1, 2]] and out["h"].shape == (3, 3)
+
+
+@pytest.mark.parametrize("bad", [0, -1, 2.0, True, "4", np.float32(3)])
+def test_bad_chunk_raises_before_compiling(bad):
+    traces = []
+
+    def fn(key):
+        traces.append(1)
+        return jax.random.uniform(key)
+
+    with pytest.raises(ValueError, match="chunk must be a positive integer"):
+        sweep.run(fn, 4, chunk=bad)
+    assert traces == []
+    with pytest.raises(ValueError, match="callback"):
+        sweep.run(fn, 4, callback=3)
+    assert traces == []
+
+
+def test_chunk_for_memory():
+    gb = 1e9
+    assert sweep.chunk_for_memory(0.5 * gb, fixed_bytes=2 * gb, total_bytes=24 * gb) == 20
+    assert sweep.chunk_for_memory(0.5 * gb, total_bytes=24 * gb, fraction=0.25) == 12
+    assert sweep.chunk_for_memory(10 * gb, total_bytes=8 * gb) == 1  # never below one seed
+    assert sweep.chunk_for_memory(1.0) >= 1
+    assert sweep.physical_memory_bytes() == min(
+        sweep.physical_memory_bytes(), os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    for kw in ({"seed_bytes": 0}, {"seed_bytes": 1, "fraction": 0},
+               {"seed_bytes": 1, "fraction": 1.5}, {"seed_bytes": 1, "fixed_bytes": -1}):
+        with pytest.raises(ValueError):
+            sweep.chunk_for_memory(**kw)
+
+
 def test_summarise_matches_scipy_t_interval():
     stats = pytest.importorskip("scipy.stats")
     rng = np.random.default_rng(0)
@@ -134,12 +220,14 @@ _FOUR_DEVICE_SCRIPT = textwrap.dedent("""
     full = sweep.run(per_seed, 8)      # 2 seeds per device, no padding
     padded = sweep.run(per_seed, 5)    # padded to 8, padding dropped
     listed = sweep.run(per_seed, [7, 2, 4])
+    chunked = sweep.run(per_seed, 8, chunk=3)  # calls of 4 (3 seeds + 1 padding), 1 per device
     print(json.dumps({{
         "n_devices_used": len(full["h"].sharding.device_set),
         "shard_shapes": sorted({{tuple(s.data.shape) for s in full["h"].addressable_shards}}),
         "full": {{k: np.asarray(v).tolist() for k, v in full.items()}},
         "padded": {{k: np.asarray(v).tolist() for k, v in padded.items()}},
         "listed": {{k: np.asarray(v).tolist() for k, v in listed.items()}},
+        "chunked": {{k: np.asarray(v).tolist() for k, v in chunked.items()}},
     }}))
 """)
 
@@ -156,6 +244,7 @@ def test_four_devices_give_the_same_per_seed_results_as_one():
     assert len(jax.local_devices()) == 1  # this process: the 1-device baseline
     one = {n: sweep.run(per_seed, seeds) for n, seeds in
            [("full", 8), ("padded", 5), ("listed", [7, 2, 4])]}
+    one["chunked"] = one["full"]
     for case, ref in one.items():
         assert len(got[case]["h"]) == len(ref["h"])
         for name in ref:
