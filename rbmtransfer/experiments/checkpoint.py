@@ -1,0 +1,248 @@
+"""Per-seed results of a chunked sweep on disk, so an interrupted job can resume (`--resume`).
+
+A `run` job writes, after every chunk of seeds, `<name>.partial.json` beside its result:
+
+    {"partial": true, "config": {...}, "seeds": [asked, in order], "dtypes": {leaf: dtype},
+     "wall_s": {...}, "per_seed": {"<seed>": {leaf: value}, ...}}
+
+`per_seed` holds the raw per-seed results of the finished seeds, keyed by the integer seed
+alone (`rbmtransfer.sweep` keys a seed by its integer, so a seed's results do not depend on
+which chunk, or which run, computed it); `leaf` names a leaf of the job's result pytree
+(`jax.tree_util.keystr` of its path). Values are nested lists that restore the stored dtype
+exactly (a float32 widened to a JSON double reads back to the same float32; NaN and
+infinity are written as JSON's `NaN` / `Infinity`, which Python's json reads).
+
+When the last chunk is done the job writes its final `<name>.json` (the report, with
+`"partial": false` and the same `per_seed` block) and removes the partial file. Every file is
+written to a temporary file in the same directory and renamed over the target, so an
+interruption never leaves a half-written file and a finished result is replaced only by a
+complete one. `resume` reads the partial file, or else a finished result with `per_seed`
+(to add seeds to a finished run), and refuses one written for another configuration.
+"""
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import tempfile
+from typing import Any, Iterable, Mapping
+
+import jax
+import numpy as np
+
+__all__ = ["check_fresh", "dumps", "finish", "partial_path", "resume", "save_partial", "split",
+           "stack", "write_json"]
+
+_PARTIAL = ".partial.json"
+
+
+def partial_path(path: str | os.PathLike) -> pathlib.Path:
+    """The partial-results file of a result path: `.../ip_cp.json` -> `.../ip_cp.partial.json`.
+
+    >>> str(partial_path("out/ip_cp.json"))
+    'out/ip_cp.partial.json'
+    """
+    path = pathlib.Path(path)
+    return path.with_name(path.stem + _PARTIAL)
+
+
+def write_json(path: str | os.PathLike, text: str) -> pathlib.Path:
+    """Writes `text` to `path` atomically: a temporary file in the same directory, renamed.
+
+    A reader (or an interrupted writer) sees the old file or the new one, never a part.
+
+    >>> import tempfile, pathlib
+    >>> p = write_json(pathlib.Path(tempfile.mkdtemp()) / "r.json", '{"a": 1}')
+    >>> p.read_text()
+    '{"a": 1}'
+    """
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def _leaves(tree) -> list[tuple[str, Any]]:
+    return [(jax.tree_util.keystr(p), x)
+            for p, x in jax.tree_util.tree_flatten_with_path(tree)[0]]
+
+
+def split(seeds: Iterable[int], tree) -> dict[int, dict[str, np.ndarray]]:
+    """Per-seed records of a batched result: seed -> {leaf name: `leaf[i]`}.
+
+    Args:
+        seeds: the `k` integer seeds of the batch, in order.
+        tree: pytree of arrays, each leaf `[k, ...]`.
+
+    Returns:
+        dict int seed -> dict leaf name -> NumPy array (the leaf without its seed axis).
+
+    >>> done = split([5, 7], {"x": np.array([[1.0], [2.0]])})
+    >>> sorted(done), done[7]["['x']"].tolist()
+    ([5, 7], [2.0])
+    """
+    seeds = [int(s) for s in seeds]
+    leaves = [(name, np.asarray(x)) for name, x in _leaves(tree)]
+    for name, x in leaves:
+        if x.ndim == 0 or x.shape[0] != len(seeds):
+            raise ValueError(f"leaf {name} must have a leading axis of {len(seeds)} seeds, "
+                             f"got shape {x.shape}")
+    return {s: {name: x[i] for name, x in leaves} for i, s in enumerate(seeds)}
+
+
+def stack(seeds: Iterable[int], done: Mapping[int, Mapping[str, np.ndarray]], like):
+    """The batched result of `seeds` (in order) from per-seed records; inverse of `split`.
+
+    Args:
+        seeds: integer seeds, each a key of `done`.
+        done: seed -> {leaf name: array}, as `split` (or `resume`) returns.
+        like: a pytree with the result's structure (its leaves are not used, e.g. the
+            field names: `MyResult(*MyResult._fields)`; not None, an empty subtree).
+
+    Returns:
+        The pytree of `like`'s structure with NumPy leaves `[len(seeds), ...]`.
+
+    >>> stack([7, 5], split([5, 7], {"x": np.array([1.0, 2.0])}), {"x": "x"})
+    {'x': array([2., 1.])}
+    """
+    names = [name for name, _ in _leaves(like)]
+    seeds = [int(s) for s in seeds]
+    missing = [s for s in seeds if s not in done]
+    if missing:
+        raise ValueError(f"no results for seeds {missing[:10]}")
+    for s in seeds:
+        if set(done[s]) != set(names):
+            raise ValueError(f"seed {s} holds leaves {sorted(done[s])}, expected {names}")
+    treedef = jax.tree_util.tree_structure(like)
+    return jax.tree_util.tree_unflatten(
+        treedef, [np.stack([done[s][name] for s in seeds]) for name in names])
+
+
+def _payload(done: Mapping[int, Mapping[str, np.ndarray]]) -> tuple[dict, dict]:
+    dtypes, per_seed = {}, {}
+    for s in sorted(done):
+        rec = {}
+        for name, x in done[s].items():
+            x = np.asarray(x)
+            dtypes[name] = str(x.dtype)
+            rec[name] = x.tolist()
+        per_seed[str(s)] = rec
+    return dtypes, per_seed
+
+
+def dumps(res: Mapping[str, Any], done: Mapping[int, Mapping[str, np.ndarray]], *,
+          partial: bool) -> str:
+    """JSON text of a report `res` with `partial`, `dtypes` and the `per_seed` records.
+
+    The report is indented as the jobs always wrote it; each seed's record takes one line.
+
+    >>> print(dumps({"n": 1}, {3: {"x": np.float32(0.5)}}, partial=True))
+    {
+     "n": 1,
+     "partial": true,
+     "dtypes": {
+      "x": "float32"
+     },
+     "per_seed": {
+      "3": {"x": 0.5}
+     }
+    }
+    """
+    dtypes, per_seed = _payload(done)
+    head = json.dumps({**res, "partial": partial, "dtypes": dtypes, "per_seed": None},
+                      indent=1)
+    body = ",\n".join(f"  {json.dumps(s)}: {json.dumps(rec)}" for s, rec in per_seed.items())
+    return head[:head.rindex("null")] + ("{\n" + body + "\n }" if body else "{}") + "\n}"
+
+
+def save_partial(path: str | os.PathLike, config: Mapping[str, Any], seeds: Iterable[int],
+                 done: Mapping[int, Mapping[str, np.ndarray]],
+                 wall_s: Mapping[str, float] | None = None) -> pathlib.Path:
+    """Writes (atomically) the partial file of result `path`; returns its path.
+
+    Args:
+        path: the job's final result path (`.../ip_cp.json`).
+        config: JSON-able description of the run that `resume` must match (experiment,
+            preset, chunk, ...).
+        seeds: all seeds asked for, in order.
+        done: seed -> record of the finished seeds (`split`).
+        wall_s: accumulated wall times (seconds) to carry over to a resumed run.
+    """
+    res = {"config": dict(config), "seeds": [int(s) for s in seeds],
+           "seeds_done": len(done), "wall_s": dict(wall_s or {})}
+    return write_json(partial_path(path), dumps(res, done, partial=True))
+
+
+def _read(path: pathlib.Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise ValueError(f"--resume: cannot read {str(path)!r}: {err}") from err
+
+
+def resume(path: str | os.PathLike, config: Mapping[str, Any]
+           ) -> tuple[dict[int, dict[str, np.ndarray]], dict]:
+    """The finished seeds to resume from: the partial file of `path`, else `path` itself.
+
+    Args:
+        path: the job's final result path (`.../ip_cp.json`).
+        config: the run's configuration; the file's must be equal (as JSON).
+
+    Returns:
+        `(done, saved)`: seed -> record (arrays of the stored dtypes), and the file's
+        top-level JSON (its `config`, `seeds`, `wall_s`, ...).
+
+    Raises:
+        ValueError: neither file holds per-seed results, or they were written for another
+            configuration.
+    """
+    path = pathlib.Path(path)
+    src = partial_path(path)
+    if not src.exists():
+        src = path
+    if not src.exists():
+        raise ValueError(f"--resume: no partial results at {str(partial_path(path))!r} "
+                         f"(nor a result at {str(path)!r}) to resume from")
+    saved = _read(src)
+    if "per_seed" not in saved or "config" not in saved:
+        raise ValueError(f"--resume: {str(src)!r} holds no per-seed results (written before "
+                         "results were kept per seed); run without --resume")
+    want = json.loads(json.dumps(dict(config)))
+    if saved["config"] != want:
+        diff = sorted(k for k in set(want) | set(saved["config"])
+                      if want.get(k) != saved["config"].get(k))
+        raise ValueError(f"--resume: {str(src)!r} was written for another configuration "
+                         f"(differs in {diff}); run without --resume or with the same options")
+    dtypes = saved.get("dtypes", {})
+    done = {int(s): {name: np.asarray(v, dtype=dtypes.get(name)) for name, v in rec.items()}
+            for s, rec in saved["per_seed"].items()}
+    return done, saved
+
+
+def check_fresh(path: str | os.PathLike) -> None:
+    """Refuses to start a run that would overwrite the partial results of an interrupted one.
+
+    Raises:
+        ValueError: `partial_path(path)` exists (resume it with --resume, or remove it).
+    """
+    src = partial_path(path)
+    if src.exists():
+        raise ValueError(f"{str(src)!r} holds the partial results of an interrupted run: "
+                         "pass --resume to continue it, or remove the file to start over")
+
+
+def finish(path: str | os.PathLike, text: str) -> pathlib.Path:
+    """Writes the final result `text` to `path` (atomically) and removes the partial file."""
+    out = write_json(path, text)
+    partial_path(path).unlink(missing_ok=True)
+    return out

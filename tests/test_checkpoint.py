@@ -1,0 +1,105 @@
+"""Tests for rbmtransfer.experiments.checkpoint: per-seed records, partial files, resume."""
+import json
+import os
+from typing import NamedTuple
+
+import numpy as np
+import pytest
+
+from rbmtransfer.experiments import checkpoint
+
+
+class Res(NamedTuple):
+    steps: np.ndarray  # [n, 2] float32
+    its: np.ndarray    # [n] int32
+    ok: np.ndarray     # [n, 3] bool
+
+
+LIKE = {"res": Res(*Res._fields), "curve": "curve"}
+
+
+def _batch(seeds):
+    rng = np.random.default_rng(int(sum(seeds)))
+    n = len(seeds)
+    steps = rng.normal(size=(n, 2)).astype(np.float32)
+    steps[0, 1] = np.nan  # NaN and inf survive the JSON round trip
+    return {"res": Res(steps, rng.integers(0, 40, n).astype(np.int32), rng.random((n, 3)) > 0.5),
+            "curve": np.where(np.arange(n * 4).reshape(n, 4) == 1, np.float32(np.inf),
+                              np.arange(n * 4, dtype=np.float32).reshape(n, 4) / np.float32(3))}
+
+
+def _equal(a, b):
+    for x, y in zip(a["res"] + (a["curve"],), b["res"] + (b["curve"],)):
+        assert x.dtype == y.dtype and x.shape == y.shape
+        np.testing.assert_array_equal(x, y)
+
+
+def test_split_stack_round_trip_in_any_seed_order():
+    seeds = [4, 9, 2]
+    batch = _batch(seeds)
+    done = checkpoint.split(seeds, batch)
+    assert sorted(done) == [2, 4, 9]
+    _equal(checkpoint.stack(seeds, done, LIKE), batch)
+    back = checkpoint.stack([2, 4], done, LIKE)
+    np.testing.assert_array_equal(back["res"].its, batch["res"].its[[2, 0]])
+    with pytest.raises(ValueError, match="no results for seeds"):
+        checkpoint.stack([2, 5], done, LIKE)
+    with pytest.raises(ValueError, match="leading axis"):
+        checkpoint.split([1, 2], batch)
+
+
+def test_partial_file_round_trip_is_exact(tmp_path):
+    path = tmp_path / "job.json"
+    config = {"experiment": "x", "chunk": 2, "preset": {"sizes": [1, 2]}}
+    seeds = [0, 1, 2, 3, 4]
+    done = checkpoint.split([0, 1], _batch([0, 1]))
+    written = checkpoint.save_partial(path, config, seeds, done, {"total": 1.5})
+    assert written == tmp_path / "job.partial.json" and not path.exists()
+    saved = json.loads(written.read_text())
+    assert saved["partial"] is True and saved["seeds"] == seeds and saved["seeds_done"] == 2
+    assert set(saved["per_seed"]) == {"0", "1"}  # keyed by the integer seed
+    got, meta = checkpoint.resume(path, config)
+    assert meta["wall_s"] == {"total": 1.5}
+    _equal(checkpoint.stack([0, 1], got, LIKE), checkpoint.stack([0, 1], done, LIKE))
+    assert not [f for f in os.listdir(tmp_path) if f.endswith(".tmp")]  # no temporary left
+
+
+def test_resume_refuses_other_configuration_and_missing_files(tmp_path):
+    path = tmp_path / "job.json"
+    with pytest.raises(ValueError, match="no partial results"):
+        checkpoint.resume(path, {"a": 1})
+    checkpoint.save_partial(path, {"a": 1, "small": True}, [0], checkpoint.split([0], _batch([0])))
+    with pytest.raises(ValueError, match=r"another configuration \(differs in \['small'\]\)"):
+        checkpoint.resume(path, {"a": 1, "small": False})
+    path.write_text(json.dumps({"n_seeds": 20}))  # an old result without per-seed records
+    os.unlink(checkpoint.partial_path(path))
+    with pytest.raises(ValueError, match="no per-seed results"):
+        checkpoint.resume(path, {"a": 1, "small": True})
+
+
+def test_check_fresh_and_finish_never_lose_finished_results(tmp_path):
+    path = tmp_path / "job.json"
+    path.write_text('{"finished": "earlier run"}')
+    checkpoint.check_fresh(path)  # a finished result alone does not block a new run
+    done = checkpoint.split([0], _batch([0]))
+    checkpoint.save_partial(path, {"a": 1}, [0, 1], done)
+    assert json.loads(path.read_text()) == {"finished": "earlier run"}  # not clobbered
+    with pytest.raises(ValueError, match="--resume"):
+        checkpoint.check_fresh(path)
+    checkpoint.finish(path, checkpoint.dumps({"config": {"a": 1}, "n": 2}, done, partial=False))
+    assert not checkpoint.partial_path(path).exists()
+    final = json.loads(path.read_text())
+    assert final["partial"] is False and final["n"] == 2
+    # A finished result with per-seed records can be resumed from (to add seeds).
+    got, _ = checkpoint.resume(path, {"a": 1})
+    assert sorted(got) == [0]
+
+
+def test_write_json_keeps_the_old_file_when_writing_fails(tmp_path):
+    path = tmp_path / "r.json"
+    path.write_text("old")
+
+    with pytest.raises(TypeError):
+        checkpoint.write_json(path, 3)  # not text: fails inside the temporary file
+    assert path.read_text() == "old"
+    assert os.listdir(tmp_path) == ["r.json"]
