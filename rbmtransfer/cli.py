@@ -49,6 +49,17 @@ _HELP = {
 }
 
 
+def _chunk_size(text: str) -> int:
+    """argparse type of --chunk: a positive integer (argparse names the option on error)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {value}")
+    return value
+
+
 def _add_common(p: argparse.ArgumentParser, group: str) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bars or report")
@@ -63,6 +74,13 @@ def _add_common(p: argparse.ArgumentParser, group: str) -> None:
                        help="source task of the robustness study")
         p.add_argument("--small", action="store_true",
                        help="tiny sizes (smoke run); not the paper's experiment")
+        p.add_argument("--chunk", type=_chunk_size, default=None, metavar="K",
+                       help="seeds per compiled call (bounds memory; progress and partial "
+                            "results are saved per chunk); default from the job's per-seed "
+                            "memory estimate and half of physical memory")
+        p.add_argument("--resume", action="store_true",
+                       help="continue an interrupted run from its partial results "
+                            "(<out>/<name>.partial.json), or add seeds to a finished one")
 
 
 def build_parser() -> argparse.ArgumentParser:
