@@ -32,6 +32,7 @@ JOBS: dict[tuple[str, str], str] = {
     ("bench", "tasks"): "rbmtransfer.bench.tasks:job",
     ("bench", "rbm"): "rbmtransfer.bench.rbm:job",
     ("bench", "lspi"): "rbmtransfer.bench.lspi:job",
+    ("bench", "sweep"): "rbmtransfer.bench.sweep:job",
     ("validate", "lspi"): "rbmtransfer.rl.validate:lspi_job",
     ("validate", "sarsa"): "rbmtransfer.rl.validate:sarsa_job",
     ("run", "ip-cp"): "rbmtransfer.experiments:ip_cp_job",

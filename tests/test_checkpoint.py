@@ -58,7 +58,7 @@ def test_partial_file_round_trip_is_exact(tmp_path):
     saved = json.loads(written.read_text())
     assert saved["partial"] is True and saved["seeds"] == seeds and saved["seeds_done"] == 2
     assert set(saved["per_seed"]) == {"0", "1"}  # keyed by the integer seed
-    got, meta = checkpoint.resume(path, config)
+    got, meta = checkpoint.load(path, config)
     assert meta["wall_s"] == {"total": 1.5}
     _equal(checkpoint.stack([0, 1], got, LIKE), checkpoint.stack([0, 1], done, LIKE))
     assert not [f for f in os.listdir(tmp_path) if f.endswith(".tmp")]  # no temporary left
@@ -67,14 +67,14 @@ def test_partial_file_round_trip_is_exact(tmp_path):
 def test_resume_refuses_other_configuration_and_missing_files(tmp_path):
     path = tmp_path / "job.json"
     with pytest.raises(ValueError, match="no partial results"):
-        checkpoint.resume(path, {"a": 1})
+        checkpoint.load(path, {"a": 1})
     checkpoint.save_partial(path, {"a": 1, "small": True}, [0], checkpoint.split([0], _batch([0])))
     with pytest.raises(ValueError, match=r"another configuration \(differs in \['small'\]\)"):
-        checkpoint.resume(path, {"a": 1, "small": False})
+        checkpoint.load(path, {"a": 1, "small": False})
     path.write_text(json.dumps({"n_seeds": 20}))  # an old result without per-seed records
     os.unlink(checkpoint.partial_path(path))
     with pytest.raises(ValueError, match="no per-seed results"):
-        checkpoint.resume(path, {"a": 1, "small": True})
+        checkpoint.load(path, {"a": 1, "small": True})
 
 
 def test_check_fresh_and_finish_never_lose_finished_results(tmp_path):
@@ -91,7 +91,7 @@ def test_check_fresh_and_finish_never_lose_finished_results(tmp_path):
     final = json.loads(path.read_text())
     assert final["partial"] is False and final["n"] == 2
     # A finished result with per-seed records can be resumed from (to add seeds).
-    got, _ = checkpoint.resume(path, {"a": 1})
+    got, _ = checkpoint.load(path, {"a": 1})
     assert sorted(got) == [0]
 
 
@@ -103,3 +103,34 @@ def test_write_json_keeps_the_old_file_when_writing_fails(tmp_path):
         checkpoint.write_json(path, 3)  # not text: fails inside the temporary file
     assert path.read_text() == "old"
     assert os.listdir(tmp_path) == ["r.json"]
+
+
+def test_plan_record_results_and_write_final_resume_where_it_stopped(tmp_path):
+    path = tmp_path / "job.json"
+    config = {"experiment": "x"}
+    p = checkpoint.plan(path, config, seeds=5, default_seeds=20, chunk=2, default_chunk=8,
+                        resume=False)
+    assert p.seeds.tolist() == [0, 1, 2, 3, 4] and p.chunk == 2
+    checkpoint.record(p, [0, 1], _batch([0, 1]), {"total": 2.0})
+    # Interrupted here. The resumed run takes the seed count and the chunk from the file.
+    with pytest.raises(ValueError, match="--resume"):
+        checkpoint.plan(path, config, seeds=None, default_seeds=20, chunk=None,
+                        default_chunk=8, resume=False)
+    q = checkpoint.plan(path, config, seeds=None, default_seeds=20, chunk=None,
+                        default_chunk=8, resume=True)
+    assert q.seeds.tolist() == [0, 1, 2, 3, 4] and q.chunk == 2 and q.wall_s == {"total": 2.0}
+    assert checkpoint.todo(q).tolist() == [2, 3, 4]
+    checkpoint.record(q, [2, 3, 4], _batch([2, 3, 4]), {"total": 1.0})
+    assert checkpoint.todo(q).size == 0
+    got = checkpoint.results(q, LIKE)
+    np.testing.assert_array_equal(got["res"].its[:2], _batch([0, 1])["res"].its)
+    np.testing.assert_array_equal(got["res"].its[2:], _batch([2, 3, 4])["res"].its)
+    checkpoint.write_final(q, {"n_seeds": 5})
+    final = json.loads(path.read_text())
+    assert final["partial"] is False and sorted(final["per_seed"], key=int) == ["0", "1", "2", "3", "4"]
+    assert final["config"] == config and final["chunk"] == 2
+    assert not checkpoint.partial_path(path).exists()
+    # More seeds on top of a finished run: only the new ones are left to do.
+    more = checkpoint.plan(path, config, seeds=7, default_seeds=20, chunk=None,
+                           default_chunk=8, resume=True)
+    assert checkpoint.todo(more).tolist() == [5, 6]

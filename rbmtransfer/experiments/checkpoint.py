@@ -16,7 +16,7 @@ When the last chunk is done the job writes its final `<name>.json` (the report, 
 `"partial": false` and the same `per_seed` block) and removes the partial file. Every file is
 written to a temporary file in the same directory and renamed over the target, so an
 interruption never leaves a half-written file and a finished result is replaced only by a
-complete one. `resume` reads the partial file, or else a finished result with `per_seed`
+complete one. `load` reads the partial file, or else a finished result with `per_seed`
 (to add seeds to a finished run), and refuses one written for another configuration.
 """
 from __future__ import annotations
@@ -25,13 +25,14 @@ import json
 import os
 import pathlib
 import tempfile
-from typing import Any, Iterable, Mapping
+from typing import Any, Iterable, Mapping, NamedTuple
 
 import jax
 import numpy as np
 
-__all__ = ["check_fresh", "dumps", "finish", "partial_path", "resume", "save_partial", "split",
-           "stack", "write_json"]
+__all__ = ["Plan", "add_wall", "check_fresh", "dumps", "finish", "partial_path", "plan",
+           "record", "results", "load", "save_partial", "split", "stack", "todo",
+           "write_final", "write_json"]
 
 _PARTIAL = ".partial.json"
 
@@ -105,7 +106,7 @@ def stack(seeds: Iterable[int], done: Mapping[int, Mapping[str, np.ndarray]], li
 
     Args:
         seeds: integer seeds, each a key of `done`.
-        done: seed -> {leaf name: array}, as `split` (or `resume`) returns.
+        done: seed -> {leaf name: array}, as `split` (or `load`) returns.
         like: a pytree with the result's structure (its leaves are not used, e.g. the
             field names: `MyResult(*MyResult._fields)`; not None, an empty subtree).
 
@@ -167,19 +168,22 @@ def dumps(res: Mapping[str, Any], done: Mapping[int, Mapping[str, np.ndarray]], 
 
 def save_partial(path: str | os.PathLike, config: Mapping[str, Any], seeds: Iterable[int],
                  done: Mapping[int, Mapping[str, np.ndarray]],
-                 wall_s: Mapping[str, float] | None = None) -> pathlib.Path:
+                 wall_s: Mapping[str, float] | None = None, *,
+                 chunk: int | None = None) -> pathlib.Path:
     """Writes (atomically) the partial file of result `path`; returns its path.
 
     Args:
         path: the job's final result path (`.../ip_cp.json`).
-        config: JSON-able description of the run that `resume` must match (experiment,
+        config: JSON-able description of the run that `load` must match (experiment,
             preset, chunk, ...).
         seeds: all seeds asked for, in order.
         done: seed -> record of the finished seeds (`split`).
         wall_s: accumulated wall times (seconds) to carry over to a resumed run.
+        chunk: the chunk size, the default of a resumed run (the same chunks give the same
+            compiled program, so bit-identical results).
     """
     res = {"config": dict(config), "seeds": [int(s) for s in seeds],
-           "seeds_done": len(done), "wall_s": dict(wall_s or {})}
+           "seeds_done": len(done), "chunk": chunk, "wall_s": dict(wall_s or {})}
     return write_json(partial_path(path), dumps(res, done, partial=True))
 
 
@@ -190,7 +194,7 @@ def _read(path: pathlib.Path) -> dict:
         raise ValueError(f"--resume: cannot read {str(path)!r}: {err}") from err
 
 
-def resume(path: str | os.PathLike, config: Mapping[str, Any]
+def load(path: str | os.PathLike, config: Mapping[str, Any]
            ) -> tuple[dict[int, dict[str, np.ndarray]], dict]:
     """The finished seeds to resume from: the partial file of `path`, else `path` itself.
 
@@ -246,3 +250,111 @@ def finish(path: str | os.PathLike, text: str) -> pathlib.Path:
     out = write_json(path, text)
     partial_path(path).unlink(missing_ok=True)
     return out
+
+
+# --------------------------------------------------------------------------------------------
+# A job's use of the above, in four calls: plan -> (todo, record per chunk) -> results ->
+# write_final.
+
+
+class Plan(NamedTuple):
+    """A resumable run of a job.
+
+    Attributes:
+        path: the job's final result path (the partial file lies beside it).
+        config: what a resumed run must match (JSON-able; not the seeds or the chunk).
+        seeds: [n] uint32, all seeds asked for, in order.
+        chunk: seeds per compiled call.
+        done: seed -> record of the finished seeds (filled by `record`).
+        wall_s: wall times carried over from the interrupted run(s).
+    """
+    path: pathlib.Path
+    config: dict
+    seeds: np.ndarray
+    chunk: int
+    done: dict
+    wall_s: dict
+
+
+def plan(path: str | os.PathLike, config: Mapping[str, Any], *, seeds: int | None,
+         default_seeds: int, chunk: int | None, default_chunk: int, resume: bool) -> Plan:
+    """Sets up a run: fresh (refusing to overwrite another run's partial results) or resumed.
+
+    A resumed run takes its seed count and chunk from the file unless given, and keeps its
+    finished seeds; `--seeds` may ask for more (or fewer) seeds than the file holds.
+
+    Args:
+        path: the job's final result path.
+        config: the run's configuration (must equal the file's when resuming).
+        seeds: seed count asked for (`--seeds`), None for the default.
+        default_seeds: the job's default seed count.
+        chunk: seeds per call asked for (`--chunk`), None for the default.
+        default_chunk: the job's default chunk (from its memory budget).
+        resume: continue from the partial file (or a finished result) of `path`.
+
+    Returns:
+        The `Plan`.
+
+    >>> import tempfile, pathlib
+    >>> p = plan(pathlib.Path(tempfile.mkdtemp()) / "r.json", {"a": 1}, seeds=None,
+    ...          default_seeds=3, chunk=None, default_chunk=2, resume=False)
+    >>> p.seeds.tolist(), p.chunk, todo(p).tolist()
+    ([0, 1, 2], 2, [0, 1, 2])
+    """
+    path = pathlib.Path(path)
+    done, wall, saved = {}, {}, {}
+    if resume:
+        done, saved = load(path, config)
+        wall = dict(saved.get("wall_s") or {})
+    else:
+        check_fresh(path)
+    if seeds is None:
+        seeds = len(saved["seeds"]) if "seeds" in saved else default_seeds
+    if chunk is None:
+        chunk = saved.get("chunk") or default_chunk
+    return Plan(path, json.loads(json.dumps(dict(config))), np.arange(seeds, dtype=np.uint32),
+                int(chunk), done, wall)
+
+
+def todo(p: Plan) -> np.ndarray:
+    """The asked seeds not yet finished, in order: [k] uint32 (maybe empty)."""
+    return np.asarray([s for s in p.seeds.tolist() if s not in p.done], dtype=np.uint32)
+
+
+def add_wall(a: Mapping[str, float], b: Mapping[str, float]) -> dict:
+    """Sums two wall-time dicts key by key (a resumed run adds to the interrupted one's).
+
+    >>> add_wall({"total": 1.0, "x": 2.0}, {"total": 0.5})
+    {'total': 1.5, 'x': 2.0}
+    """
+    out = dict(a)
+    for k, v in b.items():
+        out[k] = out.get(k, 0.0) + v
+    return out
+
+
+def record(p: Plan, block: Iterable[int], tree, wall_s: Mapping[str, float]) -> None:
+    """Adds a finished chunk's results to `p.done` and rewrites the partial file.
+
+    Args:
+        p: the plan.
+        block: the chunk's `k` seeds.
+        tree: the chunk's results, leaves `[k, ...]`.
+        wall_s: this run's wall times so far (added to the carried-over ones).
+    """
+    p.done.update(split(block, tree))
+    save_partial(p.path, p.config, p.seeds, p.done, add_wall(p.wall_s, wall_s),
+                              chunk=p.chunk)
+
+
+def results(p: Plan, like):
+    """All asked seeds' results, stacked in order (`stack`): leaves `[n, ...]` NumPy."""
+    return stack(p.seeds.tolist(), p.done, like)
+
+
+def write_final(p: Plan, res: Mapping[str, Any]) -> pathlib.Path:
+    """Writes the final result (report `res` plus `config`, `chunk` and the asked seeds'
+    `per_seed` records, `"partial": false`) atomically, and removes the partial file."""
+    done = {s: p.done[s] for s in p.seeds.tolist()}
+    return finish(p.path, dumps({**res, "config": p.config, "chunk": p.chunk}, done,
+                                partial=False))
