@@ -104,7 +104,10 @@ def run(fn: Callable[[jax.Array], Any], seeds: int | Sequence[int] | np.ndarray,
 
     With `chunk`, the seeds go in calls of `chunk` seeds each (in order; the last chunk is
     padded by repeating its last seed), so the memory a sweep holds at once is one chunk's
-    and not all seeds'. Every chunk has the same shape, so it is compiled once and reused.
+    and not all seeds'. Every call has the same shape, `chunk` rounded up to a multiple of
+    the device count, so it is compiled once and reused, also by a later sweep of other
+    seeds (a resumed one); fewer seeds than `chunk` are padded up to it too, so pass
+    `min(chunk, n_seeds)` for a single short sweep.
     A seed's result is the unchunked one, bit for bit where the per-device batch
     (`ceil(chunk / n_devices)`) gives the same program (always at the tests' sizes; at
     large sizes XLA may round differently for another batch size, see the module
@@ -121,16 +124,15 @@ def run(fn: Callable[[jax.Array], Any], seeds: int | Sequence[int] | np.ndarray,
         seeds: an int `n` (seeds 0..n-1) or a 1-d list/array of integer seeds in
             [0, 2**32) (repeats allowed).
         devices: devices to shard over; default all of `jax.local_devices()`.
-        chunk: seeds per call (a positive int); None (default) or at least the number of
-            seeds: one call.
+        chunk: seeds per call (a positive int); None (default): all seeds in one call.
         callback: optional `callback(block_seeds [k] uint32, block_out)`, called after each
             call (once without chunking).
 
     Returns:
         The pytree `fn` returns, each leaf with a new leading axis `[n_seeds, ...]` in the
-        order of `seeds`. From one call, the leaves stay JAX arrays (sharded over the
-        devices when there is no padding); from several chunks, they are NumPy arrays
-        gathered on the host after each chunk (PRNG key leaves stay JAX arrays).
+        order of `seeds`. Without `chunk`, or with one chunk, the leaves stay JAX arrays
+        (sharded over the devices when there is no padding); from several chunks, they are
+        NumPy arrays gathered on the host after each chunk (PRNG key leaves stay JAX arrays).
 
     Raises:
         ValueError: `seeds` empty, negative, non-integer, too large, or not 1-d; `chunk`
@@ -167,12 +169,17 @@ def run(fn: Callable[[jax.Array], Any], seeds: int | Sequence[int] | np.ndarray,
             return out
         return jax.tree_util.tree_map(lambda x: x[:len(block)], out)
 
-    if chunk is None or chunk >= n:
+    if chunk is None:
         out = call(seeds, -(-n // n_dev) * n_dev)
         if callback is not None:
             callback(seeds, out)
         return out
     size = -(-chunk // n_dev) * n_dev
+    if n <= chunk:  # one chunk: padded to the chunk's shape like every other
+        out = call(seeds, size)
+        if callback is not None:
+            callback(seeds, out)
+        return out
     parts = []
     for start in range(0, n, chunk):
         block = seeds[start:start + chunk]

@@ -96,7 +96,8 @@ def test_jit_traces_once_per_fn_and_seed_count():
 @pytest.mark.parametrize("chunk", [1, 3, 4, 8, 20])
 def test_chunked_equals_unchunked_per_seed(chunk):
     whole = sweep.run(per_seed, 8)
-    chunked = sweep.run(per_seed, 8, chunk=chunk)  # 3: chunks 3, 3, 2 (the last one padded)
+    # 3: chunks 3, 3, 2 (the last one padded); 20: one chunk, 8 seeds padded to 20
+    chunked = sweep.run(per_seed, 8, chunk=chunk)
     for name in whole:
         assert chunked[name].shape == whole[name].shape
         np.testing.assert_array_equal(np.asarray(chunked[name]), np.asarray(whole[name]),
@@ -127,6 +128,8 @@ def test_chunks_reuse_one_compiled_call():
     sweep.run(fn, list(range(20, 32)), chunk=4)  # other seeds, same chunk: still one
     assert len(traces) == 1
     sweep.run(fn, 4)  # one call of 4 seeds: the same shape as a chunk
+    assert len(traces) == 1
+    sweep.run(fn, [7], chunk=4)  # a short sweep (a resumed one) is padded to the chunk too
     assert len(traces) == 1
 
 

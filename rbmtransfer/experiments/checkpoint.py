@@ -24,14 +24,15 @@ from __future__ import annotations
 import json
 import os
 import pathlib
+import sys
 import tempfile
-from typing import Any, Iterable, Mapping, NamedTuple
+from typing import Any, Callable, Iterable, Mapping, NamedTuple
 
 import jax
 import numpy as np
 
 __all__ = ["Plan", "add_wall", "check_fresh", "dumps", "finish", "partial_path", "plan",
-           "record", "results", "load", "save_partial", "split", "stack", "todo",
+           "progress_bar", "record", "results", "load", "save_partial", "split", "stack", "todo",
            "write_final", "write_json"]
 
 _PARTIAL = ".partial.json"
@@ -277,11 +278,13 @@ class Plan(NamedTuple):
 
 
 def plan(path: str | os.PathLike, config: Mapping[str, Any], *, seeds: int | None,
-         default_seeds: int, chunk: int | None, default_chunk: int, resume: bool) -> Plan:
+         default_seeds: int, chunk: int | None, default_chunk: int | Callable[[int], int],
+         resume: bool) -> Plan:
     """Sets up a run: fresh (refusing to overwrite another run's partial results) or resumed.
 
     A resumed run takes its seed count and chunk from the file unless given, and keeps its
-    finished seeds; `--seeds` may ask for more (or fewer) seeds than the file holds.
+    finished seeds; `--seeds` may ask for more (or fewer) seeds than the file holds. A fresh
+    run's chunk is at most its seed count (`sweep.run` pads every call to the chunk).
 
     Args:
         path: the job's final result path.
@@ -289,7 +292,8 @@ def plan(path: str | os.PathLike, config: Mapping[str, Any], *, seeds: int | Non
         seeds: seed count asked for (`--seeds`), None for the default.
         default_seeds: the job's default seed count.
         chunk: seeds per call asked for (`--chunk`), None for the default.
-        default_chunk: the job's default chunk (from its memory budget).
+        default_chunk: the job's default chunk (from its memory budget), or a function of
+            the seed count giving it.
         resume: continue from the partial file (or a finished result) of `path`.
 
     Returns:
@@ -310,10 +314,24 @@ def plan(path: str | os.PathLike, config: Mapping[str, Any], *, seeds: int | Non
         check_fresh(path)
     if seeds is None:
         seeds = len(saved["seeds"]) if "seeds" in saved else default_seeds
-    if chunk is None:
-        chunk = saved.get("chunk") or default_chunk
+    if chunk is None and saved.get("chunk"):
+        chunk = saved["chunk"]  # the same calls as the interrupted run: the same program
+    else:
+        if chunk is None:
+            chunk = default_chunk(seeds) if callable(default_chunk) else default_chunk
+        chunk = min(chunk, seeds)
     return Plan(path, json.loads(json.dumps(dict(config))), np.arange(seeds, dtype=np.uint32),
                 int(chunk), done, wall)
+
+
+def progress_bar(desc: str, p: Plan, enabled: bool):
+    """A tqdm bar on stderr counting seeds: finished (resumed ones included) / asked."""
+    from tqdm import tqdm
+
+    done = sum(1 for s in p.seeds.tolist() if s in p.done)
+    return tqdm(total=len(p.seeds), initial=done, desc=desc, unit="seed", file=sys.stderr,
+                disable=not enabled,
+                bar_format="{desc}: {n}/{total} seeds {bar} [{elapsed}<{remaining}]")
 
 
 def todo(p: Plan) -> np.ndarray:

@@ -16,7 +16,7 @@ import os
 import pathlib
 import sys
 import time
-from typing import Any
+from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
@@ -27,83 +27,162 @@ from rbmtransfer import io, metrics, sweep
 from rbmtransfer.experiments.offline import (Mappings, OfflineResult, control_steps,
                                              fit_mappings, offline_seed, solve_sets,
                                              source_policy, transfer_sets)
+from rbmtransfer.experiments import checkpoint
 from rbmtransfer.experiments.online import online_seed
 from rbmtransfer.experiments.preset import (METHODS, PAPER, Preset, Setup, cached_setup,
                                             make_setup, preset)
 from rbmtransfer.experiments.report import clean, fmt, stat, write_results
+from rbmtransfer.rl.online import OnlineLSPIResult
 
 # Re-exported: the experiment's pieces stay reachable from the job module.
 __all__ = [
-    "METHODS", "PAPER", "Mappings", "OfflineResult", "Preset", "Setup", "cached_setup",
-    "control_steps", "fit_mappings", "ip_cp_job", "job", "make_setup", "mc_cp_job",
+    "FIXED_BYTES", "METHODS", "PAPER", "RESULT_LIKE", "SEED_BYTES", "Mappings", "OfflineResult",
+    "Preset", "Setup", "cached_setup", "control_steps", "default_chunk", "fit_mappings", "ip_cp_job", "job", "make_setup", "mc_cp_job",
     "offline_seed", "online_seed", "plot", "preset", "run", "solve_sets", "source_policy",
     "summarise", "transfer_sets", "write_results",
 ]
 
 
-def run(p: Preset, seeds, *, progress: bool = True, maps: Mappings | None = None) -> dict:
-    """Runs the experiment for `seeds` and returns per-seed NumPy results and timings.
+# Peak resident memory of one seed in a sweep call, at the paper's sizes, with a margin.
+# Measured with `/usr/bin/time -v rbmtransfer run <job> --seeds N --quiet` (one call, one
+# CPU device), 1 vs 4 seeds: IP->CP 1.57 -> 2.25 GB (0.23 GB per seed; the issue's 2/8/20-
+# seed runs gave about 0.25), MC->CP 1.58 -> 2.73 GB (0.38 GB per seed); about 1.3 GB does not
+# grow with the seeds (imports, compiled programs, the setup). The margin (x1.5, rounded up)
+# leaves room for more methods per seed; re-measure when the per-seed work grows a lot.
+SEED_BYTES = {"ip_cp": 0.40e9, "mc_cp": 0.60e9}
+FIXED_BYTES = 2.0e9
 
-    The offline experiment is one `rbmtransfer.sweep.run` (vmapped over seeds, sharded over
-    devices); with `maps` (loaded, leaves `[n_seeds, ...]`) it is one jitted vmap over
-    `(keys, maps)` instead. The online curves are two more jitted vmapped calls (from the
-    transferred batch, from nothing), compiled once ahead of time and timed apart, so their
-    wall time per round is a measurement, not an estimate.
+
+def default_chunk(experiment: str, n_seeds: int | None = None) -> int:
+    """Seeds per call whose estimated peak stays within half of physical memory.
+
+    `sweep.chunk_for_memory(SEED_BYTES[experiment], fixed_bytes=FIXED_BYTES)`; with
+    `n_seeds`, the chunks are then evened out (20 seeds at a limit of 18 run as 2 x 10, not
+    18 + 2 padded to 18), which never raises the peak.
+
+    >>> default_chunk("ip_cp", 1)
+    1
+    """
+    limit = sweep.chunk_for_memory(SEED_BYTES[experiment], fixed_bytes=FIXED_BYTES)
+    if n_seeds is None:
+        return limit
+    return -(-n_seeds // -(-n_seeds // limit))
+
+
+def _pad(x, n: int):
+    """Pads the leading axis of `x` to `n` rows by repeating its last row."""
+    x = np.asarray(x)
+    return x if len(x) == n else np.concatenate([x, np.repeat(x[-1:], n - len(x), axis=0)])
+
+
+# The per-seed results a run keeps (and a partial file stores): the online learners' final
+# weights are left out (not reported, 2 x 246 floats a seed).
+RESULT_LIKE = {"offline": OfflineResult(*OfflineResult._fields),
+               "online_transfer": OnlineLSPIResult(None, *OnlineLSPIResult._fields[1:]),
+               "online_nothing": OnlineLSPIResult(None, *OnlineLSPIResult._fields[1:])}
+
+
+def run(p: Preset, seeds, *, progress: bool = True, maps: Mappings | None = None,
+        chunk: int | None = None, on_chunk: Callable | None = None, bar=None) -> dict:
+    """Runs the experiment for `seeds` in chunks and returns per-seed NumPy results and timings.
+
+    Per chunk of `chunk` seeds: the offline experiment, one `rbmtransfer.sweep.run` call
+    (vmapped over seeds, sharded over devices; with `maps`, loaded, leaves `[n_seeds, ...]`,
+    one jitted vmap over `(keys, maps)` instead), then the online curves, two more jitted
+    vmapped calls (from the transferred batch, from nothing), compiled once ahead of time and
+    timed apart, so their wall time per round is a measurement, not an estimate. Every call
+    has the chunk's shape (the last chunk padded), so each program compiles once; a seed's
+    results do not depend on the chunk it ran in (bit for bit for the same `chunk`).
 
     Args:
         p: the preset.
         seeds: int count or list of int seeds.
-        progress: show a tqdm bar on stderr.
+        progress: show a tqdm bar on stderr (seeds done / seeds asked), unless `bar` is given.
         maps: optional fitted mappings to reuse, one per seed.
+        chunk: seeds per call; default all seeds in one call.
+        on_chunk: optional `on_chunk(block_seeds [k], results, wall_s)` after every chunk,
+            `results` as the returned `offline` / `online_*` entries for the block (a dict
+            of the structure `RESULT_LIKE`, leaves `[k, ...]`) and `wall_s` the times so far.
+        bar: a tqdm bar to advance by the seeds of every chunk instead of a new one.
 
     Returns:
         dict with `offline` (OfflineResult of NumPy arrays `[n_seeds, ...]`), `maps`,
-        `online_transfer`, `online_nothing` (OnlineResult of NumPy arrays) and `wall_s`.
+        `online_transfer`, `online_nothing` (OnlineLSPIResult of NumPy arrays, `weights`
+        None), `wall_s` (summed over chunks), `chunk_wall_s` (per chunk), `chunk` and `seeds`.
     """
     seeds = np.arange(seeds) if isinstance(seeds, (int, np.integer)) else np.asarray(seeds)
+    seeds = seeds.astype(np.uint32)
     setup = cached_setup(p)
-    bar = tqdm(total=4, desc=p.experiment, file=sys.stderr, disable=not progress,
-               bar_format="{desc}: {n}/{total} {bar} {postfix} [{elapsed}]")
-    wall = {}
+    chunk = len(seeds) if chunk is None else sweep.check_chunk(chunk)
+    own_bar = bar is None
+    if own_bar:
+        bar = tqdm(total=len(seeds), desc=p.experiment, unit="seed", file=sys.stderr,
+                   disable=not progress,
+                   bar_format="{desc}: {n}/{total} seeds {bar} [{elapsed}<{remaining}]")
+    wall = dict.fromkeys(("offline_sweep", "online_compile", "online_transfer",
+                          "online_nothing"), 0.0)
+    parts, chunk_wall = [], []
     t_all = time.perf_counter()
+    mark = [t_all]  # start of the current chunk
 
-    bar.set_postfix_str(f"mapping, transfer, LSPI x {len(seeds)} seeds (compile + run)")
-    t = time.perf_counter()
-    if maps is None:
-        out, maps_out, batch = sweep.run(_offline_fn(setup), seeds)
-    else:
-        keys = jax.vmap(jax.random.key)(jnp.asarray(seeds, jnp.uint32))
-        out, maps_out, batch = jax.jit(jax.vmap(
-            lambda k, m: offline_seed(k, setup, m)))(keys, maps)
-    out, batch = jax.block_until_ready((out, batch))
-    wall["offline_sweep"] = time.perf_counter() - t
-    bar.update()
-
-    bar.set_postfix_str("online LSPI: compile")
-    t = time.perf_counter()
-    keys = jax.vmap(lambda s: jax.random.fold_in(jax.random.key(s), 1))(
-        jnp.asarray(seeds, jnp.uint32))
-    full = jnp.ones((len(seeds), p.online_init), bool)
-    compiled = _online_compiled(setup, keys, batch, full)
-    wall["online_compile"] = time.perf_counter() - t
-    bar.update()
-    results = {}
-    for name, mask in (("online_transfer", full), ("online_nothing", jnp.zeros_like(full))):
-        bar.set_postfix_str(f"online LSPI {name.split('_')[1]}")
+    def finish_chunk(block, off):
+        out, _, batch = off
+        k = len(block)
+        wall["offline_sweep"] += time.perf_counter() - mark[0]
         t = time.perf_counter()
-        results[name] = jax.block_until_ready(compiled(keys, batch, mask))
-        wall[name] = time.perf_counter() - t
-        bar.update()
+        # The online calls take the chunk's shape too (one compile): pad, then drop.
+        keys = jax.vmap(lambda s: jax.random.fold_in(jax.random.key(s), 1))(
+            jnp.asarray(_pad(block, chunk), jnp.uint32))
+        batch = jax.tree.map(lambda x: jnp.asarray(_pad(x, chunk)), batch)
+        full = jnp.ones((chunk, p.online_init), bool)
+        compiled = _online_compiled(setup, keys, batch, full)
+        wall["online_compile"] += time.perf_counter() - t
+        res = {"offline": jax.tree.map(lambda x: np.asarray(x)[:k], out)}
+        for name, mask in (("online_transfer", full), ("online_nothing", jnp.zeros_like(full))):
+            t = time.perf_counter()
+            on = jax.block_until_ready(compiled(keys, batch, mask))
+            wall[name] += time.perf_counter() - t
+            res[name] = jax.tree.map(lambda x: np.asarray(x)[:k], on._replace(weights=None))
+        parts.append(res)
+        now = time.perf_counter()
+        chunk_wall.append(now - mark[0])
+        wall["total"] = now - t_all
+        if on_chunk is not None:
+            on_chunk(block, res, dict(wall))
+        bar.update(k)
+        mark[0] = time.perf_counter()
+
+    if maps is None:
+        maps_out = sweep.run(_offline_fn(setup), seeds, chunk=chunk, callback=finish_chunk)[1]
+    else:
+        offline = _loaded_offline_fn(setup)
+        maps_parts = []
+        for start in range(0, len(seeds), chunk):
+            block = seeds[start:start + chunk]
+            keys = jax.vmap(jax.random.key)(jnp.asarray(_pad(block, chunk), jnp.uint32))
+            m = jax.tree.map(lambda x: _pad(x[start:start + chunk], chunk), maps)
+            off = jax.tree.map(lambda x: x[:len(block)], offline(keys, m))
+            maps_parts.append(off[1])
+            finish_chunk(block, off)
+        maps_out = jax.tree.map(lambda *xs: jnp.concatenate(xs), *maps_parts)
     wall["total"] = time.perf_counter() - t_all
-    bar.close()
-    to_np = lambda tree: jax.tree.map(np.asarray, tree)
-    return {"offline": to_np(out), "maps": maps_out, "online_transfer": to_np(results["online_transfer"]),
-            "online_nothing": to_np(results["online_nothing"]), "wall_s": wall,
-            "seeds": seeds}
+    if own_bar:
+        bar.close()
+    raw = jax.tree.map(lambda *xs: np.concatenate(xs), *parts)
+    return {**raw, "maps": maps_out, "wall_s": wall, "chunk_wall_s": chunk_wall,
+            "chunk": chunk, "seeds": seeds}
 
 
 _OFFLINE_FNS: dict = {}
+_LOADED_FNS: dict = {}
 _ONLINE_COMPILED: dict = {}
+
+
+def _loaded_offline_fn(setup: Setup):
+    # The --load path: offline_seed with given mappings, jitted once per preset.
+    if setup.preset not in _LOADED_FNS:
+        _LOADED_FNS[setup.preset] = jax.jit(jax.vmap(lambda k, m: offline_seed(k, setup, m)))
+    return _LOADED_FNS[setup.preset]
 
 
 def _online_compiled(setup: Setup, keys, batch, mask):
@@ -298,17 +377,28 @@ def _report(res: dict) -> str:
 
 def job(experiment: str, args: argparse.Namespace) -> dict:
     """The `rbmtransfer run ip-cp|mc-cp` job (see `ip_cp_job`)."""
-    seeds = 20 if args.seeds is None else args.seeds
-    if seeds < 1:
-        raise ValueError(f"--seeds must be a positive integer, got {seeds}")
+    if args.seeds is not None and args.seeds < 1:
+        raise ValueError(f"--seeds must be a positive integer, got {args.seeds}")
     small = bool(getattr(args, "small", False))
+    resume = bool(getattr(args, "resume", False))
     p = preset(experiment, small=small)
     out_dir = pathlib.Path(args.out or os.path.join("experiments", "results", experiment))
-    config = {"experiment": experiment, "small": small, "n_seeds": seeds,
-              "n_hidden": p.n_hidden, "n_factors": p.n_factors}
     save = getattr(args, "save", None)
     if save and os.path.exists(save):
         raise ValueError(f"--save {save!r} already exists; choose a new path")
+    if save and resume:
+        raise ValueError("--save cannot be combined with --resume: the mappings of the seeds "
+                         "finished before the interruption are not kept; run without --resume")
+    # What a resumed run must match (not the seed count or the chunk).
+    run_config = {"experiment": experiment, "small": small, "loaded": getattr(args, "load", None),
+                  "preset": {k: (list(v) if isinstance(v, tuple) else v)
+                             for k, v in p._asdict().items()}}
+    plan = checkpoint.plan(out_dir / f"{experiment}.json", run_config, seeds=args.seeds,
+                           default_seeds=20, chunk=getattr(args, "chunk", None),
+                           default_chunk=lambda n: default_chunk(experiment, n), resume=resume)
+    seeds = len(plan.seeds)
+    config = {"experiment": experiment, "small": small, "n_seeds": seeds,
+              "n_hidden": p.n_hidden, "n_factors": p.n_factors}
     maps = None
     if getattr(args, "load", None):
         setup = cached_setup(p)  # built outside the trace: its arrays must stay concrete
@@ -319,16 +409,28 @@ def job(experiment: str, args: argparse.Namespace) -> dict:
         got = {k: meta["config"].get(k) for k in config}
         if got != config:
             raise ValueError(f"--load {args.load!r} was saved for {got}, not {config}")
-    progress = not (args.quiet or args.json)
-    raw = run(p, seeds, progress=progress, maps=maps)
+    todo = checkpoint.todo(plan)
+    n_before = seeds - len(todo)
+    bar = checkpoint.progress_bar(p.experiment, plan, enabled=not (args.quiet or args.json))
+    wall = {}
+    if len(todo):
+        new = run(p, todo, maps=None if maps is None else jax.tree.map(lambda x: x[todo], maps),
+                  chunk=plan.chunk, bar=bar,
+                  on_chunk=lambda block, res, w: checkpoint.record(plan, block, res, w))
+        wall = new["wall_s"]
+    bar.close()
+    raw = {**checkpoint.results(plan, RESULT_LIKE), "seeds": plan.seeds,
+           "wall_s": checkpoint.add_wall(plan.wall_s, wall)}
     res = summarise(p, raw)
+    res["machine"]["seed_chunk"] = plan.chunk
+    res["seeds_from_an_earlier_run"] = n_before
     out_dir.mkdir(parents=True, exist_ok=True)
     res["plots"] = plot(res, out_dir)
     if save:
-        io.save(save, raw["maps"], kind="transfer_mappings", config=config)
+        io.save(save, new["maps"], kind="transfer_mappings", config=config)
         res["saved"] = str(save)
     res["loaded"] = getattr(args, "load", None)
-    return write_results(res, out_dir / f"{experiment}.json", _report, args)
+    return write_results(res, plan.path, _report, args, plan=plan)
 
 
 def ip_cp_job(args: argparse.Namespace) -> dict:
@@ -336,7 +438,11 @@ def ip_cp_job(args: argparse.Namespace) -> dict:
 
     Options: `--seeds` (default 20), `--out` (default experiments/results/ip_cp/), `--json`,
     `--quiet`, `--small` (tiny sizes, a smoke run), `--save PATH.npz` (the fitted FTrRBM and
-    TrRBM mappings of every seed), `--load PATH.npz` (reuse them; same --seeds and --small).
+    TrRBM mappings of every seed), `--load PATH.npz` (reuse them; same --seeds and --small),
+    `--chunk K` (seeds per compiled call; default `default_chunk`: within half of physical
+    memory by `SEED_BYTES`), `--resume` (continue from `<out>/ip_cp.partial.json`, written
+    after every chunk, or add seeds to a finished `ip_cp.json`; seed count and chunk from the
+    file unless given; not with `--save`).
 
     JSON layout: `samples` [n_sizes]; `lspi_iterations`, `control_steps`: method ->
     `{"mean": [n_sizes], "ci95": [n_sizes]}` (95% Student-t half-widths over seeds) or None
@@ -344,7 +450,10 @@ def ip_cp_job(args: argparse.Namespace) -> dict:
     `{"mean": [n_sizes]}`; `transition_fidelity`: method -> `{"normalised_error": {"mean",
     "ci95"}, "rmse": {dim: mean}}`; `transfer_metrics` (Taylor & Stone, online LSPI from the
     FTrRBM batch vs from nothing); `online` (the curves); `mappings` (RBM reconstruction
-    errors, epochs); `source_policy`; `paper` (the paper's numbers); `wall_s`; `machine`.
+    errors, epochs); `source_policy`; `paper` (the paper's numbers); `wall_s` (summed over
+    chunks and resumed runs); `machine` (with `seed_chunk`); `config`, `chunk`, `partial`
+    (false), `dtypes` and `per_seed` (seed -> the raw per-seed results, what `--resume`
+    reads; `rbmtransfer.experiments.checkpoint`).
     """
     return job("ip_cp", args)
 

@@ -14,6 +14,7 @@ from typing import Callable
 import numpy as np
 
 from rbmtransfer import sweep
+from rbmtransfer.experiments import checkpoint
 
 
 def clean(x):
@@ -50,10 +51,17 @@ def fmt(mean, ci95) -> str:
 
 
 def write_results(res: dict, path: pathlib.Path, report: Callable[[dict], str],
-                  args: argparse.Namespace) -> dict:
+                  args: argparse.Namespace, plan: checkpoint.Plan | None = None) -> dict:
     """Writes a job's result JSON (beside its plots), prints `report(res)` unless --quiet or
-    --json, and returns `res` with its "json" path (shared by every `run` job)."""
-    path.write_text(json.dumps(res, indent=1))
+    --json, and returns `res` with its "json" path (shared by every `run` job).
+
+    With the run's `plan` (`rbmtransfer.experiments.checkpoint`), the file also holds the
+    per-seed results and replaces the run's partial file; either way it is written to a
+    temporary file and renamed, so a previous result is replaced only by a complete one."""
+    if plan is None:
+        checkpoint.write_json(path, json.dumps(res, indent=1))
+    else:
+        checkpoint.write_final(plan, res)
     res["json"] = str(path)
     if not (args.quiet or args.json):
         print(report(res))

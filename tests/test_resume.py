@@ -1,0 +1,105 @@
+"""Chunked `run` jobs at `--small` sizes: partial results after every chunk, `--resume`, `--chunk`.
+
+Every run uses 3 seeds in chunks of 2 (the last chunk padded), so the compiled sweeps are the
+2-seed ones that the other small-job tests compile too.
+"""
+import argparse
+import json
+
+import pytest
+
+from rbmtransfer import cli, experiments
+from rbmtransfer.experiments import checkpoint
+
+JOBS = {"ip_cp": (experiments.ip_cp_job, "ip_cp.json"),
+        "robustness": (experiments.robustness_job, "robustness_ip.json")}
+# Report blocks that are functions of the per-seed values alone (not of wall times).
+SUMMARY = {"ip_cp": ("lspi_iterations", "control_steps", "converged_fraction",
+                     "transition_fidelity", "online", "mappings", "source_policy"),
+           "robustness": ("control_steps", "lspi_iterations",
+                          "paired_difference_ftrrbm_minus_sparse", "ftrrbm_training",
+                          "source_policy")}
+
+
+def _args(out, **kw):
+    base = dict(json=True, quiet=True, out=str(out), seeds=3, save=None, load=None,
+                source="ip", small=True, chunk=2, resume=False)
+    base.update(kw)
+    return argparse.Namespace(**base)
+
+
+@pytest.mark.parametrize("name", ["ip_cp", "robustness"])
+def test_resume_after_an_interruption_gives_the_uninterrupted_result(tmp_path, monkeypatch, name):
+    job, filename = JOBS[name]
+    full = job(_args(tmp_path / "full"))
+    full_json = json.loads((tmp_path / "full" / filename).read_text())
+    assert full_json["partial"] is False and full["n_seeds"] == 3
+    assert sorted(full_json["per_seed"]) == ["0", "1", "2"]
+    assert not checkpoint.partial_path(tmp_path / "full" / filename).exists()
+
+    # Interrupted after the first chunk: its partial results are on disk, no final result.
+    real = checkpoint.save_partial
+    calls = []
+
+    def save_then_stop(*args, **kw):
+        calls.append(real(*args, **kw))
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(checkpoint, "save_partial", save_then_stop)
+    cut = tmp_path / "cut"
+    with pytest.raises(KeyboardInterrupt):
+        job(_args(cut))
+    monkeypatch.undo()
+    assert len(calls) == 1
+    partial = json.loads(calls[0].read_text())
+    assert partial["partial"] is True and sorted(partial["per_seed"]) == ["0", "1"]
+    assert partial["seeds"] == [0, 1, 2] and partial["chunk"] == 2
+    assert not (cut / filename).exists()
+    with pytest.raises(ValueError, match="--resume"):  # a fresh run would overwrite it
+        job(_args(cut))
+
+    # Resumed (seed count and chunk from the partial file): the same final JSON.
+    resumed = job(_args(cut, seeds=None, chunk=None, resume=True))
+    got = json.loads((cut / filename).read_text())
+    assert got["partial"] is False and not checkpoint.partial_path(cut / filename).exists()
+    assert got["per_seed"] == full_json["per_seed"]  # every per-seed value, exactly
+    for key in SUMMARY[name]:
+        if key == "online":  # its seconds per round are timings
+            for block in (got, full_json):
+                block[key].pop("seconds_per_round_per_seed")
+        assert got[key] == full_json[key], key
+    assert resumed["n_seeds"] == 3
+
+
+def test_resume_refuses_another_configuration(tmp_path):
+    job, _ = JOBS["ip_cp"]
+    with pytest.raises(ValueError, match="--resume: no partial results"):
+        job(_args(tmp_path, resume=True))
+    with pytest.raises(ValueError, match="--save"):
+        job(_args(tmp_path, resume=True, save=str(tmp_path / "maps.npz")))
+
+
+@pytest.mark.parametrize("argv", [["run", "ip-cp"], ["run", "mc-cp"],
+                                  ["run", "robustness", "--source", "mc"]])
+@pytest.mark.parametrize("bad", ["0", "-3", "2.5", "many", "True"])
+def test_bad_chunk_exits_2_naming_the_option(capsys, argv, bad):
+    with pytest.raises(SystemExit) as err:
+        cli.main([*argv, "--small", "--chunk", bad])
+    assert err.value.code == 2
+    msg = capsys.readouterr().err
+    assert "argument --chunk" in msg and "positive integer" in msg
+
+
+def test_default_chunks_come_from_the_memory_budget():
+    from rbmtransfer import sweep
+    from rbmtransfer.experiments import figures, robustness
+
+    for name in ("ip_cp", "mc_cp"):
+        c = figures.default_chunk(name)
+        assert c >= 1
+        peak = figures.FIXED_BYTES + c * figures.SEED_BYTES[name]
+        assert peak <= 0.5 * sweep.physical_memory_bytes() or c == 1
+    for source in ("ip", "mc"):
+        c = robustness.default_chunk(source)
+        peak = robustness.FIXED_BYTES + c * robustness.SEED_BYTES[source]
+        assert c >= 1 and (peak <= 0.5 * sweep.physical_memory_bytes() or c == 1)
