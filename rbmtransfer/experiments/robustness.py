@@ -29,11 +29,11 @@ For every seed (one jittable function of the key, vmapped over seeds by
 All methods run on the same seeds, so besides each method's mean and 95% interval the report
 gives the paired difference FTrRBM - sparse coding per seed (mean and 95% interval).
 
-Cost. All seeds run in one `sweep.run` call by default (vmapped; the sets of a seed go one
+Cost. The seeds run in chunks, one `sweep.run` call each (vmapped; the sets of a seed go one
 after the other through `lax.map`, the 10 sample counts are vmapped: 10 LSPI solves on
-10000-row padded sets per seed at a time). `run(..., chunk=c)` splits the seeds into calls of
-`c` (one compile; a seed's result does not depend on the chunking, `sweep.run` keys each seed
-by its integer alone), but see `run` for the hang observed with several calls. The prefix
+10000-row padded sets per seed at a time), compiled once for all chunks; the default chunk
+keeps the estimated peak within half of physical memory (`SEED_BYTES`), and a seed's result
+does not depend on the chunking (`sweep.run` keys each seed by its integer alone). The prefix
 masks make every sample count cost a full 10000-row solve (the price of compiling once).
 Measured wall times are in the JSON (`wall_s`, with the machine's load average).
 """
@@ -54,6 +54,7 @@ from tqdm import tqdm
 
 from rbmtransfer import sweep, tasks, transfer
 from rbmtransfer.baselines.sparse_mapping import sparse_coded_mapping
+from rbmtransfer.experiments import checkpoint
 from rbmtransfer.experiments import preset as figures_preset
 from rbmtransfer.experiments.offline import solve_sets
 from rbmtransfer.experiments.report import fmt, stat, write_results
@@ -222,46 +223,81 @@ def _seed_fn(setup: Setup):
     return _SEED_FNS[setup.preset]
 
 
-def run(p: Preset, seeds, *, chunk: int | None = None, progress: bool = True) -> dict:
+# Peak resident memory of one seed in a sweep call, at the paper's sizes, with a margin.
+# Measured with `/usr/bin/time -v rbmtransfer run robustness --source S --seeds N --quiet`
+# (one call, one CPU device): IP 1 / 4 / 8 seeds 1.47 / 1.97 / 2.62 GB (0.16 GB per seed),
+# MC 1 / 4 seeds 1.54 / 2.16 GB (0.21 GB per seed); about 1.3 GB does not grow with the
+# seeds. The margin (x1.5, rounded up) leaves room for more methods per seed; re-measure
+# when the per-seed work grows.
+SEED_BYTES = {"ip": 0.25e9, "mc": 0.32e9}
+FIXED_BYTES = 2.0e9
+
+
+def default_chunk(source: str, n_seeds: int | None = None) -> int:
+    """Seeds per call whose estimated peak stays within half of physical memory.
+
+    As `figures.default_chunk`, with this study's `SEED_BYTES[source]`.
+
+    >>> default_chunk("ip", 1)
+    1
+    """
+    limit = sweep.chunk_for_memory(SEED_BYTES[source], fixed_bytes=FIXED_BYTES)
+    if n_seeds is None:
+        return limit
+    return -(-n_seeds // -(-n_seeds // limit))  # even chunks, never above the limit
+
+
+def run(p: Preset, seeds, *, chunk: int | None = None, progress: bool = True,
+        on_chunk=None, bar=None) -> dict:
     """Runs the study for `seeds` in chunks of `chunk` seeds (one compiled sweep).
 
-    Each chunk is one `rbmtransfer.sweep.run` call (vmapped, sharded over devices); the last
-    chunk is padded by repeating its last seed so every call has the same shape (one compile),
-    and the padding is dropped. Results do not depend on `chunk`.
+    Each chunk is one call of `rbmtransfer.sweep.run(..., chunk=chunk)` (vmapped, sharded
+    over devices); the last chunk is padded by repeating its last seed so every call has the
+    same shape (one compile), and the padding is dropped. Results do not depend on `chunk`
+    (bit for bit for the same chunk size).
 
     Args:
         p: the preset.
         seeds: int count or list of int seeds.
         chunk: seeds per sweep call (memory and progress granularity); default all seeds in
-          one call. (Measured: at the full sizes, the SECOND call of the compiled sweep hung
-          in an XLA:CPU futex wait, 0% CPU, in 2 of 2 runs, IP and MC; the single call that
-          `figures` also makes did not. Smaller chunks are kept for tests and memory.)
-        progress: tqdm bar on stderr.
+          one call.
+        progress: tqdm bar on stderr (seeds done / seeds asked), unless `bar` is given.
+        on_chunk: optional `on_chunk(block_seeds [k], SeedResult [k, ...], wall_s)` after
+          every chunk (`wall_s`: the times so far).
+        bar: a tqdm bar to advance by the seeds of every chunk instead of a new one.
 
     Returns:
-        dict with `result` (SeedResult of NumPy arrays `[n_seeds, ...]`), `seeds` and `wall_s`
-        (`first_chunk` includes the compile; `total`).
+        dict with `result` (SeedResult of NumPy arrays `[n_seeds, ...]`), `seeds`, `chunk`,
+        `wall_s` (`first_chunk_incl_compile`, `total`) and `chunk_wall_s` (per chunk).
     """
     seeds = np.arange(seeds) if isinstance(seeds, (int, np.integer)) else np.asarray(seeds)
-    chunk = len(seeds) if chunk is None else max(1, min(int(chunk), len(seeds)))
+    chunk = len(seeds) if chunk is None else sweep.check_chunk(chunk)
     fn = _seed_fn(make_setup(p))
-    parts, wall = [], {}
+    wall, chunk_wall = {}, []
     t_all = time.perf_counter()
-    bar = tqdm(total=len(seeds), desc=f"robustness {p.source}->cp", unit="seed",
-               file=sys.stderr, disable=not progress)
-    for start in range(0, len(seeds), chunk):
-        block = seeds[start:start + chunk]
-        padded = np.concatenate([block, np.full(chunk - len(block), block[-1], block.dtype)])
-        t = time.perf_counter()
-        out = jax.tree.map(np.asarray, jax.block_until_ready(sweep.run(fn, padded)))
-        parts.append(jax.tree.map(lambda x: x[:len(block)], out))
-        if start == 0:
-            wall["first_chunk_incl_compile"] = time.perf_counter() - t
+    mark = [t_all]
+    own_bar = bar is None
+    if own_bar:
+        bar = tqdm(total=len(seeds), desc=f"robustness {p.source}->cp", unit="seed",
+                   file=sys.stderr, disable=not progress,
+                   bar_format="{desc}: {n}/{total} seeds {bar} [{elapsed}<{remaining}]")
+
+    def finish_chunk(block, out):
+        now = time.perf_counter()
+        chunk_wall.append(now - mark[0])
+        wall.setdefault("first_chunk_incl_compile", now - mark[0])
+        wall["total"] = now - t_all
+        if on_chunk is not None:
+            on_chunk(block, jax.tree.map(np.asarray, out), dict(wall))
         bar.update(len(block))
-    bar.close()
+        mark[0] = time.perf_counter()
+
+    result = sweep.run(fn, seeds, chunk=chunk, callback=finish_chunk)
+    if own_bar:
+        bar.close()
     wall["total"] = time.perf_counter() - t_all
-    result = jax.tree.map(lambda *xs: np.concatenate(xs), *parts)
-    return {"result": result, "seeds": seeds, "wall_s": wall, "chunk": chunk}
+    return {"result": jax.tree.map(np.asarray, result), "seeds": seeds, "wall_s": wall,
+            "chunk_wall_s": chunk_wall, "chunk": chunk}
 
 
 def summarise(p: Preset, raw: dict) -> dict:
@@ -382,7 +418,9 @@ def robustness_job(args: argparse.Namespace) -> dict:
 
     Options: `--source ip|mc` (default ip), `--seeds` (default 20), `--out` (default
     experiments/results/robustness_<source>/), `--json`, `--quiet`, `--small` (tiny sizes, a
-    smoke run, not the paper's experiment).
+    smoke run, not the paper's experiment), `--chunk K` (seeds per compiled call; default
+    `default_chunk`), `--resume` (continue from `robustness_<source>.partial.json`, written
+    after every chunk, or add seeds to a finished result; as `figures.ip_cp_job`).
 
     JSON layout: `samples` [n_sizes] (transferred sample counts); `target_counts`;
     `control_steps` and `lspi_iterations`: "<source>/<n_target>/<method>" ->
@@ -390,15 +428,15 @@ def robustness_job(args: argparse.Namespace) -> dict:
     `ftrrbm`, `sparse_coding`, `random`, and `hand_coded` for ip; `random`/`hand_coded` do not
     depend on the target count and repeat the same values, see `shared_across_target_counts`);
     `paired_difference_ftrrbm_minus_sparse`: "<source>/<n_target>" -> {"mean", "ci95"} of the
-    per-seed difference; `ftrrbm_training`; `source_policy`; `paper`; `wall_s`; `machine`;
-    `plots`; `json`.
+    per-seed difference; `ftrrbm_training`; `source_policy`; `paper`; `wall_s` (summed over
+    resumed runs); `machine`; `plots`; `json`; `config`, `chunk`, `partial` (false), `dtypes`
+    and `per_seed` (the raw per-seed results; `rbmtransfer.experiments.checkpoint`).
     """
     source = getattr(args, "source", None) or "ip"
     if source not in _SOURCES:
         raise ValueError(f"--source must be 'ip' or 'mc', got {source!r}")
-    seeds = 20 if args.seeds is None else args.seeds
-    if seeds < 1:
-        raise ValueError(f"--seeds must be a positive integer, got {seeds}")
+    if args.seeds is not None and args.seeds < 1:
+        raise ValueError(f"--seeds must be a positive integer, got {args.seeds}")
     for opt in ("save", "load"):
         if getattr(args, opt, None):
             raise ValueError(f"--{opt} is not supported by the robustness job")
@@ -406,9 +444,27 @@ def robustness_job(args: argparse.Namespace) -> dict:
     p = preset(source, small=small)
     out_dir = pathlib.Path(args.out or os.path.join("experiments", "results",
                                                     f"robustness_{source}"))
-    raw = run(p, seeds, chunk=getattr(args, "chunk", None), progress=not (args.quiet or args.json))
+    plan = checkpoint.plan(
+        out_dir / f"robustness_{source}.json",
+        {"experiment": f"robustness_{source}", "small": small, "preset": p._asdict()},
+        seeds=args.seeds, default_seeds=20, chunk=getattr(args, "chunk", None),
+        default_chunk=lambda n: default_chunk(source, n),
+        resume=bool(getattr(args, "resume", False)))
+    todo = checkpoint.todo(plan)
+    n_before = len(plan.seeds) - len(todo)
+    bar = checkpoint.progress_bar(f"robustness {source}->cp", plan,
+                                  enabled=not (args.quiet or args.json))
+    wall = {}
+    if len(todo):
+        wall = run(p, todo, chunk=plan.chunk, bar=bar,
+                   on_chunk=lambda block, r, w: checkpoint.record(plan, block, r, w))["wall_s"]
+    bar.close()
+    raw = {"result": checkpoint.results(plan, SeedResult(*SeedResult._fields)),
+           "seeds": plan.seeds, "chunk": plan.chunk,
+           "wall_s": checkpoint.add_wall(plan.wall_s, wall)}
     res = summarise(p, raw)
     res["small"] = small
+    res["seeds_from_an_earlier_run"] = n_before
     out_dir.mkdir(parents=True, exist_ok=True)
     res["plots"] = plot(res, out_dir)
-    return write_results(res, out_dir / f"robustness_{source}.json", _report, args)
+    return write_results(res, plan.path, _report, args, plan=plan)
