@@ -55,7 +55,11 @@ def test_partial_file_round_trip_is_exact(tmp_path):
     done = checkpoint.split([0, 1], _batch([0, 1]))
     written = checkpoint.save_partial(path, config, seeds, done, {"total": 1.5})
     assert written == tmp_path / "job.partial.json" and not path.exists()
-    saved = json.loads(written.read_text())
+    def strict(constant):
+        raise AssertionError(f"not strict JSON: {constant}")
+
+    saved = json.loads(written.read_text(), parse_constant=strict)
+    assert saved["per_seed"]["0"]["['res'].steps"][1] == "nan"
     assert saved["partial"] is True and saved["seeds"] == seeds and saved["seeds_done"] == 2
     assert set(saved["per_seed"]) == {"0", "1"}  # keyed by the integer seed
     got, meta = checkpoint.load(path, config)

@@ -5,6 +5,7 @@
   sizes in `preset`, the per-seed code in `offline` and `online`.
 - `robustness_job` (`rbmtransfer.experiments.robustness`): Figures 5 and 6.
 - `report`: the summary statistics and JSON writing the jobs share.
+- `checkpoint`: the jobs' per-seed partial results after every chunk and `--resume`.
 """
 from rbmtransfer.experiments.figures import ip_cp_job, mc_cp_job
 from rbmtransfer.experiments.robustness import robustness_job

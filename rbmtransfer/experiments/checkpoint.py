@@ -10,7 +10,7 @@ alone (`rbmtransfer.sweep` keys a seed by its integer, so a seed's results do no
 which chunk, or which run, computed it); `leaf` names a leaf of the job's result pytree
 (`jax.tree_util.keystr` of its path). Values are nested lists that restore the stored dtype
 exactly (a float32 widened to a JSON double reads back to the same float32; NaN and
-infinity are written as JSON's `NaN` / `Infinity`, which Python's json reads).
+infinity, which strict JSON lacks, are written as the strings "nan", "inf" and "-inf").
 
 When the last chunk is done the job writes its final `<name>.json` (the report, with
 `"partial": false` and the same `per_seed` block) and removes the partial file. Every file is
@@ -130,6 +130,18 @@ def stack(seeds: Iterable[int], done: Mapping[int, Mapping[str, np.ndarray]], li
         treedef, [np.stack([done[s][name] for s in seeds]) for name in names])
 
 
+def _tolist(x: np.ndarray):
+    # Strict JSON has no NaN or infinity: those become the strings "nan", "inf", "-inf",
+    # which np.asarray(..., dtype=float32) parses back.
+    if not np.issubdtype(x.dtype, np.floating) or np.isfinite(x).all():
+        return x.tolist()
+    flat = x.reshape(-1)
+    obj = flat.astype(object)
+    bad = ~np.isfinite(flat)
+    obj[bad] = [repr(float(v)) for v in flat[bad]]
+    return obj.reshape(x.shape).tolist()
+
+
 def _payload(done: Mapping[int, Mapping[str, np.ndarray]]) -> tuple[dict, dict]:
     dtypes, per_seed = {}, {}
     for s in sorted(done):
@@ -137,7 +149,7 @@ def _payload(done: Mapping[int, Mapping[str, np.ndarray]]) -> tuple[dict, dict]:
         for name, x in done[s].items():
             x = np.asarray(x)
             dtypes[name] = str(x.dtype)
-            rec[name] = x.tolist()
+            rec[name] = _tolist(x)
         per_seed[str(s)] = rec
     return dtypes, per_seed
 
@@ -163,7 +175,8 @@ def dumps(res: Mapping[str, Any], done: Mapping[int, Mapping[str, np.ndarray]], 
     dtypes, per_seed = _payload(done)
     head = json.dumps({**res, "partial": partial, "dtypes": dtypes, "per_seed": None},
                       indent=1)
-    body = ",\n".join(f"  {json.dumps(s)}: {json.dumps(rec)}" for s, rec in per_seed.items())
+    body = ",\n".join(f"  {json.dumps(s)}: {json.dumps(rec, allow_nan=False)}"
+                      for s, rec in per_seed.items())
     return head[:head.rindex("null")] + ("{\n" + body + "\n }" if body else "{}") + "\n}"
 
 
