@@ -103,3 +103,11 @@ def test_default_chunks_come_from_the_memory_budget():
         c = robustness.default_chunk(source)
         peak = robustness.FIXED_BYTES + c * robustness.SEED_BYTES[source]
         assert c >= 1 and (peak <= 0.5 * sweep.physical_memory_bytes() or c == 1)
+
+
+def test_bench_sweep_is_a_cli_job():
+    from rbmtransfer.bench import sweep as bench_sweep
+
+    assert cli.JOBS[("bench", "sweep")] == "rbmtransfer.bench.sweep:job"
+    assert cli._resolve("bench", "sweep") is bench_sweep.job
+    assert bench_sweep.COUNTS == (8, 32, 128) and bench_sweep.CHUNK < 32
