@@ -351,6 +351,28 @@ RNG = np.random.default_rng(0)
 SRC = RNG.normal(size=(40, 5)).astype(np.float32)
 TGT = RNG.normal(size=(30, 9)).astype(np.float32)
 FT = ftrrbm.init(KEY, 5, 9, 8, 4)
+
+
+@pytest.mark.parametrize("sizes, kwargs, match", [
+    ((0, 9, 8, 4), {}, r"^n_source must be positive"),
+    ((5, -1, 8, 4), {}, r"^n_target must be positive"),
+    ((5, 9, 0, 4), {}, r"^n_hidden must be positive"),
+    ((5, 9, 8, 0), {}, r"^n_factors must be positive"),
+    ((5, 9, 8.0, 4), {}, r"^n_hidden must be a positive integer"),
+    ((5, 9, 8, 4), {"factor_std": 0.0}, r"^factor_std must be positive"),
+])
+def test_ftrrbm_init_bad_sizes(sizes, kwargs, match):
+    _fails(match, ftrrbm.init, KEY, *sizes, **kwargs)
+
+
+@pytest.mark.parametrize("sizes, kwargs, match", [
+    ((0, 9, 8), {}, r"^n_source must be positive"),
+    ((5, 0, 8), {}, r"^n_target must be positive"),
+    ((5, 9, -3), {}, r"^n_hidden must be positive"),
+    ((5, 9, 8), {"weight_std": -0.1}, r"^weight_std must be positive"),
+])
+def test_trrbm_init_bad_sizes(sizes, kwargs, match):
+    _fails(match, trrbm.init, KEY, *sizes, **kwargs)
 CFG = rbm.TrainConfig(batch_size=10, max_epochs=1)
 
 

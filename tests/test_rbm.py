@@ -335,6 +335,19 @@ def test_divergence_raises_naming_epoch_and_never_returns_nan(key):
     params, hist = _train_jit(key, ftrrbm, p, jnp.asarray(src), jnp.asarray(tgt), cfg)
     assert not bool(hist.finite)
     assert all(np.isfinite(x).all() for x in jax.tree.leaves(params))
+    # What a jitted or swept fit leaves for the caller to check: the public helper raises.
+    state = rbm.TrainedMapping(params, standardise.fit(src), standardise.fit(tgt), hist)
+    with pytest.raises(ValueError, match=r"training diverged: .* epoch \d+; lower config"):
+        rbm.raise_if_diverged(state, cfg)
+    ok = hist._replace(finite=np.bool_(True))
+    rbm.raise_if_diverged(ok)
+    swept = jax.tree.map(lambda *xs: np.stack(xs), ok, hist, hist)
+    with pytest.raises(ValueError, match=r"epoch \d+ \(seed index 1\)"):
+        rbm.raise_if_diverged(swept)
+    with pytest.raises(ValueError, match="needs concrete values"):
+        jax.jit(rbm.raise_if_diverged)(hist)
+    with pytest.raises(ValueError, match="TrainedMapping or a History"):
+        rbm.raise_if_diverged(params)
 
 
 def test_transfer_checks_pass_valid_input_unchanged_under_jit(key):

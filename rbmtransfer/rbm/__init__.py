@@ -3,7 +3,8 @@
 Models are modules of pure functions over a `Params` NamedTuple (`trrbm`, `ftrrbm`), written
 for one unbatched example; `train` trains either with Parallel CD; `fit` standardises and
 trains; `map_source_to_target` transfers triplets; `rbm_mapping` wraps it all as an
-`rbmtransfer.mapping.Mapping`.
+`rbmtransfer.mapping.Mapping`. Under `jax.jit`/`jax.vmap` training cannot raise on divergence:
+check `state.history.finite` or call `raise_if_diverged(state)` on the result.
 """
 from rbmtransfer.rbm import ftrrbm, gibbs, parallel_cd, standardise, trrbm
 from rbmtransfer.rbm.gibbs import Chain, run_chains
@@ -14,6 +15,7 @@ from rbmtransfer.rbm.parallel_cd import (
     cd_loss,
     epoch_pairs,
     make_optimizer,
+    raise_if_diverged,
     train,
     train_core,
 )
@@ -22,6 +24,6 @@ from rbmtransfer.rbm.standardise import Standardiser
 __all__ = [
     "Chain", "History", "Standardiser", "TrainConfig", "TrainedMapping", "cd_loss",
     "epoch_pairs", "fit", "fit_core", "ftrrbm", "gibbs", "make_optimizer", "parallel_cd",
-    "map_source_to_target", "rbm_mapping", "run_chains", "standardise", "train", "train_core",
-    "trrbm",
+    "map_source_to_target", "raise_if_diverged", "rbm_mapping", "run_chains", "standardise",
+    "train", "train_core", "trrbm",
 ]

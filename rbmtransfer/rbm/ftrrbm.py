@@ -23,6 +23,7 @@ import chex
 import jax
 import jax.numpy as jnp
 
+from rbmtransfer._checks import check_positive
 from rbmtransfer.rbm import _gaussian, trrbm
 
 
@@ -56,10 +57,17 @@ def init(key, n_source: int, n_target: int, n_hidden: int, n_factors: int = 25, 
     Returns:
         `Params`; `source_factors` has shape [n_factors, n_source].
 
+    Raises:
+        ValueError: a size that is not a positive integer, or a non-positive `factor_std`.
+
     >>> p = init(jax.random.key(0), 5, 9, 80, 25)
     >>> p.source_factors.shape, p.hidden_factors.shape, p.target_factors.shape
     ((25, 5), (25, 80), (25, 9))
     """
+    for name, n in (("n_source", n_source), ("n_target", n_target), ("n_hidden", n_hidden),
+                    ("n_factors", n_factors)):
+        check_positive(name, n, integer=True)
+    check_positive("factor_std", factor_std)
     ws, wh, wt = _gaussian.standard_normals(
         key, [(n_factors, n_source), (n_factors, n_hidden), (n_factors, n_target)])
     return Params(factor_std * ws, factor_std * wh, factor_std * wt,

@@ -65,7 +65,8 @@ def fit_core(key, model: Any, source, target, n_hidden: int, n_factors: Optional
     """Pure, jittable, vmappable: standardise, initialise and train. Returns `TrainedMapping`.
 
     `model`, `n_hidden`, `n_factors`, `config`, `init_kwargs` (a tuple of (name, value) pairs
-    for `model.init`) must be static. Check `state.history.finite` afterwards (or use `fit`).
+    for `model.init`) must be static. It cannot raise: check `state.history.finite` afterwards, or
+    `raise_if_diverged(state)` outside the trace (`fit` does that itself).
     """
     chex.assert_rank([source, target], 2)
     k_init, k_train = jax.random.split(key)
@@ -205,10 +206,12 @@ def rbm_mapping(model: Any, n_hidden: int, n_factors: Optional[int] = None,
                 **init_kwargs) -> _mapping.Mapping:
     """An `rbmtransfer.mapping.Mapping` backed by a three-way RBM.
 
-    `fit(key, source, target) -> TrainedMapping` standardises and trains (host checks and the
-    non-finite error when called with concrete arrays; pure and jittable/vmappable under a
-    trace, where the caller checks `state.history.finite`). `apply(key, state, source)` maps
-    with `map_source_to_target(..., k)`.
+    `fit(key, source, target) -> TrainedMapping` standardises and trains. Called with
+    concrete arrays it checks its input and raises ValueError if training diverges. Under
+    `jax.jit` or `jax.vmap` (a seed sweep) it is pure and CANNOT raise: a diverged run returns
+    its best finite parameters with `state.history.finite == False`, and the caller checks
+    that flag, or calls `raise_if_diverged(state)` on the concrete result.
+    `apply(key, state, source)` maps with `map_source_to_target(..., k)`.
 
     >>> from rbmtransfer.rbm import ftrrbm
     >>> m = rbm_mapping(ftrrbm, 80, 25)

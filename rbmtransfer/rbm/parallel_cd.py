@@ -411,15 +411,47 @@ def train(key, model: Any, params, source, target, config: TrainConfig = TrainCo
     return params, history
 
 
-def raise_if_diverged(history: History, config: TrainConfig):
-    """Raises the trainer's ValueError if a (concrete) history records a non-finite value."""
-    if not bool(np.all(np.asarray(history.finite))):
-        epochs = np.atleast_1d(np.asarray(history.epochs_run))
-        bad = np.atleast_1d(~np.asarray(history.finite))
-        epoch = int(epochs[bad][0]) - 1
-        lr = ("config.learning_rate (now %g)" % config.learning_rate
-              if config.optimizer is None else "the optimiser's learning rate")
-        raise ValueError(
-            f"training diverged: a non-finite value appeared in epoch {epoch}; lower {lr} or the "
-            f"initial weight scale (factor_std / weight_std), or set a smaller "
-            f"config.recon_clip (now {config.recon_clip})")
+def raise_if_diverged(state, config: TrainConfig | None = None) -> None:
+    """Raises a ValueError if training recorded a non-finite value; returns None otherwise.
+
+    `train`, `fit` and `rbm_mapping(...).fit` call it themselves when given concrete arrays.
+    Under `jax.jit` or `jax.vmap` (e.g. a `rbmtransfer.sweep.run` over seeds) they cannot
+    raise: training stops at the first non-finite epoch, keeps the best finite parameters and
+    sets `history.finite = False`. Check the result afterwards, outside the trace, with this
+    function or by reading `state.history.finite`.
+
+    Args:
+        state: a `TrainedMapping`, a `History`, or either with leading axes (one entry per
+          seed of a sweep); concrete, not traced.
+        config: the `TrainConfig` trained with, to name its settings in the message.
+
+    Raises:
+        ValueError: some entry diverged: names the epoch (and the seed index when batched)
+          and the settings to lower.
+
+    >>> import numpy as np
+    >>> ok = History(np.zeros(3), np.zeros(3), np.int32(3), np.int32(2), np.bool_(True),
+    ...              np.bool_(False))
+    >>> raise_if_diverged(ok)
+    """
+    history = getattr(state, "history", state)
+    if not isinstance(history, History):
+        raise ValueError(f"state must be a TrainedMapping or a History, got "
+                         f"{type(state).__name__}")
+    if isinstance(history.finite, jax.core.Tracer):
+        raise ValueError("raise_if_diverged needs concrete values: call it outside jax.jit "
+                         "(inside, read state.history.finite instead)")
+    finite = np.asarray(history.finite)
+    if bool(np.all(finite)):
+        return
+    epochs = np.broadcast_to(np.asarray(history.epochs_run), finite.shape)
+    first = tuple(int(i) for i in np.argwhere(~finite)[0])
+    epoch = int(epochs[first]) - 1
+    where = f" (seed index {first[0] if len(first) == 1 else first})" if first else ""
+    config = TrainConfig() if config is None else config
+    lr = ("config.learning_rate (now %g)" % config.learning_rate
+          if config.optimizer is None else "the optimiser's learning rate")
+    raise ValueError(
+        f"training diverged: a non-finite value appeared in epoch {epoch}{where}; lower {lr} "
+        f"or the initial weight scale (factor_std / weight_std), or set a smaller "
+        f"config.recon_clip (now {config.recon_clip})")

@@ -15,6 +15,7 @@ import chex
 import jax
 import jax.numpy as jnp
 
+from rbmtransfer._checks import check_positive
 from rbmtransfer.rbm import _gaussian
 
 
@@ -43,10 +44,16 @@ def init(key, n_source: int, n_target: int, n_hidden: int, *, weight_std: float 
     Returns:
         `Params` with `weights` of shape [n_source, n_hidden, n_target].
 
+    Raises:
+        ValueError: a size that is not a positive integer, or a non-positive `weight_std`.
+
     >>> p = init(jax.random.key(0), 5, 9, 8)
     >>> p.weights.shape
     (5, 8, 9)
     """
+    for name, n in (("n_source", n_source), ("n_target", n_target), ("n_hidden", n_hidden)):
+        check_positive(name, n, integer=True)
+    check_positive("weight_std", weight_std)
     w = weight_std * _gaussian.standard_normals(key, [(n_source, n_hidden, n_target)])[0]
     return Params(w, jnp.zeros(n_source), jnp.zeros(n_target), jnp.zeros(n_hidden),
                   jnp.zeros(n_source), jnp.zeros(n_target))
