@@ -84,7 +84,7 @@ def run(fn: Callable[[jax.Array], Any], seeds: int | Sequence[int] | np.ndarray,
     >>> out = run(lambda key: jax.random.uniform(key, (2,)), 3)
     >>> out.shape
     (3, 2)
-    >>> bool(jnp.all(out[1] == jax.random.uniform(jax.random.key(1), (2,))))
+    >>> bool((out[1] == jax.random.uniform(jax.random.key(1), (2,))).all())
     True
     """
     seeds = check_seeds("seeds", seeds)
