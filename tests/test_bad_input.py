@@ -1,8 +1,9 @@
 """Bad input: every public entry point rejects bad arguments early and by name.
 
 Each case asserts a `ValueError` whose message names the argument, and that it comes back
-before anything heavy runs: `_fails` measures the process CPU time of the failing call
-(less disturbed than wall time on the shared machine; a jit compile would cost seconds).
+before anything heavy runs: `_fails` counts the XLA compilations during the failing call
+(none are allowed: a check that ran after tracing a sampler, solver or trainer would compile
+it) and keeps a generous wall-clock guard, loose enough for a loaded shared machine.
 The property tests draw random shapes and sizes. Nothing here trains or compiles a solver.
 """
 from __future__ import annotations
@@ -27,18 +28,38 @@ from rbmtransfer.tasks import Transitions
 # The Parallel CD trainer module (its `check_inputs` is tested directly).
 rbm_train = importlib.import_module("rbmtransfer.rbm.parallel_cd")
 
-# CPU seconds a rejected call may take: generous for tracing a basis (tens of ms) and Python
-# overhead, far below any XLA compile of a sampler, solver or trainer.
-FAST = 1.0
+# Wall seconds a rejected call may take: tracing a basis and Python overhead take tens of ms
+# on a quiet machine; the bound leaves room for a heavily loaded one. The compile count is
+# the precise check.
+SLOW = 10.0
+
+_COMPILES: list[str] = []
+
+
+def _count_compiles(event: str, duration: float, *args, **kwargs) -> None:
+    if event == "/jax/core/compile/backend_compile_duration":
+        _COMPILES.append(event)
+
+
+jax.monitoring.register_event_duration_secs_listener(_count_compiles)
+
+
+class _NoCompile:
+    """Context: fails if XLA compiled anything or the block took longer than `SLOW`."""
+
+    def __enter__(self):
+        self.compiles, self.t0 = len(_COMPILES), time.perf_counter()
+
+    def __exit__(self, *exc):
+        compiled, spent = len(_COMPILES) - self.compiles, time.perf_counter() - self.t0
+        assert compiled == 0, f"{compiled} XLA compilation(s) before the error: a check runs late"
+        assert spent < SLOW, f"the error took {spent:.1f} s: a check runs too late"
 
 
 def _fails(match, fn, *args, **kwargs):
-    """Calls fn, expects a ValueError matching `match`, quickly; returns the message."""
-    t0 = time.process_time()
-    with pytest.raises(ValueError, match=match) as err:
+    """Calls fn, expects a ValueError matching `match` before any compile; returns the message."""
+    with _NoCompile(), pytest.raises(ValueError, match=match) as err:
         fn(*args, **kwargs)
-    spent = time.process_time() - t0
-    assert spent < FAST, f"the error took {spent:.2f} s of CPU: a check runs too late"
     return str(err.value)
 
 
@@ -524,9 +545,8 @@ def test_io_load_bad_paths_and_files(tmp_path):
 
 @pytest.mark.parametrize("seeds", ["0", "-3"])
 def test_cli_rejects_non_positive_seeds(seeds, capsys):
-    t0 = time.process_time()
-    assert cli.main(["run", "ip-cp", "--seeds", seeds, "--quiet"]) == 2
-    assert time.process_time() - t0 < FAST
+    with _NoCompile():
+        assert cli.main(["run", "ip-cp", "--seeds", seeds, "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "--seeds must be a positive integer" in err and seeds in err
 

@@ -7,7 +7,13 @@ from rbmtransfer.rl.basis import cartpole_basis, lp_pendulum_basis, tile_coding
 from rbmtransfer.rl.evaluation import evaluate
 from rbmtransfer.rl.lspi import LSPIConfig
 from rbmtransfer.rl.online import online_lspi
-from rbmtransfer.rl.sarsa import SarsaConfig, sarsa_policy, source_setup, train_sarsa
+from rbmtransfer.rl.sarsa import (
+    SarsaConfig,
+    sarsa_policy,
+    source_setup,
+    train_sarsa,
+    train_source,
+)
 from rbmtransfer.tasks import make, random_transitions
 
 
@@ -60,10 +66,39 @@ def test_sarsa_smoke_deterministic_per_key():
     assert a.dtype == jnp.int32 and int(a) in (0, 1)
 
 
-def test_source_setups_exist():
-    for name in ("pendulum", "mountain_car"):
-        setup = source_setup(name)
-        assert setup.features.num_features > 0 and setup.config.num_episodes > 0
+def test_evaluate_scores_the_cap_at_the_equilibrium():
+    """Zero force from the exact upright rest state never moves Cart-Pole: the known count is
+    the cap, and the paper reward cos(theta) = 1 sums to the cap."""
+    task, params = make("cartpole")
+    zero_force = lambda s: jnp.int32(1)       # action values (-10, 0, +10) N
+    res = evaluate(jax.random.key(0), task, params, zero_force, 2, cap=250,
+                   starts=jnp.zeros((2, 4)))
+    assert res.steps.tolist() == [250, 250]
+    np.testing.assert_allclose(np.asarray(res.returns), 250.0)
+
+
+def test_trained_sarsa_pendulum_policy_stays_upright_unlike_a_constant_torque():
+    """The validated source setup learns to balance: from the task's near-upright starts its
+    greedy policy is upright (|theta| < pi/12, reward +1) almost all the time, while always
+    applying the same torque (which beats gravity) spins the pendulum round."""
+    setup = source_setup("pendulum")
+    task, params = make(setup.task_name, setup.preset)
+
+    @jax.jit
+    def upright_fractions(key):
+        k_train, k_eval = jax.random.split(key)
+        weights, hist = train_source(k_train, "pendulum")
+        policy = sarsa_policy(weights, setup.features)
+        constant = lambda s: jnp.int32(0)
+        frac = lambda res: jnp.mean((res.returns / res.steps + 1.0) / 2.0)
+        trained = evaluate(k_eval, task, params, policy, 20, cap=400)
+        spin = evaluate(k_eval, task, params, constant, 20, cap=400)
+        return frac(trained), frac(spin), hist.steps
+
+    trained, spin, steps = upright_fractions(jax.random.key(0))
+    assert steps.shape == (setup.config.num_episodes,)
+    assert float(trained) >= 0.9, float(trained)
+    assert float(spin) <= 0.5, float(spin)
 
 
 def test_online_lspi_counts_real_samples():
