@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: run test install-run install-test clean
+.PHONY: run test test-min install-run install-test clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -22,5 +22,24 @@ run: install-run
 test: install-test
 	$(BIN)/python -m pytest -n 2 rbmtransfer tests --junitxml=$(VENV)/junit.xml
 
+# The declared lower bounds of pyproject.toml, installed exactly in a fresh venv, with the
+# test tools at their own lower bounds. Keep in step with pyproject.toml.
+MIN_VENV ?= .venv-min
+MIN_DEPS := jax==0.8.0 jaxlib==0.8.0 optax==0.2.3 chex==0.1.87 gymnasium==1.0.0 \
+	numpy==2.2.0 tqdm==4.66.0
+MIN_TEST_DEPS := pytest==8.0.0 pytest-xdist==3.5.0 hypothesis==6.100.0 matplotlib==3.8.4
+
+# The fast tests on the floors: everything but the two end-to-end experiment smoke runs
+# (tests/test_transfer_pipeline.py, tests/test_robustness.py), which only add compile time.
+test-min:
+	rm -rf $(MIN_VENV)
+	$(PYTHON) -m venv $(MIN_VENV)
+	$(MIN_VENV)/bin/python -m pip install -q --upgrade pip
+	$(MIN_VENV)/bin/python -m pip install -q $(MIN_DEPS) $(MIN_TEST_DEPS)
+	$(MIN_VENV)/bin/python -m pip install -q --no-deps -e .
+	$(MIN_VENV)/bin/python -m pip check
+	$(MIN_VENV)/bin/python -m pytest -n 2 rbmtransfer tests -p no:cacheprovider \
+		--ignore=tests/test_transfer_pipeline.py --ignore=tests/test_robustness.py
+
 clean:
-	rm -rf $(VENV) *.egg-info
+	rm -rf $(VENV) $(MIN_VENV) *.egg-info

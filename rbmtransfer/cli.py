@@ -25,6 +25,8 @@ import os
 import sys
 from typing import Any, Sequence
 
+import jax
+
 # (group, name) -> "module:function". Imported lazily so `--help` stays fast.
 JOBS: dict[tuple[str, str], str] = {
     ("bench", "tasks"): "rbmtransfer.bench.tasks:job",
@@ -105,19 +107,22 @@ _DEVICE_COUNT_FLAG = "--xla_force_host_platform_device_count"
 
 
 def use_all_cpu_cores() -> bool:
-    """Asks XLA for one host (CPU) device per available core; True if it set the flag.
+    """Asks JAX for one host (CPU) device per available core; True if it did.
 
-    Only possible before JAX starts its CPU backend (it reads `XLA_FLAGS` then): does nothing
-    if the backend is already up, if `XLA_FLAGS` already sets the device count, or on a
-    single-core host. Other platforms (GPU) are unaffected.
+    Only possible before JAX starts its CPU backend (it reads `jax_num_cpu_devices` then):
+    does nothing if the backend is already up, if `XLA_FLAGS` sets the device count or
+    `jax_num_cpu_devices` is already set, or on a single-core host. Other platforms (GPU)
+    are unaffected.
     """
-    from jax._src import xla_bridge  # backend state; no public query that does not start it
-
     flags = os.environ.get("XLA_FLAGS", "")
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    if _DEVICE_COUNT_FLAG in flags or xla_bridge.backends_are_initialized() or (cores or 1) < 2:
+    if (_DEVICE_COUNT_FLAG in flags or jax.config.jax_num_cpu_devices >= 0
+            or (cores or 1) < 2):
         return False
-    os.environ["XLA_FLAGS"] = f"{flags} {_DEVICE_COUNT_FLAG}={cores}".strip()
+    try:
+        jax.config.update("jax_num_cpu_devices", cores)
+    except RuntimeError:  # JAX refuses once the backend is up: too late for this process
+        return False
     return True
 
 
