@@ -10,13 +10,11 @@ bad input; the CLI turns that into a message on stderr and exit status 2.
 (`entry`: the console script and `python -m rbmtransfer`) runs that job with every CPU core
 exposed as its own XLA host device (`use_all_cpu_cores`; XLA:CPU runs one sweep's batched
 small matrix products on about one core: measured 1.7-2x faster per seed with 2 devices on the
-2-core machine). The other jobs keep JAX's single CPU device for now: their sweeps hung with
-several host devices until the cause, jaxlib's batched LAPACK kernels blocking XLA:CPU's
-thread-pool workers, was found and worked around (`rbmtransfer._linalg`). A full `run ip-cp`
-now completes on 2 devices (2.8 instead of 3.7 minutes), but its float results differ from
-the 1-device run in the last bits, which RL amplifies (see `rbmtransfer.sweep`), so the
-recorded results would depend on the core count; they stay on one device. A user's own `--xla_force_host_platform_device_count` in `XLA_FLAGS` is always left
-as it is.
+2-core machine). The other jobs keep JAX's single CPU device: a full `run ip-cp` on 2 devices
+is faster (measured 2.8 instead of 3.7 minutes), but its float results differ from the
+1-device run in the last bits, which RL amplifies (see `rbmtransfer.sweep`), so the recorded
+results would depend on the core count. A user's own `--xla_force_host_platform_device_count`
+in `XLA_FLAGS` is always left as it is.
 """
 from __future__ import annotations
 
@@ -26,6 +24,8 @@ import json
 import os
 import sys
 from typing import Any, Sequence
+
+import jax
 
 # (group, name) -> "module:function". Imported lazily so `--help` stays fast.
 JOBS: dict[tuple[str, str], str] = {
@@ -126,19 +126,22 @@ _DEVICE_COUNT_FLAG = "--xla_force_host_platform_device_count"
 
 
 def use_all_cpu_cores() -> bool:
-    """Asks XLA for one host (CPU) device per available core; True if it set the flag.
+    """Asks JAX for one host (CPU) device per available core; True if it did.
 
-    Only possible before JAX starts its CPU backend (it reads `XLA_FLAGS` then): does nothing
-    if the backend is already up, if `XLA_FLAGS` already sets the device count, or on a
-    single-core host. Other platforms (GPU) are unaffected.
+    Only possible before JAX starts its CPU backend (it reads `jax_num_cpu_devices` then):
+    does nothing if the backend is already up, if `XLA_FLAGS` sets the device count or
+    `jax_num_cpu_devices` is already set, or on a single-core host. Other platforms (GPU)
+    are unaffected.
     """
-    from jax._src import xla_bridge  # backend state; no public query that does not start it
-
     flags = os.environ.get("XLA_FLAGS", "")
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    if _DEVICE_COUNT_FLAG in flags or xla_bridge.backends_are_initialized() or (cores or 1) < 2:
+    if (_DEVICE_COUNT_FLAG in flags or jax.config.jax_num_cpu_devices >= 0
+            or (cores or 1) < 2):
         return False
-    os.environ["XLA_FLAGS"] = f"{flags} {_DEVICE_COUNT_FLAG}={cores}".strip()
+    try:
+        jax.config.update("jax_num_cpu_devices", cores)
+    except RuntimeError:  # JAX refuses once the backend is up: too late for this process
+        return False
     return True
 
 

@@ -1,8 +1,9 @@
-"""Issue 7, "Bad input": every public entry point rejects bad arguments early and by name.
+"""Bad input: every public entry point rejects bad arguments early and by name.
 
 Each case asserts a `ValueError` whose message names the argument, and that it comes back
-before anything heavy runs: `_fails` measures the process CPU time of the failing call
-(less disturbed than wall time on the shared machine; a jit compile would cost seconds).
+before anything heavy runs: `_fails` counts the XLA compilations during the failing call
+(none are allowed: a check that ran after tracing a sampler, solver or trainer would compile
+it) and keeps a generous wall-clock guard, loose enough for a loaded shared machine.
 The property tests draw random shapes and sizes. Nothing here trains or compiles a solver.
 """
 from __future__ import annotations
@@ -16,7 +17,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from rbmtransfer import baselines, cli, io, rbm, rl, sweep, tasks, transfer
 from rbmtransfer.baselines import sparse_coding, sparse_gp, sparse_mapping
@@ -26,18 +28,38 @@ from rbmtransfer.tasks import Transitions
 # The Parallel CD trainer module (its `check_inputs` is tested directly).
 rbm_train = importlib.import_module("rbmtransfer.rbm.parallel_cd")
 
-# CPU seconds a rejected call may take: generous for tracing a basis (tens of ms) and Python
-# overhead, far below any XLA compile of a sampler, solver or trainer.
-FAST = 1.0
+# Wall seconds a rejected call may take: tracing a basis and Python overhead take tens of ms
+# on a quiet machine; the bound leaves room for a heavily loaded one. The compile count is
+# the precise check.
+SLOW = 10.0
+
+_COMPILES: list[str] = []
+
+
+def _count_compiles(event: str, duration: float, *args, **kwargs) -> None:
+    if event == "/jax/core/compile/backend_compile_duration":
+        _COMPILES.append(event)
+
+
+jax.monitoring.register_event_duration_secs_listener(_count_compiles)
+
+
+class _NoCompile:
+    """Context: fails if XLA compiled anything or the block took longer than `SLOW`."""
+
+    def __enter__(self):
+        self.compiles, self.t0 = len(_COMPILES), time.perf_counter()
+
+    def __exit__(self, *exc):
+        compiled, spent = len(_COMPILES) - self.compiles, time.perf_counter() - self.t0
+        assert compiled == 0, f"{compiled} XLA compilation(s) before the error: a check runs late"
+        assert spent < SLOW, f"the error took {spent:.1f} s: a check runs too late"
 
 
 def _fails(match, fn, *args, **kwargs):
-    """Calls fn, expects a ValueError matching `match`, quickly; returns the message."""
-    t0 = time.process_time()
-    with pytest.raises(ValueError, match=match) as err:
+    """Calls fn, expects a ValueError matching `match` before any compile; returns the message."""
+    with _NoCompile(), pytest.raises(ValueError, match=match) as err:
         fn(*args, **kwargs)
-    spent = time.process_time() - t0
-    assert spent < FAST, f"the error took {spent:.2f} s of CPU: a check runs too late"
     return str(err.value)
 
 
@@ -110,7 +132,8 @@ def test_rollout_bad_args(kwargs, match):
 
 
 @pytest.mark.parametrize("fields, match", [
-    ({"a_tm1": np.array([0, 1, 2, 3])}, r"transitions\.a_tm1 must lie in \[0, 3\), got values in \[0, 3\]"),
+    ({"a_tm1": np.array([0, 1, 2, 3])},
+     r"transitions\.a_tm1 must lie in \[0, 3\), got values in \[0, 3\]"),
     ({"a_tm1": np.array([-1, 0, 0, 0])}, r"transitions\.a_tm1 must lie in \[0, 3\)"),
     ({"a_tm1": np.zeros(4, np.float32)}, r"transitions\.a_tm1 must hold integer action indices"),
     ({"a_tm1": np.zeros(3, np.int32)}, r"transitions\.a_tm1 must have shape \(4\)"),
@@ -140,7 +163,8 @@ def test_to_triplets_under_jit_checks_shapes_only():
 
 
 @pytest.mark.parametrize("triplets, match", [
-    (np.zeros((3, 8)), r"triplets must have an odd width"), (np.zeros(9), r"triplets must be a 2-d"),
+    (np.zeros((3, 8)), r"triplets must have an odd width"),
+    (np.zeros(9), r"triplets must be a 2-d"),
     (np.zeros((3, 1)), r"triplets must have an odd width"),
     (np.full((2, 9), np.nan), r"triplets must be finite"),
 ])
@@ -153,8 +177,8 @@ def test_step_out_of_range_action_is_an_error_outside_jit():
     for a in (3, -1, np.int32(99)):
         _fails(r"^action must lie in \[0, 3\)", CP.step, KEY, state, a, CPP)
     _fails(r"^action must hold integer action indices", CP.step, KEY, state, 1.0, CPP)
-    _fails(r"^state\.s must have shape \(4\)", CP.step, KEY, tasks.TaskState(jnp.zeros(3), jnp.int32(0)),
-           0, CPP)
+    _fails(r"^state\.s must have shape \(4\)", CP.step, KEY,
+           tasks.TaskState(jnp.zeros(3), jnp.int32(0)), 0, CPP)
     # Under vmap/jit the index is a tracer: only static checks run (none at run time).
     out = jax.eval_shape(jax.vmap(CP.step, in_axes=(None, None, 0, None)), KEY, state,
                          jnp.array([0, 7]), CPP)
@@ -191,7 +215,8 @@ def test_collect_transitions_accepts_numpy_integer_actions():
     ({"transitions": _tr(d=3)}, r"^basis\.features does not accept a state of dimension 3"),
     ({"transitions": _tr(n=0)}, r"^transitions\.s_tm1 must hold at least 1 rows"),
     ({"transitions": _tr(r_t=np.zeros(3))}, r"^transitions\.r_t must have shape \(4\)"),
-    ({"transitions": _tr(a_tm1=np.array([0, 1, 2, 3]))}, r"^transitions\.a_tm1 must lie in \[0, 3\)"),
+    ({"transitions": _tr(a_tm1=np.array([0, 1, 2, 3]))},
+     r"^transitions\.a_tm1 must lie in \[0, 3\)"),
     ({"transitions": _tr(s_t=np.full((4, 4), np.nan))}, r"^transitions\.s_t must be finite"),
     ({"transitions": _tr(r_t=np.array([0, np.inf, 0, 0]))}, r"^transitions\.r_t must be finite"),
     ({"mask": np.ones(3, bool)}, r"^mask must have shape \(4\)"),
@@ -280,7 +305,8 @@ def test_evaluate_bad_input(kwargs, match):
     ({"config": LSPI._replace(ridge=-1.0)}, r"^config\.ridge must be"),
     ({"basis": MC_TILES}, r"^basis\.features does not accept a state of dimension 4"),
     ({"initial": (_tr(d=2), np.ones(4, bool))}, r"^initial\.s_tm1 must have shape \(n, 4\)"),
-    ({"initial": (_tr(a_tm1=np.array([0, 0, 0, 4])), np.ones(4, bool))}, r"^initial\.a_tm1 must lie"),
+    ({"initial": (_tr(a_tm1=np.array([0, 0, 0, 4])), np.ones(4, bool))},
+     r"^initial\.a_tm1 must lie"),
     ({"initial": (_tr(), np.ones(2, bool))}, r"^mask must have shape \(4\)"),
     ({"initial": _tr()}, r"^initial must be a \(Transitions, mask\) pair"),
 ])
@@ -318,7 +344,8 @@ def test_train_sarsa_bad_features_and_names():
     (rl.rbf_basis, (np.zeros(3),), r"^centres must be a non-empty \[c, d\] array"),
     (rl.rbf_basis, (np.zeros((0, 2)),), r"^centres must be a non-empty"),
     (rl.rbf_basis, (np.full((2, 2), np.nan),), r"^centres must be finite"),
-    (rl.rbf_basis, (np.zeros((2, 2)), [1.0, 2.0, 3.0]), r"^sigma2 must be a scalar or have shape \(2,\)"),
+    (rl.rbf_basis, (np.zeros((2, 2)), [1.0, 2.0, 3.0]),
+     r"^sigma2 must be a scalar or have shape \(2,\)"),
     (rl.rbf_basis, (np.zeros((2, 2)), 0.0), r"^sigma2 must be positive"),
     (rl.rbf_basis, (np.zeros((2, 2)), np.inf), r"^sigma2 must be positive and finite"),
     (rl.grid_centres, ([],), r"^per_dim must hold"),
@@ -331,7 +358,8 @@ def test_train_sarsa_bad_features_and_names():
     (rl.tile_coding, ([0.0], [1.0], 2.5), r"^num_tilings must be a positive integer"),
     (rl.tile_coding, ([0.0], [1.0], 2, 0), r"^tiles_per_dim must be positive"),
     (rl.tile_coding, ([0.0], [1.0], 2, 2.5), r"^tiles_per_dim must be an int"),
-    (rl.tile_coding, ([0.0, 0.0], [1.0, 1.0], 2, [2, 2, 2]), r"^tiles_per_dim must be an int or 2 ints"),
+    (rl.tile_coding, ([0.0, 0.0], [1.0, 1.0], 2, [2, 2, 2]),
+     r"^tiles_per_dim must be an int or 2 ints"),
     (rl.tile_coding, ([0.0], [1.0], 2, 2, [True, False]), r"^wrap must be a bool or 1 bools"),
 ])
 def test_basis_bad_args(fn, args, match):
@@ -344,6 +372,28 @@ RNG = np.random.default_rng(0)
 SRC = RNG.normal(size=(40, 5)).astype(np.float32)
 TGT = RNG.normal(size=(30, 9)).astype(np.float32)
 FT = ftrrbm.init(KEY, 5, 9, 8, 4)
+
+
+@pytest.mark.parametrize("sizes, kwargs, match", [
+    ((0, 9, 8, 4), {}, r"^n_source must be positive"),
+    ((5, -1, 8, 4), {}, r"^n_target must be positive"),
+    ((5, 9, 0, 4), {}, r"^n_hidden must be positive"),
+    ((5, 9, 8, 0), {}, r"^n_factors must be positive"),
+    ((5, 9, 8.0, 4), {}, r"^n_hidden must be a positive integer"),
+    ((5, 9, 8, 4), {"factor_std": 0.0}, r"^factor_std must be positive"),
+])
+def test_ftrrbm_init_bad_sizes(sizes, kwargs, match):
+    _fails(match, ftrrbm.init, KEY, *sizes, **kwargs)
+
+
+@pytest.mark.parametrize("sizes, kwargs, match", [
+    ((0, 9, 8), {}, r"^n_source must be positive"),
+    ((5, 0, 8), {}, r"^n_target must be positive"),
+    ((5, 9, -3), {}, r"^n_hidden must be positive"),
+    ((5, 9, 8), {"weight_std": -0.1}, r"^weight_std must be positive"),
+])
+def test_trrbm_init_bad_sizes(sizes, kwargs, match):
+    _fails(match, trrbm.init, KEY, *sizes, **kwargs)
 CFG = rbm.TrainConfig(batch_size=10, max_epochs=1)
 
 
@@ -460,8 +510,8 @@ def test_sparse_building_blocks_name_bad_shapes():
     _fails(r"^x must be a 2-d array", sparse_coding.learn_dictionary, KEY, jnp.zeros(4), 2, 0.1)
     _fails(r"^y must have shape \(10, n\)", sparse_gp.fit_sparse_gp, KEY, jnp.zeros((10, 2)),
            jnp.zeros((9, 1)), n_inducing=4)
-    _fails(r"n_inducing \(12\) must not exceed the number of points \(10\)", sparse_gp.fit_sparse_gp,
-           KEY, jnp.zeros((10, 2)), jnp.zeros((10, 1)), n_inducing=12)
+    _fails(r"n_inducing \(12\) must not exceed the number of points \(10\)",
+           sparse_gp.fit_sparse_gp, KEY, jnp.zeros((10, 2)), jnp.zeros((10, 1)), n_inducing=12)
 
 
 # =================================================================== sweep, io and the CLI
@@ -495,9 +545,8 @@ def test_io_load_bad_paths_and_files(tmp_path):
 
 @pytest.mark.parametrize("seeds", ["0", "-3"])
 def test_cli_rejects_non_positive_seeds(seeds, capsys):
-    t0 = time.process_time()
-    assert cli.main(["run", "ip-cp", "--seeds", seeds, "--quiet"]) == 2
-    assert time.process_time() - t0 < FAST
+    with _NoCompile():
+        assert cli.main(["run", "ip-cp", "--seeds", seeds, "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "--seeds must be a positive integer" in err and seeds in err
 
@@ -539,7 +588,8 @@ def _transitions_case(draw):
     old = getattr(tr, field).shape
     if draw(st.booleans()) or len(old) == 1:  # change a length (or add an axis)
         axis = draw(st.integers(0, len(old) - 1))
-        delta = draw(st.sampled_from([-1, 1, 2])) if old[axis] > 1 else draw(st.sampled_from([1, 2]))
+        deltas = [-1, 1, 2] if old[axis] > 1 else [1, 2]
+        delta = draw(st.sampled_from(deltas))
         shape = tuple(s + delta if i == axis else s for i, s in enumerate(old))
         if draw(st.booleans()) and len(old) == 1:
             shape = old + (draw(st.integers(1, 3)),)

@@ -131,7 +131,8 @@ def test_plan_record_results_and_write_final_resume_where_it_stopped(tmp_path):
     np.testing.assert_array_equal(got["res"].its[2:], _batch([2, 3, 4])["res"].its)
     checkpoint.write_final(q, {"n_seeds": 5})
     final = json.loads(path.read_text())
-    assert final["partial"] is False and sorted(final["per_seed"], key=int) == ["0", "1", "2", "3", "4"]
+    assert final["partial"] is False
+    assert sorted(final["per_seed"], key=int) == ["0", "1", "2", "3", "4"]
     assert final["config"] == config and final["chunk"] == 2
     assert not checkpoint.partial_path(path).exists()
     # More seeds on top of a finished run: only the new ones are left to do.

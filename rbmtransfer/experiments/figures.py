@@ -24,22 +24,37 @@ import numpy as np
 from tqdm import tqdm
 
 from rbmtransfer import io, metrics, sweep
-from rbmtransfer.experiments.offline import (Mappings, OfflineResult, control_steps,
-                                             fit_mappings, offline_seed, solve_sets,
-                                             source_policy, transfer_sets)
 from rbmtransfer.experiments import checkpoint
+from rbmtransfer.experiments.offline import (
+    Mappings,
+    OfflineResult,
+    control_steps,
+    fit_mappings,
+    offline_seed,
+    solve_sets,
+    source_policy,
+    transfer_sets,
+)
 from rbmtransfer.experiments.online import online_seed
-from rbmtransfer.experiments.preset import (METHODS, PAPER, Preset, Setup, cached_setup,
-                                            make_setup, preset)
+from rbmtransfer.experiments.preset import (
+    METHODS,
+    PAPER,
+    Preset,
+    Setup,
+    cached_setup,
+    make_setup,
+    preset,
+)
 from rbmtransfer.experiments.report import clean, fmt, stat, write_results
 from rbmtransfer.rl.online import OnlineLSPIResult
 
 # Re-exported: the experiment's pieces stay reachable from the job module.
 __all__ = [
     "FIXED_BYTES", "METHODS", "PAPER", "RESULT_LIKE", "SEED_BYTES", "Mappings", "OfflineResult",
-    "Preset", "Setup", "cached_setup", "control_steps", "default_chunk", "fit_mappings", "ip_cp_job", "job", "make_setup", "mc_cp_job",
-    "offline_seed", "online_seed", "plot", "preset", "run", "solve_sets", "source_policy",
-    "summarise", "transfer_sets", "write_results",
+    "Preset", "Setup", "cached_setup", "control_steps", "default_chunk", "fit_mappings",
+    "ip_cp_job", "job", "make_setup", "mc_cp_job", "offline_seed", "online_seed", "plot",
+    "preset", "run", "solve_sets", "source_policy", "summarise", "transfer_sets",
+    "write_results",
 ]
 
 
@@ -367,7 +382,8 @@ def _report(res: dict) -> str:
               f"  jumpstart {fmt(**tm['jumpstart'])}, transfer ratio "
               f"{fmt(**tm['transfer_ratio'])}, asymptotic gain {fmt(**tm['asymptotic_gain'])}",
               f"  samples to {tm['threshold_control_steps']:.0f} steps: transfer "
-              f"{tm['samples_to_threshold_transfer']}, nothing {tm['samples_to_threshold_nothing']}"]
+              f"{tm['samples_to_threshold_transfer']}, "
+              f"nothing {tm['samples_to_threshold_nothing']}"]
     lines += ["", "transition fidelity (normalised error, 0 = true dynamics):"]
     for m, v in res["transition_fidelity"].items():
         if v is not None:

@@ -5,7 +5,9 @@ The three-way tensor is factored as `W_ijk = sum_f Ws[f, i] Wh[f, j] Wt[f, k]`, 
     E(vs, h, vt) = sum_i (vs_i - a_i)^2 / (2 ss_i^2) + sum_k (vt_k - c_k)^2 / (2 st_k^2)
                    - sum_j b_j h_j - sum_f (Ws xs)_f (Wh h)_f (Wt xt)_f,   xs = vs/ss, xt = vt/st
 
-(corrected signs, DESIGN.md section 2; biases named by layer). `to_full` gives the equivalent
+(the standard Gaussian-Bernoulli signs: the paper writes the Gaussian terms with a minus sign,
+which makes the energy unbounded below; biases are named by layer, as the paper swaps the
+names b and c between sections). `to_full` gives the equivalent
 `trrbm.Params`. All functions are written for ONE unbatched example; batch with `jax.vmap`.
 
 Initial scale: each factor's gradient is a product of the other two projections, so the
@@ -21,6 +23,7 @@ import chex
 import jax
 import jax.numpy as jnp
 
+from rbmtransfer._checks import check_positive
 from rbmtransfer.rbm import _gaussian, trrbm
 
 
@@ -54,10 +57,17 @@ def init(key, n_source: int, n_target: int, n_hidden: int, n_factors: int = 25, 
     Returns:
         `Params`; `source_factors` has shape [n_factors, n_source].
 
+    Raises:
+        ValueError: a size that is not a positive integer, or a non-positive `factor_std`.
+
     >>> p = init(jax.random.key(0), 5, 9, 80, 25)
     >>> p.source_factors.shape, p.hidden_factors.shape, p.target_factors.shape
     ((25, 5), (25, 80), (25, 9))
     """
+    for name, n in (("n_source", n_source), ("n_target", n_target), ("n_hidden", n_hidden),
+                    ("n_factors", n_factors)):
+        check_positive(name, n, integer=True)
+    check_positive("factor_std", factor_std)
     ws, wh, wt = _gaussian.standard_normals(
         key, [(n_factors, n_source), (n_factors, n_hidden), (n_factors, n_target)])
     return Params(factor_std * ws, factor_std * wh, factor_std * wt,
