@@ -25,11 +25,14 @@ import os
 import sys
 from typing import Any, Sequence
 
+import jax
+
 # (group, name) -> "module:function". Imported lazily so `--help` stays fast.
 JOBS: dict[tuple[str, str], str] = {
     ("bench", "tasks"): "rbmtransfer.bench.tasks:job",
     ("bench", "rbm"): "rbmtransfer.bench.rbm:job",
     ("bench", "lspi"): "rbmtransfer.bench.lspi:job",
+    ("bench", "sweep"): "rbmtransfer.bench.sweep:job",
     ("validate", "lspi"): "rbmtransfer.experiments.validate:lspi_job",
     ("validate", "sarsa"): "rbmtransfer.experiments.validate:sarsa_job",
     ("run", "ip-cp"): "rbmtransfer.experiments:ip_cp_job",
@@ -47,6 +50,17 @@ _HELP = {
 }
 
 
+def _chunk_size(text: str) -> int:
+    """argparse type of --chunk: a positive integer (argparse names the option on error)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {value}")
+    return value
+
+
 def _add_common(p: argparse.ArgumentParser, group: str) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bars or report")
@@ -61,6 +75,13 @@ def _add_common(p: argparse.ArgumentParser, group: str) -> None:
                        help="source task of the robustness study")
         p.add_argument("--small", action="store_true",
                        help="tiny sizes (smoke run); not the paper's experiment")
+        p.add_argument("--chunk", type=_chunk_size, default=None, metavar="K",
+                       help="seeds per compiled call (bounds memory; progress and partial "
+                            "results are saved per chunk); default from the job's per-seed "
+                            "memory estimate and half of physical memory")
+        p.add_argument("--resume", action="store_true",
+                       help="continue an interrupted run from its partial results "
+                            "(<out>/<name>.partial.json), or add seeds to a finished one")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -105,19 +126,22 @@ _DEVICE_COUNT_FLAG = "--xla_force_host_platform_device_count"
 
 
 def use_all_cpu_cores() -> bool:
-    """Asks XLA for one host (CPU) device per available core; True if it set the flag.
+    """Asks JAX for one host (CPU) device per available core; True if it did.
 
-    Only possible before JAX starts its CPU backend (it reads `XLA_FLAGS` then): does nothing
-    if the backend is already up, if `XLA_FLAGS` already sets the device count, or on a
-    single-core host. Other platforms (GPU) are unaffected.
+    Only possible before JAX starts its CPU backend (it reads `jax_num_cpu_devices` then):
+    does nothing if the backend is already up, if `XLA_FLAGS` sets the device count or
+    `jax_num_cpu_devices` is already set, or on a single-core host. Other platforms (GPU)
+    are unaffected.
     """
-    from jax._src import xla_bridge  # backend state; no public query that does not start it
-
     flags = os.environ.get("XLA_FLAGS", "")
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    if _DEVICE_COUNT_FLAG in flags or xla_bridge.backends_are_initialized() or (cores or 1) < 2:
+    if (_DEVICE_COUNT_FLAG in flags or jax.config.jax_num_cpu_devices >= 0
+            or (cores or 1) < 2):
         return False
-    os.environ["XLA_FLAGS"] = f"{flags} {_DEVICE_COUNT_FLAG}={cores}".strip()
+    try:
+        jax.config.update("jax_num_cpu_devices", cores)
+    except RuntimeError:  # JAX refuses once the backend is up: too late for this process
+        return False
     return True
 
 

@@ -1,0 +1,391 @@
+"""Per-seed results of a chunked sweep on disk, so an interrupted job can resume (`--resume`).
+
+A `run` job writes, after every chunk of seeds, `<name>.partial.json` beside its result:
+
+    {"partial": true, "config": {...}, "seeds": [asked, in order], "dtypes": {leaf: dtype},
+     "wall_s": {...}, "per_seed": {"<seed>": {leaf: value}, ...}}
+
+`per_seed` holds the raw per-seed results of the finished seeds, keyed by the integer seed
+alone (`rbmtransfer.sweep` keys a seed by its integer, so a seed's results do not depend on
+which chunk, or which run, computed it); `leaf` names a leaf of the job's result pytree
+(`jax.tree_util.keystr` of its path). Values are nested lists that restore the stored dtype
+exactly (a float32 widened to a JSON double reads back to the same float32; NaN and
+infinity, which strict JSON lacks, are written as the strings "nan", "inf" and "-inf").
+
+When the last chunk is done the job writes its final `<name>.json` (the report, with
+`"partial": false` and the same `per_seed` block) and removes the partial file. Every file is
+written to a temporary file in the same directory and renamed over the target, so an
+interruption never leaves a half-written file and a finished result is replaced only by a
+complete one. `load` reads the partial file, or else a finished result with `per_seed`
+(to add seeds to a finished run), and refuses one written for another configuration.
+"""
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import sys
+import tempfile
+from typing import Any, Callable, Iterable, Mapping, NamedTuple
+
+import jax
+import numpy as np
+
+__all__ = ["Plan", "add_wall", "check_fresh", "dumps", "finish", "partial_path", "plan",
+           "progress_bar", "record", "results", "load", "save_partial", "split", "stack", "todo",
+           "write_final", "write_json"]
+
+_PARTIAL = ".partial.json"
+
+
+def partial_path(path: str | os.PathLike) -> pathlib.Path:
+    """The partial-results file of a result path: `.../ip_cp.json` -> `.../ip_cp.partial.json`.
+
+    >>> str(partial_path("out/ip_cp.json"))
+    'out/ip_cp.partial.json'
+    """
+    path = pathlib.Path(path)
+    return path.with_name(path.stem + _PARTIAL)
+
+
+def write_json(path: str | os.PathLike, text: str) -> pathlib.Path:
+    """Writes `text` to `path` atomically: a temporary file in the same directory, renamed.
+
+    A reader (or an interrupted writer) sees the old file or the new one, never a part.
+
+    >>> import tempfile, pathlib
+    >>> p = write_json(pathlib.Path(tempfile.mkdtemp()) / "r.json", '{"a": 1}')
+    >>> p.read_text()
+    '{"a": 1}'
+    """
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def _leaves(tree) -> list[tuple[str, Any]]:
+    return [(jax.tree_util.keystr(p), x)
+            for p, x in jax.tree_util.tree_flatten_with_path(tree)[0]]
+
+
+def split(seeds: Iterable[int], tree) -> dict[int, dict[str, np.ndarray]]:
+    """Per-seed records of a batched result: seed -> {leaf name: `leaf[i]`}.
+
+    Args:
+        seeds: the `k` integer seeds of the batch, in order.
+        tree: pytree of arrays, each leaf `[k, ...]`.
+
+    Returns:
+        dict int seed -> dict leaf name -> NumPy array (the leaf without its seed axis).
+
+    >>> done = split([5, 7], {"x": np.array([[1.0], [2.0]])})
+    >>> sorted(done), done[7]["['x']"].tolist()
+    ([5, 7], [2.0])
+    """
+    seeds = [int(s) for s in seeds]
+    leaves = [(name, np.asarray(x)) for name, x in _leaves(tree)]
+    for name, x in leaves:
+        if x.ndim == 0 or x.shape[0] != len(seeds):
+            raise ValueError(f"leaf {name} must have a leading axis of {len(seeds)} seeds, "
+                             f"got shape {x.shape}")
+    return {s: {name: x[i] for name, x in leaves} for i, s in enumerate(seeds)}
+
+
+def stack(seeds: Iterable[int], done: Mapping[int, Mapping[str, np.ndarray]], like):
+    """The batched result of `seeds` (in order) from per-seed records; inverse of `split`.
+
+    Args:
+        seeds: integer seeds, each a key of `done`.
+        done: seed -> {leaf name: array}, as `split` (or `load`) returns.
+        like: a pytree with the result's structure (its leaves are not used, e.g. the
+            field names: `MyResult(*MyResult._fields)`; not None, an empty subtree).
+
+    Returns:
+        The pytree of `like`'s structure with NumPy leaves `[len(seeds), ...]`.
+
+    >>> stack([7, 5], split([5, 7], {"x": np.array([1.0, 2.0])}), {"x": "x"})
+    {'x': array([2., 1.])}
+    """
+    names = [name for name, _ in _leaves(like)]
+    seeds = [int(s) for s in seeds]
+    missing = [s for s in seeds if s not in done]
+    if missing:
+        raise ValueError(f"no results for seeds {missing[:10]}")
+    for s in seeds:
+        if set(done[s]) != set(names):
+            raise ValueError(f"seed {s} holds leaves {sorted(done[s])}, expected {names}")
+    treedef = jax.tree_util.tree_structure(like)
+    return jax.tree_util.tree_unflatten(
+        treedef, [np.stack([done[s][name] for s in seeds]) for name in names])
+
+
+def _tolist(x: np.ndarray):
+    # Strict JSON has no NaN or infinity: those become the strings "nan", "inf", "-inf",
+    # which np.asarray(..., dtype=float32) parses back.
+    if not np.issubdtype(x.dtype, np.floating) or np.isfinite(x).all():
+        return x.tolist()
+    flat = x.reshape(-1)
+    obj = flat.astype(object)
+    bad = ~np.isfinite(flat)
+    obj[bad] = [repr(float(v)) for v in flat[bad]]
+    return obj.reshape(x.shape).tolist()
+
+
+def _payload(done: Mapping[int, Mapping[str, np.ndarray]]) -> tuple[dict, dict]:
+    dtypes, per_seed = {}, {}
+    for s in sorted(done):
+        rec = {}
+        for name, x in done[s].items():
+            x = np.asarray(x)
+            dtypes[name] = str(x.dtype)
+            rec[name] = _tolist(x)
+        per_seed[str(s)] = rec
+    return dtypes, per_seed
+
+
+def dumps(res: Mapping[str, Any], done: Mapping[int, Mapping[str, np.ndarray]], *,
+          partial: bool) -> str:
+    """JSON text of a report `res` with `partial`, `dtypes` and the `per_seed` records.
+
+    The report is indented as the jobs always wrote it; each seed's record takes one line.
+
+    >>> print(dumps({"n": 1}, {3: {"x": np.float32(0.5)}}, partial=True))
+    {
+     "n": 1,
+     "partial": true,
+     "dtypes": {
+      "x": "float32"
+     },
+     "per_seed": {
+      "3": {"x": 0.5}
+     }
+    }
+    """
+    dtypes, per_seed = _payload(done)
+    head = json.dumps({**res, "partial": partial, "dtypes": dtypes, "per_seed": None},
+                      indent=1)
+    body = ",\n".join(f"  {json.dumps(s)}: {json.dumps(rec, allow_nan=False)}"
+                      for s, rec in per_seed.items())
+    return head[:head.rindex("null")] + ("{\n" + body + "\n }" if body else "{}") + "\n}"
+
+
+def save_partial(path: str | os.PathLike, config: Mapping[str, Any], seeds: Iterable[int],
+                 done: Mapping[int, Mapping[str, np.ndarray]],
+                 wall_s: Mapping[str, float] | None = None, *,
+                 chunk: int | None = None) -> pathlib.Path:
+    """Writes (atomically) the partial file of result `path`; returns its path.
+
+    Args:
+        path: the job's final result path (`.../ip_cp.json`).
+        config: JSON-able description of the run that `load` must match (experiment,
+            preset, chunk, ...).
+        seeds: all seeds asked for, in order.
+        done: seed -> record of the finished seeds (`split`).
+        wall_s: accumulated wall times (seconds) to carry over to a resumed run.
+        chunk: the chunk size, the default of a resumed run (the same chunks give the same
+            compiled program, so bit-identical results).
+    """
+    res = {"config": dict(config), "seeds": [int(s) for s in seeds],
+           "seeds_done": len(done), "chunk": chunk, "wall_s": dict(wall_s or {})}
+    return write_json(partial_path(path), dumps(res, done, partial=True))
+
+
+def _read(path: pathlib.Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise ValueError(f"--resume: cannot read {str(path)!r}: {err}") from err
+
+
+def load(path: str | os.PathLike, config: Mapping[str, Any]
+           ) -> tuple[dict[int, dict[str, np.ndarray]], dict]:
+    """The finished seeds to resume from: the partial file of `path`, else `path` itself.
+
+    Args:
+        path: the job's final result path (`.../ip_cp.json`).
+        config: the run's configuration; the file's must be equal (as JSON).
+
+    Returns:
+        `(done, saved)`: seed -> record (arrays of the stored dtypes), and the file's
+        top-level JSON (its `config`, `seeds`, `wall_s`, ...).
+
+    Raises:
+        ValueError: neither file holds per-seed results, or they were written for another
+            configuration.
+    """
+    path = pathlib.Path(path)
+    src = partial_path(path)
+    if not src.exists():
+        src = path
+    if not src.exists():
+        raise ValueError(f"--resume: no partial results at {str(partial_path(path))!r} "
+                         f"(nor a result at {str(path)!r}) to resume from")
+    saved = _read(src)
+    if "per_seed" not in saved or "config" not in saved:
+        raise ValueError(f"--resume: {str(src)!r} holds no per-seed results (written before "
+                         "results were kept per seed); run without --resume")
+    want = json.loads(json.dumps(dict(config)))
+    if saved["config"] != want:
+        diff = sorted(k for k in set(want) | set(saved["config"])
+                      if want.get(k) != saved["config"].get(k))
+        raise ValueError(f"--resume: {str(src)!r} was written for another configuration "
+                         f"(differs in {diff}); run without --resume or with the same options")
+    dtypes = saved.get("dtypes", {})
+    done = {int(s): {name: np.asarray(v, dtype=dtypes.get(name)) for name, v in rec.items()}
+            for s, rec in saved["per_seed"].items()}
+    return done, saved
+
+
+def check_fresh(path: str | os.PathLike) -> None:
+    """Refuses to start a run that would overwrite the partial results of an interrupted one.
+
+    Raises:
+        ValueError: `partial_path(path)` exists (resume it with --resume, or remove it).
+    """
+    src = partial_path(path)
+    if src.exists():
+        raise ValueError(f"{str(src)!r} holds the partial results of an interrupted run: "
+                         "pass --resume to continue it, or remove the file to start over")
+
+
+def finish(path: str | os.PathLike, text: str) -> pathlib.Path:
+    """Writes the final result `text` to `path` (atomically) and removes the partial file."""
+    out = write_json(path, text)
+    partial_path(path).unlink(missing_ok=True)
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# A job's use of the above, in four calls: plan -> (todo, record per chunk) -> results ->
+# write_final.
+
+
+class Plan(NamedTuple):
+    """A resumable run of a job.
+
+    Attributes:
+        path: the job's final result path (the partial file lies beside it).
+        config: what a resumed run must match (JSON-able; not the seeds or the chunk).
+        seeds: [n] uint32, all seeds asked for, in order.
+        chunk: seeds per compiled call.
+        done: seed -> record of the finished seeds (filled by `record`).
+        wall_s: wall times carried over from the interrupted run(s).
+    """
+    path: pathlib.Path
+    config: dict
+    seeds: np.ndarray
+    chunk: int
+    done: dict
+    wall_s: dict
+
+
+def plan(path: str | os.PathLike, config: Mapping[str, Any], *, seeds: int | None,
+         default_seeds: int, chunk: int | None, default_chunk: int | Callable[[int], int],
+         resume: bool) -> Plan:
+    """Sets up a run: fresh (refusing to overwrite another run's partial results) or resumed.
+
+    A resumed run takes its seed count and chunk from the file unless given, and keeps its
+    finished seeds; `--seeds` may ask for more (or fewer) seeds than the file holds. A fresh
+    run's chunk is at most its seed count (`sweep.run` pads every call to the chunk).
+
+    Args:
+        path: the job's final result path.
+        config: the run's configuration (must equal the file's when resuming).
+        seeds: seed count asked for (`--seeds`), None for the default.
+        default_seeds: the job's default seed count.
+        chunk: seeds per call asked for (`--chunk`), None for the default.
+        default_chunk: the job's default chunk (from its memory budget), or a function of
+            the seed count giving it.
+        resume: continue from the partial file (or a finished result) of `path`.
+
+    Returns:
+        The `Plan`.
+
+    >>> import tempfile, pathlib
+    >>> p = plan(pathlib.Path(tempfile.mkdtemp()) / "r.json", {"a": 1}, seeds=None,
+    ...          default_seeds=3, chunk=None, default_chunk=2, resume=False)
+    >>> p.seeds.tolist(), p.chunk, todo(p).tolist()
+    ([0, 1, 2], 2, [0, 1, 2])
+    """
+    path = pathlib.Path(path)
+    done, wall, saved = {}, {}, {}
+    if resume:
+        done, saved = load(path, config)
+        wall = dict(saved.get("wall_s") or {})
+    else:
+        check_fresh(path)
+    if seeds is None:
+        seeds = len(saved["seeds"]) if "seeds" in saved else default_seeds
+    if chunk is None and saved.get("chunk"):
+        chunk = saved["chunk"]  # the same calls as the interrupted run: the same program
+    else:
+        if chunk is None:
+            chunk = default_chunk(seeds) if callable(default_chunk) else default_chunk
+        chunk = min(chunk, seeds)
+    return Plan(path, json.loads(json.dumps(dict(config))), np.arange(seeds, dtype=np.uint32),
+                int(chunk), done, wall)
+
+
+def progress_bar(desc: str, p: Plan, enabled: bool):
+    """A tqdm bar on stderr counting seeds: finished (resumed ones included) / asked."""
+    from tqdm import tqdm
+
+    done = sum(1 for s in p.seeds.tolist() if s in p.done)
+    return tqdm(total=len(p.seeds), initial=done, desc=desc, unit="seed", file=sys.stderr,
+                disable=not enabled,
+                bar_format="{desc}: {n}/{total} seeds {bar} [{elapsed}<{remaining}]")
+
+
+def todo(p: Plan) -> np.ndarray:
+    """The asked seeds not yet finished, in order: [k] uint32 (maybe empty)."""
+    return np.asarray([s for s in p.seeds.tolist() if s not in p.done], dtype=np.uint32)
+
+
+def add_wall(a: Mapping[str, float], b: Mapping[str, float]) -> dict:
+    """Sums two wall-time dicts key by key (a resumed run adds to the interrupted one's).
+
+    >>> add_wall({"total": 1.0, "x": 2.0}, {"total": 0.5})
+    {'total': 1.5, 'x': 2.0}
+    """
+    out = dict(a)
+    for k, v in b.items():
+        out[k] = out.get(k, 0.0) + v
+    return out
+
+
+def record(p: Plan, block: Iterable[int], tree, wall_s: Mapping[str, float]) -> None:
+    """Adds a finished chunk's results to `p.done` and rewrites the partial file.
+
+    Args:
+        p: the plan.
+        block: the chunk's `k` seeds.
+        tree: the chunk's results, leaves `[k, ...]`.
+        wall_s: this run's wall times so far (added to the carried-over ones).
+    """
+    p.done.update(split(block, tree))
+    save_partial(p.path, p.config, p.seeds, p.done, add_wall(p.wall_s, wall_s),
+                              chunk=p.chunk)
+
+
+def results(p: Plan, like):
+    """All asked seeds' results, stacked in order (`stack`): leaves `[n, ...]` NumPy."""
+    return stack(p.seeds.tolist(), p.done, like)
+
+
+def write_final(p: Plan, res: Mapping[str, Any]) -> pathlib.Path:
+    """Writes the final result (report `res` plus `config`, `chunk` and the asked seeds'
+    `per_seed` records, `"partial": false`) atomically, and removes the partial file."""
+    done = {s: p.done[s] for s in p.seeds.tolist()}
+    return finish(p.path, dumps({**res, "config": p.config, "chunk": p.chunk}, done,
+                                partial=False))
