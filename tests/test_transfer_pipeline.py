@@ -76,8 +76,8 @@ def test_transfer_sets_are_target_samples(key):
 
     @jax.jit
     def sets_of(key):
-        maps, _, _ = offline.fit_mappings(key, setup)
-        return offline.transfer_sets(key, setup, maps, policy)[0]
+        maps, src, tgt = offline.fit_mappings(key, setup)
+        return offline.transfer_sets(key, setup, maps, policy, src, tgt)[0]
 
     sets = sets_of(key)
     n_m, n = len(p.methods), p.n_transfer

@@ -71,7 +71,7 @@ class RefineSettings(NamedTuple):
     learning_rate: float = 1e-2
     mmd_weight: float = 0.1
     cycle_weight: float = 0.0
-    anchor_weight: float = 1.0
+    anchor_weight: float = 10.0
     n_mmd_rows: int = 256
     n_rows: int = 300
     structure: str = "slots"
@@ -91,8 +91,8 @@ class _Params(NamedTuple):
     inv_offset: Array  # [ds]
 
 
-def _soft_map(p: _Params, mapped: Array, pattern: Array) -> sm.StateMap:
-    return sm.StateMap(p.matrix * pattern, p.offset * mapped, mapped,
+def _soft_map(p: _Params, mapped: Array, pattern: Array, offset_mask: Array) -> sm.StateMap:
+    return sm.StateMap(p.matrix * pattern, p.offset * offset_mask, mapped,
                        jax.nn.softmax(p.logits, axis=-1))
 
 
@@ -135,17 +135,19 @@ def refine_from_search(key, st: _search.SearchState, source, target_data, source
         smap = _search.to_statemap(c, dt, n_ta)
         if settings.structure == "slots":
             pattern = (smap.matrix != 0).astype(jnp.float32)
+            offset_mask = jnp.zeros((dt,), jnp.float32)
         else:
             pattern = smap.mapped[:, None] * jnp.ones((1, ds), jnp.float32)
+            offset_mask = smap.mapped
         inverse = jnp.where(smap.matrix.T != 0, 1.0 / jnp.where(smap.matrix.T != 0,
                                                                   smap.matrix.T, 1.0), 0.0)
         p = _Params(smap.matrix, smap.offset, 4.0 * smap.action_probs, inverse,
                     jnp.zeros((ds,), jnp.float32))
-        return p, (smap.mapped, pattern), jnp.log(c.scales), c.steps
+        return p, (smap.mapped, pattern, offset_mask), jnp.log(c.scales), c.steps
 
     def loss_fn(p: _Params, masks, log_scale0, steps):
-        mapped, pattern = masks
-        smap = _soft_map(p, mapped, pattern)
+        mapped, pattern, offset_mask = masks
+        smap = _soft_map(p, mapped, pattern, offset_mask)
         loss = sm.dynamics_error(model, st.model, smap, rows, steps)
         m = mapped > 0
         if settings.mmd_weight > 0:
@@ -184,9 +186,9 @@ def refine_from_search(key, st: _search.SearchState, source, target_data, source
     ps, masks, losses = jax.vmap(run)(starts)
     w = jnp.argmin(losses).astype(jnp.int32)
     p = jax.tree.map(lambda x: x[w], ps)
-    mapped, pattern = masks[0][w], masks[1][w]
+    mapped, pattern, offset_mask = (m[w] for m in masks)
     hard = jax.nn.one_hot(jnp.argmax(p.logits, axis=-1), n_ta, dtype=jnp.float32)
-    smap = sm.StateMap(p.matrix * pattern, p.offset * mapped, mapped, hard)
+    smap = sm.StateMap(p.matrix * pattern, p.offset * offset_mask, mapped, hard)
     choice = jax.tree.map(lambda x: x[w], starts)
     return RefinedState(statemap=smap, choice=choice, losses=losses, winner=w, search=st,
                         informative=st.informative, model=st.model, target_data=target_data)
@@ -194,7 +196,7 @@ def refine_from_search(key, st: _search.SearchState, source, target_data, source
 
 def refined_mapping(source, source_params, target, target_params, *, n_restarts: int = 4,
                     steps: int = 200, learning_rate: float = 1e-2, mmd_weight: float = 0.1,
-                    cycle_weight: float = 0.0, anchor_weight: float = 1.0,
+                    cycle_weight: float = 0.0, anchor_weight: float = 10.0,
                     structure: str = "slots", next_state: str = "mapped", fallback: bool = True,
                     model: DynamicsModel | None = None, name: str = "refined",
                     **search_kwargs) -> Mapping:
@@ -207,10 +209,14 @@ def refined_mapping(source, source_params, target, target_params, *, n_restarts:
         learning_rate: Adam's learning rate.
         mmd_weight, cycle_weight, anchor_weight: weights of the loss terms (>= 0).
         structure: "slots" (default): each source variable keeps the target variable its
-          candidate gave it, with a continuous signed scale, plus an offset per mapped
-          target variable; "full": every mapped target variable an affine function of all
-          source variables. (On development seeds 100-103 of IP->CP, "full" mixed the
-          pendulum's angle into the pole's angular velocity and its samples were useless.)
+          candidate gave it, with a continuous signed scale and no offset; "full": every
+          mapped target variable an affine function of all source variables, with an
+          offset. (On development seeds 100-103 of IP->CP, "full" mixed the pendulum's
+          angle into the pole's angular velocity, and the free offsets tilted the pole by up
+          to 0.1 rad: LSPI balanced the pole for about 50 steps on those samples.)
+          The anchor default (10) was chosen on the same seeds: at 1 the dynamics term
+          shrank the angle's scale from 0.77 to about 0.5 and LSPI balanced for 13 steps;
+          at 10 the scale moved to about 0.65.
         next_state, fallback: as `search_mapping`.
         model: the target dynamics model (default `ridge_dynamics()`).
         name: the mapping's name.

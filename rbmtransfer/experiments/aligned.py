@@ -8,8 +8,6 @@ same greedy source triplets they transfer:
 - `search_model`: the same search, `s'` from the target model;
 - `search_filtered`: `search`'s samples without those the target model, inside its data
   box, cannot explain (normalised residual above 1: an error as large as a typical change);
-- `search_dynamics_only`: the search without the reward agreement (does it change the
-  choice?);
 - `master`: MASTER's own form, scale 1, dynamics error alone;
 - `refined`: `refined_mapping` from the search's best candidates;
 - `ftrrbm_paired`: the paper's FTrRBM trained on the search's proposed pairs;
@@ -27,7 +25,9 @@ and the controls that would expose a fake gain:
 - `model_only`: random target `(s, a)` with `s'` from the same target model, the
   augmentation a model alone gives without any mapping.
 
-Every set is labelled with Cart-Pole's own reward and termination functions.
+Every set is labelled with Cart-Pole's own reward and termination functions. The search is
+also run without its reward agreement (dynamics error alone): what it chooses, and whether
+it passes its null, is recorded per seed (`AlignDiagnostics`), not solved by LSPI.
 """
 from __future__ import annotations
 
@@ -46,7 +46,7 @@ from rbmtransfer.rbm import TrainConfig, ftrrbm
 
 Array = jax.Array
 
-METHODS = ("search", "search_model", "search_filtered", "search_dynamics_only", "master",
+METHODS = ("search", "search_model", "search_filtered", "master",
            "refined", "ftrrbm_paired", "search_plus_target", "search_shuffled_source",
            "search_no_dynamics", "search_random_candidate", "model_only")
 # Of which these are the controls.
@@ -61,7 +61,6 @@ class AlignSetup(NamedTuple):
     """The learned mappings of one experiment (host side, once)."""
     search: Any
     search_model: Any
-    search_dynamics_only: Any
     master: Any
     refined: Any
     paired_rbm: Any
@@ -75,8 +74,6 @@ def make_align_setup(source, source_params, target, target_params, n_hidden: int
         search=search,
         search_model=search_mapping(source, source_params, target, target_params,
                                     next_state="model", name="search_model"),
-        search_dynamics_only=search_mapping(source, source_params, target, target_params,
-                                            reward_aware=False, name="search_dynamics_only"),
         master=master_mapping(source, source_params, target, target_params),
         refined=refined_mapping(source, source_params, target, target_params),
         paired_rbm=paired.paired_rbm(ftrrbm, n_hidden, n_factors,
@@ -127,7 +124,7 @@ def residuals(state, triplets: Array, dt: int) -> tuple[Array, Array]:
     k = _search.steps_of(state)
     pred = jax.vmap(sm.rollout_change, (None, None, 0, 0, None))(
         _MODEL, mstate, s, onehot, k)
-    res = jnp.mean(((s2 - s - pred) / (k * mstate.delta_std)) ** 2, axis=1)
+    res = jnp.mean(((s2 - s - pred) / (k * mstate.delta_std)[None, :]) ** 2, axis=1)
     return res, sm.box_weights(mstate, s) > 0.5
 
 
@@ -188,7 +185,6 @@ def aligned_sets(key: Array, setup, aset: AlignSetup, src: Array, tgt: Array,
     out = {
         "search": aset.search.apply(k_apply, st, greedy_tr),
         "search_model": aset.search_model.apply(k_apply, st, greedy_tr),
-        "search_dynamics_only": aset.search_dynamics_only.apply(k_apply, st_dyn, greedy_tr),
         "master": aset.master.apply(k_apply, st_master, greedy_tr),
         "refined": aset.refined.apply(k_apply, st_ref, greedy_tr),
         "ftrrbm_paired": aset.paired_rbm.apply(k_apply, st_pair.rbm, greedy_tr),

@@ -173,11 +173,14 @@ def dumps(res: Mapping[str, Any], done: Mapping[int, Mapping[str, np.ndarray]], 
     }
     """
     dtypes, per_seed = _payload(done)
-    head = json.dumps({**res, "partial": partial, "dtypes": dtypes, "per_seed": None},
+    if "per_seed" in res:
+        raise ValueError("a report must not hold its own 'per_seed' entry (the records go there)")
+    marker = "\x00per_seed\x00"   # a string no report holds: replaced by the records
+    head = json.dumps({**res, "partial": partial, "dtypes": dtypes, "per_seed": marker},
                       indent=1)
     body = ",\n".join(f"  {json.dumps(s)}: {json.dumps(rec, allow_nan=False)}"
                       for s, rec in per_seed.items())
-    return head[:head.rindex("null")] + ("{\n" + body + "\n }" if body else "{}") + "\n}"
+    return head.replace(json.dumps(marker), "{\n" + body + "\n }" if body else "{}")
 
 
 def save_partial(path: str | os.PathLike, config: Mapping[str, Any], seeds: Iterable[int],

@@ -244,7 +244,7 @@ def align_report(p: Preset, raw: dict) -> dict:
     col = lambda m: off.control_steps[:, methods.index(m)]
     pairs = {}
     for m in ("search", "refined", "search_plus_target", "ftrrbm_paired", "master",
-              "search_dynamics_only", "search_model"):
+              "search_model", "search_filtered", "model_only"):
         for base in ("random", "hand_coded", "ftrrbm"):
             if base in methods:
                 pairs[f"{m} - {base}"] = stat(col(m) - col(base))
@@ -275,7 +275,7 @@ def align_report(p: Preset, raw: dict) -> dict:
     learners["reward_changes_choice_fraction"] = float(np.mean(np.any(
         (diag.slots[:, 0] != diag.slots[:, 1]) | (diag.signs[:, 0] != diag.signs[:, 1]),
         axis=-1) | np.any(diag.actions[:, 0] != diag.actions[:, 1], axis=-1)))
-    return {"per_seed": per_seed, "paired_differences": pairs, "align": learners}
+    return {"per_seed_values": per_seed, "paired_differences": pairs, "align": learners}
 
 
 def summarise(p: Preset, raw: dict) -> dict:

@@ -52,16 +52,20 @@ import numpy as np
 from tqdm import tqdm
 
 from rbmtransfer import sweep, tasks, transfer
+from rbmtransfer.align import paired, refine
 from rbmtransfer.baselines.sparse_mapping import sparse_coded_mapping
 from rbmtransfer.experiments import checkpoint
 from rbmtransfer.experiments import preset as figures_preset
 from rbmtransfer.experiments.offline import solve_sets
-from rbmtransfer.experiments.report import fmt, stat, write_results
+from rbmtransfer.experiments.report import clean, fmt, stat, write_results
 from rbmtransfer.rl import sarsa
 
 Array = jax.Array
 
-METHODS = ("ftrrbm", "sparse_coding", "random", "hand_coded")
+METHODS = ("ftrrbm", "sparse_coding", "random", "hand_coded", "search", "refined",
+           "ftrrbm_paired")
+# The methods learnt per target count (the others do not depend on it).
+_PER_COUNT = ("ftrrbm", "sparse_coding", "search", "refined", "ftrrbm_paired")
 
 # The paper's numbers read from its text (section 5.3; Figures 5/6 themselves are plots), all
 # with 1000 target samples to learn the mapping: control steps at 5000 and 10000 transferred
@@ -112,6 +116,8 @@ class Preset(NamedTuple):
         for n in self.target_counts:
             names += [f"{n}/ftrrbm", f"{n}/sparse_coding"]
         names.append("random")
+        for n in self.target_counts:
+            names += [f"{n}/search", f"{n}/refined", f"{n}/ftrrbm_paired"]
         if self.figures.hand_coded:
             names.append("hand_coded")
         return tuple(names)
@@ -131,7 +137,7 @@ def preset(source: str, small: bool = False) -> Preset:
     if not small:
         return Preset(source, fp._replace(sizes=sizes))
     # One target count and no GP hyperparameter steps: compile time dominates a smoke run.
-    return Preset(source, fp._replace(sizes=(100, 200)), target_counts=(50,),
+    return Preset(source, fp._replace(sizes=(100, 200)), target_counts=(80,),
                   sparse=(("n_atoms", 4), ("n_inducing", 8), ("n_dict_iter", 2),
                           ("n_code_iter", 10), ("n_gp_steps", 0), ("n_gp_opt", 50)),
                   sarsa_episodes=3)
@@ -161,6 +167,9 @@ class SeedResult(NamedTuple):
         epochs: [n_counts] int32 FTrRBM epochs trained.
         finite: [n_counts] bool, FTrRBM trained without a non-finite value.
         source_reward: [] mean source reward of the greedy source samples (policy quality).
+        search_ratio: [n_counts] the search's score over its null's, per target count.
+        search_informative: [n_counts] bool, the search passed its null (else its rows are
+          the real target samples).
     """
     control_steps: Array
     iterations: Array
@@ -169,6 +178,8 @@ class SeedResult(NamedTuple):
     epochs: Array
     finite: Array
     source_reward: Array
+    search_ratio: Array
+    search_informative: Array
 
 
 def seed_result(key: Array, setup: Setup) -> SeedResult:
@@ -177,10 +188,10 @@ def seed_result(key: Array, setup: Setup) -> SeedResult:
     fp = p.figures
     n = max(p.sizes)
     tgt, tgtp = fig.target, fig.target_params
-    # Ten slots of which nine are used: the slot of each use fixes its random numbers, so the
-    # recorded results reproduce; the last slot is spare.
+    # Ten slots: the slot of each use fixes its random numbers, so the recorded results of
+    # the paper's rows reproduce (the learned-correspondence rows took the spare last slot).
     (k_src, k_tgt, k_policy, k_greedy, k_fits, k_random_order, k_random, k_hand, k_solve,
-     _) = jax.random.split(key, 10)
+     k_align) = jax.random.split(key, 10)
     src = transfer.random_triplets(k_src, fig.source, fig.source_params, fp.n_source_random)
     tgt_all = transfer.random_triplets(k_tgt, tgt, tgtp, max(p.target_counts))
     # Smoke presets set fewer episodes (the policy is then far from near-optimal).
@@ -205,11 +216,26 @@ def seed_result(key: Array, setup: Setup) -> SeedResult:
     if fp.hand_coded:
         state = fig.hand_coded.fit(None, greedy_tr, jnp.zeros((1, 2 * tgt.state_dim + 1)))
         sets.append(transfer.transfer(k_hand, fig.hand_coded, state, greedy_tr, tgt, tgtp))
+    ratio, informative = [], []
+    for i, n_t in enumerate(p.target_counts):
+        k_s, k_r, k_p, k_a = jax.random.split(jax.random.fold_in(k_align, i), 4)
+        tgt_n = tgt_all[:n_t]
+        aset = fig.align
+        st = aset.search.fit(k_s, src, tgt_n)
+        st_ref = refine.refine_from_search(k_r, st, src, tgt_n, fig.source, fig.source_params,
+                                           tgt, tgtp)
+        st_pair = paired.train_on_pairs(k_p, aset.paired_rbm, aset.search, st, src, tgt_n)
+        for mapping, state in ((aset.search, st), (aset.refined, st_ref),
+                               (aset.paired_rbm, st_pair.rbm)):
+            sets.append(transfer.transfer(k_a, mapping, state, greedy_tr, tgt, tgtp))
+        ratio.append(st.ratio)
+        informative.append(st.informative)
     stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *sets)
     res, steps = solve_sets(k_solve, fig, stacked)
     return SeedResult(control_steps=steps, iterations=res.iterations, converged=res.converged,
                       recon_error=jnp.stack(recon), epochs=jnp.stack(epochs),
-                      finite=jnp.stack(finite), source_reward=jnp.mean(greedy.r_t))
+                      finite=jnp.stack(finite), source_reward=jnp.mean(greedy.r_t),
+                      search_ratio=jnp.stack(ratio), search_informative=jnp.stack(informative))
 
 
 _SEED_FNS: dict = {}
@@ -328,11 +354,25 @@ def summarise(p: Preset, raw: dict) -> dict:
             key = f"{p.source}/{n_t}/{m}"
             blocks["control_steps"][key] = stat(r.control_steps[:, idx])
             blocks["lspi_iterations"][key] = stat(r.iterations[:, idx])
-        d = (r.control_steps[:, names.index(f"{n_t}/ftrrbm")]
-             - r.control_steps[:, names.index(f"{n_t}/sparse_coding")])
+        col = lambda m: r.control_steps[:, names.index(f"{n_t}/{m}")]
+        d = col("ftrrbm") - col("sparse_coding")
         blocks.setdefault("paired_difference_ftrrbm_minus_sparse", {})[
             f"{p.source}/{n_t}"] = stat(d)
+        for m in ("search", "refined", "ftrrbm_paired"):
+            for base in ("ftrrbm", "sparse_coding"):
+                blocks.setdefault("paired_differences", {})[
+                    f"{p.source}/{n_t}/{m} - {base}"] = stat(col(m) - col(base))
+            blocks["paired_differences"][f"{p.source}/{n_t}/{m} - random"] = stat(
+                col(m) - r.control_steps[:, names.index("random")])
     res.update(blocks)
+    res["search_verdict"] = {
+        f"{p.source}/{n_t}": {"informative_fraction": float(r.search_informative[:, i].mean()),
+                               "ratio": stat(r.search_ratio[:, i])}
+        for i, n_t in enumerate(p.target_counts)}
+    res["per_seed_values"] = {
+        "seeds": [int(x) for x in raw["seeds"]],
+        "control_steps": {name: clean(r.control_steps[:, j]) for j, name in enumerate(names)},
+        "lspi_iterations": {name: clean(r.iterations[:, j]) for j, name in enumerate(names)}}
     res["ftrrbm_training"] = {
         f"{p.source}/{n_t}": {"recon_error": stat(r.recon_error[:, i]),
                                "epochs": stat(r.epochs[:, i]),
@@ -348,7 +388,9 @@ def summarise(p: Preset, raw: dict) -> dict:
     return res
 
 
-_LABELS = {"ftrrbm": "FTrRBM", "sparse_coding": "sparse-coded mapping (AAMAS 2012, reconstr.)",
+_LABELS = {"search": "learned correspondence (search)", "refined": "learned, refined",
+           "ftrrbm_paired": "FTrRBM on search-proposed pairs",
+           "ftrrbm": "FTrRBM", "sparse_coding": "sparse-coded mapping (AAMAS 2012, reconstr.)",
            "random": "random target samples (no transfer)", "hand_coded": "hand-coded mapping"}
 
 
