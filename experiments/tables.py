@@ -125,6 +125,18 @@ def bench():
     print("---|---|---|---|---")
     for row in rows:
         print(" | ".join(row))
+    sw = _load("bench_sweep.json")
+    if sw:
+        print("\nseeds | chunk | peak RSS | wall (incl. compile) | per seed beyond the first chunk")
+        print("---|---|---|---|---")
+        for r in sorted(sw["rows"], key=lambda r: (r["mode"] != "chunked", r["seeds"])):
+            per = r["per_seed_s_after_first_chunk"]
+            chunk = f"{r['chunk']}" + (" (one call)" if r["mode"] == "one call" else "")
+            print(f"{r['seeds']} | {chunk} | {r['peak_rss_mb']:.0f} MB | {r['wall_s']:.1f} s | "
+                  + ("-" if per is None else f"{per:.2f} s"))
+        print(f"\npeak RSS 128 / 32 seeds (chunked): {sw['rss_128_over_32']:.2f}; load average "
+              f"{sw['machine']['load_average_1_5_15min_before']} before, "
+              f"{sw['machine']['load_average_1_5_15min_after']} after")
 
 
 def validate():
