@@ -135,7 +135,22 @@ def test_plan_record_results_and_write_final_resume_where_it_stopped(tmp_path):
     assert sorted(final["per_seed"], key=int) == ["0", "1", "2", "3", "4"]
     assert final["config"] == config and final["chunk"] == 2
     assert not checkpoint.partial_path(path).exists()
+    assert final["seeds"] == [0, 1, 2, 3, 4]
+    again = checkpoint.plan(path, config, seeds=None, default_seeds=20, chunk=None,
+                            default_chunk=8, resume=True)
+    assert again.seeds.tolist() == [0, 1, 2, 3, 4] and checkpoint.todo(again).size == 0
     # More seeds on top of a finished run: only the new ones are left to do.
     more = checkpoint.plan(path, config, seeds=7, default_seeds=20, chunk=None,
                            default_chunk=8, resume=True)
     assert checkpoint.todo(more).tolist() == [5, 6]
+
+
+def test_progress_bar_counts_resumed_seeds_out_of_those_asked(tmp_path):
+    p = checkpoint.plan(tmp_path / "job.json", {}, seeds=5, default_seeds=20, chunk=2,
+                        default_chunk=8, resume=False)
+    p.done.update(checkpoint.split([0, 1, 9], _batch([0, 1, 9])))  # 9 was not asked for
+    bar = checkpoint.progress_bar("job", p, enabled=True)  # on stderr
+    assert (bar.n, bar.total) == (2, 5)
+    bar.update(2)
+    assert bar.n == 4
+    bar.close()

@@ -384,8 +384,8 @@ def results(p: Plan, like):
 
 
 def write_final(p: Plan, res: Mapping[str, Any]) -> pathlib.Path:
-    """Writes the final result (report `res` plus `config`, `chunk` and the asked seeds'
-    `per_seed` records, `"partial": false`) atomically, and removes the partial file."""
+    """Writes the final result (report `res` plus `config`, `chunk`, `seeds` and the asked
+    seeds' `per_seed` records, `"partial": false`) atomically, and removes the partial file."""
     done = {s: p.done[s] for s in p.seeds.tolist()}
-    return finish(p.path, dumps({**res, "config": p.config, "chunk": p.chunk}, done,
-                                partial=False))
+    return finish(p.path, dumps({**res, "config": p.config, "chunk": p.chunk,
+                                 "seeds": p.seeds.tolist()}, done, partial=False))
