@@ -107,6 +107,7 @@ def run(fn: Callable[[jax.Array], Any], seeds: int | Sequence[int] | np.ndarray,
     the device count, so it is compiled once and reused, also by a later sweep of other
     seeds (a resumed one); fewer seeds than `chunk` are padded up to it too, so pass
     `min(chunk, n_seeds)` for a single short sweep.
+
     A seed's result is the unchunked one, bit for bit where the per-device batch
     (`ceil(chunk / n_devices)`) gives the same program (always at the tests' sizes; at
     large sizes XLA may round differently for another batch size, see the module
@@ -168,13 +169,9 @@ def run(fn: Callable[[jax.Array], Any], seeds: int | Sequence[int] | np.ndarray,
             return out
         return jax.tree_util.tree_map(lambda x: x[:len(block)], out)
 
-    if chunk is None:
-        out = call(seeds, -(-n // n_dev) * n_dev)
-        if callback is not None:
-            callback(seeds, out)
-        return out
-    size = -(-chunk // n_dev) * n_dev
-    if n <= chunk:  # one chunk: padded to the chunk's shape like every other
+    # One call holds all seeds, or a chunk (a short last or only chunk padded to its size).
+    size = -(-(n if chunk is None else chunk) // n_dev) * n_dev
+    if chunk is None or n <= chunk:
         out = call(seeds, size)
         if callback is not None:
             callback(seeds, out)
