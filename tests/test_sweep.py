@@ -174,6 +174,11 @@ def test_chunk_for_memory():
     assert sweep.chunk_for_memory(0.5 * gb, fixed_bytes=2 * gb, total_bytes=24 * gb) == 20
     assert sweep.chunk_for_memory(0.5 * gb, total_bytes=24 * gb, fraction=0.25) == 12
     assert sweep.chunk_for_memory(10 * gb, total_bytes=8 * gb) == 1  # never below one seed
+    # Evened out over a sweep: as many chunks as the limit needs, of (nearly) equal size.
+    assert sweep.chunk_for_memory(0.5 * gb, fixed_bytes=3 * gb, total_bytes=24 * gb,
+                                  n_seeds=20) == 10  # limit 18: 2 x 10, not 18 + 2
+    assert sweep.chunk_for_memory(0.5 * gb, total_bytes=10 * gb, n_seeds=37) == 10  # 4 chunks
+    assert sweep.chunk_for_memory(0.5 * gb, total_bytes=24 * gb, n_seeds=5) == 5
     assert sweep.chunk_for_memory(1.0) >= 1
     assert sweep.physical_memory_bytes() == min(
         sweep.physical_memory_bytes(), os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))

@@ -71,17 +71,14 @@ FIXED_BYTES = 2.0e9
 def default_chunk(experiment: str, n_seeds: int | None = None) -> int:
     """Seeds per call whose estimated peak stays within half of physical memory.
 
-    `sweep.chunk_for_memory(SEED_BYTES[experiment], fixed_bytes=FIXED_BYTES)`; with
-    `n_seeds`, the chunks are then evened out (20 seeds at a limit of 18 run as 2 x 10, not
-    18 + 2 padded to 18), which never raises the peak.
+    `sweep.chunk_for_memory(SEED_BYTES[experiment], fixed_bytes=FIXED_BYTES)`, evened out
+    over `n_seeds` when given (20 seeds at a limit of 18 run as 2 x 10).
 
     >>> default_chunk("ip_cp", 1)
     1
     """
-    limit = sweep.chunk_for_memory(SEED_BYTES[experiment], fixed_bytes=FIXED_BYTES)
-    if n_seeds is None:
-        return limit
-    return -(-n_seeds // -(-n_seeds // limit))
+    return sweep.chunk_for_memory(SEED_BYTES[experiment], fixed_bytes=FIXED_BYTES,
+                                  n_seeds=n_seeds)
 
 
 def _pad(x, n: int):

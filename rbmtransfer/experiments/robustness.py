@@ -240,10 +240,7 @@ def default_chunk(source: str, n_seeds: int | None = None) -> int:
     >>> default_chunk("ip", 1)
     1
     """
-    limit = sweep.chunk_for_memory(SEED_BYTES[source], fixed_bytes=FIXED_BYTES)
-    if n_seeds is None:
-        return limit
-    return -(-n_seeds // -(-n_seeds // limit))  # even chunks, never above the limit
+    return sweep.chunk_for_memory(SEED_BYTES[source], fixed_bytes=FIXED_BYTES, n_seeds=n_seeds)
 
 
 def run(p: Preset, seeds, *, chunk: int | None = None, progress: bool = True,
