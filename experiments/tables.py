@@ -1,6 +1,6 @@
 """Prints the README's result tables (Markdown) from the JSON files under experiments/results/.
 
-    python experiments/tables.py [figures|robustness|bench] > /tmp/tables.md
+    python experiments/tables.py [validate|figures|robustness|bench] > /tmp/tables.md
 
 Every number comes from a measured JSON file; nothing here is typed by hand except the
 paper's published values, which the JSON files record themselves under "paper".
@@ -149,6 +149,67 @@ def validate():
               f"{s['mountain_car_reached_goal_fraction']:.1%} of evaluation rollouts)")
 
 
+def _spread(values, fmt):
+    values = [v for v in values if v is not None]
+    if not values:
+        return ""
+    lo, hi = min(values), max(values)
+    return fmt.format(lo) if fmt.format(lo) == fmt.format(hi) else (
+        f"{fmt.format(lo)}-{fmt.format(hi)}")
+
+
+def bench_spread():
+    """The `bench tasks` and `bench rbm` rows as the range over the runs in results/bench_runs/
+    (min-max of each run's figure; each run reports its fastest and median repetition)."""
+    runs = sorted((RESULTS / "bench_runs").glob("run*"))
+    tasks = [json.loads((r / "bench_tasks.json").read_text()) for r in runs
+             if (r / "bench_tasks.json").exists()]
+    rbms = [json.loads((r / "bench_rbm.json").read_text()) for r in runs
+            if (r / "bench_rbm.json").exists()]
+    if not (tasks or rbms):
+        return
+    loads = [t["load_average_1_5_15min"][w][0] for t in tasks + rbms for w in ("before", "after")]
+    print(f"\n{len(tasks)} runs of bench tasks, {len(rbms)} of bench rbm; 1-minute load average "
+          f"{min(loads):.1f}-{max(loads):.1f} on {tasks[0]['cpu_count'] if tasks else ''} cores")
+    print("\nwhat | rbmtransfer (fastest rep) | peer (fastest rep) | ratio: fastest rep | "
+          "ratio: median rep | goal")
+    print("---|---|---|---|---|---")
+    if tasks:
+        m = lambda key: [t[key] / 1e6 for t in tasks]
+        print("bench tasks: random-action Cart-Pole, 1024 envs x 1000 steps | "
+              f"{_spread(m('project_steps_per_s'), '{:.1f}')} M steps/s | gymnasium vector "
+              f"{_spread(m('gymnasium_vector_steps_per_s'), '{:.1f}')} M/s | "
+              f"{_spread([t['ratio_vs_gymnasium'] for t in tasks], '{:.1f}')}x | "
+              f"{_spread([t['median_ratio_vs_gymnasium'] for t in tasks], '{:.1f}')}x | 3x")
+        if all(t["gymnax_steps_per_s"] for t in tasks):
+            print("bench tasks: same, against gymnax | | gymnax "
+                  f"{_spread(m('gymnax_steps_per_s'), '{:.1f}')} M/s | "
+                  f"{_spread([t['ratio_vs_gymnax'] for t in tasks], '{:.1f}')}x | "
+                  f"{_spread([t['median_ratio_vs_gymnax'] for t in tasks], '{:.1f}')}x | 5x")
+    if rbms:
+        n_dev = rbms[0].get("sweep_devices", 1)
+        med = lambda key: [r["median_epoch_ms"][key] for r in rbms]
+        rows = [("FTrRBM CD-1 epoch, IP->CP size, one seed", "jax_epoch_ms", "jax",
+                 "ratio_single", ">= 1x"),
+                (f"same, 32 seeds sharded over {n_dev} host devices, per seed",
+                 "jax_sweep32_per_seed_epoch_ms", "jax_sweep32_per_seed", "ratio_sweep32",
+                 ">= 3x"),
+                ("same 32-seed sweep on one device, per seed",
+                 "jax_sweep32_one_device_per_seed_epoch_ms", "jax_sweep32_one_device_per_seed",
+                 "ratio_sweep32_one_device", "")]
+        for label, key, med_key, ratio, goal in rows:
+            median_ratio = [n / j for n, j in zip(med("numpy"), med(med_key))]
+            print(f"bench rbm: {label} | {_spread([r[key] for r in rbms], '{:.1f}')} ms | NumPy "
+                  f"{_spread([r['numpy_epoch_ms'] for r in rbms], '{:.1f}')} ms | "
+                  f"{_spread([r[ratio] for r in rbms], '{:.2f}')}x | "
+                  f"{_spread(median_ratio, '{:.2f}')}x | {goal}")
+        print(f"bench rbm: full TrRBM epoch | "
+              f"{_spread([r['jax_trrbm_epoch_ms'] for r in rbms], '{:.1f}')} ms | | | |")
+        print("bench rbm: paper-size training to plateau, compile included | "
+              f"{_spread([r['train_to_plateau_s'] for r in rbms], '{:.1f}')} s | paper: about "
+              "3.5 minutes | | | <= 5 s")
+
+
 def main(section="all"):
     if section in ("all", "validate"):
         validate()
@@ -160,6 +221,7 @@ def main(section="all"):
         robustness("mc")
     if section in ("all", "bench"):
         bench()
+        bench_spread()
 
 
 if __name__ == "__main__":

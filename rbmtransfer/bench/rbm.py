@@ -19,15 +19,17 @@ sizes (the cost of an epoch does not depend on the values).
   train until the reconstruction-error plateau), compile included; it is measured first, in
   a fresh process state for its shapes.
 
-All JAX and NumPy timings are taken in the same process, round-robin over `REPEATS`
-repetitions; the ratios use each runner's fastest repetition (the machine is shared: other
-load only ever adds time, so the minimum is the least disturbed estimate, for every runner
-alike), and the medians are reported too (`median_epoch_ms`), as is process CPU time
-(`cpu_epoch_ms`, median; it counts every core a runner keeps busy).
+All JAX and NumPy timings are taken in the same process, interleaved over `REPEATS`
+repetitions of at least `MIN_SECONDS` each (`rbmtransfer.bench.time_interleaved`); the ratios
+use each runner's fastest repetition (the machine is shared: other load only ever adds time, so
+the minimum is the least disturbed estimate, for every runner alike), and the medians are
+reported too (`median_epoch_ms`), as is process CPU time (`cpu_epoch_ms`, median; it counts
+every core a runner keeps busy).
 """
 from __future__ import annotations
 
 import functools
+import os
 import sys
 import time
 
@@ -36,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rbmtransfer import rbm, sweep
-from rbmtransfer.bench import write_json
+from rbmtransfer.bench import load_average, time_interleaved, write_json
 from rbmtransfer.rbm import standardise
 
 M_SOURCE, N_TARGET, D_SOURCE, D_TARGET = 3000, 2000, 5, 9
@@ -44,6 +46,7 @@ N_HIDDEN, N_FACTORS, BATCH = 80, 25, 100
 EPOCHS = 20       # epochs per timed JAX call
 SWEEP = 32
 REPEATS = 7
+MIN_SECONDS = 1.0
 GOALS = {"ratio_single": 1.0, "ratio_sweep32": 3.0, "train_to_plateau_s": 5.0}
 
 
@@ -161,6 +164,7 @@ def _train_to_plateau(source, target):
 
 def measure(log=lambda msg: None) -> dict:
     """Runs all the measurements; returns the JSON-able result dict."""
+    load_before = load_average()
     src_raw, tgt_raw = _data()
     log("training to plateau (compile included)...")
     plateau_s, epochs, best_epoch, r0, rbest = _train_to_plateau(src_raw, tgt_raw)
@@ -179,15 +183,8 @@ def measure(log=lambda msg: None) -> dict:
     runners["trrbm"], ct = _jax_runner(rbm.trrbm, tp, src_j, tgt_j)
     for run in runners.values():  # warm-up
         run()
-    times = {name: [] for name in runners}
-    cpu = {name: [] for name in runners}
-    for rep in range(REPEATS):
-        log(f"repetition {rep + 1}/{REPEATS}")
-        for name, run in runners.items():
-            t, c = time.perf_counter(), time.process_time()
-            run()
-            times[name].append(time.perf_counter() - t)
-            cpu[name].append(time.process_time() - c)
+    timed = time_interleaved(runners, REPEATS, min_seconds=MIN_SECONDS, log=log)
+    times, cpu = timed["seconds"], timed["cpu_seconds"]
     ms = {name: 1e3 * float(np.min(v)) / EPOCHS for name, v in times.items()}
     median_ms = {name: 1e3 * float(np.median(v)) / EPOCHS for name, v in times.items()}
     # CPU time too: on a shared machine wall time includes waiting for a core.
@@ -197,7 +194,9 @@ def measure(log=lambda msg: None) -> dict:
         "size": {"source": [M_SOURCE, D_SOURCE], "target": [N_TARGET, D_TARGET],
                  "hidden": N_HIDDEN, "factors": N_FACTORS, "batch": BATCH, "k": 1},
         "device": jax.devices()[0].device_kind, "sweep_devices": len(devices),
-        "repeats": REPEATS, "epochs_per_call": EPOCHS, "statistic": "min over repeats",
+        "repeats": REPEATS, "epochs_per_call": EPOCHS,
+        "statistic": f"fastest of {REPEATS} interleaved repetitions of >= {MIN_SECONDS} s",
+        "calls_per_repetition": timed["calls"],
         "numpy_epoch_ms": ms["numpy"],
         "jax_epoch_ms": ms["jax"],
         "jax_sweep32_per_seed_epoch_ms": sweep_per_seed,
@@ -221,6 +220,8 @@ def measure(log=lambda msg: None) -> dict:
         "recon_error_first_epoch": r0,
         "recon_error_best": rbest,
         "goals": GOALS,
+        "cpu_count": os.cpu_count(),
+        "load_average_1_5_15min": {"before": load_before, "after": load_average()},
     }
 
 
@@ -231,7 +232,7 @@ def job(args) -> dict:
         lambda msg: print(msg, file=sys.stderr))
     r = measure(log=log)
     if not quiet:
-        print(f"FTrRBM parallel-CD epoch, IP->CP size, CD-1, fastest of {r['repeats']} "
+        print(f"FTrRBM parallel-CD epoch, IP->CP size, CD-1, {r['statistic']} "
               f"({r['device']}, sweep over {r['sweep_devices']} device(s)):")
         print(f"  numpy               {r['numpy_epoch_ms']:8.2f} ms/epoch")
         print(f"  jax, 1 seed         {r['jax_epoch_ms']:8.2f} ms/epoch -> ratio "
@@ -244,4 +245,5 @@ def job(args) -> dict:
         print(f"  train to plateau    {r['train_to_plateau_s']:8.2f} s incl. compile, "
               f"{r['epochs_to_plateau']} epochs, recon {r['recon_error_first_epoch']:.2f} -> "
               f"{r['recon_error_best']:.2f} (goal <= {GOALS['train_to_plateau_s']} s)")
+        print(f"  load average before/after {r['load_average_1_5_15min']}")
     return write_json(args, "rbm", r)

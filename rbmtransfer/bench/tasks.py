@@ -1,10 +1,14 @@
 """`rbmtransfer bench tasks`: random-action Cart-Pole throughput against gymnasium and gymnax.
 
 All three run 1024 environments x 1000 steps of CartPole-v1 physics with uniform random
-actions and auto-reset, in the same process, round-robin over the repetitions (so the load
-of a shared machine falls on all of them alike); the figure reported for each is the median
-over the repetitions. Compile time (first call minus a steady call) is reported apart, and
-so are ratios of process CPU time, which a busy shared machine disturbs less than wall time.
+actions and auto-reset, in the same process. One call takes tens of milliseconds, too short
+to time alone on a shared machine, so `rbmtransfer.bench.time_interleaved` repeats each
+runner for at least `MIN_SECONDS` per repetition (a new seed per call) and interleaves the
+runners over `REPEATS` repetitions. Steps per second are reported from the fastest
+repetition (`*_steps_per_s`: other load only adds time) and from the median
+(`median_steps_per_s`), with the ratios of both, the process CPU time (`cpu_ratio_*`, median)
+and the load average before and after. Compile time (first call minus a steady call) is
+reported apart.
 
 - project: `rbmtransfer.tasks.random_transitions` on the "gymnasium" cart-pole preset, which
   returns every transition (`s, a, r, s', terminated, truncated`) as arrays.
@@ -17,6 +21,8 @@ so are ratios of process CPU time, which a busy shared machine disturbs less tha
 """
 from __future__ import annotations
 
+import functools
+import itertools
 import os
 import sys
 import time
@@ -24,12 +30,13 @@ import time
 import jax
 import numpy as np
 
-from rbmtransfer.bench import write_json
+from rbmtransfer.bench import load_average, time_interleaved, write_json
 from rbmtransfer.tasks import make, random_transitions
 
 NUM_ENVS = 1024
 NUM_STEPS = 1000
 REPEATS = 5
+MIN_SECONDS = 1.0
 GOALS = {"ratio_vs_gymnasium": 3.0, "ratio_vs_gymnax": 5.0}
 
 
@@ -88,60 +95,65 @@ def _gymnax_runner(num_envs: int, num_steps: int):
 
 
 def measure(num_envs: int = NUM_ENVS, num_steps: int = NUM_STEPS, repeats: int = REPEATS,
-            log=None) -> dict:
+            min_seconds: float = MIN_SECONDS, log=None) -> dict:
     """Times the three samplers (see the module docstring); returns the JSON-able figures.
 
     No doctest: it compiles two samplers (seconds); `rbmtransfer bench tasks` runs it.
     """
     log = log or (lambda msg: None)
-    runners = {"project": _project_runner(num_envs, num_steps),
-               "gymnasium": _gymnasium_runner(num_envs, num_steps),
-               "gymnax": _gymnax_runner(num_envs, num_steps)}
+    load_before = load_average()
+    made = {"project": _project_runner(num_envs, num_steps),
+            "gymnasium": _gymnasium_runner(num_envs, num_steps),
+            "gymnax": _gymnax_runner(num_envs, num_steps)}
+    made = {name: run for name, run in made.items() if run is not None}
     first = {}
-    for name, run in runners.items():
-        if run is None:
-            continue
+    for name, run in made.items():
         t0 = time.perf_counter()
         run(0)
         first[name] = time.perf_counter() - t0
-    times: dict[str, list[float]] = {name: [] for name, run in runners.items() if run}
-    cpu: dict[str, list[float]] = {name: [] for name in times}
-    for rep in range(repeats):
-        for name in times:
-            c0, t0 = time.process_time(), time.perf_counter()
-            runners[name](rep + 1)
-            times[name].append(time.perf_counter() - t0)
-            cpu[name].append(time.process_time() - c0)
-        log(f"repeat {rep + 1}/{repeats}: " + ", ".join(
-            f"{name} {num_envs * num_steps / times[name][-1] / 1e6:.1f} M steps/s"
-            for name in times))
+    seeds = itertools.count(1)
+    runners = {name: functools.partial(lambda run: run(next(seeds)), run)
+               for name, run in made.items()}
+    timed = time_interleaved(runners, repeats, min_seconds=min_seconds, log=log)
+    times, cpu = timed["seconds"], timed["cpu_seconds"]
     steps = num_envs * num_steps
-    rate = {name: steps / float(np.median(t)) for name, t in times.items()}
+    rate = {name: steps / float(np.min(t)) for name, t in times.items()}
+    median_rate = {name: steps / float(np.median(t)) for name, t in times.items()}
     # CPU seconds of this process (all its threads): on a shared machine they are less
     # disturbed by other jobs than wall-clock time, so their ratios are reported too.
     cpu_rate = {name: steps / float(np.median(t)) for name, t in cpu.items()}
-    gymnax_rate = rate.get("gymnax")
     compile_s = {name: max(0.0, first[name] - float(np.median(times[name])))
                  for name in ("project", "gymnax") if name in times}
+
+    def ratios(r):
+        return {"gymnasium": r["project"] / r["gymnasium"],
+                "gymnax": r["project"] / r["gymnax"] if "gymnax" in r else None}
+
+    best, median, by_cpu = ratios(rate), ratios(median_rate), ratios(cpu_rate)
     return {
+        "statistic": f"fastest of {repeats} interleaved repetitions of >= {min_seconds} s",
         "project_steps_per_s": rate["project"],
         "gymnasium_vector_steps_per_s": rate["gymnasium"],
-        "gymnax_steps_per_s": gymnax_rate,
-        "ratio_vs_gymnasium": rate["project"] / rate["gymnasium"],
-        "ratio_vs_gymnax": None if gymnax_rate is None else rate["project"] / gymnax_rate,
+        "gymnax_steps_per_s": rate.get("gymnax"),
+        "ratio_vs_gymnasium": best["gymnasium"],
+        "ratio_vs_gymnax": best["gymnax"],
+        "median_steps_per_s": median_rate,
+        "median_ratio_vs_gymnasium": median["gymnasium"],
+        "median_ratio_vs_gymnax": median["gymnax"],
         "compile_s": compile_s["project"],
         "gymnax_compile_s": compile_s.get("gymnax"),
-        "cpu_ratio_vs_gymnasium": cpu_rate["project"] / cpu_rate["gymnasium"],
-        "cpu_ratio_vs_gymnax": (None if "gymnax" not in cpu_rate
-                                else cpu_rate["project"] / cpu_rate["gymnax"]),
+        "cpu_ratio_vs_gymnasium": by_cpu["gymnasium"],
+        "cpu_ratio_vs_gymnax": by_cpu["gymnax"],
         "num_envs": num_envs,
         "num_steps": num_steps,
         "repeats": repeats,
-        "seconds": times,
-        "cpu_seconds": cpu,
+        "calls_per_repetition": timed["calls"],
+        "seconds_per_call": times,
+        "cpu_seconds_per_call": cpu,
         "goals": GOALS,
         "device": str(jax.devices()[0].device_kind),
         "cpu_count": os.cpu_count(),
+        "load_average_1_5_15min": {"before": load_before, "after": load_average()},
         "jax_version": jax.__version__,
     }
 
@@ -154,7 +166,7 @@ def job(args) -> dict:
     result = measure(log=log)
     if not quiet:
         print(f"random-action CartPole, {result['num_envs']} envs x {result['num_steps']} steps, "
-              f"median of {result['repeats']} ({result['device']}):")
+              f"{result['statistic']} ({result['device']}):")
         print(f"  rbmtransfer  {result['project_steps_per_s'] / 1e6:8.1f} M steps/s "
               f"(compile {result['compile_s']:.2f} s)")
         print(f"  gymnasium    {result['gymnasium_vector_steps_per_s'] / 1e6:8.1f} M steps/s "
@@ -167,4 +179,8 @@ def job(args) -> dict:
         cpu_gx = result["cpu_ratio_vs_gymnax"]
         print(f"  by CPU time: {result['cpu_ratio_vs_gymnasium']:.1f}x gymnasium"
               + ("" if cpu_gx is None else f", {cpu_gx:.1f}x gymnax"))
+        med_gx = result["median_ratio_vs_gymnax"]
+        print(f"  medians: {result['median_ratio_vs_gymnasium']:.1f}x gymnasium"
+              + ("" if med_gx is None else f", {med_gx:.1f}x gymnax")
+              + f"; load average before/after {result['load_average_1_5_15min']}")
     return write_json(args, "tasks", result)
