@@ -25,8 +25,17 @@ def test_json_layout(small_job):
     assert res["samples"] == list(p.sizes)
     assert res["target_counts"] == list(p.target_counts)
     expected = {f"ip/{n}/{m}" for n in p.target_counts
-                for m in ("ftrrbm", "sparse_coding", "random", "hand_coded")}
+                for m in ("ftrrbm", "sparse_coding", "random", "hand_coded", "search", "refined",
+                          "ftrrbm_paired")}
     assert set(res["control_steps"]) == expected
+    # Per-seed values of every set, so paired differences can be recomputed from the JSON.
+    per = res["per_seed_values"]
+    assert per["seeds"] == [0, 1] and set(per["control_steps"]) == set(p.set_names)
+    d = res["paired_differences"][f"ip/{p.target_counts[0]}/search - ftrrbm"]
+    a = np.array(per["control_steps"][f"{p.target_counts[0]}/search"], float)
+    b = np.array(per["control_steps"][f"{p.target_counts[0]}/ftrrbm"], float)
+    np.testing.assert_allclose(d["mean"], (a - b).mean(0), rtol=1e-6)
+    assert set(res["search_verdict"]) == {f"ip/{n}" for n in p.target_counts}
     for block in res["control_steps"].values():
         assert len(block["mean"]) == len(block["ci95"]) == len(p.sizes)
         steps = np.array(block["mean"], float)
