@@ -1,6 +1,6 @@
 """Prints the README's result tables (Markdown) from the JSON files under experiments/results/.
 
-    python experiments/tables.py [validate|figures|robustness|bench] > /tmp/tables.md
+    python experiments/tables.py [validate|figures|align|robustness|bench] > /tmp/tables.md
 
 Every number comes from a measured JSON file; nothing here is typed by hand except the
 paper's published values, which the JSON files record themselves under "paper".
@@ -62,6 +62,39 @@ def figures(name):
     print(f"\nwall time: {d['wall_s']}")
 
 
+def align(name):
+    """The learned-correspondence rows: paired differences and what the learners chose."""
+    d = _load(f"{name}/{name}.json")
+    if d is None or "align" not in d:
+        return
+    sizes = d["samples"]
+    print(f"\n#### {name.replace('_', '->').upper()}: learned correspondence, paired "
+          f"differences of control steps ({d['n_seeds']} seeds, mean ± 95% CI)\n")
+    _header("difference", sizes)
+    for key, v in d["paired_differences"].items():
+        if "mean" in v:
+            print(f"{key} | " + " | ".join(_pm(m, c) for m, c in zip(v["mean"], v["ci95"])))
+    for key, v in d["paired_differences"].items():
+        if "ratio_of_means" in v:
+            print(f"\n{key} (ratio of means): " + ", ".join(
+                f"{n}: {r:.2f}" for n, r in zip(sizes, v["ratio_of_means"])))
+    a = d["align"]
+    print("\nlearner | passed its null | score / null (mean ± CI) | hand-coded or mirror "
+          "| slots, signs, scales of seed 0")
+    print("---|---|---|---|---")
+    for k in ("search", "search_dynamics_only", "master", "search_no_dynamics"):
+        v = a[k]
+        hc = v.get("hand_coded_or_mirror_fraction")
+        r = v["ratio_stat"]
+        print(f"{k} | {v['informative_fraction']:.2f} | {_pm(r['mean'], r['ci95'], 3)} | "
+              f"{'n/a' if hc is None else f'{hc:.2f}'} | {v['slots'][0]}, {v['signs'][0]}, "
+              f"{[round(x, 2) for x in v['scales'][0]]}")
+    kept = a["search_filtered_kept_fraction"]
+    print(f"\nreward agreement changes the choice on {a['reward_changes_choice_fraction']:.2f} "
+          f"of the seeds; the residual filter keeps {_pm(kept['mean'], kept['ci95'], 2)} "
+          "of the search's samples")
+
+
 def robustness(source):
     d = _load(f"robustness_{source}/robustness_{source}.json")
     if d is None:
@@ -75,6 +108,13 @@ def robustness(source):
         print(f"{key} | " + " | ".join(_pm(m, c) for m, c in zip(v["mean"], v["ci95"])))
     if "paper" in d:
         print(f"\npaper: {json.dumps(d['paper'])}")
+    if "paired_differences" in d:
+        print("\npaired differences of control steps (mean ± 95% CI):\n")
+        _header("difference", sizes)
+        for key, v in d["paired_differences"].items():
+            print(f"{key} | " + " | ".join(_pm(m, c) for m, c in zip(v["mean"], v["ci95"])))
+        print("\nsearch passed its null: " + ", ".join(
+            f"{k}: {v['informative_fraction']:.2f}" for k, v in d["search_verdict"].items()))
     print(f"\nwall time: {d.get('wall_s')}")
 
 
@@ -228,6 +268,9 @@ def main(section="all"):
     if section in ("all", "figures"):
         figures("ip_cp")
         figures("mc_cp")
+    if section in ("all", "align"):
+        align("ip_cp")
+        align("mc_cp")
     if section in ("all", "robustness"):
         robustness("ip")
         robustness("mc")

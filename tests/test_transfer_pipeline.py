@@ -37,6 +37,18 @@ def _check_layout(res, preset):
         assert key in res["transfer_metrics"]
     assert len(res["online"]["from_transfer"]["mean"]) == preset.online_rounds + 1
     assert res["wall_s"]["total"] > 0
+    # The learned-correspondence rows: per-seed values, paired differences, choices.
+    per = res["per_seed_values"]
+    assert per["seeds"] == list(range(res["n_seeds"]))
+    assert set(per["control_steps"]) == set(preset.methods)
+    diff = res["paired_differences"]["search - random"]["mean"]
+    a = np.array(per["control_steps"]["search"], float)
+    b = np.array(per["control_steps"]["random"], float)
+    np.testing.assert_allclose(diff, (a - b).mean(0), rtol=1e-6)
+    for learner in ("search", "search_dynamics_only", "master", "search_no_dynamics"):
+        choice = res["align"][learner]
+        assert len(choice["slots"]) == res["n_seeds"]
+        assert all(r is None or r >= 0 for r in choice["ratio"])
     json.dumps(res)  # JSON-able
 
 

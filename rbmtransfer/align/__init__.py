@@ -19,8 +19,14 @@ from rbmtransfer.align import dynamics, paired, refine, search, statemap
 from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics, ridge_dynamics
 from rbmtransfer.align.paired import PairedState, nearest_rows, paired_rbm_mapping
 from rbmtransfer.align.refine import RefinedState, refined_mapping
-from rbmtransfer.align.search import (Correspondence, SearchState, candidate_family, describe,
-                                      master_mapping, search_mapping)
+from rbmtransfer.align.search import (
+                                      Correspondence,
+                                      SearchState,
+                                      candidate_family,
+                                      describe,
+                                      master_mapping,
+                                      search_mapping,
+)
 from rbmtransfer.align.statemap import StateMap
 
 __all__ = [

@@ -10,10 +10,10 @@ from typing import Any, NamedTuple
 
 from rbmtransfer import tasks
 from rbmtransfer.baselines.hand_coded import hand_coded_mapping
-from rbmtransfer.rbm import TrainConfig, ftrrbm, rbm_mapping, trrbm
-from rbmtransfer.rl.basis import cartpole_basis
 from rbmtransfer.experiments.aligned import METHODS as ALIGN_METHODS
 from rbmtransfer.experiments.aligned import AlignSetup, make_align_setup
+from rbmtransfer.rbm import TrainConfig, ftrrbm, rbm_mapping, trrbm
+from rbmtransfer.rl.basis import cartpole_basis
 from rbmtransfer.rl.lspi import LSPIConfig
 
 PAPER_METHODS = ("ftrrbm", "random", "hand_coded", "ftrrbm_random_source",
