@@ -234,3 +234,16 @@ def test_switching_the_reward_off_gives_the_dynamics_only_search(pair):
         jnp.array(False)))(jax.random.key(2))
     jax.tree.map(np.testing.assert_array_equal, a.choice, b.choice)
     np.testing.assert_allclose(float(a.score), float(b.score), rtol=1e-5)
+
+
+def test_score_candidates_reproduces_the_search_scores(pair):
+    from rbmtransfer.align import search as search_module
+
+    base, bp, st_task, sp, src, tgt = pair
+    kw = dict(reward_aware=False, n_score_rows=300, n_top=3, sweeps=1)
+    st = align.search_mapping(st_task, sp, base, bp, **kw).fit(jax.random.key(4), src, tgt)
+    settings = search_module.check_settings(search_module.SearchSettings(**kw))
+    dyn, ba = jax.jit(lambda k, c: search_module.score_candidates(
+        k, src, tgt, c, st_task, sp, base, bp, settings))(jax.random.key(4), st.top)
+    np.testing.assert_allclose(np.asarray(dyn), np.asarray(st.top_scores), rtol=1e-4)
+    assert float(dyn[0]) == pytest.approx(float(st.score), rel=1e-4)

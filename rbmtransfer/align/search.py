@@ -137,10 +137,9 @@ def to_statemap(c: Correspondence, dt: int, n_ta: int) -> sm.StateMap:
 
 
 def describe(state: SearchState, source_names=None, target_names=None) -> str:
-    """The chosen correspondence and its verdict in plain words (host side, one seed).
-
-    >>> # see tests/test_align.py for a fitted state
-    """
+    """The chosen correspondence and its verdict in plain words (host side, one seed), e.g.
+    "t2 <- +0.771 x s0; t3 <- +0.5 x s1; actions a0 -> a2, a1 -> a0; ... far better than
+    its null (...)" or "... it is NO better than its null (...)"."""
     c = jax.tree.map(np.asarray, state.choice)
     sn = source_names or [f"s{i}" for i in range(len(c.slots))]
     tn = target_names or [f"t{j}" for j in range(int(np.max(c.slots)) + 1)]
@@ -373,6 +372,56 @@ def _is_traced(*xs) -> bool:
     return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(xs))
 
 
+def _num_actions(params) -> int:
+    return int(np.shape(params.action_values)[0])
+
+
+def _scorer(key, source, target_data, source_task, source_params, target, target_params,
+            settings: SearchSettings, model: DynamicsModel, use_reward=None):
+    """The fitted target model and the rows a search scores its candidates on."""
+    dt = target.state_dim
+    s_vals = jnp.asarray(source_params.action_values, jnp.float32)
+    t_vals = jnp.asarray(target_params.action_values, jnp.float32)
+    mstate = model.fit(target_data, t_vals)
+    reward = None
+    if settings.reward_aware:
+        reward = lambda s, a, s2: source_task.reward(s, a, s2, source_params)
+    rows = sm.score_rows(key, source, target_data, settings.n_score_rows, s_vals, reward)
+    r_t, _ = _target_labels(target, target_params, target_data, dt)
+    outcome = sm.fit_outcome(rows.r_t, r_t)
+    if use_reward is not None:
+        outcome = outcome._replace(source_varies=outcome.source_varies & use_reward)
+    scorer = _Scorer(model, mstate, rows, outcome, target, target_params, dt, t_vals.shape[0],
+                     settings.reward_aware, settings.target_outcome)
+    return scorer, reward, r_t
+
+
+def score_candidates(key: Array, source: Array, target_data: Array, candidates: Correspondence,
+                     source_task, source_params, target, target_params,
+                     settings: SearchSettings = SearchSettings(),
+                     model: DynamicsModel | None = None) -> tuple[Array, Array]:
+    """(dynamics error [c], reward agreement [c]) of given candidates (leaves [c, ...]) on
+    the rows `search_core` with the same key scores on (its `key` before the split: pass
+    the key `fit` got). Each candidate's own `steps` are used. A diagnostic: the search
+    itself never calls it."""
+    model = ridge_dynamics() if model is None else model
+    k_rows, _ = jax.random.split(key)
+    scorer, _, _ = _scorer(k_rows, source, target_data, source_task, source_params, target,
+                           target_params, settings, model)
+    n_ta = scorer.n_ta
+
+    def one(c):
+        smap = to_statemap(c, scorer.dt, n_ta)
+        dyn = sm.dynamics_error(model, scorer.mstate, smap, scorer.rows, c.steps)
+        if not settings.reward_aware:
+            return dyn, jnp.float32(0.5)
+        ba = sm.reward_agreement(smap, scorer.rows, scorer.outcome, target, target_params,
+                                 settings.target_outcome)
+        return dyn, ba
+
+    return jax.vmap(one)(candidates)
+
+
 def search_core(key: Array, source: Array, target_data: Array, source_task, source_params,
                 target, target_params, settings: SearchSettings,
                 model: DynamicsModel, use_reward: Array | None = None) -> SearchState:
@@ -382,22 +431,11 @@ def search_core(key: Array, source: Array, target_data: Array, source_task, sour
     off (False gives the dynamics-only choice), so that both variants can share one vmapped
     call."""
     ds, dt = source_task.state_dim, target.state_dim
-    s_vals = jnp.asarray(source_params.action_values, jnp.float32)
-    t_vals = jnp.asarray(target_params.action_values, jnp.float32)
-    n_ta = t_vals.shape[0]
-    family = candidate_family(ds, dt, s_vals.shape[0], n_ta)
     k_rows, k_null = jax.random.split(key)
-    mstate = model.fit(target_data, t_vals)
-    reward = None
-    if settings.reward_aware:
-        reward = lambda s, a, s2: source_task.reward(s, a, s2, source_params)
-    rows = sm.score_rows(k_rows, source, target_data, settings.n_score_rows, s_vals, reward)
-    r_t, _ = _target_labels(target, target_params, target_data, dt)
-    outcome = sm.fit_outcome(rows.r_t, r_t)
-    if use_reward is not None:
-        outcome = outcome._replace(source_varies=outcome.source_varies & use_reward)
-    scorer = _Scorer(model, mstate, rows, outcome, target, target_params, dt, n_ta,
-                     settings.reward_aware, settings.target_outcome)
+    scorer, reward, r_t = _scorer(k_rows, source, target_data, source_task, source_params,
+                                  target, target_params, settings, model, use_reward)
+    rows, mstate = scorer.rows, scorer.mstate
+    family = candidate_family(ds, dt, _num_actions(source_params), scorer.n_ta)
     args = (family, settings.coarse_scales, settings.fine_octaves, settings.sweeps,
             settings.n_top, settings.tolerance)
     # The null: the same rows with s' permuted across rows (rewards relabelled to match),
@@ -410,7 +448,7 @@ def search_core(key: Array, source: Array, target_data: Array, source_task, sour
     if use_reward is not None:
         null_outcome = null_outcome._replace(
             source_varies=null_outcome.source_varies & use_reward)
-    both = jax.tree.map(lambda a, b: jnp.stack([a, b]), (rows, outcome),
+    both = jax.tree.map(lambda a, b: jnp.stack([a, b]), (rows, scorer.outcome),
                         (null_rows, null_outcome))
     out = jax.vmap(lambda r, o: _search(scorer._replace(rows=r, outcome=o), *args))(*both)
     choice, dyn, ba, top, top_scores, disc = jax.tree.map(lambda x: x[0], out)
@@ -486,8 +524,11 @@ def min_target_rows(dt: int) -> int:
 
 def hard_mapping(source, source_params, target, target_params, settings, model, name,
                   core) -> Mapping:
-    """The `Mapping` around a fit `core(key, source, target_data, ...) -> state` whose state
-    has `choice` or a `StateMap` via `statemap_of`, `model`, `target_data`, `informative`."""
+    """The `Mapping` around `core(key, source, target_data, tasks..., settings, model) ->
+    state` (the search's or the refinement's): host checks before any compile, one jitted
+    fit per factory, and an `apply` that maps with the state's hard `StateMap`
+    (`statemap_of`) and falls back to the real target triplets when the state is not
+    informative."""
     ds, dt = source.state_dim, target.state_dim
     n_ta = int(np.shape(target_params.action_values)[0])
     candidate_family(ds, dt, 1, 1)          # raises at once when the widths cannot map
