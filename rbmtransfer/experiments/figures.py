@@ -72,7 +72,7 @@ def run(p: Preset, seeds, *, progress: bool = True, maps: Mappings | None = None
 
     Returns:
         dict with `offline` (OfflineResult of NumPy arrays `[n_seeds, ...]`), `maps`,
-        `online_transfer`, `online_nothing` (OnlineResult of NumPy arrays) and `wall_s`.
+        `online_transfer`, `online_nothing` (`OnlineLSPIResult` of NumPy arrays) and `wall_s`.
     """
     seeds = np.arange(seeds) if isinstance(seeds, (int, np.integer)) else np.asarray(seeds)
     setup = cached_setup(p)
@@ -138,7 +138,7 @@ def _offline_fn(setup: Setup):
 
 
 def summarise(p: Preset, raw: dict) -> dict:
-    """The JSON report of `run`'s per-seed results (layout in the module's `JOB_DOC`)."""
+    """The JSON report of `run`'s per-seed results (layout in `ip_cp_job`)."""
     off = raw["offline"]
     methods = p.methods
     res: dict[str, Any] = {
