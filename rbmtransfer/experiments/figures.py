@@ -120,7 +120,7 @@ def run(p: Preset, seeds, *, progress: bool = True, maps: Mappings | None = None
 
     Returns:
         dict with `offline` (OfflineResult of NumPy arrays `[n_seeds, ...]`), `maps`,
-        `online_transfer`, `online_nothing` (OnlineLSPIResult of NumPy arrays, `weights`
+        `online_transfer`, `online_nothing` (`OnlineLSPIResult` of NumPy arrays, `weights`
         None), `wall_s` (summed over chunks), `chunk_wall_s` (per chunk), `chunk` and `seeds`.
     """
     seeds = np.arange(seeds) if isinstance(seeds, (int, np.integer)) else np.asarray(seeds)
@@ -276,7 +276,7 @@ def align_report(p: Preset, raw: dict) -> dict:
 
 
 def summarise(p: Preset, raw: dict) -> dict:
-    """The JSON report of `run`'s per-seed results (layout in the module's `JOB_DOC`)."""
+    """The JSON report of `run`'s per-seed results (layout in `ip_cp_job`)."""
     off = raw["offline"]
     methods = p.methods
     res: dict[str, Any] = {
