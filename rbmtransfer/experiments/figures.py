@@ -139,7 +139,9 @@ def run(p: Preset, seeds, *, progress: bool = True, maps: Mappings | None = None
     mark = [t_all]  # start of the current chunk
 
     def finish_chunk(block, off):
-        out, _, batch, diag = off
+        # Wait for the chunk's results: JAX dispatches asynchronously, and the offline time
+        # would otherwise be counted as the online calls' compile time.
+        out, _, batch, diag = jax.block_until_ready(off)
         k = len(block)
         wall["offline_sweep"] += time.perf_counter() - mark[0]
         t = time.perf_counter()
