@@ -97,7 +97,7 @@ def main(experiment="ip_cp", n_seeds=20):
         "experiment": experiment, "n_seeds": int(n_seeds), "n_top": N_TOP,
         "n_random": N_RANDOM, "samples": N_SAMPLES,
         "spearman_score_vs_control_steps": {"per_seed": clean(rho),
-                                            **stat(rho[ok]) if ok.any() else {}},
+                                            **(stat(rho[ok]) if ok.any() else {})},
         "control_steps": clean(steps), "dynamics_error": clean(dyn),
         "reward_agreement": clean(ba), "search_ratio": clean(ratio),
         "best_scored_is_best_evaluated_fraction": float(np.mean(
