@@ -116,10 +116,10 @@ class Preset(NamedTuple):
         for n in self.target_counts:
             names += [f"{n}/ftrrbm", f"{n}/sparse_coding"]
         names.append("random")
-        for n in self.target_counts:
-            names += [f"{n}/search", f"{n}/refined", f"{n}/ftrrbm_paired"]
         if self.figures.hand_coded:
             names.append("hand_coded")
+        for n in self.target_counts:
+            names += [f"{n}/search", f"{n}/refined", f"{n}/ftrrbm_paired"]
         return tuple(names)
 
 
@@ -199,23 +199,25 @@ def seed_result(key: Array, setup: Setup) -> SeedResult:
     greedy = transfer.policy_transitions(k_greedy, fig.source, fig.source_params, policy, n)
     greedy_tr = tasks.to_triplets(greedy, fig.source_params)
 
-    sets, recon, epochs, finite = [], [], [], []
+    sets, recon, epochs, finite = {}, [], [], []
     for i, n_t in enumerate(p.target_counts):
         k_f, k_s, k_fa, k_sa = jax.random.split(jax.random.fold_in(k_fits, i), 4)
         tgt_n = tgt_all[:n_t]
         ftr = fig.ftrrbm.fit(k_f, src, tgt_n)
         sc = setup.sparse.fit(k_s, src, tgt_n)
-        sets.append(transfer.transfer(k_fa, fig.ftrrbm, ftr, greedy_tr, tgt, tgtp))
-        sets.append(transfer.transfer(k_sa, setup.sparse, sc, greedy_tr, tgt, tgtp))
+        sets[f"{n_t}/ftrrbm"] = transfer.transfer(k_fa, fig.ftrrbm, ftr, greedy_tr, tgt, tgtp)
+        sets[f"{n_t}/sparse_coding"] = transfer.transfer(k_sa, setup.sparse, sc, greedy_tr,
+                                                       tgt, tgtp)
         h = ftr.history
         recon.append(h.recon_error[jnp.maximum(h.best_epoch, 0)])
         epochs.append(h.epochs_run)
         finite.append(h.finite)
-    sets.append(transfer.shuffle_rows(k_random_order,
-                                      tasks.random_transitions(k_random, tgt, tgtp, n)))
+    sets["random"] = transfer.shuffle_rows(k_random_order,
+                                           tasks.random_transitions(k_random, tgt, tgtp, n))
     if fp.hand_coded:
         state = fig.hand_coded.fit(None, greedy_tr, jnp.zeros((1, 2 * tgt.state_dim + 1)))
-        sets.append(transfer.transfer(k_hand, fig.hand_coded, state, greedy_tr, tgt, tgtp))
+        sets["hand_coded"] = transfer.transfer(k_hand, fig.hand_coded, state, greedy_tr, tgt,
+                                               tgtp)
     ratio, informative = [], []
     for i, n_t in enumerate(p.target_counts):
         k_s, k_r, k_p, k_a = jax.random.split(jax.random.fold_in(k_align, i), 4)
@@ -225,12 +227,14 @@ def seed_result(key: Array, setup: Setup) -> SeedResult:
         st_ref = refine.refine_from_search(k_r, st, src, tgt_n, fig.source, fig.source_params,
                                            tgt, tgtp)
         st_pair = paired.train_on_pairs(k_p, aset.paired_rbm, aset.search, st, src, tgt_n)
-        for mapping, state in ((aset.search, st), (aset.refined, st_ref),
-                               (aset.paired_rbm, st_pair.rbm)):
-            sets.append(transfer.transfer(k_a, mapping, state, greedy_tr, tgt, tgtp))
+        for name, mapping, state in (("search", aset.search, st),
+                                     ("refined", aset.refined, st_ref),
+                                     ("ftrrbm_paired", aset.paired_rbm, st_pair.rbm)):
+            sets[f"{n_t}/{name}"] = transfer.transfer(k_a, mapping, state, greedy_tr, tgt, tgtp)
         ratio.append(st.ratio)
         informative.append(st.informative)
-    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *sets)
+    # Stacked in `set_names` order, the order the report reads them in.
+    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *(sets[m] for m in p.set_names))
     res, steps = solve_sets(k_solve, fig, stacked)
     return SeedResult(control_steps=steps, iterations=res.iterations, converged=res.converged,
                       recon_error=jnp.stack(recon), epochs=jnp.stack(epochs),
