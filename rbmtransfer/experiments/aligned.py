@@ -128,6 +128,7 @@ def residuals(state, triplets: Array, dt: int) -> tuple[Array, Array]:
     return res, sm.box_weights(mstate, s) > 0.5
 
 
+# The target model of every mapping built by `make_align_setup` (their default).
 _MODEL = _search.ridge_dynamics()
 
 
@@ -207,10 +208,9 @@ def aligned_sets(key: Array, setup, aset: AlignSetup, src: Array, tgt: Array,
     sets["search_filtered"] = jax.tree.map(lambda x: x[order], sets["search"])
     valid["search_filtered"] = keep[order]
 
-    n_t = tgt.shape[0]
     real = label(tgt)
-    plus = jax.tree.map(lambda a, b: jnp.concatenate([a, b[:n - n_t]]), real, sets["search"])
-    sets["search_plus_target"] = plus
+    sets["search_plus_target"] = jax.tree.map(lambda a, b: jnp.concatenate([a, b])[:n],
+                                              real, sets["search"])
 
     rand = tasks.random_transitions(k_model_only, tt, tp, n)
     rand_tr = tasks.to_triplets(rand, tp)
