@@ -55,7 +55,7 @@ def seed_fn(setup):
         policy = offline.source_policy(k_pol, setup)
         sets_keys = jax.random.split(k_sets, 12)
         greedy = transfer.policy_transitions(sets_keys[0], setup.source, setup.source_params,
-                                             policy, setup.preset.n_transfer)
+                                             *policy, setup.preset.n_transfer)
         greedy_tr = tasks.to_triplets(greedy, setup.source_params)
         align_keys = jax.random.split(sets_keys[6], 12)
         k_fit, k_apply, k_rand = align_keys[0], align_keys[7], align_keys[9]

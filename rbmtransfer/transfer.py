@@ -6,8 +6,8 @@ The pieces, each jittable and composable in user code:
    (physical units, action as its force/torque) to learn a mapping from.
 2. `mapping.fit(key, source, target)` (any `rbmtransfer.mapping.Mapping`: FTrRBM, TrRBM,
    hand-coded, sparse-coded).
-3. `policy_transitions(key, task, params, policy, n)`: the source task sampled greedily with
-   a (near-)optimal source policy.
+3. `policy_transitions(key, task, params, policy, policy_params, n)`: the source task sampled
+   greedily with a (near-)optimal source policy.
 4. `transfer(key, mapping, state, source_triplets, target, target_params)`: the mapped
    triplets, actions snapped to the target's action set, labelled with the target task's
    own `reward` and `terminated` functions (the mapping carries no rewards, paper section 7)
@@ -59,8 +59,8 @@ def random_triplets(key: Array, task: Task, params, n: int) -> Array:
     return _tasks.to_triplets(_tasks.random_transitions(key, task, params, n), params)
 
 
-def policy_transitions(key: Array, task: Task, params, policy: Callable[[Array], Array],
-                       n: int, num_envs: int = 100) -> Transitions:
+def policy_transitions(key: Array, task: Task, params, policy: Callable[[Any, Array], Array],
+                       policy_params: Any, n: int, num_envs: int = 100) -> Transitions:
     """`n` transitions of a task under a greedy policy (the paper's `D_S^*`), auto-reset.
 
     `num_envs` environments each run `ceil(n / num_envs)` steps from the task's reset
@@ -71,7 +71,8 @@ def policy_transitions(key: Array, task: Task, params, policy: Callable[[Array],
         key: PRNG key.
         task: the (source) task.
         params: its params.
-        policy: `policy(obs [d]) -> [] int` action index; it may close over traced weights.
+        policy: `policy(policy_params, obs [d]) -> [] int` action index, hashable (static).
+        policy_params: its parameters (a pytree, traced), e.g. SARSA weights; or None.
         n: number of transitions (static).
         num_envs: parallel environments (static).
 
@@ -80,14 +81,14 @@ def policy_transitions(key: Array, task: Task, params, policy: Callable[[Array],
 
     >>> task, params = _tasks.make("pendulum")
     >>> tr = policy_transitions(jax.random.key(0), task, params,
-    ...                         lambda s: (s[0] + s[1] < 0).astype(jnp.int32), 50, 10)
+    ...                         lambda _, s: (s[0] + s[1] < 0).astype(jnp.int32), None, 50, 10)
     >>> tr.s_tm1.shape, tr.a_tm1.dtype
     ((50, 2), dtype('int32'))
     """
     num_envs = min(num_envs, n)
     num_steps = -(-n // num_envs)
     k_roll, k_perm = jax.random.split(key)
-    tr, _ = _tasks.rollout(k_roll, task, params, policy, num_envs, num_steps)
+    tr, _ = _tasks.rollout(k_roll, task, params, policy, policy_params, num_envs, num_steps)
     flat = jax.tree.map(lambda x: x.reshape((num_envs * num_steps,) + x.shape[2:]), tr)
     order = jax.random.permutation(k_perm, num_envs * num_steps)[:n]
     return jax.tree.map(lambda x: x[order], flat)
@@ -266,7 +267,8 @@ class Algorithm1Result(NamedTuple):
 
 
 def algorithm1(key: Array, source: Task, source_params, target: Task, target_params,
-               mapping: Mapping, policy: Callable[[Array], Array], basis, lspi_config, *,
+               mapping: Mapping, policy: Callable[[Any, Array], Array], policy_params: Any,
+               basis, lspi_config, *,
                n_source_random: int = 3000, n_target_random: int = 2000,
                n_transfer: int = 5000) -> Algorithm1Result:
     """Paper Algorithm 1 for one seed: one jittable function of `key` (vmap it over seeds).
@@ -279,8 +281,9 @@ def algorithm1(key: Array, source: Task, source_params, target: Task, target_par
         source, source_params: the source task.
         target, target_params: the target task.
         mapping: any `Mapping` (e.g. `rbmtransfer.rbm.rbm_mapping(ftrrbm, 80, 25)`).
-        policy: near-optimal source policy `policy(obs) -> [] int` (it may close over
-          weights learnt inside the same trace, e.g. by SARSA).
+        policy: near-optimal source policy `policy(policy_params, obs) -> [] int` (static).
+        policy_params: its parameters (traced; e.g. weights learnt by SARSA in the same
+          trace), or None.
         basis: target state basis (`rbmtransfer.rl.basis.Basis`).
         lspi_config: `rbmtransfer.rl.lspi.LSPIConfig`.
         n_source_random, n_target_random: random triplets the mapping learns from (static).
@@ -295,9 +298,9 @@ def algorithm1(key: Array, source: Task, source_params, target: Task, target_par
     >>> ip, ipp = _tasks.make("pendulum")
     >>> cp, cpp = _tasks.make("cartpole")
     >>> run = jax.jit(lambda k: algorithm1(
-    ...     k, ip, ipp, cp, cpp, hand_coded_mapping(), lambda s: (s[0] + .3 * s[1] < 0) * 1,
-    ...     cartpole_basis(), LSPIConfig(gamma=0.95), n_source_random=50, n_target_random=50,
-    ...     n_transfer=200))
+    ...     k, ip, ipp, cp, cpp, hand_coded_mapping(), lambda _, s: (s[0] + .3 * s[1] < 0) * 1,
+    ...     None, cartpole_basis(), LSPIConfig(gamma=0.95), n_source_random=50,
+    ...     n_target_random=50, n_transfer=200))
     >>> res = run(jax.random.key(0))
     >>> res.transitions.s_t.shape, res.lspi.weights.shape
     ((200, 4), (246,))
@@ -306,7 +309,8 @@ def algorithm1(key: Array, source: Task, source_params, target: Task, target_par
     src = random_triplets(k_s, source, source_params, n_source_random)
     tgt = random_triplets(k_t, target, target_params, n_target_random)
     state = mapping.fit(k_fit, src, tgt)
-    greedy = policy_transitions(k_pol, source, source_params, policy, n_transfer)
+    greedy = policy_transitions(k_pol, source, source_params, policy, policy_params,
+                                n_transfer)
     mapped = transfer(k_map, mapping, state, _tasks.to_triplets(greedy, source_params),
                       target, target_params)
     num_actions = int(np.shape(target_params.action_values)[0])

@@ -15,3 +15,31 @@ def getkey():
     """Returns a function that hands out a fresh key on every call."""
     keys = iter(jax.random.split(jax.random.key(1234), 1000))
     return lambda: next(keys)
+
+
+_COMPILES: list[str] = []
+
+
+def _count_compiles(event: str, duration: float, *args, **kwargs) -> None:
+    if event == "/jax/core/compile/backend_compile_duration":
+        _COMPILES.append(event)
+
+
+jax.monitoring.register_event_duration_secs_listener(_count_compiles)
+
+
+class _CompileCounter:
+    """Counts XLA backend compiles since it was created (`counter.count`)."""
+
+    def __init__(self):
+        self.start = len(_COMPILES)
+
+    @property
+    def count(self) -> int:
+        return len(_COMPILES) - self.start
+
+
+@pytest.fixture
+def compiles():
+    """Returns `start()`: a new counter of the XLA compiles from that moment on."""
+    return _CompileCounter

@@ -79,7 +79,7 @@ def _tr(n=4, d=4, **fields) -> Transitions:
     return Transitions(**base)
 
 
-def _policy(s):
+def _policy(_, s):
     return jnp.int32(0)
 
 
@@ -126,7 +126,8 @@ def test_random_episodes_bad_args(kwargs, match):
     ({"policy": None}, r"^policy must be callable"), ({"key": "0"}, r"^key must be a PRNG key"),
 ])
 def test_rollout_bad_args(kwargs, match):
-    args = dict(key=KEY, task=CP, params=CPP, policy=_policy, num_envs=2, num_steps=3)
+    args = dict(key=KEY, task=CP, params=CPP, policy=_policy, policy_params=None, num_envs=2,
+                num_steps=3)
     args.update(kwargs)
     _fails(match, tasks.rollout, **args)
 
@@ -288,7 +289,8 @@ def test_q_values_and_greedy_action_check_weights():
     ({"task": "cartpole"}, r"^task must be a Task"),
 ])
 def test_evaluate_bad_input(kwargs, match):
-    args = dict(key=KEY, task=CP, params=CPP, policy=_policy, n_starts=2, cap=10)
+    args = dict(key=KEY, task=CP, params=CPP, policy=_policy, policy_params=None, n_starts=2,
+                cap=10)
     args.update(kwargs)
     _fails(match, rl.evaluate, **args)
 
@@ -336,7 +338,8 @@ def test_train_sarsa_bad_features_and_names():
            MC, MCP, rl.tile_coding([0.0], [1.0]), cfg)
     _fails(r"^features must be a Basis", rl.train_sarsa, KEY, MC, MCP, np.zeros(3), cfg)
     _fails(r"^key must be a PRNG key", rl.train_sarsa, 0, MC, MCP, MC_TILES, cfg)
-    _fails(r"^weights must have shape \(n, 18\)", rl.sarsa_policy, np.zeros((2, 7)), MC_TILES)
+    _fails(r"^basis must be a Basis", rl.greedy_policy, np.zeros(3), 2)
+    _fails(r"^num_actions must be positive", rl.greedy_policy, MC_TILES, 0)
     _fails(r"^unknown source task 'cartpole'", rl.source_setup, "cartpole")
 
 
@@ -652,8 +655,9 @@ def test_property_non_positive_sizes(entry, which, bad, good):
         "random_episodes": (("n_episodes", "max_len"),
                             lambda a, b: tasks.random_episodes(KEY, CP, CPP, a, b)),
         "rollout": (("num_envs", "num_steps"),
-                    lambda a, b: tasks.rollout(KEY, CP, CPP, _policy, a, b)),
-        "evaluate": (("n_starts", "cap"), lambda a, b: rl.evaluate(KEY, CP, CPP, _policy, a, b)),
+                    lambda a, b: tasks.rollout(KEY, CP, CPP, _policy, None, a, b)),
+        "evaluate": (("n_starts", "cap"),
+                     lambda a, b: rl.evaluate(KEY, CP, CPP, _policy, None, a, b)),
         "online_lspi": (("num_envs", "n_eval_starts"), lambda a, b: rl.online_lspi(
             KEY, CP, CPP, CP_BASIS, LSPI, num_envs=a, n_eval_starts=b)),
     }

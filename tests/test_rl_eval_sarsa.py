@@ -7,20 +7,15 @@ from rbmtransfer.rl.basis import cartpole_basis, lp_pendulum_basis, tile_coding
 from rbmtransfer.rl.evaluation import evaluate
 from rbmtransfer.rl.lspi import LSPIConfig
 from rbmtransfer.rl.online import online_lspi
-from rbmtransfer.rl.sarsa import (
-    SarsaConfig,
-    sarsa_policy,
-    source_setup,
-    train_sarsa,
-    train_source,
-)
+from rbmtransfer.rl.policy import greedy_policy
+from rbmtransfer.rl.sarsa import SarsaConfig, source_setup, train_sarsa, train_source
 from rbmtransfer.tasks import make, random_transitions
 
 
 def _manual_steps(task, params, s0, policy, cap):
     s, steps, ret = s0, 0, 0.0
     while steps < cap:
-        a = int(policy(s))
+        a = int(policy(None, s))
         s_t = task.dynamics(jax.random.key(0), s, jnp.int32(a), params)
         ret += float(task.reward(s, jnp.int32(a), s_t, params))
         steps += 1
@@ -32,9 +27,9 @@ def _manual_steps(task, params, s0, policy, cap):
 
 def test_evaluate_counts_steps_until_termination():
     task, params = make("cartpole")        # deterministic dynamics
-    push_right = lambda s: jnp.int32(2)
+    push_right = lambda _, s: jnp.int32(2)
     starts = jnp.array([[0.0, 0.0, 0.0, 0.0], [0.0, 0.0, -0.05, 0.0], [0.0, 0.0, 0.05, 0.0]])
-    res = jax.jit(lambda k: evaluate(k, task, params, push_right, 3, cap=500,
+    res = jax.jit(lambda k: evaluate(k, task, params, push_right, None, 3, cap=500,
                                      starts=starts))(jax.random.key(0))
     for i in range(3):
         steps, ret = _manual_steps(task, params, starts[i], push_right, 500)
@@ -44,7 +39,7 @@ def test_evaluate_counts_steps_until_termination():
 
 def test_evaluate_caps_non_terminating_rollouts():
     task, params = make("pendulum")        # never terminates; reward +-1
-    res = evaluate(jax.random.key(1), task, params, lambda s: jnp.int32(0), 5, cap=37)
+    res = evaluate(jax.random.key(1), task, params, lambda _, s: jnp.int32(0), None, 5, cap=37)
     assert res.steps.tolist() == [37] * 5
     assert np.all(np.abs(np.asarray(res.returns)) <= 37)
     assert res.discounted_returns.shape == (5,)
@@ -57,12 +52,12 @@ def test_sarsa_smoke_deterministic_per_key():
     fn = jax.jit(jax.vmap(lambda k: train_sarsa(k, task, params, basis, cfg)))
     keys = jnp.stack([jax.random.key(0), jax.random.key(0), jax.random.key(1)])
     w, hist = fn(keys)
-    assert w.shape == (3, 2, basis.num_features) and hist.steps.shape == (3, 3)
+    assert w.shape == (3, 2 * basis.num_features) and hist.steps.shape == (3, 3)
     np.testing.assert_array_equal(w[0], w[1])
     assert not np.array_equal(np.asarray(w[0]), np.asarray(w[2]))
     assert np.all(np.asarray(hist.returns) < 0)   # -1 per step, goal not reached this soon
     assert np.any(np.asarray(w) != 0)
-    a = sarsa_policy(w[0], basis)(jnp.array([-0.5, 0.0]))
+    a = greedy_policy(basis, 2)(w[0], jnp.array([-0.5, 0.0]))
     assert a.dtype == jnp.int32 and int(a) in (0, 1)
 
 
@@ -70,8 +65,8 @@ def test_evaluate_scores_the_cap_at_the_equilibrium():
     """Zero force from the exact upright rest state never moves Cart-Pole: the known count is
     the cap, and the paper reward cos(theta) = 1 sums to the cap."""
     task, params = make("cartpole")
-    zero_force = lambda s: jnp.int32(1)       # action values (-10, 0, +10) N
-    res = evaluate(jax.random.key(0), task, params, zero_force, 2, cap=250,
+    zero_force = lambda _, s: jnp.int32(1)    # action values (-10, 0, +10) N
+    res = evaluate(jax.random.key(0), task, params, zero_force, None, 2, cap=250,
                    starts=jnp.zeros((2, 4)))
     assert res.steps.tolist() == [250, 250]
     np.testing.assert_allclose(np.asarray(res.returns), 250.0)
@@ -88,11 +83,11 @@ def test_trained_sarsa_pendulum_policy_stays_upright_unlike_a_constant_torque():
     def upright_fractions(key):
         k_train, k_eval = jax.random.split(key)
         weights, hist = train_source(k_train, "pendulum")
-        policy = sarsa_policy(weights, setup.features)
-        constant = lambda s: jnp.int32(0)
+        policy = greedy_policy(setup.features, 2)
+        constant = lambda _, s: jnp.int32(0)
         frac = lambda res: jnp.mean((res.returns / res.steps + 1.0) / 2.0)
-        trained = evaluate(k_eval, task, params, policy, 20, cap=400)
-        spin = evaluate(k_eval, task, params, constant, 20, cap=400)
+        trained = evaluate(k_eval, task, params, policy, weights, 20, cap=400)
+        spin = evaluate(k_eval, task, params, constant, None, 20, cap=400)
         return frac(trained), frac(spin), hist.steps
 
     trained, spin, steps = upright_fractions(jax.random.key(0))

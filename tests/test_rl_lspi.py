@@ -8,7 +8,8 @@ import pytest
 
 from rbmtransfer.bench.lspi import numpy_lstdq, numpy_rbf_features
 from rbmtransfer.rl.basis import grid_centres, rbf_basis
-from rbmtransfer.rl.lspi import LSPIConfig, _segment_outer_sum, greedy_action, lspi, lstdq
+from rbmtransfer.rl.lspi import LSPIConfig, _segment_outer_sum, lspi, lstdq
+from rbmtransfer.rl.policy import greedy_action
 from rbmtransfer.tasks import Transitions
 
 NUM_ACTIONS = 3

@@ -129,7 +129,7 @@ def test_paper_presets_action_sets():
     assert make("pendulum", "gymnasium")[1].action_values.tolist() == [-2, -1, 0, 1, 2]
     for name in NAMES:
         p = make(name)[1]
-        assert 0 < p.gamma < 1 and p.max_steps > 0
+        assert p.max_steps > 0 and not hasattr(p, "gamma")   # a learner's setting
 
 
 def test_paper_pendulum_reward_and_no_termination(key):

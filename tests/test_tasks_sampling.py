@@ -140,7 +140,7 @@ def _balance(obs):
     return jnp.where(obs[2] + 0.3 * obs[3] > 0, 2, 0)
 
 
-def _noisy_balance(k, obs):
+def _noisy_balance(_, k, obs):
     # The controller, with a random action 10% of the time (exercises the keyed policy).
     explore = jax.random.uniform(k) < 0.1
     return jnp.where(explore, jax.random.randint(k, (), 0, 3), _balance(obs))
@@ -149,7 +149,7 @@ def _noisy_balance(k, obs):
 def test_rollout_runs_a_policy_and_reports_episodes(key):
     task, params = make("cartpole")
     params = params._replace(max_steps=150)
-    tr, stats = rollout(key, task, params, _noisy_balance, 16, 200, with_key=True)
+    tr, stats = rollout(key, task, params, _noisy_balance, None, 16, 200, with_key=True)
     assert tr.s_t.shape == (16, 200, 4) and stats.first_length.shape == (16,)
     greedy = jnp.where(tr.s_tm1[..., 2] + 0.3 * tr.s_tm1[..., 3] > 0, 2, 0)
     agree = float(jnp.mean(tr.a_tm1 == greedy))
@@ -196,7 +196,7 @@ def test_bad_sizes_raise(key):
     with pytest.raises(ValueError, match="max_len"):
         random_episodes(key, task, params, 3, 0)
     with pytest.raises(ValueError, match="policy"):
-        rollout(key, task, params, "greedy", 2, 2)
+        rollout(key, task, params, "greedy", None, 2, 2)
 
 
 @pytest.mark.parametrize("name,preset", [("cartpole", "paper"), ("pendulum", "gymnasium"),

@@ -13,13 +13,13 @@ HAND = hand_coded_mapping()
 HAND_STATE = HAND.fit(None, jnp.zeros((1, 5)), jnp.zeros((1, 9)))
 
 
-def balance(s):
+def balance(_, s):
     """A simple near-optimal pendulum policy: torque against angle and velocity."""
     return (s[0] + 0.3 * s[1] < 0).astype(jnp.int32)
 
 
 # Jitted once here: op-by-op dispatch is slow on the shared CPU.
-greedy_ip = jax.jit(lambda k, n: transfer.policy_transitions(k, IP, IPP, balance, n, 10),
+greedy_ip = jax.jit(lambda k, n: transfer.policy_transitions(k, IP, IPP, balance, None, n, 10),
                     static_argnums=1)
 fidelity = jax.jit(lambda k, tr, ref, mask: transfer.transition_fidelity(k, tr, CP, CPP, ref,
                                                                          mask))
@@ -32,7 +32,7 @@ def test_transferred_samples_are_target_samples_under_jit(key):
     @jax.jit
     def pipeline(key):
         k1, k2 = jax.random.split(key)
-        greedy = transfer.policy_transitions(k1, IP, IPP, balance, 300, num_envs=10)
+        greedy = transfer.policy_transitions(k1, IP, IPP, balance, None, 300, num_envs=10)
         src = tasks.to_triplets(greedy, IPP)
         state = mapping.fit(k2, src, jnp.zeros((1, 9)))
         return transfer.transfer(k2, mapping, state, src, CP, CPP)
@@ -120,7 +120,7 @@ def test_algorithm1_vmaps_over_seeds_and_repeats():
     from rbmtransfer.rl.lspi import LSPIConfig
 
     run = jax.jit(jax.vmap(lambda k: transfer.algorithm1(
-        k, IP, IPP, CP, CPP, hand_coded_mapping(), balance, cartpole_basis(),
+        k, IP, IPP, CP, CPP, hand_coded_mapping(), balance, None, cartpole_basis(),
         LSPIConfig(gamma=0.95, max_iterations=5), n_source_random=50, n_target_random=50,
         n_transfer=100)))
     keys = jax.random.split(jax.random.key(7), 2)

@@ -98,7 +98,7 @@ def run(num_samples: int = NUM_SAMPLES, batch: int = BATCH, reps: int = 5, seed:
     task, params = make("cartpole")
     num_actions = int(params.action_values.shape[0])
     basis = cartpole_basis()
-    config = LSPIConfig(gamma=float(params.gamma))
+    config = LSPIConfig()
     keys = jax.random.split(jax.random.key(seed), batch)
     sets = [random_transitions(k, task, params, num_samples) for k in keys]
     batched = jax.tree.map(lambda *xs: jnp.stack(xs), *sets)

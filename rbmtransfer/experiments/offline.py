@@ -48,7 +48,8 @@ from rbmtransfer.experiments import aligned
 from rbmtransfer.experiments.preset import Setup
 from rbmtransfer.rl import sarsa
 from rbmtransfer.rl.evaluation import evaluate
-from rbmtransfer.rl.lspi import greedy_action, lspi
+from rbmtransfer.rl.lspi import lspi
+from rbmtransfer.rl.policy import greedy_policy
 
 Array = jax.Array
 
@@ -88,7 +89,7 @@ def transfer_sets(key: Array, setup: Setup, maps: Mappings, policy, src_random: 
         key: PRNG key.
         setup: `make_setup(...)`.
         maps: the seed's fitted mappings.
-        policy: the near-optimal source policy, `policy(obs) -> [] int`.
+        policy: the near-optimal source policy as `(policy_fn, weights)` (`source_policy`).
         src_random, tgt_random: the random source and target triplets the mappings learnt
           from.
 
@@ -107,7 +108,8 @@ def transfer_sets(key: Array, setup: Setup, maps: Mappings, policy, src_random: 
     (k_greedy, k_random_order, k_random, k_ftr, k_hand, k_random_source, k_align, k_shuffle, _,
      k_trrbm, _, _) = jax.random.split(key, 12)
     tgt, tgtp = setup.target, setup.target_params
-    greedy = transfer.policy_transitions(k_greedy, setup.source, setup.source_params, policy, n)
+    greedy = transfer.policy_transitions(k_greedy, setup.source, setup.source_params, *policy,
+                                         n)
     greedy_tr = tasks.to_triplets(greedy, setup.source_params)
 
     # The three FTrRBM inputs go through the mapping in one call (one Gibbs chain compiled).
@@ -142,11 +144,6 @@ def transfer_sets(key: Array, setup: Setup, maps: Mappings, policy, src_random: 
     return jax.tree.map(lambda *xs: jnp.stack(xs), *sets), valid, greedy, diag
 
 
-def greedy_policy(setup: Setup, weights: Array):
-    """The greedy Cart-Pole policy of LSPI weights, `policy(obs) -> [] int`."""
-    return lambda s: greedy_action(weights, setup.basis, setup.num_actions, s)
-
-
 def control_steps(key: Array, setup: Setup, weights: Array) -> Array:
     """Mean balancing steps of the greedy policy of `weights` over `n_eval_starts` resets.
 
@@ -158,8 +155,9 @@ def control_steps(key: Array, setup: Setup, weights: Array) -> Array:
         [] float32.
     """
     p = setup.preset
-    res = evaluate(key, setup.target, setup.target_params, greedy_policy(setup, weights),
-                   p.n_eval_starts, cap=p.cap)
+    res = evaluate(key, setup.target, setup.target_params,
+                   greedy_policy(setup.basis, setup.num_actions), weights, p.n_eval_starts,
+                   cap=p.cap, gamma=setup.lspi_config.gamma)
     return jnp.mean(res.steps.astype(jnp.float32))
 
 
@@ -228,11 +226,13 @@ def source_policy(key: Array, setup: Setup):
     the preset's episode counts where set (only the `--small` smoke preset does).
 
     Returns:
-        `policy(obs) -> [] int` (greedy in the learnt Q), jittable inside the seed function.
+        `(policy, weights)`: the greedy-policy function (static) and the learnt SARSA weights
+        (traced), the pair `rbmtransfer.transfer.policy_transitions` takes.
     """
     p = setup.preset
-    return sarsa.source_policy(key, p.source, num_episodes=p.sarsa_episodes,
-                               max_episode_steps=p.sarsa_episode_steps)[0]
+    policy, weights, _ = sarsa.source_policy(key, p.source, num_episodes=p.sarsa_episodes,
+                                             max_episode_steps=p.sarsa_episode_steps)
+    return policy, weights
 
 
 def offline_seed(key: Array, setup: Setup, maps: Mappings | None = None) -> tuple:

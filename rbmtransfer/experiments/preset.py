@@ -135,8 +135,8 @@ def make_setup(p: Preset) -> Setup:
         basis=cartpole_basis(), num_actions=int(target_params.action_values.shape[0]),
         # Cholesky: the fast LSTDQ factorisation, accurate at the default ridge 1e-3 on this
         # basis (rbmtransfer.rl.lspi); the QR form costs several times more per solve.
-        lspi_config=LSPIConfig(gamma=float(target_params.gamma),
-                               max_iterations=p.lspi_max_iterations, solver="cholesky"),
+        lspi_config=LSPIConfig(gamma=0.95, max_iterations=p.lspi_max_iterations,
+                               solver="cholesky"),
         align=make_align_setup(source, source_params, target, target_params, p.n_hidden,
                                p.n_factors, p.rbm_max_epochs))
 

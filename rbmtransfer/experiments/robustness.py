@@ -195,8 +195,10 @@ def seed_result(key: Array, setup: Setup) -> SeedResult:
     src = transfer.random_triplets(k_src, fig.source, fig.source_params, fp.n_source_random)
     tgt_all = transfer.random_triplets(k_tgt, tgt, tgtp, max(p.target_counts))
     # Smoke presets set fewer episodes (the policy is then far from near-optimal).
-    policy = sarsa.source_policy(k_policy, fp.source, num_episodes=p.sarsa_episodes)[0]
-    greedy = transfer.policy_transitions(k_greedy, fig.source, fig.source_params, policy, n)
+    policy, weights, _ = sarsa.source_policy(k_policy, fp.source,
+                                             num_episodes=p.sarsa_episodes)
+    greedy = transfer.policy_transitions(k_greedy, fig.source, fig.source_params, policy,
+                                         weights, n)
     greedy_tr = tasks.to_triplets(greedy, fig.source_params)
 
     sets, recon, epochs, finite = {}, [], [], []

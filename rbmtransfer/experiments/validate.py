@@ -30,9 +30,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from rbmtransfer.rl.basis import lp_pendulum_basis
-from rbmtransfer.rl.evaluation import evaluate, greedy_policy
+from rbmtransfer.rl.evaluation import evaluate
 from rbmtransfer.rl.lspi import LSPIConfig, lspi
-from rbmtransfer.rl.sarsa import sarsa_policy, source_setup, train_source
+from rbmtransfer.rl.policy import greedy_policy
+from rbmtransfer.rl.sarsa import source_setup, train_source
 from rbmtransfer.sweep import summarise
 from rbmtransfer.tasks import make, random_episodes
 
@@ -60,7 +61,7 @@ def run_lspi(seeds: int = 20, n_starts: int = 100, cap: int = 3000, seed: int = 
     task, params = make("lp_pendulum")
     basis = lp_pendulum_basis()
     num_actions = int(params.action_values.shape[0])
-    config = LSPIConfig(gamma=float(params.gamma), ridge=ridge, solver="qr")
+    config = LSPIConfig(gamma=0.95, ridge=ridge, solver="qr")  # L&P's discount
     sizes = jnp.asarray(episodes, jnp.int32)
     largest = int(max(episodes))
 
@@ -72,8 +73,8 @@ def run_lspi(seeds: int = 20, n_starts: int = 100, cap: int = 3000, seed: int = 
         def one(n):
             m = mask & (rows < n * LP_MAX_LEN)
             res = lspi(tr, basis, num_actions, config, mask=m)
-            ev = evaluate(k_eval, task, params, greedy_policy(res.weights, basis, num_actions),
-                          n_starts, cap=cap)
+            ev = evaluate(k_eval, task, params, greedy_policy(basis, num_actions),
+                          res.weights, n_starts, cap=cap)
             return ev.steps.mean(), res.iterations, res.converged, m.sum()
 
         return jax.vmap(one)(sizes)
@@ -168,8 +169,8 @@ def run_sarsa(seeds: int = 8, n_starts: int = 100, seed: int = 0) -> dict:
         def run(key, name=name, setup=setup, task=task, params=params):
             k_train, k_eval = jax.random.split(key)
             w, hist = train_source(k_train, name)
-            ev = evaluate(k_eval, task, params, sarsa_policy(w, setup.features), n_starts,
-                          cap=1000)
+            policy = greedy_policy(setup.features, int(params.action_values.shape[0]))
+            ev = evaluate(k_eval, task, params, policy, w, n_starts, cap=1000)
             return ev.steps, ev.returns, hist.steps
 
         t0 = time.perf_counter()

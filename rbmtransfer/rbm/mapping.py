@@ -64,9 +64,10 @@ def fit_core(key, model: Any, source, target, n_hidden: int, n_factors: Optional
              config: _train.TrainConfig = _train.TrainConfig(), init_kwargs: tuple = ()):
     """Pure, jittable, vmappable: standardise, initialise and train. Returns `TrainedMapping`.
 
-    `model`, `n_hidden`, `n_factors`, `config`, `init_kwargs` (a tuple of (name, value) pairs
-    for `model.init`) must be static. It cannot raise: check `state.history.finite` afterwards, or
-    `raise_if_diverged(state)` outside the trace (`fit` does that itself).
+    `model`, `n_hidden`, `n_factors`, `init_kwargs` (a tuple of (name, value) pairs for
+    `model.init`) must be static; `config`'s numbers may be traced (see `TrainConfig`). It
+    cannot raise: check `state.history.finite` afterwards, or `raise_if_diverged(state)`
+    outside the trace (`fit` does that itself).
     """
     chex.assert_rank([source, target], 2)
     k_init, k_train = jax.random.split(key)
@@ -80,7 +81,7 @@ def fit_core(key, model: Any, source, target, n_hidden: int, n_factors: Optional
     return TrainedMapping(params, s_scaler, t_scaler, history)
 
 
-_fit_jit = jax.jit(fit_core, static_argnums=(1, 4, 5, 6, 7))
+_fit_jit = jax.jit(fit_core, static_argnums=(1, 4, 5, 7))
 
 
 def fit(key, model: Any, source, target, n_hidden: int, n_factors: Optional[int] = None,
@@ -99,7 +100,9 @@ def fit(key, model: Any, source, target, n_hidden: int, n_factors: Optional[int]
         `TrainedMapping` (params of the best epoch, standardisers, history).
 
     Raises:
-        ValueError: bad input or a non-finite value during training.
+        ValueError: bad input, or (called eagerly) a non-finite value during training. Under
+            `jax.jit`/`jax.vmap` (a seed or learning-rate sweep: `config`'s numbers may be
+            traced) it cannot raise on divergence: check `state.history.finite`.
 
     >>> from rbmtransfer.rbm import ftrrbm
     >>> k1, k2 = jax.random.split(jax.random.key(0))
@@ -128,7 +131,8 @@ def fit(key, model: Any, source, target, n_hidden: int, n_factors: Optional[int]
     state = _fit_jit(key, model, jnp.asarray(source, jnp.float32),
                      jnp.asarray(target, jnp.float32), n_hidden, n_factors, config,
                      tuple(sorted(init_kwargs.items())))
-    _train.raise_if_diverged(state.history, config)
+    if not _is_traced(state.history.finite):
+        _train.raise_if_diverged(state.history, config)
     return state
 
 
@@ -222,11 +226,8 @@ def rbm_mapping(model: Any, n_hidden: int, n_factors: Optional[int] = None,
     _check_sizes(model, n_hidden, n_factors)
     _train.check_config(config)
     _checks.check_positive("k", k, integer=True)
-    kw = tuple(sorted(init_kwargs.items()))
 
     def fit_fn(key, source, target):
-        if _is_traced(key, source, target):
-            return fit_core(key, model, source, target, n_hidden, n_factors, config, kw)
         return fit(key, model, source, target, n_hidden, n_factors, config, **init_kwargs)
 
     def apply_fn(key, state, source):

@@ -66,6 +66,7 @@ import numpy as np
 import optax
 
 from rbmtransfer import _checks, _prng
+from rbmtransfer._config import settings
 from rbmtransfer.rbm import _gaussian, gibbs
 
 # The functions a three-way model module must provide (`check_model`).
@@ -75,8 +76,16 @@ MODEL_INTERFACE = ("init", "energy", "free_energy", "hidden_probs", "source_mean
 _PACKED_INDEX_BITS = 12
 
 
-class TrainConfig(NamedTuple):
-    """Training settings (hashable: passed to `jax.jit` as a static argument).
+@settings(static=("k", "batch_size", "max_epochs", "optimizer", "patience", "learn_variance",
+                  "paired"))
+class TrainConfig:
+    """Training settings: a pytree whose numbers may be traced.
+
+    The counts, the flags and a custom `optimizer` are its static structure; the numbers
+    (`learning_rate`, `momentum`, `weight_decay`, `min_rel_improvement`, `recon_clip`,
+    `max_grad_norm`) are its leaves, so `jax.jit` takes the config as an ordinary argument
+    and a learning-rate sweep vmapped over seeds compiles once. (`None` for `recon_clip` or
+    `max_grad_norm` changes the structure, hence the program.)
 
     Attributes:
         k: CD-k Gibbs steps per learning step.
@@ -205,8 +214,9 @@ def epoch_pairs(key, m: int, n: int, paired: bool = False):
 def train_core(key, model: Any, params, source, target, config: TrainConfig = TrainConfig()):
     """Pure, jittable Parallel CD training (no host checks; see `train`).
 
-    `model` and `config` must be static (closed over or `static_argnums`); vmap over `key`
-    (and `params`) to train many seeds in one kernel.
+    `model` must be static (closed over or `static_argnums`); `config` is a pytree whose
+    numbers may be traced. vmap over `key` (and `params`, or the config's numbers) to train
+    many seeds in one kernel.
 
     Args:
         key: PRNG key. model: model interface. params: initial parameters.
@@ -297,7 +307,7 @@ def train_core(key, model: Any, params, source, target, config: TrainConfig = Tr
     return s.best_params, history
 
 
-_train_jit = jax.jit(train_core, static_argnums=(1, 5))
+_train_jit = jax.jit(train_core, static_argnums=(1,))
 
 
 def check_model(model: Any, name: str = "model") -> Any:
@@ -342,6 +352,8 @@ def check_config(config: TrainConfig) -> TrainConfig:
         _checks.check_positive("config.recon_clip", config.recon_clip)
     # A relative improvement of 1 or more can never be reached (the first epoch included).
     mri = config.min_rel_improvement
+    if isinstance(mri, jax.core.Tracer):
+        return config
     if (isinstance(mri, (bool, np.bool_)) or not isinstance(mri, (int, float, np.number))
             or not 0.0 <= float(mri) < 1.0):
         raise ValueError(f"config.min_rel_improvement must be a number in [0, 1), got {mri!r}")
@@ -393,8 +405,9 @@ def train(key, model: Any, params, source, target, config: TrainConfig = TrainCo
         and a `History`.
 
     Raises:
-        ValueError: bad shapes, non-finite input, bad settings, or a non-finite value during
-            training (the message names the epoch and what to lower).
+        ValueError: bad shapes, non-finite input, bad settings, or (called eagerly) a
+            non-finite value during training (the message names the epoch and what to
+            lower). Under `jax.jit`/`jax.vmap` it cannot raise: check `history.finite`.
 
     >>> from rbmtransfer.rbm import ftrrbm
     >>> k1, k2, k3 = jax.random.split(jax.random.key(0), 3)
@@ -407,7 +420,8 @@ def train(key, model: Any, params, source, target, config: TrainConfig = TrainCo
     _checks.check_key("key", key)
     source, target = check_inputs(model, params, source, target, config)
     params, history = _train_jit(key, model, params, source, target, config)
-    raise_if_diverged(history, config)
+    if not isinstance(history.finite, jax.core.Tracer):
+        raise_if_diverged(history, config)
     return params, history
 
 
@@ -449,9 +463,17 @@ def raise_if_diverged(state, config: TrainConfig | None = None) -> None:
     epoch = int(epochs[first]) - 1
     where = f" (seed index {first[0] if len(first) == 1 else first})" if first else ""
     config = TrainConfig() if config is None else config
-    lr = ("config.learning_rate (now %g)" % config.learning_rate
+    lr = (f"config.learning_rate (now {_setting(config.learning_rate)})"
           if config.optimizer is None else "the optimiser's learning rate")
     raise ValueError(
         f"training diverged: a non-finite value appeared in epoch {epoch}{where}; lower {lr} "
         f"or the initial weight scale (factor_std / weight_std), or set a smaller "
-        f"config.recon_clip (now {config.recon_clip})")
+        f"config.recon_clip (now {_setting(config.recon_clip)})")
+
+
+def _setting(value) -> str:
+    # A swept setting is an array (one value per seed); a tracer has no value to show.
+    if value is None or isinstance(value, jax.core.Tracer):
+        return str(value)
+    arr = np.asarray(value)
+    return f"{arr.item():g}" if arr.ndim == 0 else np.array2string(arr, precision=3)

@@ -2,10 +2,14 @@
 
 Public API (re-exported by name): `Basis`, `rbf_basis`, `grid_centres`,
 `state_action_features`, `tile_coding`, `lp_pendulum_basis`, `cartpole_basis`;
-`LSPIConfig`, `LSPIResult`, `lstdq`, `lspi`, `q_values`, `greedy_action`, `online_lspi`,
-`OnlineLSPIResult`; `EvalResult`, `evaluate`, `greedy_policy`; `SarsaConfig`,
-`SarsaHistory`, `train_sarsa`, `sarsa_policy`, `source_setup`, `train_source`,
-`source_policy`.
+`LSPIConfig`, `LSPIResult`, `lstdq`, `lspi`, `online_lspi`, `OnlineLSPIResult`;
+`q_values`, `greedy_action`, `GreedyPolicy`, `greedy_policy` (one weight layout,
+`[num_actions * k]`, for LSPI and SARSA); `EvalResult`, `evaluate`; `SarsaConfig`,
+`SarsaHistory`, `train_sarsa`, `source_setup`, `train_source`, `source_policy`.
+
+A policy is a static function and its parameters: `policy(policy_params, s) -> action`,
+passed as `(policy, policy_params)` to `evaluate`, `rbmtransfer.tasks.rollout` and
+`rbmtransfer.transfer.policy_transitions`, so new weights never recompile.
 """
 from rbmtransfer.rl.basis import (
     Basis,
@@ -16,14 +20,14 @@ from rbmtransfer.rl.basis import (
     state_action_features,
     tile_coding,
 )
-from rbmtransfer.rl.evaluation import EvalResult, evaluate, greedy_policy
-from rbmtransfer.rl.lspi import LSPIConfig, LSPIResult, greedy_action, lspi, lstdq, q_values
+from rbmtransfer.rl.evaluation import EvalResult, evaluate
+from rbmtransfer.rl.lspi import LSPIConfig, LSPIResult, lspi, lstdq
 from rbmtransfer.rl.online import OnlineLSPIResult, online_lspi
+from rbmtransfer.rl.policy import GreedyPolicy, greedy_action, greedy_policy, q_values
 from rbmtransfer.rl.sarsa import (
     SarsaConfig,
     SarsaHistory,
     SourceSetup,
-    sarsa_policy,
     source_policy,
     source_setup,
     train_sarsa,
@@ -31,9 +35,9 @@ from rbmtransfer.rl.sarsa import (
 )
 
 __all__ = [
-    "Basis", "EvalResult", "LSPIConfig", "LSPIResult", "OnlineLSPIResult", "SarsaConfig",
-    "SarsaHistory", "SourceSetup", "cartpole_basis", "evaluate", "greedy_action",
-    "greedy_policy", "grid_centres", "lp_pendulum_basis", "lspi", "lstdq", "online_lspi",
-    "q_values", "rbf_basis", "sarsa_policy", "source_policy", "source_setup",
+    "Basis", "EvalResult", "GreedyPolicy", "LSPIConfig", "LSPIResult", "OnlineLSPIResult",
+    "SarsaConfig", "SarsaHistory", "SourceSetup", "cartpole_basis", "evaluate",
+    "greedy_action", "greedy_policy", "grid_centres", "lp_pendulum_basis", "lspi", "lstdq",
+    "online_lspi", "q_values", "rbf_basis", "source_policy", "source_setup",
     "state_action_features", "tile_coding", "train_sarsa", "train_source",
 ]

@@ -8,7 +8,8 @@ this is L&P's "balancing steps"; for Mountain Car it is the steps to the goal.
 """
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+import functools
+from typing import Any, Callable, NamedTuple
 
 import chex
 import jax
@@ -17,8 +18,6 @@ import jax.numpy as jnp
 from rbmtransfer import _checks
 from rbmtransfer._checks import check_array, check_positive
 from rbmtransfer._types import Task
-from rbmtransfer.rl.basis import Basis
-from rbmtransfer.rl.lspi import greedy_action
 
 Array = jax.Array
 
@@ -29,29 +28,34 @@ class EvalResult(NamedTuple):
     Attributes:
         steps: int32 steps until termination (inclusive) or `cap`.
         returns: float32 undiscounted sum of rewards over those steps.
-        discounted_returns: float32 sum of `params.gamma^t r_t` over those steps.
+        discounted_returns: float32 sum of `gamma^t r_t` over those steps.
     """
     steps: Array
     returns: Array
     discounted_returns: Array
 
 
-def evaluate(key: Array, task: Task, params, policy: Callable[[Array], Array], n_starts: int,
-             cap: int = 3000, starts: Array | None = None) -> EvalResult:
+def evaluate(key: Array, task: Task, params, policy: Callable[[Any, Array], Array],
+             policy_params: Any, n_starts: int, cap: int = 3000, starts: Array | None = None,
+             gamma: float = 0.95) -> EvalResult:
     """Runs `policy` from `n_starts` start states in parallel until termination or `cap`.
 
-    Traceable (no jit inside), so it can sit inside a caller's jit/vmap, with `policy` a
-    closure over traced weights; `n_starts` and `cap` are static. The loop is a
-    `lax.while_loop` that stops as soon as every rollout has terminated.
+    Jitted with `task`, `policy`, `n_starts` and `cap` static and `policy_params`, `params`,
+    `starts` and `gamma` traced: evaluating other weights (another seed's, the next
+    iteration's) reuses the compiled program. Inside a caller's jit/vmap it is inlined. The
+    loop is a `lax.while_loop` that stops as soon as every rollout has terminated.
 
     Args:
         key: PRNG key (start states and the dynamics' noise).
-        task: a `Task`.
+        task: a task (`rbmtransfer.tasks.make` or `make_task`).
         params: the task's params.
-        policy: `policy(s [state_dim]) -> [] int` action index (e.g. a greedy policy).
+        policy: `policy(policy_params, s [state_dim]) -> [] int` action index, hashable
+          (e.g. `rbmtransfer.rl.greedy_policy(basis, num_actions)`).
+        policy_params: the policy's parameters (a pytree, e.g. LSPI weights), or None.
         n_starts: number of rollouts.
         cap: step limit per rollout.
         starts: optional [n_starts, state_dim] start states (default: `task.reset` draws).
+        gamma: discount of `discounted_returns` (0.95, the paper's).
 
     Returns:
         `EvalResult`.
@@ -62,7 +66,8 @@ def evaluate(key: Array, task: Task, params, policy: Callable[[Array], Array], n
 
     >>> from rbmtransfer.tasks import make
     >>> task, params = make("cartpole")
-    >>> res = evaluate(jax.random.key(0), task, params, lambda s: jnp.int32(2), 4, cap=100)
+    >>> push_right = lambda _, s: jnp.int32(2)
+    >>> res = evaluate(jax.random.key(0), task, params, push_right, None, 4, cap=100)
     >>> bool((res.steps < 100).all())   # always pushing right fails quickly
     True
     """
@@ -70,26 +75,33 @@ def evaluate(key: Array, task: Task, params, policy: Callable[[Array], Array], n
     _checks.check_task("task", task)
     _checks.num_actions_of("params", params)
     if not callable(policy):
-        raise ValueError(f"policy must be callable policy(s) -> action, got "
+        raise ValueError(f"policy must be callable policy(policy_params, s) -> action, got "
                          f"{type(policy).__name__}")
     check_positive("n_starts", n_starts, integer=True)
     check_positive("cap", cap, integer=True)
+    _checks.check_in_range("gamma", gamma, 0.0, 1.0)
     if starts is not None:
-        check_array("starts", starts, shape=(n_starts, task.state_dim))
+        starts = jnp.asarray(check_array("starts", starts, shape=(n_starts, task.state_dim)),
+                             jnp.float32)
+    return _evaluate(key, task, params, policy, policy_params, n_starts, cap, starts, gamma)
+
+
+@functools.partial(jax.jit, static_argnames=("task", "policy", "n_starts", "cap"))
+def _evaluate(key, task: Task, params, policy, policy_params, n_starts: int, cap: int,
+              starts, gamma) -> EvalResult:
     k_reset, k_run = jax.random.split(key)
     if starts is None:
         states, _ = jax.vmap(task.reset, in_axes=(0, None))(
             jax.random.split(k_reset, n_starts), params)
         s0 = states.s
     else:
-        s0 = check_array("starts", starts, shape=(n_starts, task.state_dim))
-        s0 = jnp.asarray(s0, jnp.float32)
+        s0 = starts
     chex.assert_shape(s0, (n_starts, task.state_dim))
-    gamma = jnp.asarray(params.gamma, jnp.float32)
+    gamma = jnp.asarray(gamma, jnp.float32)
     dyn = jax.vmap(task.dynamics, in_axes=(0, 0, 0, None))
     rew = jax.vmap(task.reward, in_axes=(0, 0, 0, None))
     term = jax.vmap(task.terminated, in_axes=(0, None))
-    act = jax.vmap(policy)
+    act = jax.vmap(policy, in_axes=(None, 0))
 
     def cond(carry):
         t, _, alive, *_ = carry
@@ -98,7 +110,7 @@ def evaluate(key: Array, task: Task, params, policy: Callable[[Array], Array], n
     def body(carry):
         t, s, alive, steps, ret, disc, discount, k = carry
         k, k_step = jax.random.split(k)
-        a = act(s).astype(jnp.int32)
+        a = act(policy_params, s).astype(jnp.int32)
         s_t = dyn(jax.random.split(k_step, n_starts), s, a, params)
         r_t = rew(s, a, s_t, params).astype(jnp.float32)
         done = term(s_t, params)
@@ -115,14 +127,3 @@ def evaluate(key: Array, task: Task, params, policy: Callable[[Array], Array], n
             k_run)
     _, _, _, steps, ret, disc, _, _ = jax.lax.while_loop(cond, body, init)
     return EvalResult(steps=steps, returns=ret, discounted_returns=disc)
-
-
-def greedy_policy(weights: Array, basis: Basis, num_actions: int) -> Callable[[Array], Array]:
-    """The greedy policy `s -> argmax_a Q(s, a)` of block-per-action linear weights.
-
-    >>> from rbmtransfer.rl.basis import rbf_basis
-    >>> pi = greedy_policy(jnp.array([0.0, 1.0]), rbf_basis(jnp.zeros((1, 1)), 1.0, False), 2)
-    >>> int(pi(jnp.zeros(1)))
-    1
-    """
-    return lambda s: greedy_action(weights, basis, num_actions, s)

@@ -46,17 +46,23 @@ import jax.numpy as jnp
 
 from rbmtransfer import _checks, _linalg
 from rbmtransfer._checks import check_array, check_choice, check_positive
+from rbmtransfer._config import settings
 from rbmtransfer._types import Transitions
 from rbmtransfer.rl.basis import Basis
 
 Array = jax.Array
 
 
-class LSPIConfig(NamedTuple):
-    """LSPI settings (hashable: pass as a static argument or close over it under jit).
+@settings(static=("max_iterations", "chunk", "solver"))
+class LSPIConfig:
+    """LSPI settings: a pytree whose numbers (`gamma`, `epsilon`, `ridge`) may be traced.
+
+    `max_iterations`, `chunk` and `solver` are its static structure; pass the config to
+    `jax.jit` as an ordinary argument (or vmap over a ridge or gamma) and a new number
+    reuses the compiled program.
 
     Attributes:
-        gamma: discount factor.
+        gamma: discount factor (0.95, the paper's value for its Cart-Pole target).
         max_iterations: policy-iteration cap (the length of `LSPIResult.weight_deltas`).
         epsilon: stop when `||w_new - w||_2 < epsilon`.
         ridge: added to the diagonal of the sample-count-normalised `A`.
@@ -68,7 +74,7 @@ class LSPIConfig(NamedTuple):
           the same bench, but XLA's CPU QR made the solve ~20x slower there; needed for the
           nearly singular L&P pendulum system at ridge 1e-8).
     """
-    gamma: float
+    gamma: float = 0.95
     max_iterations: int = 20
     epsilon: float = 1e-3
     ridge: float = 1e-3
@@ -376,20 +382,3 @@ def lspi(transitions: Transitions, basis: Basis, num_actions: int, config: LSPIC
     return LSPIResult(weights=w, iterations=i, converged=delta < config.epsilon,
                       weight_deltas=deltas)
 
-
-def q_values(weights: Array, basis: Basis, num_actions: int, s: Array) -> Array:
-    """[num_actions] Q(s, .) of block-per-action weights for one state `s` [d]."""
-    check_array("weights", weights, shape=(num_actions * basis.num_features,), finite=False)
-    return weights.reshape(num_actions, basis.num_features) @ basis.features(s).astype(
-        weights.dtype)
-
-
-def greedy_action(weights: Array, basis: Basis, num_actions: int, s: Array) -> Array:
-    """The greedy action `argmax_a Q(s, a)` ([] int32; ties go to the lowest index).
-
-    >>> from rbmtransfer.rl.basis import rbf_basis
-    >>> b = rbf_basis(jnp.zeros((1, 1)), 1.0, constant=False)
-    >>> int(greedy_action(jnp.array([0.0, 1.0]), b, 2, jnp.zeros(1)))
-    1
-    """
-    return jnp.argmax(q_values(weights, basis, num_actions, s)).astype(jnp.int32)

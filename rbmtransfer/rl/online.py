@@ -15,8 +15,9 @@ from rbmtransfer import _checks
 from rbmtransfer._checks import check_positive
 from rbmtransfer._types import Transitions
 from rbmtransfer.rl.basis import Basis
-from rbmtransfer.rl.evaluation import evaluate, greedy_policy
-from rbmtransfer.rl.lspi import LSPIConfig, check_basis, check_config, greedy_action, lspi
+from rbmtransfer.rl.evaluation import evaluate
+from rbmtransfer.rl.lspi import LSPIConfig, check_basis, check_config, lspi
+from rbmtransfer.rl.policy import greedy_policy
 
 Array = jax.Array
 
@@ -57,8 +58,8 @@ def online_lspi(key: Array, task, params, basis: Basis, config: LSPIConfig,
     and evaluates the greedy policy from `n_eval_starts` starts. The curve `mean_steps` against
     `samples_used` gives the paper's "time to reach near-optimal behaviour" in real samples.
 
-    Traceable: wrap in `jax.jit` (task, basis, config and the sizes static) and vmap over keys
-    or initial batches.
+    Traceable: wrap in `jax.jit` (task, basis and the sizes static; the config's numbers may
+    be traced) and vmap over keys or initial batches.
 
     Args:
         key: PRNG key.
@@ -127,12 +128,13 @@ def online_lspi(key: Array, task, params, basis: Basis, config: LSPIConfig,
                          pad(init_tr.terminated_t, bool), pad(init_tr.truncated_t, bool))
     mask = pad(init_mask, bool)
     size = num_actions * basis.num_features
+    policy = greedy_policy(basis, num_actions)
 
     def solve_and_eval(buffer, mask, w, k_eval):
         res = lspi(buffer, basis, num_actions, config, mask=mask,
                    init_weights=w if warm_start else None)
-        ev = evaluate(k_eval, task, params, greedy_policy(res.weights, basis, num_actions),
-                      n_eval_starts, cap=eval_cap)
+        ev = evaluate(k_eval, task, params, policy, res.weights, n_eval_starts, cap=eval_cap,
+                      gamma=config.gamma)
         return res, ev.steps.astype(jnp.float32).mean()
 
     k_reset, k0, k_rounds = jax.random.split(key, 3)
@@ -144,7 +146,7 @@ def online_lspi(key: Array, task, params, basis: Basis, config: LSPIConfig,
     def collect(env, w, epsilon, key):
         def body(env, k):
             k_a, k_e, k_s, k_r = jax.random.split(k, 4)
-            greedy = jax.vmap(lambda s: greedy_action(w, basis, num_actions, s))(env.s)
+            greedy = jax.vmap(policy, in_axes=(None, 0))(w, env.s)
             rand = jax.random.randint(k_a, (num_envs,), 0, num_actions)
             explore = jax.random.uniform(k_e, (num_envs,)) < epsilon
             a = jnp.where(explore, rand, greedy).astype(jnp.int32)

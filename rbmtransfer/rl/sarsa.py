@@ -24,16 +24,20 @@ import jax
 import jax.numpy as jnp
 
 from rbmtransfer import _checks
-from rbmtransfer._checks import check_array, check_choice, check_positive
+from rbmtransfer._checks import check_choice, check_positive
+from rbmtransfer._config import settings
 from rbmtransfer._types import Task
 from rbmtransfer.rl.basis import Basis, tile_coding
+from rbmtransfer.rl.policy import GreedyPolicy, greedy_policy
 from rbmtransfer.tasks import make
 
 Array = jax.Array
 
 
-class SarsaConfig(NamedTuple):
-    """SARSA(lambda) settings (hashable; static under jit).
+@settings(static=("num_episodes", "max_episode_steps"))
+class SarsaConfig:
+    """SARSA(lambda) settings: a pytree whose numbers (`alpha`, `lam`, `epsilon`, `gamma`)
+    may be traced; the two loop counts are its static structure.
 
     Attributes:
         num_episodes: training episodes.
@@ -41,14 +45,15 @@ class SarsaConfig(NamedTuple):
         alpha: step size before normalisation by `||phi(s)||^2`.
         lam: trace decay lambda.
         epsilon: exploration probability of the epsilon-greedy behaviour policy.
-        gamma: discount; None means the task's `params.gamma`.
+        gamma: discount (0.95, the paper's value for its pendulum source; its Mountain Car
+          source uses 0.99, see `SOURCE_SETUPS`).
     """
     num_episodes: int = 200
     max_episode_steps: int = 1000
     alpha: float = 0.5
     lam: float = 0.9
     epsilon: float = 0.0
-    gamma: float | None = None
+    gamma: float = 0.95
 
 
 class SarsaHistory(NamedTuple):
@@ -83,15 +88,15 @@ def _check_config(config) -> None:
     check_positive("config.alpha", config.alpha)
     _checks.check_in_range("config.lam", config.lam, 0.0, 1.0)
     _checks.check_in_range("config.epsilon", config.epsilon, 0.0, 1.0)
-    if config.gamma is not None:
-        _checks.check_in_range("config.gamma", config.gamma, 0.0, 1.0)
+    _checks.check_in_range("config.gamma", config.gamma, 0.0, 1.0)
 
 
 def train_sarsa(key: Array, task: Task, params, features: Basis,
                 config: SarsaConfig) -> tuple[Array, SarsaHistory]:
     """Trains SARSA(lambda) for `config.num_episodes` episodes from `task.reset` starts.
 
-    Jittable with `task`, `features` and `config` static; vmap it over keys for seeds.
+    Jittable with `task` and `features` static (the config's loop counts are static, its
+    numbers may be traced); vmap it over keys for seeds, or over a config's numbers.
 
     Args:
         key: PRNG key.
@@ -101,7 +106,8 @@ def train_sarsa(key: Array, task: Task, params, features: Basis,
         config: `SarsaConfig`.
 
     Returns:
-        `(weights [num_actions, k], SarsaHistory)`.
+        `(weights [num_actions * k], SarsaHistory)`: block-per-action weights, the layout
+        of `rbmtransfer.rl.greedy_policy` (shared with LSPI).
 
     Raises:
         ValueError: (while tracing, before any step runs) a bad key or task, a basis that
@@ -113,7 +119,7 @@ def train_sarsa(key: Array, task: Task, params, features: Basis,
     >>> w, hist = train_sarsa(jax.random.key(0), task, params, basis,
     ...                       SarsaConfig(num_episodes=2, max_episode_steps=50))
     >>> w.shape, hist.steps.tolist()
-    ((2, 100), [50, 50])
+    ((200,), [50, 50])
     """
     _checks.check_key("key", key)
     _checks.check_task("task", task)
@@ -124,8 +130,8 @@ def train_sarsa(key: Array, task: Task, params, features: Basis,
     _checks.check_features("features.features", features.features, task.state_dim)
     _check_config(config)
     k = features.num_features
-    gamma = jnp.asarray(params.gamma if config.gamma is None else config.gamma, jnp.float32)
-    lam = jnp.float32(config.lam)
+    gamma = jnp.asarray(config.gamma, jnp.float32)
+    lam = jnp.asarray(config.lam, jnp.float32)
 
     def episode(w, key):
         k_reset, k_a, k_run = jax.random.split(key, 3)
@@ -160,18 +166,8 @@ def train_sarsa(key: Array, task: Task, params, features: Basis,
         return w, SarsaHistory(steps=t, returns=ret, terminated=done)
 
     w0 = jnp.zeros((num_actions, k), jnp.float32)
-    return jax.lax.scan(episode, w0, jax.random.split(key, config.num_episodes))
-
-
-def sarsa_policy(weights: Array, features: Basis) -> Callable[[Array], Array]:
-    """The greedy policy `s -> argmax_a w[a] . phi(s)` of SARSA weights [num_actions, k].
-
-    >>> basis = tile_coding([0.0], [1.0], 1, 2)
-    >>> int(sarsa_policy(jnp.array([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]]), basis)(jnp.array([0.5])))
-    1
-    """
-    check_array("weights", weights, shape=(None, features.num_features), finite=False)
-    return lambda s: jnp.argmax(_q(weights, features.features(s))).astype(jnp.int32)
+    w, history = jax.lax.scan(episode, w0, jax.random.split(key, config.num_episodes))
+    return w.reshape(num_actions * k), history
 
 
 class SourceSetup(NamedTuple):
@@ -190,7 +186,7 @@ def _pendulum_setup() -> SourceSetup:
                         wrap=[True, False])
     return SourceSetup("pendulum", "paper", basis,
                        SarsaConfig(num_episodes=100, max_episode_steps=200, alpha=0.25,
-                                   lam=0.9, epsilon=0.0))
+                                   lam=0.9, epsilon=0.0, gamma=0.95))
 
 
 def _mountain_car_setup() -> SourceSetup:
@@ -199,7 +195,7 @@ def _mountain_car_setup() -> SourceSetup:
     basis = tile_coding([-1.2, -0.07], [0.6, 0.07], num_tilings=8, tiles_per_dim=8)
     return SourceSetup("mountain_car", "paper", basis,
                        SarsaConfig(num_episodes=200, max_episode_steps=1000, alpha=0.5,
-                                   lam=0.9, epsilon=0.0))
+                                   lam=0.9, epsilon=0.0, gamma=0.99))
 
 
 SOURCE_SETUPS: dict[str, Callable[[], SourceSetup]] = {
@@ -233,7 +229,8 @@ def train_source(key: Array, name: str, *, num_episodes: int | None = None,
 
     The one source-policy trainer of the experiments. Jittable for one key with `name` and
     the overrides static (`jax.jit(train_source, static_argnames=...)`) and vmappable over
-    keys (seeds). The greedy policy is `sarsa_policy(weights, source_setup(name).features)`.
+    keys (seeds). The greedy policy is `greedy_policy(source_setup(name).features, n)` with
+    `n` the task's action count (`source_policy` returns it).
 
     Args:
         key: PRNG key.
@@ -242,7 +239,7 @@ def train_source(key: Array, name: str, *, num_episodes: int | None = None,
         max_episode_steps: overrides the validated episode step cap.
 
     Returns:
-        `(weights [num_actions, k], SarsaHistory)`.
+        `(weights [num_actions * k], SarsaHistory)`.
     """
     setup = source_setup(name)
     task, params = make(setup.task_name, setup.preset)
@@ -256,8 +253,8 @@ _train_source_jit = jax.jit(train_source,
 
 def source_policy(key: Array, name: str, *, num_episodes: int | None = None,
                   max_episode_steps: int | None = None
-                  ) -> tuple[Callable[[Array], Array], dict]:
-    """Trains the source policy for one key (`train_source`) and returns it with its record.
+                  ) -> tuple[GreedyPolicy, Array, dict]:
+    """Trains the source policy for one key (`train_source`): `(policy, weights, info)`.
 
     Usable eagerly or inside a caller's jit/vmap (the key may be traced).
 
@@ -267,14 +264,17 @@ def source_policy(key: Array, name: str, *, num_episodes: int | None = None,
         num_episodes, max_episode_steps: as in `train_source`.
 
     Returns:
-        `(policy, info)`: `policy(s [d]) -> [] int32` greedy action (pure, jittable), and
-        `info` with `weights`, `features`, `history` and `episodes_trained`.
+        `(policy, weights, info)`: the greedy-policy function `policy(weights, s [d]) -> []
+        int32` (static, hashable), its weights [num_actions * k] (traced), and `info` with
+        `features`, `history` and `episodes_trained`.
     """
     setup = source_setup(name)
     config = _source_config(setup, num_episodes, max_episode_steps)
     check_positive("num_episodes", config.num_episodes, integer=True)
     weights, history = _train_source_jit(key, name=name, num_episodes=num_episodes,
                                          max_episode_steps=max_episode_steps)
-    info = {"weights": weights, "features": setup.features, "history": history,
+    info = {"features": setup.features, "history": history,
             "episodes_trained": config.num_episodes}
-    return sarsa_policy(weights, setup.features), info
+    _, params = make(setup.task_name, setup.preset)
+    num_actions = _checks.num_actions_of("params", params)
+    return greedy_policy(setup.features, num_actions), weights, info

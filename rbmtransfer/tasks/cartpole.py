@@ -8,9 +8,12 @@ default `kinematics_integrator="euler"`. Failure (terminated) when |x| > 2.4 or
 Presets:
 - "paper": forces {-10, 0, +10} N, reward cos(theta_t) on every step (the failure step
   included: failing is costly because it ends the stream of ~+1 rewards), horizon 3000 steps
-  (a 3000-step balancing cap, as the LSPI literature's pendulum), gamma 0.95.
+  (a 3000-step balancing cap, as the LSPI literature's pendulum); the paper's solvers
+  discount by 0.95, `LSPIConfig`'s default `gamma`.
 - "gymnasium": forces {-10, +10} N (gymnasium actions 0 and 1), reward +1 on every step
-  including the failure step, horizon 500, gamma 0.99.
+  including the failure step, horizon 500.
+
+The discount is a learner's setting (`LSPIConfig.gamma`, `SarsaConfig.gamma`), not the task's.
 """
 import math
 from typing import NamedTuple
@@ -28,7 +31,6 @@ class CartPoleParams(NamedTuple):
     """Cart-Pole constants (SI units). Leaves may be Python scalars or arrays (vmappable)."""
     action_values: Array        # [num_actions] float32 forces on the cart (N)
     max_steps: int = 3000       # horizon (truncation)
-    gamma: float = 0.95         # discount used by the solvers
     reset_low: Array = None     # [4] lower corner of the uniform reset box
     reset_high: Array = None    # [4] upper corner
     gravity: float = 9.8
@@ -110,11 +112,11 @@ def params(preset: str = "paper") -> CartPoleParams:
     box = jnp.full((4,), 0.05, jnp.float32)
     if preset == "paper":
         return CartPoleParams(action_values=jnp.array([-10.0, 0.0, 10.0], jnp.float32),
-                              max_steps=3000, gamma=0.95, reset_low=-box, reset_high=box,
+                              max_steps=3000, reset_low=-box, reset_high=box,
                               cos_reward=True)
     if preset == "gymnasium":
         return CartPoleParams(action_values=jnp.array([-10.0, 10.0], jnp.float32),
-                              max_steps=500, gamma=0.99, reset_low=-box, reset_high=box,
+                              max_steps=500, reset_low=-box, reset_high=box,
                               cos_reward=False)
     raise ValueError(f"unknown preset {preset!r}; expected one of 'paper', 'gymnasium'")
 

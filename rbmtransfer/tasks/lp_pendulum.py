@@ -10,8 +10,8 @@ The paper does not say how the equation is integrated; we use one classical Rung
 published MATLAB/odeint re-implementations compute). Failure (terminated, reward -1) when
 |theta_t| > pi/2, otherwise reward 0. Reset ("random episodes started near (0, 0)"):
 uniform in [-0.1, 0.1]^2 (our choice; random-action episodes from there last about 6 steps,
-as L&P report). Horizon 3000 steps (L&P's balancing cap), gamma 0.95. Only the "paper"
-preset exists.
+as L&P report). Horizon 3000 steps (L&P's balancing cap); L&P discount by 0.95 (a
+learner's setting, `LSPIConfig.gamma`). Only the "paper" preset exists.
 """
 import math
 from typing import NamedTuple
@@ -30,7 +30,6 @@ class LPPendulumParams(NamedTuple):
     """L&P pendulum constants (SI units). Leaves may be Python scalars or arrays."""
     action_values: Array        # [num_actions] float32 nominal forces (N)
     max_steps: int = 3000
-    gamma: float = 0.95
     reset_low: Array = None     # [2]
     reset_high: Array = None    # [2]
     g: float = 9.8
@@ -114,7 +113,7 @@ def params(preset: str = "paper") -> LPPendulumParams:
     if preset == "paper":
         box = jnp.array([0.1, 0.1], jnp.float32)
         return LPPendulumParams(action_values=jnp.array([-50.0, 0.0, 50.0], jnp.float32),
-                                max_steps=3000, gamma=0.95, reset_low=-box, reset_high=box)
+                                max_steps=3000, reset_low=-box, reset_high=box)
     raise ValueError(f"unknown preset {preset!r}; expected one of 'paper'")
 
 

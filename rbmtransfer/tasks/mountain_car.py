@@ -9,9 +9,11 @@ position' >= 0.5 and velocity' >= goal_velocity (0). Reset: position uniform in
 
 Presets:
 - "paper": actions {-1, +1} (gymnasium's actions 0 and 2), reward -1 per step and +1 on the
-  step that reaches the goal (which ends the episode), horizon 1000 steps, gamma 0.99.
+  step that reaches the goal (which ends the episode), horizon 1000 steps.
 - "gymnasium": actions {-1, 0, +1}, reward -1 on every step (the goal step too), horizon
-  200, gamma 0.99.
+  200.
+
+The discount is a learner's setting (`SarsaConfig.gamma`, 0.99 for the paper's source).
 """
 from typing import NamedTuple
 
@@ -28,7 +30,6 @@ class MountainCarParams(NamedTuple):
     """Mountain Car constants. Leaves may be Python scalars or arrays (vmappable)."""
     action_values: Array        # [num_actions] float32 engine multipliers
     max_steps: int = 1000
-    gamma: float = 0.99
     reset_low: Array = None     # [2]
     reset_high: Array = None    # [2]
     force: float = 0.001
@@ -106,11 +107,11 @@ def params(preset: str = "paper") -> MountainCarParams:
     high = jnp.array([-0.4, 0.0], jnp.float32)
     if preset == "paper":
         return MountainCarParams(action_values=jnp.array([-1.0, 1.0], jnp.float32),
-                                 max_steps=1000, gamma=0.99, reset_low=low, reset_high=high,
+                                 max_steps=1000, reset_low=low, reset_high=high,
                                  goal_reward=1.0)
     if preset == "gymnasium":
         return MountainCarParams(action_values=jnp.array([-1.0, 0.0, 1.0], jnp.float32),
-                                 max_steps=200, gamma=0.99, reset_low=low, reset_high=high,
+                                 max_steps=200, reset_low=low, reset_high=high,
                                  goal_reward=-1.0)
     raise ValueError(f"unknown preset {preset!r}; expected one of 'paper', 'gymnasium'")
 

@@ -17,11 +17,13 @@ Presets:
   after each step (so triplets stay in a bounded box); reward +1 when |theta_t| < pi/12 else
   -1; reset uniform in theta in [-pi/12, pi/12], theta_dot in [-0.1, 0.1] (the source task
   is balancing from near upright; random actions still make it fall and spin, so random
-  samples cover the whole circle); horizon 1000 steps (50 s); gamma 0.95.
+  samples cover the whole circle); horizon 1000 steps (50 s).
 - "gymnasium": `Pendulum-v1` exactly (g 10, torque bound 2, no wrapping, reward
   -(angle_normalize(theta)^2 + 0.1 theta_dot^2 + 0.001 u^2) of the state *before* the
   step, reset uniform in [-pi, pi] x [-1, 1], horizon 200) with the discrete torques
-  {-2, -1, 0, 1, 2}; gamma 0.99.
+  {-2, -1, 0, 1, 2}.
+
+The discount is a learner's setting (`SarsaConfig.gamma`, 0.95 for the paper's source).
 """
 import math
 from typing import NamedTuple
@@ -39,7 +41,6 @@ class PendulumParams(NamedTuple):
     """Pendulum constants (SI units). Leaves may be Python scalars or arrays (vmappable)."""
     action_values: Array        # [num_actions] float32 torques (N m)
     max_steps: int = 1000
-    gamma: float = 0.95
     reset_low: Array = None     # [2]
     reset_high: Array = None    # [2]
     g: float = 9.8
@@ -121,12 +122,12 @@ def params(preset: str = "paper") -> PendulumParams:
     if preset == "paper":
         box = jnp.array([math.pi / 12, 0.1], jnp.float32)
         return PendulumParams(action_values=jnp.array([-10.0, 10.0], jnp.float32),
-                              max_steps=1000, gamma=0.95, reset_low=-box, reset_high=box,
+                              max_steps=1000, reset_low=-box, reset_high=box,
                               g=9.8, max_torque=10.0, wrap_angle=True, balance_reward=True)
     if preset == "gymnasium":
         box = jnp.array([math.pi, 1.0], jnp.float32)
         return PendulumParams(action_values=jnp.array([-2.0, -1.0, 0.0, 1.0, 2.0], jnp.float32),
-                              max_steps=200, gamma=0.99, reset_low=-box, reset_high=box,
+                              max_steps=200, reset_low=-box, reset_high=box,
                               g=10.0, max_torque=2.0, wrap_angle=False, balance_reward=False)
     raise ValueError(f"unknown preset {preset!r}; expected one of 'paper', 'gymnasium'")
 

@@ -6,7 +6,7 @@ All three run `lax.scan` over time around a `jax.vmap` of one environment's `ste
 from __future__ import annotations
 
 import functools
-from typing import Callable, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -280,17 +280,17 @@ class EpisodeStats(NamedTuple):
 
 @functools.partial(jax.jit, static_argnames=("task", "policy", "num_envs", "num_steps",
                                              "with_key"))
-def _rollout_scan(key, task: Task, params, policy, num_envs: int, num_steps: int,
-                  with_key: bool):
+def _rollout_scan(key, task: Task, params, policy, policy_params, num_envs: int,
+                  num_steps: int, with_key: bool):
     k0, k_pool, key = _prng.split(key, 3)
     state, _ = _vreset(task)(_prng.split(k0, num_envs), params)
     pool = _pool_draw(k_pool, task, params, num_envs)
     zeros_i = jnp.zeros((num_envs,), jnp.int32)
     stats = EpisodeStats(zeros_i, jnp.zeros((num_envs,), jnp.float32), zeros_i, zeros_i)
     if with_key:
-        act = jax.vmap(policy, in_axes=(0, 1))
+        act = jax.vmap(lambda k, obs: policy(policy_params, k, obs), in_axes=(0, 1))
     else:
-        act = jax.vmap(lambda k, obs: policy(obs), in_axes=(0, 1))
+        act = jax.vmap(lambda k, obs: policy(policy_params, obs), in_axes=(0, 1))
 
     def body(carry, k):
         state, stats, pool = carry
@@ -313,7 +313,8 @@ def _rollout_scan(key, task: Task, params, policy, num_envs: int, num_steps: int
     return jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), tr), stats
 
 
-def rollout(key: Array, task: Task, params, policy: Callable, num_envs: int, num_steps: int,
+def rollout(key: Array, task: Task, params, policy: Callable, policy_params: Any,
+            num_envs: int, num_steps: int,
             with_key: bool = False) -> tuple[Transitions, EpisodeStats]:
     """Runs `policy` in `num_envs` environments for `num_steps` steps each, with auto-reset.
 
@@ -321,11 +322,13 @@ def rollout(key: Array, task: Task, params, policy: Callable, num_envs: int, num
         key: PRNG key.
         task: a `Task`.
         params: the task's params.
-        policy: a pure function of ONE observation `[state_dim] -> [] int` action index
-          (`policy(obs)`), or, with `with_key=True`, `policy(key, obs)` for stochastic
+        policy: a pure function `policy(policy_params, obs [state_dim]) -> [] int` action
+          index, or, with `with_key=True`, `policy(policy_params, key, obs)` for stochastic
           policies (e.g. epsilon-greedy). It is vmapped over environments and must be
-          hashable (a function or `functools.partial`; it is a static jit argument, so pass
-          the same object to avoid recompiling).
+          hashable: it is a static jit argument (a function, or a value-equal object such as
+          `rbmtransfer.rl.greedy_policy(...)`), so pass the same one to avoid recompiling.
+        policy_params: the policy's parameters (a pytree, traced: new weights reuse the
+          compiled rollout), or None.
         num_envs: parallel environments (positive int, static).
         num_steps: steps per environment (positive int, static).
         with_key: whether `policy` takes a key first.
@@ -337,8 +340,8 @@ def rollout(key: Array, task: Task, params, policy: Callable, num_envs: int, num
     >>> import jax, jax.numpy as jnp
     >>> from rbmtransfer.tasks import make
     >>> task, params = make("cartpole")
-    >>> push_toward_upright = lambda obs: jnp.where(obs[2] + obs[3] > 0, 2, 0)
-    >>> tr, stats = rollout(jax.random.key(0), task, params, push_toward_upright, 8, 100)
+    >>> push_toward_upright = lambda _, obs: jnp.where(obs[2] + obs[3] > 0, 2, 0)
+    >>> tr, stats = rollout(jax.random.key(0), task, params, push_toward_upright, None, 8, 100)
     >>> tr.r_t.shape, stats.first_length.shape
     ((8, 100), (8,))
     """
@@ -347,4 +350,5 @@ def rollout(key: Array, task: Task, params, policy: Callable, num_envs: int, num
     check_positive("num_steps", num_steps, integer=True)
     if not callable(policy):
         raise ValueError(f"policy must be callable, got {type(policy).__name__}")
-    return _rollout_scan(key, task, params, policy, num_envs, num_steps, bool(with_key))
+    return _rollout_scan(key, task, params, policy, policy_params, num_envs, num_steps,
+                         bool(with_key))
