@@ -204,7 +204,8 @@ def run(fn: Callable[..., Any], seeds: int | Sequence[int] | np.ndarray, *per_se
     The sweep is jitted once per `fn` object, device set and padded call shape, and cached
     only while the caller holds `fn` (a weak reference: the cache never keeps `fn` or what
     it closes over alive). Pass the same function object (not a fresh lambda or bound
-    method per call) to reuse the compiled code.
+    method per call) to reuse the compiled code; a callable that cannot be weakly
+    referenced (or hashed) is compiled again on every call.
 
     Several processes: after `jax.distributed.initialize()`, every process must make the
     same call (same `fn`, seeds and per-seed arguments). The default devices are then all
