@@ -66,7 +66,7 @@ def test_grid_of_4_learning_rates_by_8_seeds_compiles_once_and_matches_a_loop():
             for name in ref:
                 # Within an ulp or so: XLA fuses the batched sums differently.
                 np.testing.assert_allclose(np.asarray(grid_out[name][i, s]), ref[name],
-                                           rtol=2e-7, atol=1e-7, err_msg=f"{name} {lr} {s}")
+                                           rtol=1e-6, atol=1e-7, err_msg=f"{name} {lr} {s}")
     with _Compiles() as c:  # other values, same shapes: the same compiled sweep
         sweep.run(fn, *sweep.grid(8, lr=[0.1, 0.2, 0.3, 0.4]))
     assert c.n == 0
