@@ -70,7 +70,7 @@ def _free_port() -> int:
 
 def test_two_processes_return_the_full_one_process_results(tmp_path):
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}  # one device each
-    # gloo: the CPU cross-process collectives (the default in recent jax; set for older).
+    # gloo: the CPU cross-process collectives (the default in jax 0.8 to 0.10), set explicitly.
     env.update(JAX_PLATFORMS="cpu", JAX_CPU_COLLECTIVES_IMPLEMENTATION="gloo")
     script = _SCRIPT.format(tests_dir=os.path.dirname(__file__))
     address = f"localhost:{_free_port()}"
