@@ -29,7 +29,7 @@ jax.monitoring.register_event_duration_secs_listener(_count_compiles)
 
 
 class _CompileCounter:
-    """Counts XLA backend compiles since it was created (`counter.count`)."""
+    """Counts XLA backend compiles since it was created (`counter.count`); also a context."""
 
     def __init__(self):
         self.start = len(_COMPILES)
@@ -37,6 +37,12 @@ class _CompileCounter:
     @property
     def count(self) -> int:
         return len(_COMPILES) - self.start
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return None
 
 
 @pytest.fixture

@@ -10,28 +10,6 @@ import pytest
 
 from rbmtransfer import sweep
 
-_COMPILES: list[str] = []
-
-
-def _count_compiles(event: str, duration: float, *args, **kwargs) -> None:
-    # One event per XLA compilation (the same name in jax 0.8 and 0.10).
-    if event == "/jax/core/compile/backend_compile_duration":
-        _COMPILES.append(event)
-
-
-jax.monitoring.register_event_duration_secs_listener(_count_compiles)
-
-
-class _Compiles:
-    """Context: `.n` is the number of XLA compilations inside the block."""
-
-    def __enter__(self):
-        self.start = len(_COMPILES)
-        return self
-
-    def __exit__(self, *exc):
-        self.n = len(_COMPILES) - self.start
-
 
 def train(key, lr):
     """A few SGD steps (optax, traced learning rate) on a random quadratic; lr a scalar."""
@@ -48,15 +26,15 @@ def train(key, lr):
     return {"w": w, "loss": losses}
 
 
-def test_grid_of_4_learning_rates_by_8_seeds_compiles_once_and_matches_a_loop():
+def test_grid_of_4_learning_rates_by_8_seeds_compiles_once_and_matches_a_loop(compiles):
     lrs = [1e-3, 3e-3, 1e-2, 3e-2]
     seeds, hp = sweep.grid(8, lr=lrs)
     assert seeds.dtype == np.uint32 and seeds.shape == (32,) and hp["lr"].shape == (32,)
     fn = lambda key, hp: train(key, hp["lr"])
-    with _Compiles() as c:
+    with compiles() as c:
         out = sweep.run(fn, seeds, hp)
         jax.block_until_ready(out)
-    assert c.n == 1
+    assert c.count == 1
     grid_out = sweep.unflatten(out, (4, 8))
     assert grid_out["w"].shape == (4, 8, 3) and grid_out["loss"].shape == (4, 8, 6)
     one = jax.jit(train)
@@ -67,9 +45,9 @@ def test_grid_of_4_learning_rates_by_8_seeds_compiles_once_and_matches_a_loop():
                 # Within an ulp or so: XLA fuses the batched sums differently.
                 np.testing.assert_allclose(np.asarray(grid_out[name][i, s]), ref[name],
                                            rtol=1e-6, atol=1e-7, err_msg=f"{name} {lr} {s}")
-    with _Compiles() as c:  # other values, same shapes: the same compiled sweep
+    with compiles() as c:  # other values, same shapes: the same compiled sweep
         sweep.run(fn, *sweep.grid(8, lr=[0.1, 0.2, 0.3, 0.4]))
-    assert c.n == 0
+    assert c.count == 0
 
 
 def test_grid_order_seeds_fastest_and_axes_in_given_order():
@@ -124,13 +102,13 @@ def test_the_cache_does_not_keep_the_function_alive():
     assert ref() is None
 
 
-def test_calling_twice_with_the_same_function_does_not_recompile():
+def test_calling_twice_with_the_same_function_does_not_recompile(compiles):
     fn = lambda key, s: s * jax.random.uniform(key, (2,))
-    with _Compiles() as first:
+    with compiles() as first:
         sweep.run(fn, 4, np.arange(4.0))
-    with _Compiles() as second:
+    with compiles() as second:
         out = sweep.run(fn, [9, 8, 7, 6], np.ones(4))
-    assert first.n >= 1 and second.n == 0
+    assert first.count >= 1 and second.count == 0
     np.testing.assert_array_equal(np.asarray(out[0]),
                                   np.asarray(jax.random.uniform(jax.random.key(9), (2,))))
 
