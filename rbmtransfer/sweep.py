@@ -352,7 +352,9 @@ def grid(seeds: int | Sequence[int] | np.ndarray, **axes: Any
 def unflatten(tree: Any, shape: Sequence[int]) -> Any:
     """Reshapes every leaf's leading axis `[prod(shape), ...]` to `[*shape, ...]`.
 
-    For a `grid` sweep, `shape` is `(len(axis_1), ..., len(axis_k), n_seeds)`.
+    For a `grid` sweep, `shape` is `(len(axis_1), ..., len(axis_k), n_seeds)`. The leaves
+    come back as NumPy arrays (PRNG keys stay JAX arrays): reshaping on the host compiles
+    nothing.
 
     >>> unflatten({"x": np.arange(12).reshape(6, 2)}, (3, 2))["x"].shape
     (3, 2, 2)
@@ -367,7 +369,7 @@ def unflatten(tree: Any, shape: Sequence[int]) -> Any:
         if np.ndim(x) == 0 or x.shape[0] != size:
             raise ValueError(f"tree leaf {jax.tree_util.keystr(path)} of shape "
                              f"{np.shape(x)} has no leading axis of {size} = prod({shape})")
-        return x.reshape(shape + tuple(x.shape[1:]))
+        return _to_host(x).reshape(shape + tuple(x.shape[1:]))
 
     return jax.tree_util.tree_map_with_path(one, tree)
 
