@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rbmtransfer._types import Task, Transitions
+from rbmtransfer._types import Transitions
 
 
 def _is_concrete(x) -> bool:
@@ -160,21 +160,93 @@ def check_seeds(name: str, seeds) -> np.ndarray:
     return arr.astype(np.uint32)
 
 
-def check_task(name: str, task) -> Task:
-    """Checks that `task` is a `Task` (from `rbmtransfer.tasks.make`); returns it."""
-    if not isinstance(task, Task):
-        raise ValueError(f"{name} must be a Task (from rbmtransfer.tasks.make), got "
+# The task protocol: what the samplers, solvers and `transfer.label` read from a task.
+TASK_FIELDS = ("name", "state_dim", "reset", "step", "reward", "terminated", "dynamics")
+_TASK_HINT = ("(a task needs name, state_dim, reset, step, reward, terminated, dynamics; "
+              "build one with rbmtransfer.tasks.make_task)")
+
+
+def check_task(name: str, task):
+    """Checks that `task` follows the task protocol; returns it.
+
+    Any object will do (a `Task`, the user's own NamedTuple or frozen dataclass) that has
+    `name` (str), `state_dim` (positive int) and the callables `reset`, `step`, `reward`,
+    `terminated` and `dynamics` (signatures as in `rbmtransfer.tasks.Task`), and that is
+    hashable: the samplers take the task as a static `jax.jit` argument.
+
+    >>> from rbmtransfer.tasks import make
+    >>> check_task("task", make("cartpole")[0]).name
+    'cartpole'
+    """
+    missing = [f for f in TASK_FIELDS if not hasattr(task, f)]
+    if len(missing) == len(TASK_FIELDS):
+        raise ValueError(f"{name} must be a task {_TASK_HINT}, got {type(task).__name__}")
+    if missing:
+        what = "fields " + ", ".join(map(repr, missing)) if len(missing) > 1 else (
+            f"{'callable' if missing[0] not in ('name', 'state_dim') else 'field'} "
+            f"{missing[0]!r}")
+        raise ValueError(f"{name} is missing the {what} {_TASK_HINT}, got "
                          f"{type(task).__name__}")
+    if not isinstance(task.name, str):
+        raise ValueError(f"{name}.name must be a str, got {type(task.name).__name__} "
+                         f"{_TASK_HINT}")
+    dim = task.state_dim
+    if isinstance(dim, (bool, np.bool_)) or not isinstance(dim, (int, np.integer)) or dim < 1:
+        raise ValueError(f"{name}.state_dim must be a positive int, got {dim!r} {_TASK_HINT}")
+    for f in TASK_FIELDS[2:]:
+        if not callable(getattr(task, f)):
+            raise ValueError(f"{name}.{f} must be callable, got "
+                             f"{type(getattr(task, f)).__name__} {_TASK_HINT}")
+    try:
+        hash(task)
+    except TypeError as err:
+        raise ValueError(f"{name} must be hashable (the samplers take it as a static jax.jit "
+                         f"argument): use a NamedTuple or a frozen dataclass, got "
+                         f"{type(task).__name__}") from err
     return task
 
 
 def num_actions_of(name: str, params) -> int:
-    """The number of actions of a task's params (`len(params.action_values)`), checked."""
-    values = getattr(params, "action_values", None)
+    """The number of actions of a task's params (`len(params.action_values)`), checked.
+
+    Only `action_values` is needed (e.g. by `rbmtransfer.tasks.to_triplets`); `check_params`
+    also asks for the horizon that stepping a task needs.
+    """
+    if not hasattr(params, "action_values"):
+        raise ValueError(f"{name} is missing the field 'action_values' ([num_actions] float, "
+                         f"the physical value of each action index), got "
+                         f"{type(params).__name__}")
+    values = params.action_values
     if values is None or np.ndim(values) != 1 or np.shape(values)[0] < 1:
-        raise ValueError(f"{name} must be a task's params with a non-empty 1-d action_values, "
-                         f"got {type(params).__name__}")
+        raise ValueError(f"{name}.action_values must be a non-empty 1-d array, got "
+                         f"{'None' if values is None else f'shape {np.shape(values)}'}")
     return int(np.shape(values)[0])
+
+
+def check_params(name: str, params) -> int:
+    """Checks the fields every task's params has; returns the number of actions.
+
+    `action_values` ([num_actions] float, non-empty) and `max_steps` (the horizon: a
+    positive scalar; only its rank is checked when traced). Any NamedTuple or dataclass with
+    these fields will do; a task's own functions may read more (the built-in tasks' reset
+    reads `reset_low`/`reset_high`).
+
+    >>> from rbmtransfer.tasks import make
+    >>> check_params("params", make("cartpole")[1])
+    3
+    """
+    num_actions = num_actions_of(name, params)
+    if not hasattr(params, "max_steps"):
+        raise ValueError(f"{name} is missing the field 'max_steps' (the horizon, a positive "
+                         f"int), got {type(params).__name__}")
+    steps = params.max_steps
+    if np.ndim(steps) != 0 or (_is_concrete(steps) and not (
+            not isinstance(steps, (bool, np.bool_)) and np.issubdtype(np.asarray(steps).dtype,
+                                                                      np.number)
+            and float(steps) > 0)):
+        raise ValueError(f"{name}.max_steps must be a positive scalar (the horizon), got "
+                         f"{steps!r}")
+    return num_actions
 
 
 def check_key(name: str, key):

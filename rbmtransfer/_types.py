@@ -22,8 +22,11 @@ class Task(NamedTuple):
 
     All functions are written for one unbatched environment; batch with `jax.vmap`.
     `params` is the task's own NamedTuple of physics constants, which always has the fields
-    `action_values` ([num_actions] float32, the physical force/torque of each action index),
-    `max_steps` (horizon for truncation) and `gamma` (discount used by the paper's solvers).
+    `action_values` ([num_actions] float32, the physical force/torque of each action index)
+    and `max_steps` (horizon for truncation).
+
+    The fields are a protocol, not a type: any hashable object with them (the user's own
+    NamedTuple or frozen dataclass) is accepted wherever a task is; `make_task` builds one.
 
     Attributes:
         name: registry name, e.g. "cartpole".

@@ -102,8 +102,8 @@ def test_make_unknown_names(args, match):
     ({"num_envs": 0}, r"^num_envs must be positive"),
     ({"key": 0}, r"^key must be a PRNG key"),
     ({"key": jax.random.split(KEY, 3)}, r"^key must be a single PRNG key"),
-    ({"task": "cartpole"}, r"^task must be a Task"),
-    ({"params": None}, r"^params must be a task's params"),
+    ({"task": "cartpole"}, r"^task must be a task \(a task needs name"),
+    ({"params": None}, r"^params is missing the field 'action_values'"),
 ])
 def test_random_transitions_bad_args(kwargs, match):
     args = dict(key=KEY, task=CP, params=CPP, n=8, num_envs=4)
@@ -151,7 +151,7 @@ def test_to_triplets_bad_transitions(fields, match):
 
 def test_to_triplets_checks_types_and_params():
     _fails(r"^transitions must be a Transitions", tasks.to_triplets, (np.zeros((2, 4)),), CPP)
-    _fails(r"^params must be a task's params", tasks.to_triplets, _tr(), object())
+    _fails(r"^params is missing the field 'action_values'", tasks.to_triplets, _tr(), object())
 
 
 def test_to_triplets_under_jit_checks_shapes_only():
@@ -285,7 +285,7 @@ def test_q_values_and_greedy_action_check_weights():
     ({"starts": np.zeros((2, 3))}, r"^starts must have shape \(2, 4\), got \(2, 3\)"),
     ({"starts": np.full((2, 4), np.nan)}, r"^starts must be finite"),
     ({"policy": None}, r"^policy must be callable"), ({"key": 1}, r"^key must be a PRNG key"),
-    ({"task": "cartpole"}, r"^task must be a Task"),
+    ({"task": "cartpole"}, r"^task must be a task \(a task needs name"),
 ])
 def test_evaluate_bad_input(kwargs, match):
     args = dict(key=KEY, task=CP, params=CPP, policy=_policy, n_starts=2, cap=10)

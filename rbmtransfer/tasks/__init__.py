@@ -1,8 +1,14 @@
 """The control tasks as pure JAX functions, their registry and the triplet encoding.
 
 `make(name, preset)` returns `(task, params)`: `task` is a `Task` of pure functions (reset,
-step, reward, terminated, dynamics), `params` the task's NamedTuple of constants, always with
-`action_values`, `max_steps`, `gamma`, `reset_low` and `reset_high`.
+step, reward, terminated, dynamics), `params` the task's NamedTuple of constants. Every
+task's params has `action_values` (the physical value of each action index) and `max_steps`
+(the horizon); the built-in tasks' also have `reset_low`/`reset_high` (their start box).
+
+Tasks are an open protocol: anything with the `Task` fields is a task (`check_task` looks at
+the fields, not the type). `make_task` builds one from the user's own dynamics, reward and
+termination; `from_gymnax` adapts a gymnax environment; `collect_transitions` and
+`gymnasium_params` bring transitions of any gymnasium environment (see `gym_interop`).
 
 >>> import jax
 >>> task, params = make("cartpole")
@@ -20,7 +26,7 @@ from rbmtransfer import _checks
 from rbmtransfer._checks import check_array, check_choice
 from rbmtransfer._types import Task, TaskState, Transitions
 from rbmtransfer.tasks import cartpole, lp_pendulum, mountain_car, pendulum
-from rbmtransfer.tasks._base import angle_normalize
+from rbmtransfer.tasks._base import angle_normalize, make_task, uniform_reset
 from rbmtransfer.tasks.gym_interop import JaxTaskEnv, collect_transitions, to_gymnasium
 from rbmtransfer.tasks.sampling import EpisodeStats, random_episodes, random_transitions, rollout
 
@@ -125,6 +131,7 @@ def from_triplets(triplets: Array, params) -> tuple[Array, Array, Array]:
 
 __all__ = [
     "NAMES", "PRESETS", "EpisodeStats", "JaxTaskEnv", "Task", "TaskState", "Transitions",
-    "angle_normalize", "collect_transitions", "from_triplets", "make", "random_episodes",
-    "random_transitions", "rollout", "to_gymnasium", "to_triplets",
+    "angle_normalize", "collect_transitions", "from_triplets", "make", "make_task",
+    "random_episodes", "random_transitions", "rollout", "to_gymnasium", "to_triplets",
+    "uniform_reset",
 ]
