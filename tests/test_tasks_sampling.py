@@ -10,6 +10,8 @@ from gymnasium.utils.env_checker import check_env
 from rbmtransfer import _prng
 from rbmtransfer.tasks import (
     collect_transitions,
+    from_triplets,
+    gymnasium_params,
     make,
     random_episodes,
     random_transitions,
@@ -256,3 +258,48 @@ def test_collector_with_policy_and_bad_space():
         collect_transitions(gym.make("Pendulum-v1"), 10, seed=0)
     with pytest.raises(ValueError, match="n"):
         collect_transitions(env, 0, seed=0)
+
+
+def test_gymnasium_params_turn_collected_transitions_into_triplets():
+    env = gym.make("CartPole-v1")
+    tr = collect_transitions(env, 50, seed=0)
+    # Default: the action index itself; the time limit from the env's spec.
+    params = gymnasium_params(env)
+    assert params.action_values.dtype == jnp.float32 and params.max_steps == 500
+    trip = to_triplets(tr, params)
+    assert trip.shape == (50, 9)
+    np.testing.assert_array_equal(trip[:, 4], tr.a_tm1.astype(np.float32))
+    np.testing.assert_array_equal(trip[:, :4], tr.s_tm1)
+    np.testing.assert_array_equal(trip[:, 5:], tr.s_t)
+    # Explicit physical values (CartPole-v1's forces), round trip through from_triplets.
+    forces = gymnasium_params(env, action_values=np.array([-10.0, 10.0]))
+    trip = to_triplets(tr, forces)
+    np.testing.assert_array_equal(trip[:, 4], np.where(tr.a_tm1 == 1, 10.0, -10.0))
+    np.testing.assert_array_equal(from_triplets(trip, forces)[1], tr.a_tm1)
+    # Our own adapter carries its action table and horizon.
+    ours = gymnasium_params(to_gymnasium("cartpole", "gymnasium"))
+    assert ours.action_values.tolist() == [-10.0, 10.0] and ours.max_steps == 500
+    # An environment without a time limit has no horizon.
+    env = gym.make("CartPole-v1", max_episode_steps=None).unwrapped
+    env.spec = None
+    assert gymnasium_params(env).max_steps is None
+
+
+@pytest.mark.parametrize("values, match", [
+    ([1.0, 2.0, 3.0], r"^action_values must hold one value per action of the env's "
+                      r"Discrete\(2\): expected 2, got 3"),
+    ([1.0], r"expected 2, got 1"),
+    ([[1.0, 2.0]], r"^action_values must be a 1-d array"),
+    ([1.0, np.nan], r"^action_values must be finite"),
+    (["a", "b"], r"^action_values must be a numeric array"),
+])
+def test_gymnasium_params_bad_action_values(values, match):
+    with pytest.raises(ValueError, match=match):
+        gymnasium_params(gym.make("CartPole-v1"), action_values=values)
+
+
+def test_gymnasium_params_bad_env():
+    with pytest.raises(ValueError, match=r"^env must be a gymnasium\.Env"):
+        gymnasium_params("CartPole-v1")
+    with pytest.raises(ValueError, match=r"^env must have a Discrete action space"):
+        gymnasium_params(gym.make("Pendulum-v1"))

@@ -27,7 +27,13 @@ from rbmtransfer._checks import check_array, check_choice
 from rbmtransfer._types import Task, TaskState, Transitions
 from rbmtransfer.tasks import cartpole, lp_pendulum, mountain_car, pendulum
 from rbmtransfer.tasks._base import angle_normalize, make_task, uniform_reset
-from rbmtransfer.tasks.gym_interop import JaxTaskEnv, collect_transitions, to_gymnasium
+from rbmtransfer.tasks.gym_interop import (
+    GymnasiumParams,
+    JaxTaskEnv,
+    collect_transitions,
+    gymnasium_params,
+    to_gymnasium,
+)
 from rbmtransfer.tasks.sampling import EpisodeStats, random_episodes, random_transitions, rollout
 
 Array = jax.Array
@@ -130,8 +136,8 @@ def from_triplets(triplets: Array, params) -> tuple[Array, Array, Array]:
 
 
 __all__ = [
-    "NAMES", "PRESETS", "EpisodeStats", "JaxTaskEnv", "Task", "TaskState", "Transitions",
-    "angle_normalize", "collect_transitions", "from_triplets", "make", "make_task",
-    "random_episodes", "random_transitions", "rollout", "to_gymnasium", "to_triplets",
-    "uniform_reset",
+    "NAMES", "PRESETS", "EpisodeStats", "GymnasiumParams", "JaxTaskEnv", "Task", "TaskState",
+    "Transitions", "angle_normalize", "collect_transitions", "from_triplets", "gymnasium_params",
+    "make", "make_task", "random_episodes", "random_transitions", "rollout", "to_gymnasium",
+    "to_triplets", "uniform_reset",
 ]

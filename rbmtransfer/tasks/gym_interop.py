@@ -3,21 +3,28 @@
 `to_gymnasium(name, preset)` wraps a registered task in a `gymnasium.Env` (it passes
 `gymnasium.utils.env_checker.check_env`); `collect_transitions(env, n, seed)` steps any
 gymnasium environment with a `Discrete` action space and returns `Transitions`, so a user
-can bring their own source or target task. For the RBM triplets of a foreign environment,
-pass `to_triplets` any object with an `action_values` attribute (the adapter's
-`env.unwrapped` has one).
+can bring their own source or target task; `gymnasium_params(env, action_values)` gives the
+small params (`action_values`, `max_steps`) that `to_triplets` and `from_triplets` read, so the
+collected transitions become RBM triplets without glue:
+
+>>> import gymnasium as gym
+>>> from rbmtransfer.tasks import to_triplets
+>>> env = gym.make("CartPole-v1")
+>>> params = gymnasium_params(env, action_values=[-10.0, 10.0])   # the forces, in newtons
+>>> to_triplets(collect_transitions(env, 8, seed=0), params).shape
+(8, 9)
 """
 from __future__ import annotations
 
 import functools
-from typing import Any, Callable
+from typing import Any, Callable, NamedTuple
 
 import gymnasium as gym
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rbmtransfer._checks import check_positive
+from rbmtransfer._checks import check_array, check_positive
 from rbmtransfer._types import Task, TaskState, Transitions
 
 Array = jax.Array
@@ -124,7 +131,8 @@ def collect_transitions(env: gym.Env, n: int, seed: int,
     Returns:
         `Transitions` with leading axis n: `s_t` is the observation returned by `step` (the
         true next observation, before any reset); `a_tm1` the action index (the action
-        minus the space's `start`).
+        minus the space's `start`). `to_triplets(transitions, gymnasium_params(env))` turns
+        them into RBM triplets.
 
     Raises:
         ValueError: a non-Discrete action space, a bad `n`, `seed` or `policy`, or a policy
@@ -165,3 +173,61 @@ def collect_transitions(env: gym.Env, n: int, seed: int,
                        r_t=jnp.asarray(r_t, jnp.float32), s_t=jnp.asarray(np.stack(s_t)),
                        terminated_t=jnp.asarray(term_t, bool),
                        truncated_t=jnp.asarray(trunc_t, bool))
+
+
+class GymnasiumParams(NamedTuple):
+    """The params of a gymnasium environment, as far as this library reads them.
+
+    Attributes:
+        action_values: [num_actions] float32, the value each action index stands for in the
+          triplets `[s, action_value, s']` (e.g. the force).
+        max_steps: the environment's time limit (`env.spec.max_episode_steps`), or None when
+          it has none.
+    """
+    action_values: Array
+    max_steps: int | None
+
+
+def gymnasium_params(env: gym.Env, action_values=None) -> GymnasiumParams:
+    """The params of a gymnasium environment, for `to_triplets` and `from_triplets`.
+
+    Args:
+        env: a `gymnasium.Env` with a `Discrete(n)` action space.
+        action_values: [n] the physical value of each action index `0..n-1` (the action
+          minus the space's `start`, as `collect_transitions` records it). None: the
+          environment's own table if it has one (an adapter from `to_gymnasium`), else the
+          index itself, `0., 1., ..., n - 1.`; give the physical values (forces, torques)
+          when they are known, so that a mapping learns from the action's effect.
+
+    Returns:
+        `GymnasiumParams(action_values [n] float32, max_steps)`.
+
+    Raises:
+        ValueError: not a gymnasium env, a non-Discrete action space, or `action_values` that
+          is not a finite 1-d array of length n.
+
+    >>> import gymnasium as gym
+    >>> gymnasium_params(gym.make("CartPole-v1"))
+    GymnasiumParams(action_values=Array([0., 1.], dtype=float32), max_steps=500)
+    >>> gymnasium_params(to_gymnasium("cartpole")).action_values.tolist()
+    [-10.0, 0.0, 10.0]
+    """
+    if not isinstance(env, gym.Env):
+        raise ValueError(f"env must be a gymnasium.Env, got {type(env).__name__}")
+    space = env.action_space
+    if not isinstance(space, gym.spaces.Discrete):
+        raise ValueError(f"env must have a Discrete action space, got {space}")
+    n = int(space.n)
+    if action_values is None:
+        action_values = getattr(env.unwrapped, "action_values", None)
+        if action_values is None or np.shape(action_values) != (n,):
+            action_values = np.arange(n)
+    values = check_array("action_values", action_values, ndim=1)
+    if values.shape[0] != n:
+        raise ValueError(f"action_values must hold one value per action of the env's "
+                         f"{space}: expected {n}, got {values.shape[0]}")
+    spec = getattr(env, "spec", None)
+    max_steps = getattr(spec, "max_episode_steps", None)
+    if max_steps is None and isinstance(env.unwrapped, JaxTaskEnv):
+        max_steps = int(env.unwrapped.params.max_steps)
+    return GymnasiumParams(jnp.asarray(values, jnp.float32), max_steps)
