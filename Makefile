@@ -14,7 +14,7 @@ install-run: $(BIN)/python
 	$(BIN)/python -m pip install -q -e ".[plot]"
 
 install-test: $(BIN)/python
-	$(BIN)/python -m pip install -q -e ".[test,plot]"
+	$(BIN)/python -m pip install -q -e ".[test,plot,gymnax]"
 
 run: install-run
 	$(BIN)/rbmtransfer run ip-cp

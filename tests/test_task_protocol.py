@@ -1,5 +1,7 @@
 """Tasks are a protocol: any object with the Task fields works; bad ones get a clear error."""
 import dataclasses
+import subprocess
+import sys
 from typing import Any, Callable, NamedTuple
 
 import jax
@@ -176,3 +178,10 @@ def test_check_params_accepts_traced_horizons():
 def test_make_task_bad_args(args, match):
     with pytest.raises(ValueError, match=match):
         tasks.make_task(*args)
+
+
+def test_the_gymnax_adapter_imports_without_gymnax():
+    code = ("import sys; sys.modules['gymnax'] = None\n"
+            "import rbmtransfer.tasks as t; assert callable(t.from_gymnax)\n"
+            "assert 'gymnax' not in [m for m in sys.modules if sys.modules[m] is not None]")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)

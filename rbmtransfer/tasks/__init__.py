@@ -34,6 +34,7 @@ from rbmtransfer.tasks.gym_interop import (
     gymnasium_params,
     to_gymnasium,
 )
+from rbmtransfer.tasks.gymnax_interop import GymnaxParams, from_gymnax
 from rbmtransfer.tasks.sampling import EpisodeStats, random_episodes, random_transitions, rollout
 
 Array = jax.Array
@@ -136,8 +137,8 @@ def from_triplets(triplets: Array, params) -> tuple[Array, Array, Array]:
 
 
 __all__ = [
-    "NAMES", "PRESETS", "EpisodeStats", "GymnasiumParams", "JaxTaskEnv", "Task", "TaskState",
-    "Transitions", "angle_normalize", "collect_transitions", "from_triplets", "gymnasium_params",
-    "make", "make_task", "random_episodes", "random_transitions", "rollout", "to_gymnasium",
-    "to_triplets", "uniform_reset",
+    "NAMES", "PRESETS", "EpisodeStats", "GymnasiumParams", "GymnaxParams", "JaxTaskEnv", "Task",
+    "TaskState", "Transitions", "angle_normalize", "collect_transitions", "from_gymnax",
+    "from_triplets", "gymnasium_params", "make", "make_task", "random_episodes",
+    "random_transitions", "rollout", "to_gymnasium", "to_triplets", "uniform_reset",
 ]
