@@ -4,7 +4,7 @@ Each check raises `ValueError` naming the argument and what was expected. They l
 shapes and (for concrete arrays) values, so they cost nothing inside `jax.jit`: on tracers the
 value checks (finiteness, ranges) are skipped and only the static shape checks run. Arrays and
 settings (`check_array`, `check_positive`, `check_in_range`, ...) come first, then tasks,
-keys, transition batches and basis functions (`check_task`, `check_key`,
+keys, transition batches and basis functions (`check_task`, `check_params`, `check_key`,
 `check_transitions`, `check_features`).
 """
 from __future__ import annotations
@@ -240,10 +240,11 @@ def check_params(name: str, params) -> int:
         raise ValueError(f"{name} is missing the field 'max_steps' (the horizon, a positive "
                          f"int), got {type(params).__name__}")
     steps = params.max_steps
-    if np.ndim(steps) != 0 or (_is_concrete(steps) and not (
-            not isinstance(steps, (bool, np.bool_)) and np.issubdtype(np.asarray(steps).dtype,
-                                                                      np.number)
-            and float(steps) > 0)):
+    ok = np.ndim(steps) == 0
+    if ok and _is_concrete(steps):  # a traced horizon (params under jit) is checked by rank
+        ok = (not isinstance(steps, (bool, np.bool_))
+              and np.issubdtype(np.asarray(steps).dtype, np.number) and float(steps) > 0)
+    if not ok:
         raise ValueError(f"{name}.max_steps must be a positive scalar (the horizon), got "
                          f"{steps!r}")
     return num_actions
