@@ -36,11 +36,11 @@ The mapping:
   value each action index stands for in the triplets (default: the index, `0., ..., n-1`;
   give the physical forces or torques when known), `max_steps` the horizon.
 
->>> import gymnax                                                   # doctest: +SKIP
->>> env, env_params = gymnax.make("CartPole-v1")                    # doctest: +SKIP
->>> task, params = from_gymnax(env, env_params, action_values=[-10.0, 10.0])  # doctest: +SKIP
->>> random_transitions(jax.random.key(0), task, params, 64).s_t.shape  # doctest: +SKIP
-(64, 4)
+For example (gymnax installed; `tests/test_gymnax_interop.py` runs this and more):
+
+    env, env_params = gymnax.make("CartPole-v1")
+    task, params = from_gymnax(env, env_params, action_values=[-10.0, 10.0])
+    tr = random_transitions(jax.random.key(0), task, params, 64)   # tr.s_t: [64, 4]
 """
 from __future__ import annotations
 
