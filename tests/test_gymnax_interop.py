@@ -125,8 +125,8 @@ def test_gymnax_task_runs_through_every_sampler_jitted_and_vmapped(gx_cartpole):
                                   tr.s_t)
     tr, mask = tasks.random_episodes(KEY, task, params, 6, 80)
     assert tr.s_t.shape == (480, 4) and bool(mask.reshape(6, 80)[:, 0].all())
-    push = lambda s: jnp.where(s[2] + s[3] > 0, 1, 0)
-    tr, stats = tasks.rollout(KEY, task, params, push, 4, 520)
+    push = lambda _, s: jnp.where(s[2] + s[3] > 0, 1, 0)
+    tr, stats = tasks.rollout(KEY, task, params, push, None, 4, 520)
     # Balanced to gymnax's horizon of 500 steps, where the episode is truncated.
     assert int(stats.first_length.max()) == 500 and bool(jnp.all(stats.num_episodes >= 1))
     assert bool(jnp.all(tr.r_t == 1.0)) and int(tr.truncated_t.sum()) >= 1

@@ -3,6 +3,7 @@ import pathlib
 import re
 
 import numpy as np
+import pytest
 
 README = pathlib.Path(__file__).resolve().parents[1] / "README.md"
 _BLOCK = re.compile(r"<!-- tested in tests/test_readme.py: ([\w-]+) -->\n```python\n(.*?)```",
@@ -36,3 +37,9 @@ def test_lr_sweep_runs_and_compiles_once(compiles):
     other = sweep.unflatten(sweep.run(fit, seeds, hp), (4, 8))
     assert counter.count == 0                  # other learning rates: the same program
     assert not np.allclose(other[:, :, -1], errors[:, :, -1])
+
+
+def test_gymnax_transfer_runs_under_one_jit(capsys):
+    pytest.importorskip("gymnax")
+    exec(_examples()["gymnax-transfer"], {})
+    assert capsys.readouterr().out.strip() == "(300, 4)"

@@ -80,11 +80,11 @@ def test_user_task_types_run_through_the_samplers_and_label(kind):
     jax.tree.map(np.testing.assert_array_equal, got, ref)
     tr, mask = tasks.random_episodes(KEY, user, CPP, 3, 20)
     assert tr.s_t.shape == (60, 4) and mask.shape == (60,)
-    tr, stats = tasks.rollout(KEY, user, CPP, lambda s: jnp.int32(1), 4, 30)
+    tr, stats = tasks.rollout(KEY, user, CPP, lambda _, s: jnp.int32(1), None, 4, 30)
     assert tr.r_t.shape == (4, 30)
     trip = random_triplets(KEY, user, CPP, 16)
     jax.tree.map(np.testing.assert_array_equal, label(trip, user, CPP), label(trip, CP, CPP))
-    res = evaluate(KEY, user, CPP, lambda s: jnp.int32(2), 4, cap=50)
+    res = evaluate(KEY, user, CPP, lambda _, s: jnp.int32(2), None, 4, cap=50)
     assert bool((res.steps < 50).all())
 
 
@@ -124,7 +124,7 @@ def test_a_missing_callable_is_named(field):
 def test_wrong_fields_are_named(change, match):
     bad = UserTask(**{**_fields(CP), **change})
     for call in (lambda: tasks.random_transitions(KEY, bad, CPP, 8),
-                 lambda: evaluate(KEY, bad, CPP, lambda s: jnp.int32(0), 2, cap=5)):
+                 lambda: evaluate(KEY, bad, CPP, lambda _, s: jnp.int32(0), None, 2, cap=5)):
         with pytest.raises(ValueError, match=match):
             call()
 
@@ -132,7 +132,7 @@ def test_wrong_fields_are_named(change, match):
 def test_missing_name_and_several_fields_and_non_tasks():
     with pytest.raises(ValueError, match=r"^task is missing the fields 'name', 'state_dim'"):
         tasks.rollout(KEY, NamedTuple("T", [("reset", Any), ("step", Any)])(CP.reset, CP.step),
-                      CPP, lambda s: 0, 2, 3)
+                      CPP, lambda _, s: 0, None, 2, 3)
     with pytest.raises(ValueError, match=r"^task must be a task \(a task needs name"):
         tasks.random_transitions(KEY, "cartpole", CPP, 8)
 

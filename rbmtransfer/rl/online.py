@@ -89,7 +89,7 @@ def online_lspi(key: Array, task, params, basis: Basis, config: LSPIConfig,
     """
     _checks.check_key("key", key)
     _checks.check_task("task", task)
-    _checks.num_actions_of("params", params)
+    _checks.check_params("params", params)
     check_config(config)
     check_basis(basis, task.state_dim)
     _checks.check_nonnegative_int("num_rounds", num_rounds)

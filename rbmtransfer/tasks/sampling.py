@@ -22,7 +22,7 @@ def _check_common(key, task, params) -> None:
     # Host checks shared by the samplers (shapes/types only: no device work, trace-safe).
     _checks.check_key("key", key)
     _checks.check_task("task", task)
-    _checks.num_actions_of("params", params)
+    _checks.check_params("params", params)
 
 
 def _num_actions(params) -> int:
