@@ -206,6 +206,21 @@ def check_task(name: str, task):
     return task
 
 
+def check_policy(name: str, policy):
+    """Checks a policy function: callable and hashable (it is a static `jax.jit` argument;
+    its parameters travel beside it, traced); returns it."""
+    if not callable(policy):
+        raise ValueError(f"{name} must be callable {name}(policy_params, s) -> action, got "
+                         f"{type(policy).__name__}")
+    try:
+        hash(policy)
+    except TypeError as err:
+        raise ValueError(f"{name} must be hashable (a function, or a NamedTuple/frozen "
+                         f"dataclass with __call__, such as rbmtransfer.rl.greedy_policy(...)); "
+                         f"pass its arrays as policy_params, got {type(policy).__name__}") from err
+    return policy
+
+
 def num_actions_of(name: str, params) -> int:
     """The number of actions of a task's params (`len(params.action_values)`), checked.
 

@@ -83,6 +83,16 @@ def _policy(_, s):
     return jnp.int32(0)
 
 
+class _UnhashablePolicy:
+    """A callable with `__eq__` and no `__hash__`: cannot be a static jit argument."""
+
+    def __eq__(self, other):
+        return isinstance(other, _UnhashablePolicy)
+
+    def __call__(self, params, s):
+        return jnp.int32(0)
+
+
 # ===================================================================================== tasks
 
 @pytest.mark.parametrize("args, match", [
@@ -124,6 +134,7 @@ def test_random_episodes_bad_args(kwargs, match):
 @pytest.mark.parametrize("kwargs, match", [
     ({"num_envs": 0}, r"^num_envs must be positive"), ({"num_steps": 0}, r"^num_steps must be"),
     ({"policy": None}, r"^policy must be callable"), ({"key": "0"}, r"^key must be a PRNG key"),
+    ({"policy": _UnhashablePolicy()}, r"^policy must be hashable"),
 ])
 def test_rollout_bad_args(kwargs, match):
     args = dict(key=KEY, task=CP, params=CPP, policy=_policy, policy_params=None, num_envs=2,
@@ -286,6 +297,7 @@ def test_q_values_and_greedy_action_check_weights():
     ({"starts": np.zeros((2, 3))}, r"^starts must have shape \(2, 4\), got \(2, 3\)"),
     ({"starts": np.full((2, 4), np.nan)}, r"^starts must be finite"),
     ({"policy": None}, r"^policy must be callable"), ({"key": 1}, r"^key must be a PRNG key"),
+    ({"policy": _UnhashablePolicy()}, r"^policy must be hashable"),
     ({"task": "cartpole"}, r"^task must be a task \(a task needs name"),
 ])
 def test_evaluate_bad_input(kwargs, match):

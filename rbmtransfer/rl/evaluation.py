@@ -74,9 +74,7 @@ def evaluate(key: Array, task: Task, params, policy: Callable[[Any, Array], Arra
     _checks.check_key("key", key)
     _checks.check_task("task", task)
     _checks.num_actions_of("params", params)
-    if not callable(policy):
-        raise ValueError(f"policy must be callable policy(policy_params, s) -> action, got "
-                         f"{type(policy).__name__}")
+    _checks.check_policy("policy", policy)
     check_positive("n_starts", n_starts, integer=True)
     check_positive("cap", cap, integer=True)
     _checks.check_in_range("gamma", gamma, 0.0, 1.0)

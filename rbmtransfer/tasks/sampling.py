@@ -348,7 +348,6 @@ def rollout(key: Array, task: Task, params, policy: Callable, policy_params: Any
     _check_common(key, task, params)
     check_positive("num_envs", num_envs, integer=True)
     check_positive("num_steps", num_steps, integer=True)
-    if not callable(policy):
-        raise ValueError(f"policy must be callable, got {type(policy).__name__}")
+    _checks.check_policy("policy", policy)
     return _rollout_scan(key, task, params, policy, policy_params, num_envs, num_steps,
                          bool(with_key))
