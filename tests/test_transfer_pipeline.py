@@ -84,7 +84,7 @@ def test_transfer_sets_are_target_samples(key):
 
     p = fig_preset.preset("ip_cp", small=True)
     setup = fig_preset.cached_setup(p)
-    policy = lambda s: (s[0] + 0.3 * s[1] < 0).astype(jnp.int32)
+    policy = (lambda _, s: (s[0] + 0.3 * s[1] < 0).astype(jnp.int32), None)
 
     @jax.jit
     def sets_of(key):
