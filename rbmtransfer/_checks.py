@@ -197,13 +197,17 @@ def check_task(name: str, task):
         if not callable(getattr(task, f)):
             raise ValueError(f"{name}.{f} must be callable, got "
                              f"{type(getattr(task, f)).__name__} {_TASK_HINT}")
-    try:
-        hash(task)
-    except TypeError as err:
-        raise ValueError(f"{name} must be hashable (the samplers take it as a static jax.jit "
-                         f"argument): use a NamedTuple or a frozen dataclass, got "
-                         f"{type(task).__name__}") from err
+    _check_hashable(name, task, "use a NamedTuple or a frozen dataclass")
     return task
+
+
+def _check_hashable(name: str, obj, advice: str) -> None:
+    # Static jax.jit arguments are hashed; an unhashable one fails deep inside jit.
+    try:
+        hash(obj)
+    except TypeError as err:
+        raise ValueError(f"{name} must be hashable (it is a static jax.jit argument): "
+                         f"{advice}, got {type(obj).__name__}") from err
 
 
 def check_policy(name: str, policy):
@@ -212,12 +216,9 @@ def check_policy(name: str, policy):
     if not callable(policy):
         raise ValueError(f"{name} must be callable {name}(policy_params, s) -> action, got "
                          f"{type(policy).__name__}")
-    try:
-        hash(policy)
-    except TypeError as err:
-        raise ValueError(f"{name} must be hashable (a function, or a NamedTuple/frozen "
-                         f"dataclass with __call__, such as rbmtransfer.rl.greedy_policy(...)); "
-                         f"pass its arrays as policy_params, got {type(policy).__name__}") from err
+    _check_hashable(name, policy, "a function, or a NamedTuple or frozen dataclass with "
+                    "__call__ such as rbmtransfer.rl.greedy_policy(...), its arrays passed as "
+                    "policy_params")
     return policy
 
 

@@ -45,7 +45,7 @@ class _CompileCounter:
         return None
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def compiles():
     """Returns `start()`: a new counter of the XLA compiles from that moment on."""
     return _CompileCounter

@@ -33,25 +33,23 @@ rbm_train = importlib.import_module("rbmtransfer.rbm.parallel_cd")
 # the precise check.
 SLOW = 10.0
 
-_COMPILES: list[str] = []
+_COUNTER = None   # the conftest's compile counter, set for this module below
 
 
-def _count_compiles(event: str, duration: float, *args, **kwargs) -> None:
-    if event == "/jax/core/compile/backend_compile_duration":
-        _COMPILES.append(event)
-
-
-jax.monitoring.register_event_duration_secs_listener(_count_compiles)
+@pytest.fixture(scope="module", autouse=True)
+def _compile_counter(compiles):
+    global _COUNTER
+    _COUNTER = compiles
 
 
 class _NoCompile:
     """Context: fails if XLA compiled anything or the block took longer than `SLOW`."""
 
     def __enter__(self):
-        self.compiles, self.t0 = len(_COMPILES), time.perf_counter()
+        self.counter, self.t0 = _COUNTER(), time.perf_counter()
 
     def __exit__(self, *exc):
-        compiled, spent = len(_COMPILES) - self.compiles, time.perf_counter() - self.t0
+        compiled, spent = self.counter.count, time.perf_counter() - self.t0
         assert compiled == 0, f"{compiled} XLA compilation(s) before the error: a check runs late"
         assert spent < SLOW, f"the error took {spent:.1f} s: a check runs too late"
 
