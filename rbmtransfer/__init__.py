@@ -2,12 +2,15 @@
 
 Subpackages (each re-exports its public API by name):
 
-- `rbmtransfer.tasks`: the control tasks as pure JAX functions, samplers, gymnasium interop.
+- `rbmtransfer.tasks`: the control tasks as pure JAX functions, the task protocol
+  (`make_task`), samplers, gymnasium and gymnax interop.
 - `rbmtransfer.rbm`: TrRBM, FTrRBM, Gibbs chains and the paper's Parallel CD trainer.
-- `rbmtransfer.rl`: basis functions, LSTDQ/LSPI, SARSA(lambda), greedy evaluation.
+- `rbmtransfer.rl`: basis functions, LSTDQ/LSPI, SARSA(lambda), greedy policies and their
+  evaluation.
 - `rbmtransfer.transfer`: paper Algorithm 1 as composable pure functions.
 - `rbmtransfer.baselines`: the hand-coded and sparse-coded inter-task mappings.
-- `rbmtransfer.sweep`: vmapped seed sweeps sharded over local devices.
+- `rbmtransfer.sweep`: vmapped seed and hyperparameter sweeps sharded over devices and
+  processes.
 - `rbmtransfer.io`: saving and loading trained mappings.
 - `rbmtransfer.metrics`: the transfer metrics of Taylor & Stone (2009).
 
