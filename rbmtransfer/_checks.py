@@ -24,6 +24,11 @@ def _is_concrete(x) -> bool:
     return not isinstance(x, jax.core.Tracer)
 
 
+def is_traced(*xs) -> bool:
+    """Whether any leaf of `xs` is a tracer (the call runs under `jax.jit`/`jax.vmap`)."""
+    return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(xs))
+
+
 def check_array(name: str, x, *, ndim: int | None = None, shape: Sequence[int | None] | None = None,
                 min_len: int | None = None, finite: bool = True):
     """Checks rank, shape (None = any size), leading length and finiteness of `x`; returns it.

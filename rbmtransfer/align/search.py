@@ -41,7 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rbmtransfer._checks import check_array, check_choice, check_positive
+from rbmtransfer._checks import check_array, check_choice, check_positive, is_traced
 from rbmtransfer.align import statemap as sm
 from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics, ridge_dynamics
 from rbmtransfer.mapping import Mapping
@@ -368,10 +368,6 @@ def check_settings(st: SearchSettings) -> SearchSettings:
     return st._replace(coarse_scales=tuple(float(s) for s in scales))
 
 
-def _is_traced(*xs) -> bool:
-    return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(xs))
-
-
 def _num_actions(params) -> int:
     return int(np.shape(params.action_values)[0])
 
@@ -543,7 +539,7 @@ def hard_mapping(source, source_params, target, target_params, settings, model, 
 
     def fit(key, src, tgt):
         src, tgt = check_triplets(src, tgt, ds, dt, 2, min_t)
-        if _is_traced(key, src, tgt):
+        if is_traced(key, src, tgt):
             return fit_core(key, src, tgt)
         return fit_jit(key, src, tgt)
 

@@ -9,6 +9,7 @@ before and after, since other users of the machine change the numbers.
 import json
 import math
 import os
+import sys
 import time
 from typing import Callable
 
@@ -21,6 +22,15 @@ def write_json(args, name: str, result: dict) -> dict:
         with open(os.path.join(out, f"bench_{name}.json"), "w") as f:
             json.dump(result, f, indent=2)
     return result
+
+
+def job_output(args) -> tuple[bool, Callable[[str], None]]:
+    """`(quiet, log)` of a bench job: no report with `--json` or `--quiet`; progress messages
+    on stderr unless `--quiet`."""
+    quiet = bool(getattr(args, "quiet", False) or getattr(args, "json", False))
+    log = (lambda msg: None) if getattr(args, "quiet", False) else (
+        lambda msg: print(msg, file=sys.stderr))
+    return quiet, log
 
 
 def load_average() -> list[float]:

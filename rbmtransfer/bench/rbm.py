@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import functools
 import os
-import sys
 import time
 
 import jax
@@ -38,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rbmtransfer import rbm, sweep
-from rbmtransfer.bench import load_average, time_interleaved, write_json
+from rbmtransfer.bench import job_output, load_average, time_interleaved, write_json
 from rbmtransfer.rbm import standardise
 
 M_SOURCE, N_TARGET, D_SOURCE, D_TARGET = 3000, 2000, 5, 9
@@ -227,9 +226,7 @@ def measure(log=lambda msg: None) -> dict:
 
 def job(args) -> dict:
     """The CLI job: measures, prints a short report (unless --json/--quiet), writes --out."""
-    quiet = bool(getattr(args, "quiet", False) or getattr(args, "json", False))
-    log = (lambda msg: None) if getattr(args, "quiet", False) else (
-        lambda msg: print(msg, file=sys.stderr))
+    quiet, log = job_output(args)
     r = measure(log=log)
     if not quiet:
         print(f"FTrRBM parallel-CD epoch, IP->CP size, CD-1, {r['statistic']} "

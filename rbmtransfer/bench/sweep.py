@@ -24,7 +24,7 @@ import sys
 import textwrap
 import time
 
-from rbmtransfer.bench import write_json
+from rbmtransfer.bench import job_output, write_json
 
 COUNTS = (8, 32, 128)
 CHUNK = 8
@@ -103,9 +103,7 @@ def measure(counts=COUNTS, chunk: int = CHUNK, log=print) -> dict:
 
 def job(args) -> dict:
     """The CLI job: measures, prints the table (unless --json/--quiet), writes --out."""
-    quiet = bool(getattr(args, "quiet", False) or getattr(args, "json", False))
-    log = (lambda msg: None) if getattr(args, "quiet", False) else (
-        lambda msg: print(msg, file=sys.stderr))
+    quiet, log = job_output(args)
     r = measure(log=log)
     if not quiet:
         print(f"reduced IP->CP sweep, chunk {r['chunk']} (each count a fresh process):")

@@ -24,13 +24,12 @@ from __future__ import annotations
 import functools
 import itertools
 import os
-import sys
 import time
 
 import jax
 import numpy as np
 
-from rbmtransfer.bench import load_average, time_interleaved, write_json
+from rbmtransfer.bench import job_output, load_average, time_interleaved, write_json
 from rbmtransfer.tasks import make, random_transitions
 
 NUM_ENVS = 1024
@@ -160,9 +159,7 @@ def measure(num_envs: int = NUM_ENVS, num_steps: int = NUM_STEPS, repeats: int =
 
 def job(args) -> dict:
     """The CLI job: measures, prints a short report (unless --json/--quiet), writes --out."""
-    quiet = bool(getattr(args, "quiet", False) or getattr(args, "json", False))
-    log = (lambda msg: None) if getattr(args, "quiet", False) else (
-        lambda msg: print(msg, file=sys.stderr))
+    quiet, log = job_output(args)
     result = measure(log=log)
     if not quiet:
         print(f"random-action CartPole, {result['num_envs']} envs x {result['num_steps']} steps, "

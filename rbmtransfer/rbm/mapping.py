@@ -33,10 +33,6 @@ class TrainedMapping(NamedTuple):
     history: Optional[_train.History] = None
 
 
-def _is_traced(*xs) -> bool:
-    return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(xs))
-
-
 def _takes_factors(model: Any) -> bool:
     """Whether `model.init` takes a 5th positional size (`n_factors`, as FTrRBM's does)."""
     try:
@@ -131,7 +127,7 @@ def fit(key, model: Any, source, target, n_hidden: int, n_factors: Optional[int]
     state = _fit_jit(key, model, jnp.asarray(source, jnp.float32),
                      jnp.asarray(target, jnp.float32), n_hidden, n_factors, config,
                      tuple(sorted(init_kwargs.items())))
-    if not _is_traced(state.history.finite):
+    if not _checks.is_traced(state.history.finite):
         _train.raise_if_diverged(state.history, config)
     return state
 
@@ -180,7 +176,7 @@ def map_source_to_target(key, model: Any, state, source_triplets, k: int = DEFAU
             raise ValueError(f"state.{what}_scaler has width {n} but state.params has "
                              f"{np.shape(bias)[0]} {what} units")
     ns, nt = np.shape(bias_s)[0], np.shape(bias_t)[0]
-    concrete = not _is_traced(source_triplets)
+    concrete = not _checks.is_traced(source_triplets)
     source_triplets = _checks.check_array("source_triplets", source_triplets, ndim=2,
                                           shape=(None, ns), min_len=1 if concrete else None)
     if vt_init is not None:
