@@ -27,8 +27,8 @@ For every seed (one jittable function of the key, `offline_seed`, vmapped over s
    - `trrbm`: the greedy source samples through the full (unfactored) TrRBM;
 
    all labelled with Cart-Pole's own reward and termination functions, rows in random order;
-5. LSPI on the first {1000, 2000, 5000, 8000, 10000} rows of every set (a mask over one padded
-   set: one compiled solver), from zero weights; iterations to converge and the control steps
+5. LSPI on the first {1000, 2000, 5000, 8000, 10000} rows of every set (`solve_sets`: each
+   count on its own slice, seed by seed), from zero weights; iterations to converge and the control steps
    of the greedy policy (mean balancing steps over `n_eval_starts` Cart-Pole reset states,
    3000-step cap; the same start states for every method of a seed);
 6. transition fidelity of every set (diagnostic, never used for learning).
@@ -189,10 +189,14 @@ class OfflineResult(NamedTuple):
 def solve_sets(key: Array, setup: Setup, sets, valid: Array | None = None) -> tuple:
     """LSPI on the first `n` rows of every set for every `n` in `preset.sizes`; evaluation.
 
-    Every (method, sample count) pair is solved one after the other (`lax.map` over one
-    padded set per method with prefix masks: one compiled solver). Not vmapped: LSPI's
-    batched QR and grouped products run several times slower per solve under `vmap` on CPU
-    (measured), and sequential solves also bound the memory.
+    Each sample count is solved on its own slice of the padded sets (the first `n` rows: one
+    compiled solver per count, none of them touching the rows past `n`), the sets of a count
+    one after the other (`lax.map`). Nothing here is vmapped, and under a seed vmap the
+    solves still run seed by seed (`jax.custom_batching.sequential_vmap`): on CPU LSPI's
+    grouped products run slower per solve when batched, and a batched `while_loop` runs every
+    seed for as many iterations as its slowest seed needs (measured: 1967 iterations for
+    4 seeds' 85 solves against 1329 for the mean seed). Sequential solves also bound the
+    memory.
 
     `valid` ([n_sets, n_transfer] bool, default all True) removes rows from every prefix (a
     filtered set).
@@ -200,23 +204,25 @@ def solve_sets(key: Array, setup: Setup, sets, valid: Array | None = None) -> tu
     Returns:
         `(LSPIResult with leaves [n_sets, n_sizes, ...], control steps [n_sets, n_sizes])`.
     """
-    p = setup.preset
-    masks = transfer.prefix_masks(p.n_transfer, p.sizes)
-    k_eval = key
-
-    n_methods, n_sizes = sets.a_tm1.shape[0], len(p.sizes)
+    n_methods = sets.a_tm1.shape[0]
     if valid is None:
-        valid = jnp.ones((n_methods, p.n_transfer), bool)
+        valid = jnp.ones((n_methods, setup.preset.n_transfer), bool)
+    res = _solve_prefixes(setup)(sets, valid)
+    steps = jax.vmap(jax.vmap(lambda w: control_steps(key, setup, w)))(res.weights)
+    return res, steps
 
-    def one(i):
-        tr = jax.tree.map(lambda x: x[i // n_sizes], sets)
-        return lspi(tr, setup.basis, setup.num_actions, setup.lspi_config,
-                    mask=masks[i % n_sizes] & valid[i // n_sizes])
 
-    res = jax.lax.map(one, jnp.arange(n_methods * n_sizes))
-    steps = jax.vmap(lambda w: control_steps(k_eval, setup, w))(res.weights)
-    shape = lambda x: x.reshape((n_methods, n_sizes) + x.shape[1:])
-    return jax.tree.map(shape, res), shape(steps)
+def _solve_prefixes(setup: Setup):
+    @jax.custom_batching.sequential_vmap
+    def solve(sets, valid):
+        def one(args):
+            tr, mask = args
+            return lspi(tr, setup.basis, setup.num_actions, setup.lspi_config, mask=mask)
+
+        per_size = [jax.lax.map(one, jax.tree.map(lambda x: x[:, :n], (sets, valid)))
+                    for n in setup.preset.sizes]
+        return jax.tree.map(lambda *xs: jnp.stack(xs, axis=1), *per_size)
+    return solve
 
 
 def source_policy(key: Array, setup: Setup):

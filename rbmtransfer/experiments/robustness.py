@@ -21,21 +21,20 @@ For every seed (one jittable function of the key, vmapped over seeds by
    target count, so the same per-seed values appear under both counts) and, for IP only,
    `hand_coded` (the expert mapping of `rbmtransfer.baselines.hand_coded`, also independent of
    the target count; Mountain Car has no meaningful hand mapping to Cart-Pole);
-5. LSPI from zero weights on the first {1000, 2000, ..., 10000} rows of every set (prefix masks
-   over one padded set: one compiled solver, `offline.solve_sets`), and the control steps of
+5. LSPI from zero weights on the first {1000, 2000, ..., 10000} rows of every set
+   (`offline.solve_sets`: each count on its own slice, seed by seed), and the control steps of
    its greedy policy: mean balancing steps over `n_eval_starts` Cart-Pole resets, 3000-step
    cap, the same start states for every method of a seed (`offline.control_steps`).
 
 All methods run on the same seeds, so besides each method's mean and 95% interval the report
 gives the paired difference FTrRBM - sparse coding per seed (mean and 95% interval).
 
-Cost. The seeds run in chunks, one `sweep.run` call each (vmapped; the sets of a seed go one
-after the other through `lax.map`, the 10 sample counts are vmapped: 10 LSPI solves on
-10000-row padded sets per seed at a time), compiled once for all chunks; the default chunk
-keeps the estimated peak within half of physical memory (`SEED_BYTES`), and a seed's result
-does not depend on the chunking (`sweep.run` keys each seed by its integer alone). The prefix
-masks make every sample count cost a full 10000-row solve (the price of compiling once).
-Measured wall times are in the JSON (`wall_s`, with the machine's load average).
+Cost. The seeds run in chunks, one `sweep.run` call each (vmapped, except LSPI, which
+`offline.solve_sets` runs seed by seed, set by set, on each count's own slice), compiled once
+for all chunks; the default chunk keeps the estimated peak within half of physical memory
+(`SEED_BYTES`), and a seed's result does not depend on the chunking (`sweep.run` keys each
+seed by its integer alone). Measured wall times are in the JSON (`wall_s`, with the machine's
+load average).
 """
 from __future__ import annotations
 
