@@ -173,33 +173,43 @@ class _Scorer(NamedTuple):
     reward_aware: bool
     target_outcome: str
 
-    def state_part(self, slots, signs, scales):
+    def state_part(self, slots, signs, scales, row_actions):
+        """The mapped rows under one state map, with the model's rollouts and the target
+        labels for each option of `row_actions` [n_opts, n] (a target action per row)."""
         smap = to_statemap(Correspondence(slots, signs, scales, jnp.zeros((1,), jnp.int32), 1),
                            self.dt, self.n_ta)
         ms = jax.vmap(sm.map_states, (None, 0, 0))
         s0 = ms(smap, self.rows.s_tm1, self.rows.fill_tm1)
         s1 = ms(smap, self.rows.s_t, self.rows.fill_t)
-        eye = jnp.eye(self.n_ta, dtype=jnp.float32)
-        roll = jax.vmap(jax.vmap(sm.rollout_changes, (None, None, 0, None)),
+        onehot = jax.nn.one_hot(row_actions, self.n_ta, dtype=jnp.float32)
+        roll = jax.vmap(jax.vmap(sm.rollout_changes, (None, None, 0, 0)),
                         (None, None, None, 0))
-        pred = roll(self.model, self.mstate, s0, eye)               # [n_ta, n, K, dt]
+        pred = roll(self.model, self.mstate, s0, onehot)             # [n_opts, n, K, dt]
         if self.reward_aware:
-            rew = jax.vmap(jax.vmap(self.target.reward, (0, None, 0, None)),
-                           (None, 0, None, None))(s0, jnp.arange(self.n_ta), s1,
-                                                  self.target_params)   # [n_ta, n]
+            rew = jax.vmap(jax.vmap(self.target.reward, (0, 0, 0, None)),
+                           (None, 0, None, None))(s0, row_actions, s1,
+                                                  self.target_params)   # [n_opts, n]
             term = jax.vmap(self.target.terminated, (0, None))(s1, self.target_params)
             good = sm.target_good(self.outcome, rew, term[None], self.target_outcome)
         else:
-            good = jnp.zeros((self.n_ta, s0.shape[0]), bool)
+            good = jnp.zeros(row_actions.shape, bool)
         return smap.mapped, s1 - s0, sm.box_weights(self.mstate, s0), pred, good
 
-    def __call__(self, slots, signs, scales, action_maps):
+    def __call__(self, slots, signs, scales, action_maps, per_map: bool = False):
         """(dynamics error [n_am], steps [n_am], reward agreement [n_am]) of one state map
-        (slots, signs, scales [ds]) under each action map of `action_maps` [n_am, n_sa]."""
-        mapped, change, w, pred, good = self.state_part(slots, signs, scales)
+        (slots, signs, scales [ds]) under each action map of `action_maps` [n_am, n_sa].
+
+        The model is rolled out under every target action once and shared by the action
+        maps, or with `per_map` under each map's own actions (cheaper for one or two maps)."""
+        n_am, n = action_maps.shape[0], self.rows.a_tm1.shape[0]
         ta = action_maps[:, self.rows.a_tm1]                          # [n_am, n]
-        rows = jnp.arange(change.shape[0])
-        sel = pred[ta, rows[None, :]]                                 # [n_am, n, K, dt]
+        if per_map:
+            opts, pick = ta, jnp.broadcast_to(jnp.arange(n_am)[:, None], (n_am, n))
+        else:
+            opts, pick = jnp.broadcast_to(jnp.arange(self.n_ta)[:, None], (self.n_ta, n)), ta
+        mapped, change, w, pred, good = self.state_part(slots, signs, scales, opts)
+        rows = jnp.arange(n)
+        sel = pred[pick, rows[None, :]]                               # [n_am, n, K, dt]
         ks = jnp.arange(1, sm.MAX_STEPS + 1)
 
         def one(p_am):                                                # [n, K, dt]
@@ -211,7 +221,7 @@ class _Scorer(NamedTuple):
         dyn, steps = jax.vmap(one)(sel)
         if not self.reward_aware:
             return dyn, steps, jnp.full(dyn.shape, 0.5, jnp.float32)
-        good_t = good[ta, rows[None, :]]                              # [n_am, n]
+        good_t = good[pick, rows[None, :]]                            # [n_am, n]
         good_s = self.rows.r_t > self.outcome.source_mid
         ba = jax.vmap(sm.balanced_accuracy, (0, None))(good_t, good_s)
         return dyn, steps, jnp.where(self.outcome.source_varies, ba, 0.5)
@@ -292,10 +302,13 @@ def _search(scorer: _Scorer, family: Correspondence, coarse: tuple, fine_octaves
             col = jnp.arange(ds) == i
             scales = scales * jnp.where(col[None, None, :], factors[None, :, None], 1.0)
             rep = lambda x: jnp.repeat(x[:, None], nf, 1).reshape((k * nf,) + x.shape[1:])
+            # One chunk for the default n_top * nf = 72 candidates: padding to two chunks
+            # of 64 cost almost half of each sweep.
             dyn, st, ba = _chunked_map(
-                lambda a, b, c, d: jax.tree.map(lambda x: x[0], scorer(a, b, c, d[None])),
+                lambda a, b, c, d: jax.tree.map(lambda x: x[0],
+                                                scorer(a, b, c, d[None], per_map=True)),
                 (rep(cur.slots), rep(cur.signs), scales.reshape(k * nf, ds),
-                 rep(cur.actions)), 64)
+                 rep(cur.actions)), 128)
             dyn, st, ba = dyn.reshape(k, nf), st.reshape(k, nf), ba.reshape(k, nf)
             ba_ref = jnp.maximum(ba_ref, jnp.max(ba))
             j = jnp.argmin(_lexicographic(dyn, ba, ba_ref, tolerance), axis=1)
@@ -334,7 +347,7 @@ class SearchSettings(NamedTuple):
     reward_aware: bool = True
     coarse_scales: tuple = (0.25, 0.5, 1.0, 2.0, 4.0)
     fine_octaves: float = 2.0
-    sweeps: int = 2
+    sweeps: int = 3
     n_top: int = 8
     tolerance: float = 0.005
     max_null_ratio: float = 0.5
@@ -458,7 +471,7 @@ def search_core(key: Array, source: Array, target_data: Array, source_task, sour
 
 def search_mapping(source, source_params, target, target_params, *,
                    reward_aware: bool = True, coarse_scales: tuple = (0.25, 0.5, 1.0, 2.0, 4.0),
-                   fine_octaves: float = 2.0, sweeps: int = 2, n_top: int = 8,
+                   fine_octaves: float = 2.0, sweeps: int = 3, n_top: int = 8,
                    tolerance: float = 0.005, max_null_ratio: float = 0.5,
                    n_score_rows: int = 600, next_state: str = "mapped",
                    fallback: bool = True, target_outcome: str = "terminated",
@@ -475,7 +488,10 @@ def search_mapping(source, source_params, target, target_params, *,
         coarse_scales: common scales every discrete candidate is scored at first.
         fine_octaves: half-width (octaves) of each variable's first half-octave scale grid
           in the second stage (0: no per-variable scale fit).
-        sweeps: coordinate-descent sweeps over the variables in the second stage.
+        sweeps: coordinate-descent sweeps over the variables in the second stage (3: on
+          development seeds 300-309 of IP->CP a third sweep moved the angular velocity's
+          scale of 1 seed in 10, from 0.39 to 0.55, a fourth only that seed's again, to 0.60;
+          2 had been chosen on seeds 100-103).
         n_top: discrete candidates carried into the second stage (and kept in `state.top`).
         tolerance: reward-agreement band of the lexicographic choice.
         max_null_ratio: `state.informative` is `score / null_score < max_null_ratio`.

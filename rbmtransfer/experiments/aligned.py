@@ -68,7 +68,8 @@ class AlignSetup(NamedTuple):
 
 def make_align_setup(source, source_params, target, target_params, n_hidden: int,
                      n_factors: int, rbm_max_epochs: int) -> AlignSetup:
-    """The `align` mappings with their default settings (chosen on seeds 100-103)."""
+    """The `align` mappings with their default settings (chosen on seeds 100-103; the
+    search's third sweep on 300-309)."""
     search = search_mapping(source, source_params, target, target_params)
     return AlignSetup(
         search=search,
