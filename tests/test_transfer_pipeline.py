@@ -2,11 +2,15 @@
 import argparse
 import json
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from rbmtransfer import tasks
 from rbmtransfer.experiments import figures, offline
 from rbmtransfer.experiments import preset as fig_preset
+from rbmtransfer.rl.lspi import lspi
 
 
 def _args(tmp_path, **kw):
@@ -107,3 +111,36 @@ def test_bad_arguments(tmp_path):
         fig_preset.preset("ip_mc")
     with pytest.raises(ValueError, match="seeds"):
         figures.ip_cp_job(_args(tmp_path, seeds=0))
+
+
+def test_solve_sets_vmapped_over_seeds_equals_seed_by_seed_and_each_count_its_own_slice(key):
+    setup = fig_preset.cached_setup(fig_preset.preset("ip_cp", small=True))
+    p = setup.preset
+    tt, tp = setup.target, setup.target_params
+
+    def seed_sets(k):
+        k1, k2 = jax.random.split(k)
+        return jax.tree.map(lambda *x: jnp.stack(x),
+                            tasks.random_transitions(k1, tt, tp, p.n_transfer),
+                            tasks.random_transitions(k2, tt, tp, p.n_transfer))
+    keys = jax.random.split(key, 3)
+    sets = jax.vmap(seed_sets)(keys)
+    valid = jax.random.bernoulli(jax.random.fold_in(key, 1), 0.8, (3, 2, p.n_transfer))
+    solve = jax.jit(lambda k, s, v: offline.solve_sets(k, setup, s, v))
+    res, steps = jax.jit(jax.vmap(lambda k, s, v: offline.solve_sets(k, setup, s, v)))(
+        keys, sets, valid)
+    assert steps.shape == res.iterations.shape == (3, 2, len(p.sizes))
+    for i in range(3):
+        res_i, steps_i = solve(keys[i], jax.tree.map(lambda x: x[i], sets), valid[i])
+        np.testing.assert_array_equal(res.iterations[i], res_i.iterations)
+        np.testing.assert_allclose(res.weights[i], res_i.weights, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(steps[i], steps_i)
+    # Each count is LSPI on the first n rows alone (the valid ones among them).
+    for c, n in enumerate(p.sizes):
+        tr = jax.tree.map(lambda x: x[0, 1, :n], sets)
+        direct = lspi(tr, setup.basis, setup.num_actions, setup.lspi_config,
+                      mask=valid[0, 1, :n])
+        np.testing.assert_array_equal(res.iterations[0, 1, c], direct.iterations)
+        # Eager against jitted float32 LSTDQ solves (relative error ~4e-5 each, see
+        # rbmtransfer.rl.lspi), compounded over the iterations.
+        np.testing.assert_allclose(res.weights[0, 1, c], direct.weights, rtol=2e-3, atol=1e-4)
