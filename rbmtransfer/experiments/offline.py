@@ -28,9 +28,9 @@ For every seed (one jittable function of the key, `offline_seed`, vmapped over s
 
    all labelled with Cart-Pole's own reward and termination functions, rows in random order;
 5. LSPI on the first {1000, 2000, 5000, 8000, 10000} rows of every set (`solve_sets`: each
-   count on its own slice, seed by seed), from zero weights; iterations to converge and the control steps
-   of the greedy policy (mean balancing steps over `n_eval_starts` Cart-Pole reset states,
-   3000-step cap; the same start states for every method of a seed);
+   count on its own slice, seed by seed), from zero weights; iterations to converge and the
+   control steps of the greedy policy (mean balancing steps over `n_eval_starts` Cart-Pole
+   reset states, 3000-step cap; the same start states for every method of a seed);
 6. transition fidelity of every set (diagnostic, never used for learning).
 
 `offline_seed` also returns the first `online_init` FTrRBM-transferred samples: the start of
