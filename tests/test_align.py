@@ -247,3 +247,20 @@ def test_score_candidates_reproduces_the_search_scores(pair):
         k, src, tgt, c, st_task, sp, base, bp, settings))(jax.random.key(4), st.top)
     np.testing.assert_allclose(np.asarray(dyn), np.asarray(st.top_scores), rtol=1e-4)
     assert float(dyn[0]) == pytest.approx(float(st.score), rel=1e-4)
+
+
+def test_rollouts_under_each_maps_own_actions_score_as_the_shared_ones(pair):
+    from rbmtransfer.align import search as search_module
+
+    base, bp, st_task, sp, src, tgt = pair
+    settings = search_module.check_settings(search_module.SearchSettings(n_score_rows=300))
+    scorer, _, _ = search_module._scorer(jax.random.key(5), src, tgt, st_task, sp, base, bp,
+                                         settings, align.ridge_dynamics())
+    maps = jnp.array([[1, 0], [0, 0], [0, 1]], jnp.int32)
+    slots, signs = jnp.array([1, 0], jnp.int32), jnp.array([-1.0, 1.0], jnp.float32)
+    for scales in (jnp.array([0.5, 2.0]), jnp.array([1.3, 0.7])):
+        shared = jax.jit(lambda sc: scorer(slots, signs, sc, maps))(scales)
+        own = jax.jit(lambda sc: scorer(slots, signs, sc, maps, per_map=True))(scales)
+        np.testing.assert_allclose(own[0], shared[0], rtol=1e-5)
+        np.testing.assert_array_equal(own[1], shared[1])
+        np.testing.assert_allclose(own[2], shared[2], rtol=1e-6)
