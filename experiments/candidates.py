@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rbmtransfer import sweep, tasks, transfer
+from rbmtransfer import sweep, transfer
 from rbmtransfer.align import search as search_module
 from rbmtransfer.experiments import aligned, offline
 from rbmtransfer.experiments.preset import cached_setup, preset
@@ -50,14 +50,7 @@ def seed_fn(setup):
 
     def one(key):
         # The key schedule of offline.offline_seed / transfer_sets / aligned.aligned_sets.
-        k_map, k_pol, k_sets, k_solve, _, _ = jax.random.split(key, 6)
-        src, tgt = offline.random_data(k_map, setup)
-        policy = offline.source_policy(k_pol, setup)
-        sets_keys = jax.random.split(k_sets, 12)
-        greedy = transfer.policy_transitions(sets_keys[0], setup.source, setup.source_params,
-                                             *policy, setup.preset.n_transfer)
-        greedy_tr = tasks.to_triplets(greedy, setup.source_params)
-        align_keys = jax.random.split(sets_keys[6], 12)
+        src, tgt, greedy_tr, _, align_keys, k_solve = offline.seed_inputs(key, setup)
         k_fit, k_apply, k_rand = align_keys[0], align_keys[7], align_keys[9]
         st = search_module.search_core(k_fit, src, tgt, setup.source, setup.source_params,
                                        tt, tp, search_module.check_settings(settings),

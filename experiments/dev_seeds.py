@@ -24,7 +24,6 @@ from rbmtransfer import sweep, tasks, transfer
 from rbmtransfer.align import search as search_module
 from rbmtransfer.experiments import aligned, offline
 from rbmtransfer.experiments.preset import cached_setup, preset
-from rbmtransfer.rl.lspi import lspi
 
 SIZES = (2000, 5000, 10000)
 RESULTS = pathlib.Path(__file__).resolve().parent / "results" / "ip_cp"
@@ -42,18 +41,11 @@ def parse(variant: str) -> dict:
 
 def seed_fn(setup, variants):
     tt, tp = setup.target, setup.target_params
-    masks = transfer.prefix_masks(setup.preset.n_transfer, SIZES)
+    # The job's setup, solved and evaluated at SIZES only.
+    solve_setup = setup._replace(preset=setup.preset._replace(sizes=SIZES))
 
     def one(key):
-        # The key schedule of offline.offline_seed / transfer_sets / aligned.aligned_sets.
-        k_map, k_pol, k_sets, k_solve, _, _ = jax.random.split(key, 6)
-        src, tgt = offline.random_data(k_map, setup)
-        policy = offline.source_policy(k_pol, setup)
-        ks = jax.random.split(k_sets, 12)
-        greedy = transfer.policy_transitions(ks[0], setup.source, setup.source_params, *policy,
-                                             setup.preset.n_transfer)
-        greedy_tr = tasks.to_triplets(greedy, setup.source_params)
-        ak = jax.random.split(ks[6], 12)
+        src, tgt, greedy_tr, ks, ak, k_solve = offline.seed_inputs(key, setup)
         sets, choices = [], []
         for v in variants:
             st = search_module.search_core(
@@ -66,13 +58,7 @@ def seed_fn(setup, variants):
         sets.append(transfer.shuffle_rows(ks[1], tasks.random_transitions(
             ks[2], tt, tp, setup.preset.n_transfer)))
         stacked = jax.tree.map(lambda *x: jnp.stack(x), *sets)
-
-        def solve(tr):
-            return jax.lax.map(lambda m: lspi(tr, setup.basis, setup.num_actions,
-                                              setup.lspi_config, mask=m).weights, masks)
-        weights = jax.lax.map(solve, stacked)
-        steps = jax.vmap(jax.vmap(lambda w: offline.control_steps(k_solve, setup, w)))(weights)
-        return steps, choices
+        return offline.solve_sets(k_solve, solve_setup, stacked)[1], choices
     return one
 
 

@@ -20,13 +20,13 @@ import numpy as np
 from rbmtransfer._types import Transitions
 
 
-def _is_concrete(x) -> bool:
-    return not isinstance(x, jax.core.Tracer)
-
-
 def is_traced(*xs) -> bool:
     """Whether any leaf of `xs` is a tracer (the call runs under `jax.jit`/`jax.vmap`)."""
     return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(xs))
+
+
+def _is_concrete(x) -> bool:
+    return not is_traced(x)
 
 
 def check_array(name: str, x, *, ndim: int | None = None, shape: Sequence[int | None] | None = None,
@@ -342,7 +342,7 @@ def check_transitions(name: str, transitions, *, state_dim: int | None = None,
     if mask is not None:
         mask = check_array("mask", mask, shape=(n,), finite=False)
     if num_actions is not None:
-        if mask is not None and not not _is_concrete(mask) and not not _is_concrete(a):
+        if mask is not None and not is_traced(mask, a):
             a = np.asarray(a)[np.asarray(mask).astype(bool)]
         check_actions(f"{name}.a_tm1", a, num_actions)
     return n

@@ -144,6 +144,30 @@ def transfer_sets(key: Array, setup: Setup, maps: Mappings, policy, src_random: 
     return jax.tree.map(lambda *xs: jnp.stack(xs), *sets), valid, greedy, diag
 
 
+class SeedInputs(NamedTuple):
+    """What `offline_seed` draws for one seed before its mappings transfer anything, with
+    its key schedule (for diagnostics that must see the job's own data)."""
+    source_random: Array    # [m, 2ds+1] the random source triplets
+    target_random: Array    # [n, 2dt+1] the random target triplets
+    greedy_tr: Array        # [n_transfer, 2ds+1] the greedy source triplets
+    set_keys: Array         # [12] the keys of `transfer_sets`' slots
+    align_keys: Array       # [12] the keys of `aligned.aligned_sets`' slots
+    solve_key: Array        # the key of `solve_sets` (the evaluation starts)
+
+
+def seed_inputs(key: Array, setup: Setup) -> SeedInputs:
+    """The seed's random triplets, SARSA policy samples and keys, as `offline_seed` draws
+    them (its fitted mappings aside)."""
+    k_map, k_pol, k_sets, k_solve, _, _ = jax.random.split(key, 6)
+    src, tgt = random_data(k_map, setup)
+    policy = source_policy(k_pol, setup)
+    set_keys = jax.random.split(k_sets, 12)
+    greedy = transfer.policy_transitions(set_keys[0], setup.source, setup.source_params,
+                                         *policy, setup.preset.n_transfer)
+    return SeedInputs(src, tgt, tasks.to_triplets(greedy, setup.source_params), set_keys,
+                      jax.random.split(set_keys[6], 12), k_solve)
+
+
 def control_steps(key: Array, setup: Setup, weights: Array) -> Array:
     """Mean balancing steps of the greedy policy of `weights` over `n_eval_starts` resets.
 
