@@ -147,6 +147,37 @@ def test_dynamics_model_explains_cartpole_inside_its_data():
     assert float(jnp.sqrt(jnp.mean(err ** 2))) < 0.05
 
 
+@pytest.mark.parametrize("next_state", ["mapped", "model"])
+def test_transferred_next_states_follow_the_transferred_action(next_state):
+    ip, ipp = tasks.make("pendulum")
+    cp, cpp = tasks.make("cartpole")
+    src = transfer.random_triplets(jax.random.key(0), ip, ipp, 300)
+    tgt = transfer.random_triplets(jax.random.key(1), cp, cpp, 500)
+    model = align.ridge_dynamics()
+    mstate = model.fit(tgt, cpp.action_values)
+    c = Correspondence(jnp.array([2, 3]), jnp.array([1.0, -1.0]), jnp.array([0.8, 0.5]),
+                       jnp.array([2, 0]), jnp.int32(2))
+    smap = to_statemap(c, 4, 3)
+    out = sm.transfer_triplets(jax.random.key(2), smap, model, mstate, tgt, src,
+                               ipp.action_values, next_state, c.steps)
+    s, a, s2 = out[:, :4], out[:, 4], out[:, 5:]
+    a_src = sm.decode_actions(ipp.action_values, src[:, 2])
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(cpp.action_values)[
+        np.asarray(c.actions)[np.asarray(a_src)]])
+    np.testing.assert_allclose(s[:, 2:], np.asarray(src[:, :2]) * np.array([0.8, -0.5]), rtol=1e-6)
+    # The cart (unmapped) starts at real target states: rows of the target data.
+    assert np.all(np.any(np.all(np.asarray(s[:, None, :2]) == np.asarray(tgt[None, :, :2]),
+                                axis=-1), axis=1))
+    onehot = jax.nn.one_hot(sm.decode_actions(cpp.action_values, a), 3)
+    pred = s + jax.vmap(sm.rollout_change, (None, None, 0, 0, None))(model, mstate, s,
+                                                                       onehot, 2)
+    # The model completes the cart's motion under the transferred action (in both modes);
+    # "mapped" keeps the pole's next state mapped from the source's own.
+    np.testing.assert_allclose(s2[:, :2], pred[:, :2], rtol=1e-5, atol=1e-6)
+    pole = pred[:, 2:] if next_state == "model" else np.asarray(src[:, 3:]) * np.array([0.8, -0.5])
+    np.testing.assert_allclose(s2[:, 2:], pole, rtol=1e-5, atol=1e-6)
+
+
 def test_same_key_same_result_jit_equals_eager_vmap_equals_loop(pair):
     base, bp, st_task, sp, src, tgt = pair
     m = align.search_mapping(st_task, sp, base, bp, n_score_rows=300, n_top=2, sweeps=1)

@@ -496,7 +496,8 @@ def search_mapping(source, source_params, target, target_params, *,
         tolerance: reward-agreement band of the lexicographic choice.
         max_null_ratio: `state.informative` is `score / null_score < max_null_ratio`.
         n_score_rows: random source triplets the candidates are scored on.
-        next_state: "mapped" (the source's `s'` mapped) or "model" (the target model's `s'`).
+        next_state: "mapped" (the source's `s'` mapped, the unmapped target variables
+          completed by the target model) or "model" (the target model's `s'`).
         fallback: when not informative, `apply` returns the real target triplets instead.
         target_outcome: what "good in the target" means for the reward agreement:
           "terminated" (not terminated) or "reward" (reward above the data's midrange).

@@ -3,8 +3,9 @@
 For one seed, from the same random source and target triplets the RBMs learn from and the
 same greedy source triplets they transfer:
 
-- `search`: `search_mapping` (reward-aware, `s'` mapped from the source, falls back to the
-  real target samples when it is no better than its null);
+- `search`: `search_mapping` (reward-aware, `s'` mapped from the source and completed by the
+  target model where unmapped, falls back to the real target samples when it is no better
+  than its null);
 - `search_model`: the same search, `s'` from the target model;
 - `search_filtered`: `search`'s samples without those the target model, inside its data
   box, cannot explain (normalised residual above 1: an error as large as a typical change);
@@ -117,7 +118,8 @@ LEARNERS = ("search", "search_dynamics_only", "master", "search_no_dynamics")
 
 def residuals(state, triplets: Array, dt: int) -> tuple[Array, Array]:
     """Per-row normalised residual [n] of target triplets under the search's model (over the
-    steps its choice spans), and whether the row lies in the model's data box [n]."""
+    steps its choice spans, averaged over the mapped variables: the model itself completes
+    the others), and whether the row lies in the model's data box [n]."""
     mstate = state.model
     s, a, s2 = triplets[:, :dt], triplets[:, dt], triplets[:, dt + 1:]
     n_ta = mstate.action_values.shape[0]
@@ -125,7 +127,9 @@ def residuals(state, triplets: Array, dt: int) -> tuple[Array, Array]:
     k = _search.steps_of(state)
     pred = jax.vmap(sm.rollout_change, (None, None, 0, 0, None))(
         _MODEL, mstate, s, onehot, k)
-    res = jnp.mean(((s2 - s - pred) / (k * mstate.delta_std)[None, :]) ** 2, axis=1)
+    mapped = _search.statemap_of(state, dt, n_ta).mapped
+    sq = ((s2 - s - pred) / (k * mstate.delta_std)[None, :]) ** 2
+    res = jnp.sum(sq * mapped[None, :], axis=1) / jnp.maximum(jnp.sum(mapped), 1.0)
     return res, sm.box_weights(mstate, s) > 0.5
 
 
