@@ -3,9 +3,7 @@
     python experiments/dev_seeds.py [first_seed] [end_seed] [variant,variant,...]
 
 A variant is `default` or `+`-joined `name=int` overrides of `SearchSettings`, e.g.
-`sweeps=4` or `n_score_rows=1500+sweeps=4`; a `+data_fill` part takes the unmapped
-variables of the transferred `s'` from the fill rows' own `s'` (real target motion under
-the fill row's action) instead of the target model's completion. Per seed (default 300-309; the reported runs use
+`sweeps=4` or `n_score_rows=1500+sweeps=4`. Per seed (default 300-309; the reported runs use
 0-19, the defaults were chosen on 100-103) and with the key schedule of `rbmtransfer run
 ip-cp` (so the same kind of random triplets, SARSA policy and greedy source triplets): the
 search with each variant, its transferred greedy samples, the hand-coded mapping's and
@@ -28,7 +26,6 @@ from rbmtransfer.experiments import aligned, offline
 from rbmtransfer.experiments.preset import cached_setup, preset
 
 SIZES = (2000, 5000, 10000)
-DATA_FILL = "data_fill"
 RESULTS = pathlib.Path(__file__).resolve().parent / "results" / "ip_cp"
 
 
@@ -36,20 +33,10 @@ def parse(variant: str) -> dict:
     """`SearchSettings` overrides of a variant name (see the module docstring)."""
     out = {}
     for part in variant.split("+"):
-        if part not in ("default", DATA_FILL):
+        if part != "default":
             name, value = part.split("=")
             out[name] = int(value)
     return out
-
-
-def data_fill(key, state, out, dt: int):
-    """`out` with the unmapped variables of `s'` taken from the fill rows (the rows
-    `statemap.transfer_triplets` drew with the same key) instead of the model's completion."""
-    data = state.target_data
-    fill = data[jax.random.randint(key, (out.shape[0],), 0, data.shape[0])]
-    mapped = search_module.statemap_of(state, dt, 1).mapped > 0
-    filled = out.at[:, dt + 1:].set(jnp.where(mapped[None], out[:, dt + 1:], fill[:, dt + 1:]))
-    return jnp.where(state.informative, filled, out)       # a fallback stays real rows
 
 
 def seed_fn(setup, variants):
@@ -64,10 +51,7 @@ def seed_fn(setup, variants):
             st = search_module.search_core(
                 ak[0], src, tgt, setup.source, setup.source_params, tt, tp,
                 search_module.SearchSettings(**parse(v)), aligned._MODEL)
-            out = setup.align.search.apply(ak[7], st, greedy_tr)
-            if DATA_FILL in v.split("+"):
-                out = data_fill(ak[7], st, out, tt.state_dim)
-            sets.append(transfer.label(out, tt, tp))
+            sets.append(transfer.label(setup.align.search.apply(ak[7], st, greedy_tr), tt, tp))
             choices.append((st.choice, st.ratio, st.informative))
         hand = setup.hand_coded.fit(None, greedy_tr, jnp.zeros((1, 2 * tt.state_dim + 1)))
         sets.append(transfer.transfer(ks[4], setup.hand_coded, hand, greedy_tr, tt, tp))

@@ -169,12 +169,14 @@ def test_transferred_next_states_follow_the_transferred_action(next_state):
     assert np.all(np.any(np.all(np.asarray(s[:, None, :2]) == np.asarray(tgt[None, :, :2]),
                                 axis=-1), axis=1))
     onehot = jax.nn.one_hot(sm.decode_actions(cpp.action_values, a), 3)
-    pred = s + jax.vmap(sm.rollout_change, (None, None, 0, 0, None))(model, mstate, s,
-                                                                       onehot, 2)
-    # The model completes the cart's motion under the transferred action (in both modes);
-    # "mapped" keeps the pole's next state mapped from the source's own.
+    roll = jax.vmap(sm.rollout_change, (None, None, 0, 0, None))
+    # "model": every variable from the model over the candidate's 2 steps; "mapped": the
+    # pole mapped from the source's own next state, the cart (unmapped) completed by one
+    # model step under the transferred action.
+    pred = s + roll(model, mstate, s, onehot, 2 if next_state == "model" else 1)
     np.testing.assert_allclose(s2[:, :2], pred[:, :2], rtol=1e-5, atol=1e-6)
-    pole = pred[:, 2:] if next_state == "model" else np.asarray(src[:, 3:]) * np.array([0.8, -0.5])
+    pole = (pred[:, 2:] if next_state == "model"
+            else np.asarray(src[:, 3:]) * np.array([0.8, -0.5]))
     np.testing.assert_allclose(s2[:, 2:], pole, rtol=1e-5, atol=1e-6)
 
 
@@ -203,12 +205,35 @@ def test_same_key_same_result_jit_equals_eager_vmap_equals_loop(pair):
 def test_fallback_returns_the_real_target_samples(pair):
     base, bp, st_task, sp, src, tgt = pair
     m = align.search_mapping(st_task, sp, base, bp, reward_aware=False, n_top=2, sweeps=1,
-                             max_null_ratio=1e-9)     # nothing can pass: forced fallback
+                             max_null_ratio=1e-9,     # nothing can pass: forced fallback
+                             fallback="real")
     st = m.fit(jax.random.key(0), src, tgt)
     assert not bool(st.informative)
     assert "NO better than its null" in align.describe(st)
     out = m.apply(jax.random.key(1), st, jnp.concatenate([src, src])[:2000])
     np.testing.assert_array_equal(out, tgt[jnp.arange(2000) % tgt.shape[0]])
+
+
+def test_fallback_runs_random_episodes_in_the_target_model():
+    ip, ipp = tasks.make("pendulum")
+    cp, cpp = tasks.make("cartpole")
+    src = transfer.random_triplets(jax.random.key(0), ip, ipp, 600)
+    tgt = transfer.random_triplets(jax.random.key(1), cp, cpp, 1000)   # 4 steps from upright
+    m = align.search_mapping(ip, ipp, cp, cpp, n_top=2, sweeps=1, max_null_ratio=1e-9)
+    st = m.fit(jax.random.key(2), src, tgt)
+    assert not bool(st.informative)
+    out = m.apply(jax.random.key(3), st, jnp.concatenate([src] * 9))          # 5400 rows
+    np.testing.assert_array_equal(out, m.apply(jax.random.key(3), st, jnp.concatenate([src] * 9)))
+    s, a, s2 = out[:, :4], out[:, 4], out[:, 5:]
+    onehot = jax.nn.one_hot(sm.decode_actions(cpp.action_values, a), 3)
+    step = jax.vmap(sm.rollout_change, (None, None, 0, 0, None))(align.ridge_dynamics(),
+                                                                  st.model, s, onehot, 1)
+    np.testing.assert_allclose(s2, s + step, rtol=1e-5, atol=1e-5)
+    # The real triplets never fail; the model's episodes run on until Cart-Pole's own
+    # termination ends them, under each of the three forces.
+    assert not np.any(np.asarray(transfer.label(tgt, cp, cpp).terminated_t))
+    assert 0.005 < float(jnp.mean(transfer.label(out, cp, cpp).terminated_t)) < 0.2
+    assert set(np.asarray(a).tolist()) == set(np.asarray(cpp.action_values).tolist())
 
 
 def test_bad_input_is_rejected_before_any_compile(pair):

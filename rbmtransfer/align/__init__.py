@@ -13,10 +13,13 @@ transitions. Each learner is an `rbmtransfer.mapping.Mapping` (`fit(key, source,
   (`refine`).
 - `paired_rbm_mapping`: the paper's FTrRBM trained on pairs proposed by a learned mapping
   (`paired`).
+- `model_task`: the fitted target model as a task (the search's default fallback runs
+  random episodes in it).
 - `statemap`: the map representation and the scores.
 """
-from rbmtransfer.align import dynamics, paired, refine, search, statemap
+from rbmtransfer.align import dynamics, model_task, paired, refine, search, statemap
 from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics, ridge_dynamics
+from rbmtransfer.align.model_task import ModelTaskParams
 from rbmtransfer.align.paired import PairedState, nearest_rows, paired_rbm_mapping
 from rbmtransfer.align.refine import RefinedState, refined_mapping
 from rbmtransfer.align.search import (
@@ -30,8 +33,8 @@ from rbmtransfer.align.search import (
 from rbmtransfer.align.statemap import StateMap
 
 __all__ = [
-    "Correspondence", "DynamicsModel", "PairedState", "RefinedState", "RidgeDynamics",
-    "SearchState", "StateMap", "candidate_family", "describe", "dynamics", "master_mapping",
-    "nearest_rows", "paired", "paired_rbm_mapping", "refine", "refined_mapping",
-    "ridge_dynamics", "search", "search_mapping", "statemap",
+    "Correspondence", "DynamicsModel", "ModelTaskParams", "PairedState", "RefinedState",
+    "RidgeDynamics", "SearchState", "StateMap", "candidate_family", "describe", "dynamics",
+    "master_mapping", "model_task", "nearest_rows", "paired", "paired_rbm_mapping", "refine",
+    "refined_mapping", "ridge_dynamics", "search", "search_mapping", "statemap",
 ]

@@ -197,7 +197,8 @@ def refine_from_search(key, st: _search.SearchState, source, target_data, source
 def refined_mapping(source, source_params, target, target_params, *, n_restarts: int = 4,
                     steps: int = 200, learning_rate: float = 1e-2, mmd_weight: float = 0.1,
                     cycle_weight: float = 0.0, anchor_weight: float = 10.0,
-                    structure: str = "slots", next_state: str = "mapped", fallback: bool = True,
+                    structure: str = "slots", next_state: str = "mapped",
+                    fallback: str = "model_episodes",
                     model: DynamicsModel | None = None, name: str = "refined",
                     **search_kwargs) -> Mapping:
     """A `Mapping` that refines the search's best candidates continuously (module docstring).

@@ -24,9 +24,11 @@ the mapped source transitions. Here:
 - Null: the same search on the same source rows with their `s'` permuted across rows (no
   dynamics left to match). `state.ratio = score / null_score`; `state.informative` is
   `ratio < max_null_ratio`. When it is False the mapping found nothing the null could not,
-  `describe(state)` says so, and with `fallback=True` `apply` returns the real target
-  triplets the mapping was fitted on (in order, repeated to the requested count) instead of
-  transferred ones.
+  `describe(state)` says so, and `apply` falls back instead of transferring: by default
+  (`fallback="model_episodes"`) to random episodes run inside the fitted target model from
+  the real target states (`rbmtransfer.align.model_task`), with `fallback="real"` to the
+  real target triplets the mapping was fitted on (in order, repeated to the requested
+  count); `fallback="off"` transfers anyway.
 
 All candidates of a stage are scored in one vmapped call; `fit` and `apply` are pure and
 jittable and vmap over seeds. Every candidate family, grid and threshold is static.
@@ -42,6 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rbmtransfer._checks import check_array, check_choice, check_positive, is_traced
+from rbmtransfer.align import model_task
 from rbmtransfer.align import statemap as sm
 from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics, ridge_dynamics
 from rbmtransfer.mapping import Mapping
@@ -342,6 +345,10 @@ def _target_labels(target, target_params, data: Array, dt: int):
     return r.astype(jnp.float32), term
 
 
+# What `apply` returns when a fit is not informative (see `search_mapping`).
+FALLBACKS = ("model_episodes", "real", "off")
+
+
 class SearchSettings(NamedTuple):
     """The static settings of `search_mapping` (hashable)."""
     reward_aware: bool = True
@@ -353,7 +360,7 @@ class SearchSettings(NamedTuple):
     max_null_ratio: float = 0.5
     n_score_rows: int = 600
     next_state: str = "mapped"
-    fallback: bool = True
+    fallback: str = "model_episodes"
     target_outcome: str = "terminated"
 
 
@@ -376,8 +383,7 @@ def check_settings(st: SearchSettings) -> SearchSettings:
         raise ValueError(f"max_null_ratio must be a positive number, got {st.max_null_ratio!r}")
     check_choice("next_state", st.next_state, ("mapped", "model"))
     check_choice("target_outcome", st.target_outcome, ("terminated", "reward"))
-    if not isinstance(st.fallback, bool):
-        raise ValueError(f"fallback must be True or False, got {st.fallback!r}")
+    check_choice("fallback", st.fallback, FALLBACKS)
     return st._replace(coarse_scales=tuple(float(s) for s in scales))
 
 
@@ -474,7 +480,7 @@ def search_mapping(source, source_params, target, target_params, *,
                    fine_octaves: float = 2.0, sweeps: int = 3, n_top: int = 8,
                    tolerance: float = 0.005, max_null_ratio: float = 0.5,
                    n_score_rows: int = 600, next_state: str = "mapped",
-                   fallback: bool = True, target_outcome: str = "terminated",
+                   fallback: str = "model_episodes", target_outcome: str = "terminated",
                    model: DynamicsModel | None = None, name: str = "search") -> Mapping:
     """A `Mapping` that searches the candidate family for the source->target correspondence.
 
@@ -498,7 +504,10 @@ def search_mapping(source, source_params, target, target_params, *,
         n_score_rows: random source triplets the candidates are scored on.
         next_state: "mapped" (the source's `s'` mapped, the unmapped target variables
           completed by the target model) or "model" (the target model's `s'`).
-        fallback: when not informative, `apply` returns the real target triplets instead.
+        fallback: what `apply` returns when the fit is not informative: "model_episodes"
+          (uniform-random-action episodes in the fitted target model, started at the real
+          target states and ended by the target's own `terminated`, rows shuffled), "real"
+          (the real target triplets, in order, repeated) or "off" (the transferred ones).
         target_outcome: what "good in the target" means for the reward agreement:
           "terminated" (not terminated) or "reward" (reward above the data's midrange).
         model: the target dynamics model (default `ridge_dynamics()`).
@@ -553,6 +562,7 @@ def hard_mapping(source, source_params, target, target_params, settings, model, 
                     model)
 
     fit_jit = jax.jit(fit_core)
+    episodes = model_task.model_task(target, model)
 
     def fit(key, src, tgt):
         src, tgt = check_triplets(src, tgt, ds, dt, 2, min_t)
@@ -566,10 +576,15 @@ def hard_mapping(source, source_params, target, target_params, settings, model, 
         smap = statemap_of(state, dt, n_ta)
         out = sm.transfer_triplets(key, smap, model, state.model, state.target_data, src,
                                    s_vals, settings.next_state, steps_of(state))
-        if settings.fallback:
-            out = jnp.where(state.informative, out, sm.tile_rows(state.target_data,
-                                                                 src.shape[0]))
-        return out
+        if settings.fallback == "off":
+            return out
+        if settings.fallback == "real":
+            instead = sm.tile_rows(state.target_data, src.shape[0])
+        else:
+            instead = model_task.episode_triplets(jax.random.fold_in(key, 1), episodes,
+                                                  target_params, state.model,
+                                                  state.target_data, src.shape[0])
+        return jnp.where(state.informative, out, instead)
 
     return Mapping(name=name, fit=fit, apply=apply)
 

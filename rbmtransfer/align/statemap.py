@@ -3,8 +3,9 @@
 A `StateMap` sends a source state `s` [ds] to the target state
 `where(mapped, matrix @ s + offset, fill)` [dt]: `mapped` marks the target variables that have
 a source counterpart; the others (`fill`) come from a real target state. In a transferred
-transition the target model completes the unmapped variables of `s'` (`transfer_triplets`). Actions go through
-`action_probs` [n_source_actions, n_target_actions] (one-hot rows for a hard assignment).
+transition the target model completes the unmapped variables of `s'` (`transfer_triplets`).
+Actions go through `action_probs` [n_source_actions, n_target_actions] (one-hot rows for a
+hard assignment).
 
 Scores (lower is better), all over a batch of source transitions `Rows`:
 
@@ -241,17 +242,20 @@ def transfer_triplets(key: Array, smap: StateMap, model: DynamicsModel, mstate: 
     """Maps source triplets [p, 2ds+1] to target triplets [p, 2dt+1] (physical units).
 
     Actions take the most probable target action of `smap.action_probs`; the unmapped
-    target variables of `s` are filled from a random row of `target_data`. The target model,
-    rolled `steps` target steps per source step under the mapped action, gives `s + model(s,
-    a)`. `next_state` is "mapped" (the mapped variables of `s'` mapped from the source's `s'`,
-    the unmapped ones completed by the model) or "model" (every variable of `s'` from the
-    model: the mapping supplies the state and action, the model the outcome).
+    target variables of `s` are filled from a random row of `target_data`. `next_state` is
+    "mapped" (the mapped variables of `s'` mapped from the source's `s'`, the unmapped ones
+    completed by one step of the target model under the transferred action) or "model"
+    (every variable of `s'` from the model, rolled `steps` target steps per source step: the
+    mapping supplies the state and action, the model the outcome).
 
-    The model completes the unmapped variables so that their motion follows the transferred
-    action. Taking them from the fill row's own `s'` instead (motion under that row's action,
-    unrelated to the transferred one) left LSPI oscillating without converging on 18 of 90
-    IP->CP sets (development seeds 300-329 at 2000, 5000 and 10000 samples), whose policies
-    then balanced 13-18 steps; with the model's completion none of the 90 failed.
+    Why the completion, and why one step (measured on IP->CP development seeds, see
+    `experiments/dev_completion.py`): taking the unmapped variables of `s'` from the fill
+    row's own `s'` (motion under that row's action, unrelated to the transferred one) left
+    LSPI oscillating without converging on some sets, whose policies then balanced 13-18
+    steps. Completing them over `steps` target steps made them move as fast as the mapped
+    variables, and LSPI failed when the real target samples were added to the transferred
+    ones. The unmapped variables have no source counterpart, so one target step of their own
+    motion is what they get.
     """
     chex.assert_rank([source, target_data], 2)
     ds = (source.shape[1] - 1) // 2
@@ -264,9 +268,11 @@ def transfer_triplets(key: Array, smap: StateMap, model: DynamicsModel, mstate: 
     ms = jax.vmap(map_states, (None, 0, 0))
     s_tm1 = ms(smap, source[:, :ds], fill[:, :dt])
     onehot = jax.nn.one_hot(a_t, n_ta, dtype=s_tm1.dtype)
-    s_model = s_tm1 + jax.vmap(rollout_change, (None, None, 0, 0, None))(
-        model, mstate, s_tm1, onehot, steps)
-    s_t = s_model if next_state == "model" else ms(smap, source[:, ds + 1:], s_model)
+    changes = jax.vmap(rollout_changes, (None, None, 0, 0))(model, mstate, s_tm1, onehot)
+    if next_state == "model":
+        s_t = s_tm1 + changes[:, steps - 1]
+    else:
+        s_t = ms(smap, source[:, ds + 1:], s_tm1 + changes[:, 0])
     force = mstate.action_values[a_t]
     return jnp.concatenate([s_tm1, force[:, None], s_t], axis=1)
 

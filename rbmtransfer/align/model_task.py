@@ -1,0 +1,89 @@
+"""The fitted target model as a task: random episodes in the model, for a mapping's fallback.
+
+When a mapping explains the source no better than its null, its fallback could only hand
+LSPI the real target triplets it was fitted on. Random target samples drawn as the paper
+draws them (`tasks.random_transitions`: the first steps of episodes started near the reset
+state) then hold few failures or none: 1000 Cart-Pole triplets of 256 environments are 4
+steps from upright. `model_task` lets the samplers run long random episodes inside the
+target model instead: each starts at a real target state (a random row of the data), steps
+with the model's predicted change and ends on the target's own `terminated` (or its
+horizon), so the samples reach the failures the real ones never saw. Nothing from the source
+enters them.
+"""
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from rbmtransfer import _prng, tasks
+from rbmtransfer._types import Task, TaskState
+from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics
+from rbmtransfer.align.statemap import rollout_change
+from rbmtransfer.tasks._base import make_task
+
+Array = jax.Array
+
+
+class ModelTaskParams(NamedTuple):
+    """The params of `model_task(...)` (a pytree).
+
+    Attributes:
+        action_values: [A] the target's action values.
+        max_steps: the target's horizon.
+        target_params: the target task's params (its `reward` and `terminated` read them).
+        model: the fitted `RidgeDynamics`.
+        starts: [n, dt] real target states episodes start from.
+    """
+    action_values: Array
+    max_steps: Any
+    target_params: Any
+    model: RidgeDynamics
+    starts: Array
+
+
+def model_params(target_params, mstate: RidgeDynamics, target_data: Array) -> ModelTaskParams:
+    """`ModelTaskParams` from a fitted model and the target triplets [n, 2dt+1] it was fitted
+    on (episodes start at their states `s`)."""
+    dt = (target_data.shape[1] - 1) // 2
+    return ModelTaskParams(jnp.asarray(target_params.action_values, jnp.float32),
+                           target_params.max_steps, target_params, mstate,
+                           target_data[:, :dt])
+
+
+def model_task(target: Task, model: DynamicsModel) -> Task:
+    """The target `model` as a `Task` with the target's reward and termination (params:
+    `ModelTaskParams`). Its dynamics is one model step from the clipped state, as the
+    search's rollouts take it (`statemap.rollout_changes`)."""
+    def dynamics(key, s, a, p: ModelTaskParams):
+        del key
+        onehot = jax.nn.one_hot(a, p.action_values.shape[0], dtype=jnp.float32)
+        return s + rollout_change(model, p.model, s, onehot, 1)
+
+    def reward(s, a, s2, p: ModelTaskParams):
+        return target.reward(s, a, s2, p.target_params)
+
+    def terminated(s2, p: ModelTaskParams):
+        return target.terminated(s2, p.target_params)
+
+    def reset(key, p: ModelTaskParams):
+        n = p.starts.shape[0]
+        i = jnp.minimum(jnp.floor(_prng.uniform(key, (), 0.0, 1.0) * n).astype(jnp.int32),
+                        n - 1)
+        s = p.starts[i]
+        return TaskState(s=s, t=jnp.zeros((), jnp.int32)), s
+
+    return make_task(f"{target.name}_model", target.state_dim, dynamics, reward, terminated,
+                     reset)
+
+
+def episode_triplets(key: Array, task: Task, target_params, mstate: RidgeDynamics,
+                     target_data: Array, n: int) -> Array:
+    """[n, 2dt+1] triplets of uniform-random-action episodes in `task` (a `model_task`),
+    started at the states of `target_data` [m, 2dt+1], in a random order (so that every
+    prefix mixes early and late steps of the episodes)."""
+    k_run, k_order = jax.random.split(key)
+    p = model_params(target_params, mstate, target_data)
+    tr = tasks.random_transitions(k_run, task, p, n)
+    return tasks.to_triplets(tr, p)[jax.random.permutation(k_order, n)]
