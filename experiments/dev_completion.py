@@ -18,24 +18,20 @@ Each is solved by LSPI alone and with the 2000 real target triplets first (the j
 `experiments/results/ip_cp/dev_completion_<first>.json` with the per-seed control steps and
 whether LSPI converged.
 """
-import json
-import pathlib
 import sys
-import time
 
+import dev_common
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rbmtransfer import sweep, transfer
+from rbmtransfer import transfer
 from rbmtransfer.align import search as search_module
 from rbmtransfer.align import statemap as sm
 from rbmtransfer.experiments import aligned, offline
-from rbmtransfer.experiments.preset import cached_setup, preset
 
 SIZES = (2000, 5000, 10000)
 WAYS = ("model_1", "model_k", "data_fill")
-RESULTS = pathlib.Path(__file__).resolve().parent / "results" / "ip_cp"
 
 
 def seed_fn(setup):
@@ -69,26 +65,8 @@ def seed_fn(setup):
 
 
 def main(argv):
-    first = int(argv[1]) if len(argv) > 1 else 300
-    end = int(argv[2]) if len(argv) > 2 else 320
-    setup = cached_setup(preset("ip_cp"))
-    seeds = np.arange(first, end)
-    t = time.perf_counter()
-    steps, conv = jax.block_until_ready(sweep.run(seed_fn(setup), seeds))
-    wall = time.perf_counter() - t
-    steps, conv = np.asarray(steps), np.asarray(conv)
     names = list(WAYS) + [f"{w}_plus_target" for w in WAYS]
-    out = {"seeds": seeds.tolist(), "sizes": list(SIZES), "wall_s": round(wall, 1),
-           "control_steps": {n: np.round(steps[:, i], 1).tolist() for i, n in enumerate(names)},
-           "converged": {n: conv[:, i].tolist() for i, n in enumerate(names)}}
-    for i, n in enumerate(names):
-        print(f"{n:24s} mean {np.round(steps[:, i].mean(0)).astype(int).tolist()}  "
-              f"not converged {(~conv[:, i]).sum(0).tolist()}  "
-              f"below 50 steps {(steps[:, i] < 50).sum(0).tolist()}")
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    path = RESULTS / f"dev_completion_{first}.json"
-    path.write_text(json.dumps(out, indent=1))
-    print(f"wall {wall:.0f} s; wrote {path}")
+    dev_common.run(argv, "dev_completion", seed_fn, names, SIZES, default_end=320)
 
 
 if __name__ == "__main__":

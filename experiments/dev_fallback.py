@@ -12,24 +12,19 @@ fitted on them (`fallback="model_episodes"`, the default); and true random Cart-
 for reference. LSPI on the first 1000, 2000, 5000 and 10000 rows of each, with the job's
 evaluation. Writes `experiments/results/ip_cp/dev_fallback_<first>.json` (per seed).
 """
-import json
-import pathlib
 import sys
-import time
 
+import dev_common
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-from rbmtransfer import sweep, tasks, transfer
+from rbmtransfer import tasks, transfer
 from rbmtransfer.align import model_task
 from rbmtransfer.align import statemap as sm
 from rbmtransfer.experiments import aligned, offline
-from rbmtransfer.experiments.preset import cached_setup, preset
 
 SIZES = (1000, 2000, 5000, 10000)
 TARGET_ROWS = (500, 1000, 2000)
-RESULTS = pathlib.Path(__file__).resolve().parent / "results" / "ip_cp"
 
 
 def seed_fn(setup):
@@ -55,26 +50,9 @@ def seed_fn(setup):
 
 
 def main(argv):
-    first = int(argv[1]) if len(argv) > 1 else 300
-    end = int(argv[2]) if len(argv) > 2 else 310
-    setup = cached_setup(preset("ip_cp"))
-    seeds = np.arange(first, end)
-    t = time.perf_counter()
-    steps, conv = jax.block_until_ready(sweep.run(seed_fn(setup), seeds))
-    wall = time.perf_counter() - t
-    steps, conv = np.asarray(steps), np.asarray(conv)
     names = [f"{kind}_{rows}" for rows in TARGET_ROWS for kind in ("real", "model_episodes")]
     names.append("random")
-    out = {"seeds": seeds.tolist(), "sizes": list(SIZES), "wall_s": round(wall, 1),
-           "control_steps": {n: np.round(steps[:, i], 1).tolist() for i, n in enumerate(names)},
-           "converged": {n: conv[:, i].tolist() for i, n in enumerate(names)}}
-    for i, n in enumerate(names):
-        print(f"{n:22s} mean {np.round(steps[:, i].mean(0)).astype(int).tolist()}  "
-              f"min {np.round(steps[:, i].min(0)).astype(int).tolist()}")
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    path = RESULTS / f"dev_fallback_{first}.json"
-    path.write_text(json.dumps(out, indent=1))
-    print(f"wall {wall:.0f} s; wrote {path}")
+    dev_common.run(argv, "dev_fallback", seed_fn, names, SIZES, default_end=310)
 
 
 if __name__ == "__main__":
