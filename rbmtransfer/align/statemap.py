@@ -251,7 +251,7 @@ def transfer_triplets(key: Array, smap: StateMap, model: DynamicsModel, mstate: 
     Why the completion, and why one step (measured on IP->CP development seeds, see
     `experiments/dev_completion.py`): taking the unmapped variables of `s'` from the fill
     row's own `s'` (motion under that row's action, unrelated to the transferred one) left
-    LSPI oscillating without converging on some sets, whose policies then balanced 13-18
+    LSPI oscillating without converging on some sets, whose policies then balanced 15-18
     steps. Completing them over `steps` target steps made them move as fast as the mapped
     variables, and LSPI failed when the real target samples were added to the transferred
     ones. The unmapped variables have no source counterpart, so one target step of their own
