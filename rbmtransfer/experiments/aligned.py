@@ -4,8 +4,8 @@ For one seed, from the same random source and target triplets the RBMs learn fro
 same greedy source triplets they transfer:
 
 - `search`: `search_mapping` (reward-aware, `s'` mapped from the source and completed by the
-  target model where unmapped, falls back to the real target samples when it is no better
-  than its null);
+  target model where unmapped; when it is no better than its null it falls back to random
+  episodes in the target model);
 - `search_model`: the same search, `s'` from the target model;
 - `search_filtered`: `search`'s samples without those the target model, inside its data
   box, cannot explain (normalised residual above 1: an error as large as a typical change);
