@@ -9,24 +9,21 @@ ip-cp` (so the same kind of random triplets, SARSA policy and greedy source trip
 search with each variant, its transferred greedy samples, the hand-coded mapping's and
 random Cart-Pole samples, LSPI on the first 2000, 5000 and 10000 of each, and the job's
 evaluation. Prints the chosen correspondences and control steps; writes
-`experiments/results/ip_cp/dev_seeds_<first>_<variants>.json` with the per-seed values.
+`experiments/results/ip_cp/dev_seeds_<first>_<variants>.json` with the per-seed values
+and whether LSPI converged.
 """
-import json
-import pathlib
 import sys
-import time
 
+import dev_common
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rbmtransfer import sweep, tasks, transfer
+from rbmtransfer import tasks, transfer
 from rbmtransfer.align import search as search_module
 from rbmtransfer.experiments import aligned, offline
-from rbmtransfer.experiments.preset import cached_setup, preset
 
 SIZES = (2000, 5000, 10000)
-RESULTS = pathlib.Path(__file__).resolve().parent / "results" / "ip_cp"
 
 
 def parse(variant: str) -> dict:
@@ -58,40 +55,27 @@ def seed_fn(setup, variants):
         sets.append(transfer.shuffle_rows(ks[1], tasks.random_transitions(
             ks[2], tt, tp, setup.preset.n_transfer)))
         stacked = jax.tree.map(lambda *x: jnp.stack(x), *sets)
-        return offline.solve_sets(k_solve, solve_setup, stacked)[1], choices
+        res, steps = offline.solve_sets(k_solve, solve_setup, stacked)
+        return steps, res.converged, choices
     return one
 
 
 def main(argv):
-    first = int(argv[1]) if len(argv) > 1 else 300
-    end = int(argv[2]) if len(argv) > 2 else 310
     variants = argv[3].split(",") if len(argv) > 3 else ["default"]
     for v in variants:
         search_module.check_settings(search_module.SearchSettings(**parse(v)))
-    setup = cached_setup(preset("ip_cp"))
-    seeds = np.arange(first, end)
-    t = time.perf_counter()
-    steps, choices = jax.block_until_ready(sweep.run(seed_fn(setup, variants), seeds))
-    wall = time.perf_counter() - t
-    steps = np.asarray(steps)
-    names = list(variants) + ["hand_coded", "random"]
-    out = {"seeds": seeds.tolist(), "sizes": list(SIZES), "wall_s": round(wall, 1),
-           "control_steps": {n: np.round(steps[:, i], 1).tolist() for i, n in enumerate(names)},
-           "choices": {}}
-    for i, n in enumerate(names):
-        print(f"{n:28s} mean {np.round(steps[:, i].mean(0)).astype(int).tolist()}  at 5000: "
-              f"{np.round(steps[:, i, 1]).astype(int).tolist()}")
+    seeds, (steps, converged, choices), wall = dev_common.sweep_seeds(
+        argv, lambda setup: seed_fn(setup, variants), default_end=310)
+    recs = {}
     for v, (c, ratio, informative) in zip(variants, choices):
-        rec = {"slots": np.asarray(c.slots).tolist(), "signs": np.asarray(c.signs).tolist(),
-               "scales": np.round(np.asarray(c.scales), 3).tolist(),
-               "steps": np.asarray(c.steps).tolist(), "ratio": np.asarray(ratio).tolist(),
-               "informative": np.asarray(informative).tolist()}
-        out["choices"][v] = rec
-        print(f"{v}: velocity scales {[s[1] for s in rec['scales']]}")
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    path = RESULTS / f"dev_seeds_{first}_{'_'.join(variants).replace('=', '')}.json"
-    path.write_text(json.dumps(out, indent=1))
-    print(f"wall {wall:.0f} s; wrote {path}")
+        recs[v] = {"slots": np.asarray(c.slots).tolist(), "signs": np.asarray(c.signs).tolist(),
+                   "scales": np.round(np.asarray(c.scales), 3).tolist(),
+                   "steps": np.asarray(c.steps).tolist(), "ratio": np.asarray(ratio).tolist(),
+                   "informative": np.asarray(informative).tolist()}
+        print(f"{v}: velocity scales {[s[1] for s in recs[v]['scales']]}")
+    stem = f"dev_seeds_{seeds[0]}_{'_'.join(variants).replace('=', '')}"
+    dev_common.record(stem, seeds, SIZES, wall, list(variants) + ["hand_coded", "random"],
+                      steps, converged, choices=recs)
 
 
 if __name__ == "__main__":
