@@ -19,8 +19,13 @@ Subpackages (each re-exports its public API by name):
 >>> task.state_dim
 4
 """
-from rbmtransfer import baselines, io, mapping, metrics, rbm, rl, sweep, tasks, transfer
-from rbmtransfer.mapping import Mapping
+from rbmtransfer import _runtime
+
+# Before anything can start JAX's CPU backend (see `rbmtransfer._runtime`).
+_runtime.apply_ynn_workaround()
+
+from rbmtransfer import baselines, io, mapping, metrics, rbm, rl, sweep, tasks, transfer  # noqa: E402
+from rbmtransfer.mapping import Mapping  # noqa: E402
 
 __version__ = "0.1.0"
 

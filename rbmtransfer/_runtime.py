@@ -1,0 +1,98 @@
+"""Process-wide XLA:CPU setting the package makes when it is imported.
+
+jaxlib 0.10 and 0.11 on x86-64 can crash (SIGSEGV inside YNNPACK's transpose, in an XLA:CPU
+pool thread) or hang in YNN fusions of rank-7 and rank-8 multiply-reduce ops, which the
+correspondence search's vmapped fit compiles to. It happens on some CPUs (AVX2-only AMD
+EPYC) and not on others (AVX-512 Intel Xeon), so the package cannot wait to see it: on
+import it appends `--xla_cpu_experimental_ynn_fusion_type=` (no YNN fusion types) to
+`XLA_FLAGS`, which XLA reads once, when JAX starts its CPU backend.
+
+- Only jaxlib releases that know the flag get it (0.8.1 and later); XLA aborts the process
+  on a flag it does not know, and jaxlib 0.8.0 has no YNN fusions to turn off.
+- A setting of the flag already in `XLA_FLAGS` is the user's and is left as it is.
+- `RBMTRANSFER_XLA_WORKAROUND=off` in the environment leaves `XLA_FLAGS` untouched.
+- The change is to `os.environ`, so child processes inherit it.
+- If JAX's backend is already running when the package is imported, the flag can no longer
+  take effect: the package then changes nothing and warns once.
+
+`status()` says which of these happened in this process (for `rbmtransfer info` and the
+`environment` block of every result).
+"""
+from __future__ import annotations
+
+import importlib.metadata
+import os
+import re
+import sys
+import warnings
+
+YNN_FLAG = "--xla_cpu_experimental_ynn_fusion_type"
+OPT_OUT_VARIABLE = "RBMTRANSFER_XLA_WORKAROUND"
+# The oldest jaxlib whose XLA knows the flag (read from the release wheels' libraries).
+FIRST_JAXLIB_WITH_FLAG = (0, 8, 1)
+
+# XLA_FLAGS as the process had it before the package touched it (None: unset).
+USER_XLA_FLAGS: str | None = os.environ.get("XLA_FLAGS")
+
+_state: dict[str, str] = {}
+
+
+def _version_tuple(text: str) -> tuple[int, ...]:
+    return tuple(int(p) for p in re.findall(r"\d+", text)[:3])
+
+
+def jaxlib_version() -> str:
+    try:
+        return importlib.metadata.version("jaxlib")
+    except importlib.metadata.PackageNotFoundError:  # a source build without metadata
+        import jaxlib.version
+
+        return jaxlib.version.__version__
+
+
+def _backend_started() -> bool:
+    if "jax" not in sys.modules:
+        return False
+    try:
+        from jax._src import xla_bridge
+    except ImportError:  # pragma: no cover - private module moved
+        return False
+    started = getattr(xla_bridge, "backends_are_initialized", None)
+    return bool(started()) if started else bool(getattr(xla_bridge, "_backends", {}))
+
+
+def apply_ynn_workaround() -> dict[str, str]:
+    """Turns YNN fusions off for this process where that is needed and still possible.
+
+    Returns `status()`. Idempotent: the decision is made once per process.
+    """
+    if _state:
+        return status()
+    flags = USER_XLA_FLAGS or ""
+    version = jaxlib_version()
+    if YNN_FLAG in flags:
+        _state.update(workaround="user", reason=f"XLA_FLAGS already sets {YNN_FLAG}; left "
+                                                "as the user set it")
+    elif os.environ.get(OPT_OUT_VARIABLE, "").lower() in ("off", "0", "false", "no"):
+        _state.update(workaround="off", reason=f"{OPT_OUT_VARIABLE} turns it off; YNN "
+                                               "fusions keep jaxlib's default")
+    elif _version_tuple(version) < FIRST_JAXLIB_WITH_FLAG:
+        _state.update(workaround="not needed", reason=f"jaxlib {version} has no YNN fusions")
+    elif _backend_started():
+        _state.update(workaround="too late", reason="JAX's backend started before rbmtransfer "
+                                                    "was imported, so YNN fusions stay on")
+        warnings.warn(
+            f"rbmtransfer was imported after JAX started its backend, so it could not turn "
+            f"off XLA:CPU's YNN fusions, which crash jaxlib {version} on some CPUs. Import "
+            f"rbmtransfer first, or set XLA_FLAGS={YNN_FLAG}= yourself.",
+            RuntimeWarning, stacklevel=3)
+    else:
+        os.environ["XLA_FLAGS"] = f"{flags} {YNN_FLAG}=".strip()
+        _state.update(workaround="flag set", reason=f"{YNN_FLAG}= appended to XLA_FLAGS "
+                                                    "(YNN fusions off)")
+    return status()
+
+
+def status() -> dict[str, str]:
+    """{'workaround': 'flag set' | 'user' | 'off' | 'not needed' | 'too late', 'reason': ...}."""
+    return dict(_state)
