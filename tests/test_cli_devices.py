@@ -23,15 +23,17 @@ _SCRIPT = textwrap.dedent("""
     n = 2 * jax.local_device_count()  # two seeds per device, no padding
     many = sweep.run(fn, n)
     one = sweep.run(fn, n, devices=jax.local_devices()[:1])
-    same = all(np.array_equal(a, b, equal_nan=True) for a, b in
-               zip(jax.tree.leaves(many), jax.tree.leaves(one)))
+    pairs = [(np.asarray(a, np.float64), np.asarray(b, np.float64))
+             for a, b in zip(jax.tree.leaves(many), jax.tree.leaves(one))]
+    close = all(np.allclose(a, b, rtol=1e-5, atol=1e-6, equal_nan=True) for a, b in pairs)
+    diff = max(float(np.nanmax(np.abs(a - b), initial=0.0)) for a, b in pairs)
     print(json.dumps({"set_flag": set_flag, "devices": jax.local_device_count(),
                       "devices_used": len(jax.tree.leaves(many)[0].sharding.device_set),
-                      "same": same, "cores": len(os.sched_getaffinity(0))}))
+                      "close": close, "max_abs_diff": diff, "cores": len(os.sched_getaffinity(0))}))
 """)
 
 
-def test_all_cores_become_devices_and_rbm_sweep_results_do_not_change():
+def test_all_cores_become_devices_and_rbm_sweep_results_agree_to_round_off():
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     env["JAX_PLATFORMS"] = "cpu"
     proc = subprocess.run([sys.executable, "-c", _SCRIPT], env=env, capture_output=True,
@@ -41,7 +43,12 @@ def test_all_cores_become_devices_and_rbm_sweep_results_do_not_change():
     assert got["devices"] == got["cores"]
     assert got["set_flag"] == (got["cores"] >= 2)
     assert got["devices_used"] == got["devices"]
-    assert got["same"]  # at this size the trainer's per-seed results are bit-identical
+    # The 2-device program runs half the seeds per device, so it is compiled for another
+    # batch size, and XLA:CPU may order a reduction differently for it. The results are
+    # bit-identical on the CPUs checked (with YNN fusions off; with them on, an AVX2 AMD
+    # EPYC differed by 7.45e-9 in one leaf), but only the same program with the same key is
+    # exact by construction (tests/test_sweep.py), so this asserts float32 round-off.
+    assert got["close"], got
 
 
 def test_use_all_cpu_cores_leaves_a_started_backend_and_user_flags_alone(monkeypatch):
