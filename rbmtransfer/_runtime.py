@@ -1,4 +1,4 @@
-"""Process-wide XLA:CPU setting the package makes when it is imported.
+"""Process-wide XLA and JAX settings: the crash workaround (on import) and the compile cache.
 
 jaxlib 0.10 and 0.11 on x86-64 can crash (SIGSEGV inside YNNPACK's transpose, in an XLA:CPU
 pool thread) or hang in YNN fusions of rank-7 and rank-8 multiply-reduce ops, which the
@@ -17,6 +17,11 @@ import it appends `--xla_cpu_experimental_ynn_fusion_type=` (no YNN fusion types
 
 `status()` says which of these happened in this process (for `rbmtransfer info` and the
 `environment` block of every result).
+
+`enable_compilation_cache()` turns on JAX's persistent compilation cache, so that a second
+run of the same job loads its compiled programs instead of compiling them again. The
+`rbmtransfer` command calls it (`--no-compile-cache` or `RBMTRANSFER_COMPILATION_CACHE=off`
+turn it off); importing the package does not.
 """
 from __future__ import annotations
 
@@ -28,6 +33,10 @@ import warnings
 
 YNN_FLAG = "--xla_cpu_experimental_ynn_fusion_type"
 OPT_OUT_VARIABLE = "RBMTRANSFER_XLA_WORKAROUND"
+CACHE_VARIABLE = "RBMTRANSFER_COMPILATION_CACHE"
+# Many of the jobs' programs compile in 0.1-1 s; JAX's default threshold (1 s) would leave
+# most of a job's compile time uncached.
+CACHE_MIN_COMPILE_SECONDS = 0.1
 # The oldest jaxlib whose XLA knows the flag (read from the release wheels' libraries).
 FIRST_JAXLIB_WITH_FLAG = (0, 8, 1)
 
@@ -96,3 +105,40 @@ def apply_ynn_workaround() -> dict[str, str]:
 def status() -> dict[str, str]:
     """{'workaround': 'flag set' | 'user' | 'off' | 'not needed' | 'too late', 'reason': ...}."""
     return dict(_state)
+
+
+def default_cache_dir() -> str:
+    """`$XDG_CACHE_HOME/rbmtransfer/jax` (`~/.cache` without it; the platform's own cache
+    folder on macOS and Windows)."""
+    if sys.platform == "darwin":
+        base = os.path.expanduser("~/Library/Caches")
+    elif sys.platform == "win32":
+        base = os.environ.get("LOCALAPPDATA") or os.path.expanduser("~")
+    else:
+        base = os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache")
+    return os.path.join(base, "rbmtransfer", "jax")
+
+
+def enable_compilation_cache(path: str | None = None) -> str | None:
+    """Turns on JAX's persistent compilation cache; returns its folder, or None when off.
+
+    The folder is `path`, else `RBMTRANSFER_COMPILATION_CACHE` when it names one, else
+    `default_cache_dir()`. `RBMTRANSFER_COMPILATION_CACHE=off` turns the cache off. A cache
+    folder the user gave JAX already (`JAX_COMPILATION_CACHE_DIR` or
+    `jax.config.update("jax_compilation_cache_dir", ...)`) is kept as it is. Call it before
+    the first compile: JAX fixes its cache when it first compiles.
+    """
+    import jax
+
+    setting = os.environ.get(CACHE_VARIABLE, "")
+    if path is None and setting.lower() in ("off", "0", "false", "no"):
+        return None
+    if jax.config.jax_compilation_cache_dir:
+        return jax.config.jax_compilation_cache_dir
+    folder = path or setting or default_cache_dir()
+    os.makedirs(folder, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", folder)
+    if "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS" not in os.environ:
+        jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                          CACHE_MIN_COMPILE_SECONDS)
+    return folder

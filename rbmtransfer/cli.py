@@ -15,6 +15,10 @@ is faster (measured 2.8 instead of 3.7 minutes), but its float results differ fr
 1-device run in the last bits, which RL amplifies (see `rbmtransfer.sweep`), so the recorded
 results would depend on the core count. A user's own `--xla_force_host_platform_device_count`
 in `XLA_FLAGS` is always left as it is.
+
+Every job keeps its compiled programs in JAX's persistent compilation cache
+(`rbmtransfer._runtime.enable_compilation_cache`), so that running it again skips most of
+its compile time; `--no-compile-cache` or `RBMTRANSFER_COMPILATION_CACHE=off` turn that off.
 """
 from __future__ import annotations
 
@@ -26,6 +30,8 @@ import sys
 from typing import Any, Sequence
 
 import jax
+
+from rbmtransfer import _runtime
 
 # (group, name) -> "module:function". Imported lazily so `--help` stays fast.
 JOBS: dict[tuple[str, str], str] = {
@@ -65,6 +71,10 @@ def _add_common(p: argparse.ArgumentParser, group: str) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bars or report")
     p.add_argument("--out", default=None, help="directory for JSON and PNG results")
+    p.add_argument("--no-compile-cache", action="store_true",
+                   help="do not keep compiled programs for the next run (JAX's persistent "
+                        "compilation cache; default folder: "
+                        "$XDG_CACHE_HOME/rbmtransfer/jax)")
     if group in ("run", "validate"):
         p.add_argument("--seeds", type=int, default=None,
                        help="number of seeds (repetitions); default per job")
@@ -111,6 +121,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"rbmtransfer: error: --seeds must be a positive integer, got {seeds}",
               file=sys.stderr)
         return 2
+    if not args.no_compile_cache:
+        _runtime.enable_compilation_cache()
     try:
         result = _resolve(args.group, args.name)(args)
     except ValueError as err:
