@@ -13,6 +13,8 @@ Subpackages (each re-exports its public API by name):
   processes.
 - `rbmtransfer.io`: saving and loading trained mappings.
 - `rbmtransfer.metrics`: the transfer metrics of Taylor & Stone (2009).
+- `environment_info`: the versions, CPU and XLA settings of this process (recorded in every
+  result of the CLI's jobs; printed by `rbmtransfer info`).
 
 >>> import rbmtransfer
 >>> task, params = rbmtransfer.tasks.make("cartpole")
@@ -25,11 +27,12 @@ from rbmtransfer import _runtime
 _runtime.apply_ynn_workaround()
 
 from rbmtransfer import baselines, io, mapping, metrics, rbm, rl, sweep, tasks, transfer  # noqa: E402
+from rbmtransfer.environment import environment_info  # noqa: E402
 from rbmtransfer.mapping import Mapping  # noqa: E402
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "Mapping", "__version__", "baselines", "io", "mapping", "metrics", "rbm", "rl", "sweep",
-    "tasks", "transfer",
+    "Mapping", "__version__", "baselines", "environment_info", "io", "mapping", "metrics", "rbm",
+    "rl", "sweep", "tasks", "transfer",
 ]

@@ -1,6 +1,7 @@
 """The `rbmtransfer` command (also `python -m rbmtransfer`).
 
-Every job is a function `job(args: argparse.Namespace) -> dict` in the module that owns it;
+Every job is a function `job(args: argparse.Namespace) -> dict` in the module that owns it
+(`JOBS`: `rbmtransfer <group> <name>`; `COMMANDS`: one word, `rbmtransfer info`);
 this file only parses arguments and prints the result. A job prints its own human-readable
 report unless `args.quiet` or `args.json` is set; with `--json` the returned dict is printed
 as one JSON object on stdout (and nothing else goes to stdout). Jobs raise `ValueError` for
@@ -40,6 +41,11 @@ JOBS: dict[tuple[str, str], str] = {
     ("run", "robustness"): "rbmtransfer.experiments:robustness_job",
 }
 
+# One-word commands: name -> "module:function".
+COMMANDS: dict[str, str] = {
+    "info": "rbmtransfer.environment:info_job",
+}
+
 # Jobs run with one XLA host device per CPU core (see the module docstring).
 ALL_CORES_JOBS = {("bench", "rbm")}
 
@@ -47,6 +53,7 @@ _HELP = {
     "bench": "benchmarks against peers measured in the same run",
     "validate": "external checks of the RL solvers against published results",
     "run": "the paper's experiments (Figures 3-6)",
+    "info": "versions, CPU and XLA settings of this process (for a bug report)",
 }
 
 
@@ -96,11 +103,14 @@ def build_parser() -> argparse.ArgumentParser:
             sub[group] = g.add_subparsers(dest="name", required=True)
         p = sub[group].add_parser(name)
         _add_common(p, group)
+    for command in COMMANDS:
+        p = groups.add_parser(command, help=_HELP[command])
+        p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     return parser
 
 
-def _resolve(group: str, name: str):
-    module, func = JOBS[(group, name)].split(":")
+def _resolve(group: str, name: str | None):
+    module, func = (COMMANDS[group] if name is None else JOBS[(group, name)]).split(":")
     return getattr(importlib.import_module(module), func)
 
 
@@ -112,7 +122,7 @@ def main(argv: Sequence[str] | None = None) -> int:
               file=sys.stderr)
         return 2
     try:
-        result = _resolve(args.group, args.name)(args)
+        result = _resolve(args.group, getattr(args, "name", None))(args)
     except ValueError as err:
         print(f"rbmtransfer: error: {err}", file=sys.stderr)
         return 2
