@@ -145,6 +145,31 @@ def test_plan_record_results_and_write_final_resume_where_it_stopped(tmp_path):
     assert checkpoint.todo(more).tolist() == [5, 6]
 
 
+def test_environment_is_recorded_but_not_compared_on_resume(tmp_path, monkeypatch):
+    path, config = tmp_path / "job.json", {"experiment": "x"}
+    old = {"versions": {"jax": "0.0.1"}}  # the machine of the interrupted run
+    monkeypatch.setattr(checkpoint, "environment_info", lambda: old)
+    p = checkpoint.plan(path, config, seeds=4, default_seeds=20, chunk=2, default_chunk=8,
+                        resume=False)
+    checkpoint.record(p, [0, 1], _batch([0, 1]), {"total": 1.0})
+    partial = json.loads(checkpoint.partial_path(path).read_text())
+    assert partial["environment"] == old and "earlier_environments" not in partial
+    monkeypatch.undo()
+    # Resumed elsewhere: accepted; the files name this run's environment and the earlier one.
+    q = checkpoint.plan(path, config, seeds=None, default_seeds=20, chunk=None,
+                        default_chunk=8, resume=True)
+    checkpoint.record(q, [2], _batch([2]), {"total": 1.0})
+    now = checkpoint.environment_info()
+    partial = json.loads(checkpoint.partial_path(path).read_text())
+    assert partial["environment"] == now and partial["earlier_environments"] == [old]
+    r = checkpoint.plan(path, config, seeds=None, default_seeds=20, chunk=None,
+                        default_chunk=8, resume=True)
+    checkpoint.record(r, [3], _batch([3]), {"total": 1.0})
+    checkpoint.write_final(r, {"environment": now})
+    final = json.loads(path.read_text())
+    assert final["environment"] == now and final["earlier_environments"] == [old]  # once
+
+
 def test_progress_bar_counts_resumed_seeds_out_of_those_asked(tmp_path):
     p = checkpoint.plan(tmp_path / "job.json", {}, seeds=5, default_seeds=20, chunk=2,
                         default_chunk=8, resume=False)

@@ -6,9 +6,10 @@ Every run uses 3 seeds in chunks of 2 (the last chunk padded), so the compiled s
 import argparse
 import json
 
+import jax
 import pytest
 
-from rbmtransfer import cli, experiments
+from rbmtransfer import _runtime, cli, experiments
 from rbmtransfer.experiments import checkpoint
 
 JOBS = {"ip_cp": (experiments.ip_cp_job, "ip_cp.json"),
@@ -36,8 +37,13 @@ def test_resume_after_an_interruption_gives_the_uninterrupted_result(tmp_path, m
     assert full_json["partial"] is False and full["n_seeds"] == 3
     assert sorted(full_json["per_seed"]) == ["0", "1", "2"]
     assert not checkpoint.partial_path(tmp_path / "full" / filename).exists()
+    env = full_json["environment"]
+    assert env == full["environment"] and "earlier_environments" not in full_json
+    assert env["versions"]["jax"] == jax.__version__
+    assert env["xla_workaround"] == _runtime.status() and env["jax_backend"]["name"]
 
-    # Interrupted after the first chunk: its partial results are on disk, no final result.
+    # Interrupted after the first chunk (on another machine, say): its partial results are
+    # on disk, no final result.
     real = checkpoint.save_partial
     calls = []
 
@@ -46,6 +52,7 @@ def test_resume_after_an_interruption_gives_the_uninterrupted_result(tmp_path, m
         raise KeyboardInterrupt
 
     monkeypatch.setattr(checkpoint, "save_partial", save_then_stop)
+    monkeypatch.setattr(checkpoint, "environment_info", lambda: {"cpu": "another"})
     cut = tmp_path / "cut"
     with pytest.raises(KeyboardInterrupt):
         job(_args(cut))
@@ -54,6 +61,7 @@ def test_resume_after_an_interruption_gives_the_uninterrupted_result(tmp_path, m
     partial = json.loads(calls[0].read_text())
     assert partial["partial"] is True and sorted(partial["per_seed"]) == ["0", "1"]
     assert partial["seeds"] == [0, 1, 2] and partial["chunk"] == 2
+    assert partial["environment"] == {"cpu": "another"}
     assert not (cut / filename).exists()
     with pytest.raises(ValueError, match="--resume"):  # a fresh run would overwrite it
         job(_args(cut))
@@ -63,6 +71,8 @@ def test_resume_after_an_interruption_gives_the_uninterrupted_result(tmp_path, m
     got = json.loads((cut / filename).read_text())
     assert got["partial"] is False and not checkpoint.partial_path(cut / filename).exists()
     assert got["per_seed"] == full_json["per_seed"]  # every per-seed value, exactly
+    # Not part of what must match: the final file names both runs' environments.
+    assert got["environment"] == env and got["earlier_environments"] == [{"cpu": "another"}]
     for key in SUMMARY[name]:
         if key == "online":  # its seconds per round are timings
             for block in (got, full_json):

@@ -4,7 +4,8 @@
 repetition lasts at least `min_seconds` (a ~30 ms call timed alone is mostly scheduler noise
 on a shared machine), and the runners take turns, one repetition each, rotating who goes
 first, so a change of load falls on all of them alike. Results carry `os.getloadavg()`
-before and after, since other users of the machine change the numbers.
+before and after, since other users of the machine change the numbers, and (`write_json`)
+the process's `environment` (`rbmtransfer.environment_info`).
 """
 import json
 import math
@@ -13,9 +14,13 @@ import sys
 import time
 from typing import Callable
 
+from rbmtransfer.environment import environment_info
+
 
 def write_json(args, name: str, result: dict) -> dict:
-    """Writes `result` to `<args.out>/bench_<name>.json` when `--out` is given; returns it."""
+    """Adds `environment` to `result` (`environment_info()`), writes it to
+    `<args.out>/bench_<name>.json` when `--out` is given, and returns it."""
+    result["environment"] = environment_info()
     out = getattr(args, "out", None)
     if out:
         os.makedirs(out, exist_ok=True)

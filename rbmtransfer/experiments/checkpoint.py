@@ -3,7 +3,7 @@
 A `run` job writes, after every chunk of seeds, `<name>.partial.json` beside its result:
 
     {"partial": true, "config": {...}, "seeds": [asked, in order], "dtypes": {leaf: dtype},
-     "wall_s": {...}, "per_seed": {"<seed>": {leaf: value}, ...}}
+     "wall_s": {...}, "environment": {...}, "per_seed": {"<seed>": {leaf: value}, ...}}
 
 `per_seed` holds the raw per-seed results of the finished seeds, keyed by the integer seed
 alone (`rbmtransfer.sweep` keys a seed by its integer, so a seed's results do not depend on
@@ -18,6 +18,11 @@ written to a temporary file in the same directory and renamed over the target, s
 interruption never leaves a half-written file and a finished result is replaced only by a
 complete one. `load` reads the partial file, or else a finished result with `per_seed`
 (to add seeds to a finished run), and refuses one written for another configuration.
+
+`environment` (`rbmtransfer.environment_info`) is that of the process that wrote the file and
+is not part of the configuration: a run may be resumed on another machine or after an
+upgrade. The environments of the earlier runs whose seeds a file holds, where they differ
+from the writer's, are listed in `earlier_environments`.
 """
 from __future__ import annotations
 
@@ -30,6 +35,8 @@ from typing import Any, Callable, Iterable, Mapping, NamedTuple
 
 import jax
 import numpy as np
+
+from rbmtransfer.environment import environment_info
 
 __all__ = ["Plan", "add_wall", "check_fresh", "dumps", "finish", "partial_path", "plan",
            "progress_bar", "record", "results", "load", "save_partial", "split", "stack", "todo",
@@ -187,10 +194,20 @@ def dumps(res: Mapping[str, Any], done: Mapping[int, Mapping[str, np.ndarray]], 
     return head.replace(json.dumps(marker), "{\n" + body + "\n }" if body else "{}")
 
 
+def _other_environments(environments: Iterable[Mapping], current: Mapping | None) -> dict:
+    # {"earlier_environments": [...]} of those unlike `current`, each once; {} if none.
+    out: list = []
+    for env in environments:
+        if env is not None and env != current and env not in out:
+            out.append(env)
+    return {"earlier_environments": out} if out else {}
+
+
 def save_partial(path: str | os.PathLike, config: Mapping[str, Any], seeds: Iterable[int],
                  done: Mapping[int, Mapping[str, np.ndarray]],
                  wall_s: Mapping[str, float] | None = None, *,
-                 chunk: int | None = None) -> pathlib.Path:
+                 chunk: int | None = None,
+                 earlier_environments: Iterable[Mapping] = ()) -> pathlib.Path:
     """Writes (atomically) the partial file of result `path`; returns its path.
 
     Args:
@@ -202,9 +219,12 @@ def save_partial(path: str | os.PathLike, config: Mapping[str, Any], seeds: Iter
         wall_s: accumulated wall times (seconds) to carry over to a resumed run.
         chunk: the chunk size, the default of a resumed run (the same chunks give the same
             compiled program, so bit-identical results).
+        earlier_environments: those of the runs that computed some of `done` (`Plan`).
     """
+    env = environment_info()
     res = {"config": dict(config), "seeds": [int(s) for s in seeds],
-           "seeds_done": len(done), "chunk": chunk, "wall_s": dict(wall_s or {})}
+           "seeds_done": len(done), "chunk": chunk, "wall_s": dict(wall_s or {}),
+           "environment": env, **_other_environments(earlier_environments, env)}
     return write_json(partial_path(path), dumps(res, done, partial=True))
 
 
@@ -288,6 +308,7 @@ class Plan(NamedTuple):
         chunk: seeds per compiled call.
         done: seed -> record of the finished seeds (filled by `record`).
         wall_s: wall times carried over from the interrupted run(s).
+        earlier_environments: the `environment` blocks of the run(s) resumed from.
     """
     path: pathlib.Path
     config: dict
@@ -295,6 +316,7 @@ class Plan(NamedTuple):
     chunk: int
     done: dict
     wall_s: dict
+    earlier_environments: tuple = ()
 
 
 def plan(path: str | os.PathLike, config: Mapping[str, Any], *, seeds: int | None,
@@ -332,6 +354,7 @@ def plan(path: str | os.PathLike, config: Mapping[str, Any], *, seeds: int | Non
         wall = dict(saved.get("wall_s") or {})
     else:
         check_fresh(path)
+    earlier = (*saved.get("earlier_environments", ()), saved.get("environment"))
     if seeds is None:
         seeds = len(saved["seeds"]) if "seeds" in saved else default_seeds
     if chunk is None and saved.get("chunk"):
@@ -341,7 +364,7 @@ def plan(path: str | os.PathLike, config: Mapping[str, Any], *, seeds: int | Non
             chunk = default_chunk(seeds) if callable(default_chunk) else default_chunk
         chunk = min(chunk, seeds)
     return Plan(path, json.loads(json.dumps(dict(config))), np.arange(seeds, dtype=np.uint32),
-                int(chunk), done, wall)
+                int(chunk), done, wall, tuple(e for e in earlier if e is not None))
 
 
 def progress_bar(desc: str, p: Plan, enabled: bool):
@@ -382,7 +405,7 @@ def record(p: Plan, block: Iterable[int], tree, wall_s: Mapping[str, float]) -> 
     """
     p.done.update(split(block, tree))
     save_partial(p.path, p.config, p.seeds, p.done, add_wall(p.wall_s, wall_s),
-                              chunk=p.chunk)
+                 chunk=p.chunk, earlier_environments=p.earlier_environments)
 
 
 def results(p: Plan, like):
@@ -391,8 +414,11 @@ def results(p: Plan, like):
 
 
 def write_final(p: Plan, res: Mapping[str, Any]) -> pathlib.Path:
-    """Writes the final result (report `res` plus `config`, `chunk`, `seeds` and the asked
-    seeds' `per_seed` records, `"partial": false`) atomically, and removes the partial file."""
+    """Writes the final result (report `res` plus `config`, `chunk`, `seeds`,
+    `earlier_environments` where the resumed runs' differ from `res["environment"]`, and the
+    asked seeds' `per_seed` records, `"partial": false`) atomically, and removes the partial
+    file."""
     done = {s: p.done[s] for s in p.seeds.tolist()}
-    return finish(p.path, dumps({**res, "config": p.config, "chunk": p.chunk,
+    other = _other_environments(p.earlier_environments, res.get("environment"))
+    return finish(p.path, dumps({**res, **other, "config": p.config, "chunk": p.chunk,
                                  "seeds": p.seeds.tolist()}, done, partial=False))

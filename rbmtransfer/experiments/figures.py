@@ -533,9 +533,11 @@ def ip_cp_job(args: argparse.Namespace) -> dict:
     "ci95"}, "rmse": {dim: mean}}`; `transfer_metrics` (Taylor & Stone, online LSPI from the
     FTrRBM batch vs from nothing); `online` (the curves); `mappings` (RBM reconstruction
     errors, epochs); `source_policy`; `paper` (the paper's numbers); `wall_s` (summed over
-    chunks and resumed runs); `machine` (with `seed_chunk`); `config`, `chunk`, `partial`
-    (false), `dtypes` and `per_seed` (seed -> the raw per-seed results, what `--resume`
-    reads; `rbmtransfer.experiments.checkpoint`).
+    chunks and resumed runs); `machine` (with `seed_chunk`); `environment`
+    (`rbmtransfer.environment_info()` of the run that wrote the file; `earlier_environments`
+    lists the resumed runs' where they differ); `config`, `chunk`, `partial` (false),
+    `dtypes` and `per_seed` (seed -> the raw per-seed results, what `--resume` reads;
+    `rbmtransfer.experiments.checkpoint`).
     """
     return job("ip_cp", args)
 

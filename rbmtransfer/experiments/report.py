@@ -2,7 +2,8 @@
 
 Every `rbmtransfer run ...` job summarises per-seed NumPy arrays with `stat` (mean and 95%
 Student-t half-width over the leading seed axis), makes them JSON-able with `clean` (NaN and
-inf become null), writes the result with `write_results` and prints table cells with `fmt`.
+inf become null), writes the result with `write_results` (which adds the run's
+`environment`) and prints table cells with `fmt`.
 """
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from typing import Callable
 import numpy as np
 
 from rbmtransfer import sweep
+from rbmtransfer.environment import environment_info
 from rbmtransfer.experiments import checkpoint
 
 
@@ -53,11 +55,13 @@ def fmt(mean, ci95) -> str:
 def write_results(res: dict, path: pathlib.Path, report: Callable[[dict], str],
                   args: argparse.Namespace, plan: checkpoint.Plan | None = None) -> dict:
     """Writes a job's result JSON (beside its plots), prints `report(res)` unless --quiet or
-    --json, and returns `res` with its "json" path (shared by every `run` job).
+    --json, and returns `res` with its "json" path and "environment" (`environment_info()`,
+    this process's; shared by every `run` job).
 
     With the run's `plan` (`rbmtransfer.experiments.checkpoint`), the file also holds the
     per-seed results and replaces the run's partial file; either way it is written to a
     temporary file and renamed, so a previous result is replaced only by a complete one."""
+    res["environment"] = environment_info()
     if plan is None:
         checkpoint.write_json(path, json.dumps(res, indent=1))
     else:

@@ -472,8 +472,9 @@ def robustness_job(args: argparse.Namespace) -> dict:
     depend on the target count and repeat the same values, see `shared_across_target_counts`);
     `paired_difference_ftrrbm_minus_sparse`: "<source>/<n_target>" -> {"mean", "ci95"} of the
     per-seed difference; `ftrrbm_training`; `source_policy`; `paper`; `wall_s` (summed over
-    resumed runs); `machine`; `plots`; `json`; `config`, `chunk`, `partial` (false), `dtypes`
-    and `per_seed` (the raw per-seed results; `rbmtransfer.experiments.checkpoint`).
+    resumed runs); `machine`; `environment` (as `figures.ip_cp_job`); `plots`; `json`;
+    `config`, `chunk`, `partial` (false), `dtypes` and `per_seed` (the raw per-seed results;
+    `rbmtransfer.experiments.checkpoint`).
     """
     source = getattr(args, "source", None) or "ip"
     if source not in _SOURCES:

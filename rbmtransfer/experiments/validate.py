@@ -18,6 +18,9 @@ the study uses `solver="qr"` (measured to match float64 LSPI run by run at ridge
 the pendulum's fraction of steps with |theta| < pi/12 over 1000-step episodes from the task's
 random starts (target >= 0.95), and Mountain Car's mean steps to the goal from the standard
 starts (target <= 150).
+
+Both write their result JSON with `_write`, which adds the process's `environment`
+(`rbmtransfer.environment_info`).
 """
 from __future__ import annotations
 
@@ -29,6 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rbmtransfer.environment import environment_info
 from rbmtransfer.rl.basis import lp_pendulum_basis
 from rbmtransfer.rl.evaluation import evaluate
 from rbmtransfer.rl.lspi import LSPIConfig, lspi
@@ -53,6 +57,14 @@ def _out_dir(args) -> str:
     out = getattr(args, "out", None) or DEFAULT_OUT
     os.makedirs(out, exist_ok=True)
     return out
+
+
+def _write(res: dict, out: str, name: str) -> None:
+    """Writes `res`, with its `environment` added (so `--json` prints it too), to
+    `<out>/<name>.json`."""
+    res["environment"] = environment_info()
+    with open(os.path.join(out, f"{name}.json"), "w") as f:
+        json.dump(res, f, indent=1)
 
 
 def run_lspi(seeds: int = 20, n_starts: int = 100, cap: int = 3000, seed: int = 0,
@@ -141,8 +153,7 @@ def lspi_job(args) -> dict:
         res["plot"] = png
     except ImportError:                                 # matplotlib is an optional extra
         res["plot"] = None
-    with open(os.path.join(out, "validate_lspi.json"), "w") as f:
-        json.dump(res, f, indent=1)
+    _write(res, out, "validate_lspi")
     if not (args.quiet or args.json):
         print(f"LSPI on the Lagoudakis & Parr pendulum ({res['repetitions']} repetitions, "
               f"{res['n_starts']} starts, cap {res['cap']}, ridge {res['ridge']:g}, "
@@ -209,8 +220,7 @@ def sarsa_job(args) -> dict:
         raise ValueError(f"--seeds must be at least 2 for a 95% interval, got {seeds}")
     res = run_sarsa(seeds=seeds)
     out = _out_dir(args)
-    with open(os.path.join(out, "validate_sarsa.json"), "w") as f:
-        json.dump(res, f, indent=1)
+    _write(res, out, "validate_sarsa")
     if not (args.quiet or args.json):
         ep = res["episodes_trained"]
         print(f"SARSA(lambda) source policies ({res['seeds']} seeds, {res['n_starts']} starts)")
