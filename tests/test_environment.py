@@ -1,0 +1,116 @@
+"""`rbmtransfer.environment_info`, `rbmtransfer info`, and the `environment` of the jobs' JSON."""
+import argparse
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
+import jax
+import pytest
+
+import rbmtransfer
+from rbmtransfer import _runtime, bench, cli, environment
+from rbmtransfer.experiments import validate
+
+REQUIRED = ("python", "rbmtransfer", "jax", "jaxlib", "numpy", "optax", "chex", "gymnasium")
+STATES = {"flag set", "user", "off", "not needed", "too late"}
+
+
+def test_keys_types_and_json_round_trip():
+    info = rbmtransfer.environment_info()
+    assert "environment_info" in rbmtransfer.__all__
+    v = info["versions"]
+    assert set(v) == {*REQUIRED, "gymnax"}
+    assert all(isinstance(v[name], str) and v[name] for name in REQUIRED)
+    assert v["jax"] == jax.__version__ and v["rbmtransfer"] == rbmtransfer.__version__
+    assert v["gymnax"] is None or isinstance(v["gymnax"], str)
+    cpu = info["cpu"]
+    assert isinstance(cpu["cores"], int) and cpu["cores"] >= 1
+    if os.path.exists("/proc/cpuinfo"):
+        assert isinstance(cpu["simd_flags"], list)
+        assert set(cpu["simd_flags"]) <= set(environment.SIMD_FLAGS)
+    assert isinstance(info["platform"], str) and isinstance(info["machine"], str)
+    assert info["xla_flags"] == os.environ.get("XLA_FLAGS")
+    assert info["user_xla_flags"] == _runtime.USER_XLA_FLAGS
+    assert info["xla_workaround"] == _runtime.status()
+    assert info["xla_workaround"]["workaround"] in STATES
+    assert json.loads(json.dumps(info)) == info  # plain JSON types only (no tuples)
+
+    jax.devices()  # once the backend runs, it is reported without being asked for
+    backend = rbmtransfer.environment_info()["jax_backend"]
+    assert backend["name"] == jax.default_backend()
+    assert backend["device_count"] == jax.device_count() and backend["error"] is None
+
+
+def test_without_proc_cpuinfo(tmp_path, monkeypatch):
+    monkeypatch.setattr(environment, "CPUINFO", str(tmp_path / "absent"))
+    monkeypatch.setattr(environment.platform, "processor", lambda: "")
+    info = environment.environment_info()
+    assert info["cpu"]["model"] is None and info["cpu"]["simd_flags"] is None
+    json.dumps(info)
+    text = environment.format_environment(info)
+    assert "cpu         unknown" in text and "simd        unknown" in text
+
+    arm = tmp_path / "cpuinfo"  # Linux on ARM: "Features", no "model name"
+    arm.write_text("processor\t: 0\nFeatures\t: fp asimd evtstrm sve\n\nprocessor\t: 1\n")
+    monkeypatch.setattr(environment, "CPUINFO", str(arm))
+    monkeypatch.setattr(environment.platform, "processor", lambda: "aarch64")
+    cpu = environment.environment_info()["cpu"]
+    assert cpu["model"] == "aarch64" and cpu["simd_flags"] == ["asimd", "sve"]
+
+
+def test_readable_info_names_the_workaround(capsys):
+    before = _runtime.status()
+    cli.main(["info"])
+    out = capsys.readouterr().out
+    assert _runtime.status() == before  # info leaves the workaround's state as it was
+    assert "jax         backend " in out and f"jax {jax.__version__}" in out
+    assert f"workaround  {environment._WORKAROUND[before['workaround']]}: " in out
+    assert before["reason"] in out
+    for state, reason in (("off", "RBMTRANSFER_XLA_WORKAROUND turns it off"),
+                          ("user", "XLA_FLAGS already sets it")):
+        info = {**environment.environment_info(),
+                "xla_workaround": {"workaround": state, "reason": reason}}
+        last = environment.format_environment(info).splitlines()[-2]
+        assert last == f"workaround  {environment._WORKAROUND[state]}: {reason}"
+
+
+def test_info_json_in_a_fresh_process():
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("XLA_FLAGS", _runtime.OPT_OUT_VARIABLE)}
+    root = str(pathlib.Path(rbmtransfer.__file__).resolve().parents[1])
+    env["PYTHONPATH"] = os.pathsep.join([root, *filter(None, [env.get("PYTHONPATH")])])
+    env["JAX_PLATFORMS"] = "cpu"
+    proc = subprocess.run([sys.executable, "-m", "rbmtransfer", "info", "--json"], env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.strip().splitlines()
+    assert len(lines) == 1
+    info = json.loads(lines[0])
+    jaxlib = _runtime._version_tuple(info["versions"]["jaxlib"])
+    flagged = jaxlib >= _runtime.FIRST_JAXLIB_WITH_FLAG
+    assert info["xla_workaround"]["workaround"] == ("flag set" if flagged else "not needed")
+    assert info["user_xla_flags"] is None
+    assert (info["xla_flags"] == f"{_runtime.YNN_FLAG}=") == flagged
+    assert info["jax_backend"]["name"] == "cpu" and info["jax_backend"]["device_count"] >= 1
+
+
+def test_bench_and_validate_results_record_the_environment(tmp_path):
+    args = argparse.Namespace(out=str(tmp_path), json=True, quiet=True)
+    got = bench.write_json(args, "x", {"seconds": 1.0})
+    on_disk = json.loads((tmp_path / "bench_x.json").read_text())
+    assert got["environment"] == on_disk["environment"]
+    assert on_disk["environment"]["versions"]["jax"] == jax.__version__
+    res = {"passed": True}
+    validate._write(res, str(tmp_path), "validate_x")
+    on_disk = json.loads((tmp_path / "validate_x.json").read_text())
+    assert res["environment"]["xla_workaround"] == on_disk["environment"]["xla_workaround"]
+    assert on_disk["environment"]["xla_workaround"] == _runtime.status()
+
+
+def test_info_is_a_one_word_command():
+    assert cli._resolve("info", None) is environment.info_job
+    assert cli.build_parser().parse_args(["info", "--json"]).json
+    with pytest.raises(SystemExit):
+        cli.build_parser().parse_args(["info", "lspi"])
