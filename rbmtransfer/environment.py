@@ -83,8 +83,11 @@ def _backend(start: bool) -> dict[str, Any] | None:
 
     try:
         devices = jax.devices()
-    except RuntimeError as err:  # e.g. JAX_PLATFORMS names a platform this machine lacks
-        return {"name": None, "device_count": None, "device_kind": None, "error": str(err)}
+    # Any failure, not only RuntimeError: JAX_PLATFORMS naming a platform without its plugin
+    # ends in an AssertionError inside JAX, and a bug report needs the rest all the same.
+    except Exception as err:
+        return {"name": None, "device_count": None, "device_kind": None,
+                "error": f"{type(err).__name__}: {err}".rstrip(": ")}
     return {"name": jax.default_backend(), "device_count": len(devices),
             "device_kind": devices[0].device_kind, "error": None}
 

@@ -60,6 +60,18 @@ def test_without_proc_cpuinfo(tmp_path, monkeypatch):
     assert cpu["model"] == "aarch64" and cpu["simd_flags"] == ["asimd", "sve"]
 
 
+def test_a_backend_that_fails_to_start_is_reported(monkeypatch):
+    def fail():
+        raise AssertionError  # what JAX raises for JAX_PLATFORMS=cuda without the plugin
+
+    monkeypatch.setattr(jax, "devices", fail)
+    info = environment.environment_info(start_backend=True)
+    assert info["jax_backend"] == {"name": None, "device_count": None, "device_kind": None,
+                                   "error": "AssertionError"}
+    assert "jax         backend failed to start: AssertionError" in (
+        environment.format_environment(info))
+
+
 def test_readable_info_names_the_workaround(capsys):
     before = _runtime.status()
     cli.main(["info"])
