@@ -131,7 +131,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"rbmtransfer: error: --seeds must be a positive integer, got {seeds}",
               file=sys.stderr)
         return 2
-    if not args.no_compile_cache:
+    if not getattr(args, "no_compile_cache", False):
         _runtime.enable_compilation_cache()
     try:
         result = _resolve(args.group, getattr(args, "name", None))(args)

@@ -113,12 +113,13 @@ def environment_info(*, start_backend: bool = False) -> dict[str, Any]:
             failed to start, else None);
         `xla_flags`: `XLA_FLAGS` now, `user_xla_flags`: as the user set it (None: unset);
         `xla_workaround`: `rbmtransfer._runtime.status()`, the XLA:CPU crash workaround in
-            this process (`workaround` and `reason`).
+            this process (`workaround` and `reason`);
+        `compilation_cache`: JAX's persistent compilation cache folder (None: off).
 
     >>> info = environment_info()
     >>> sorted(info)  # doctest: +NORMALIZE_WHITESPACE
-    ['cpu', 'jax_backend', 'machine', 'platform', 'user_xla_flags', 'versions', 'xla_flags',
-     'xla_workaround']
+    ['compilation_cache', 'cpu', 'jax_backend', 'machine', 'platform', 'user_xla_flags',
+     'versions', 'xla_flags', 'xla_workaround']
     >>> sorted(info["cpu"]), sorted(info["xla_workaround"])
     (['cores', 'model', 'simd_flags', 'usable_cores'], ['reason', 'workaround'])
     """
@@ -132,7 +133,14 @@ def environment_info(*, start_backend: bool = False) -> dict[str, Any]:
         "xla_flags": os.environ.get("XLA_FLAGS"),
         "user_xla_flags": _runtime.USER_XLA_FLAGS,
         "xla_workaround": _runtime.status(),
+        "compilation_cache": _compilation_cache(),
     }
+
+
+def _compilation_cache() -> str | None:
+    """JAX's persistent compilation cache folder in this process (None: off)."""
+    jax = sys.modules.get("jax")
+    return None if jax is None else jax.config.jax_compilation_cache_dir
 
 
 # How `rbmtransfer info` names each state of `rbmtransfer._runtime.status()`.
@@ -180,6 +188,7 @@ def format_environment(info: dict[str, Any]) -> str:
         f"  as given  {info['user_xla_flags'] if info['user_xla_flags'] is not None else unset}",
         f"workaround  {_WORKAROUND.get(kind, kind)}: {status.get('reason', 'not decided')}",
         "            (XLA:CPU's YNN fusions crash jaxlib 0.10-0.11 on some x86-64 CPUs)",
+        f"jit cache   {info['compilation_cache'] or 'off'}",
     ])
 
 

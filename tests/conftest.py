@@ -1,8 +1,13 @@
 """Test configuration: strict rank promotion (as equinox's tests) and a PRNG key fixture."""
+import os
+
 import jax
 import pytest
 
 jax.config.update("jax_numpy_rank_promotion", "raise")
+# The command's persistent compilation cache stays off in the tests (they count compiles,
+# and must not write to the user's cache folder); tests/test_compile_cache.py turns it on.
+os.environ.setdefault("RBMTRANSFER_COMPILATION_CACHE", "off")
 
 
 @pytest.fixture

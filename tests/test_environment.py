@@ -84,8 +84,8 @@ def test_readable_info_names_the_workaround(capsys):
                           ("user", "XLA_FLAGS already sets it")):
         info = {**environment.environment_info(),
                 "xla_workaround": {"workaround": state, "reason": reason}}
-        last = environment.format_environment(info).splitlines()[-2]
-        assert last == f"workaround  {environment._WORKAROUND[state]}: {reason}"
+        lines = environment.format_environment(info).splitlines()
+        assert f"workaround  {environment._WORKAROUND[state]}: {reason}" in lines
 
 
 def test_info_json_in_a_fresh_process():
