@@ -1,6 +1,7 @@
 """Argument checks for public entry points, run on the host before any long computation.
 
-Each check raises `ValueError` naming the argument and what was expected. They look only at
+Each check raises `ValueError` naming the argument and what was expected (`check_key` also
+returns the key typed, a legacy uint32[2] one wrapped: callers use its result). They look only at
 shapes and (for concrete arrays) values, so they cost nothing inside `jax.jit`: on tracers the
 value checks (finiteness, ranges) are skipped and only the static shape checks run. Arrays and
 settings (`check_array`, `check_positive`, `check_in_range`, ...) come first, then tasks,
@@ -271,8 +272,19 @@ def check_params(name: str, params) -> int:
     return num_actions
 
 
-def check_key(name: str, key):
-    """Checks that `key` is one PRNG key (`jax.random.key` or a legacy uint32[2] key)."""
+def check_key(name: str, key) -> jax.Array:
+    """Checks that `key` is one PRNG key; returns it as a typed key (dtype `key<...>`, shape []).
+
+    Takes a typed key (`jax.random.key(seed)`) as it is, and a legacy raw key
+    (`jax.random.PRNGKey(seed)`: uint32[2], concrete or traced, e.g. one row of a vmapped
+    uint32[n, 2] batch) wrapped by `jax.random.wrap_key_data`, so both give the same random
+    streams: `PRNGKey(s)` and `key(s)` hold the same key data. The package's own threefry
+    (`rbmtransfer._prng`) reads typed keys only, so every public function that takes a key
+    passes it through here first.
+
+    >>> check_key("key", jax.random.PRNGKey(3)).dtype
+    key<fry>
+    """
     shape = getattr(key, "shape", None)
     dtype = getattr(key, "dtype", None)
     if dtype is not None and jax.dtypes.issubdtype(dtype, jax.dtypes.prng_key):
@@ -280,11 +292,17 @@ def check_key(name: str, key):
             raise ValueError(f"{name} must be a single PRNG key, got a key array of shape "
                              f"{tuple(shape)}")
         return key
-    if dtype is not None and np.dtype(dtype) == np.uint32 and tuple(shape) == (2,):
-        return key
-    raise ValueError(f"{name} must be a PRNG key (jax.random.key(seed)), got "
-                     f"{type(key).__name__}" + (f" of shape {tuple(shape)}" if shape is not None
-                                                 else ""))
+    is_uint32 = dtype is not None and not jnp.issubdtype(dtype, jax.dtypes.extended) and (
+        np.dtype(dtype) == np.uint32)
+    if is_uint32 and tuple(shape) == (2,):
+        return jax.random.wrap_key_data(key)
+    if is_uint32 and len(shape) >= 2 and tuple(shape[-1:]) == (2,):
+        raise ValueError(f"{name} must be a single PRNG key, got legacy keys of shape "
+                         f"{tuple(shape)} (vmap over them, or pass one row)")
+    what = type(key).__name__ + (f" {np.dtype(dtype)}" if dtype is not None else "") + (
+        f" of shape {tuple(shape)}" if shape is not None else "")
+    raise ValueError(f"{name} must be a PRNG key (jax.random.key(seed), or a legacy "
+                     f"jax.random.PRNGKey(seed): uint32[2]), got {what}")
 
 
 def check_in_range(name: str, value, low: float, high: float | None = None):
