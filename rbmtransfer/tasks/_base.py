@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 
 from rbmtransfer import _prng
-from rbmtransfer._checks import check_actions, check_array, check_params, check_positive
+from rbmtransfer._checks import check_actions, check_array, check_key, check_params, check_positive
 from rbmtransfer._types import Task, TaskState
 
 Array = jax.Array
@@ -25,9 +25,14 @@ def uniform_reset(key: Array, params) -> tuple[TaskState, Array]:
     The numbers come from the fused threefry of `rbmtransfer._prng` (reproducible per
     key; several times cheaper than `jax.random.uniform` on CPU).
 
+    Args:
+        key: PRNG key (typed, or a legacy uint32[2] one: the same draw for the same data).
+        params: the task's params (`reset_low`, `reset_high` [state_dim]).
+
     Returns:
         `(TaskState(s [state_dim] float32, t = 0), obs = s)`.
     """
+    key = check_key("key", key)
     low = jnp.asarray(params.reset_low, jnp.float32)
     high = jnp.asarray(params.reset_high, jnp.float32)
     chex.assert_rank([low, high], 1)
@@ -63,14 +68,15 @@ def make_task(name: str, state_dim: int, dynamics: Callable, reward: Callable,
         `truncated_t` is True only when the horizon `params.max_steps` is reached at a
         non-terminal `s_t`, so exactly one of the two flags says why an episode ended
         (gymnasium's TimeLimit would set both; the solvers only look at `terminated_t` to
-        stop bootstrapping, so nothing is lost).
+        stop bootstrapping, so nothing is lost). `step` takes a typed or a legacy uint32[2]
+        key and hands `dynamics` the typed one.
 
     Raises:
-        ValueError: (from `step`) params without `action_values` or `max_steps`, a state of
-          the wrong shape or, for a concrete (not traced) action index, one outside
-          `[0, len(params.action_values))` (JAX indexing would silently clamp it); under
-          `jit`/`vmap` only ranks and shapes are checked, so the compiled step costs nothing
-          extra.
+        ValueError: (from `step`) a bad key, params without `action_values` or
+          `max_steps`, a state of the wrong shape or, for a concrete (not traced) action
+          index, one outside `[0, len(params.action_values))` (JAX indexing would silently
+          clamp it); under `jit`/`vmap` only ranks and shapes are checked, so the compiled
+          step costs nothing extra.
 
     A point mass on a line, pushed left or right, that fails when it leaves [-1, 1]:
 
@@ -99,6 +105,7 @@ def make_task(name: str, state_dim: int, dynamics: Callable, reward: Callable,
             raise ValueError(f"{arg} must be callable, got {type(fn).__name__}")
 
     def step(key, state: TaskState, a_tm1, params):
+        key = check_key("key", key)  # the user's dynamics always sees a typed key
         num_actions = check_params("params", params)
         check_array("state.s", state.s, shape=(state_dim,), finite=False)
         if not isinstance(a_tm1, jax.core.Tracer):

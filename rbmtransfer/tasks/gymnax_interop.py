@@ -52,7 +52,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rbmtransfer._checks import check_actions, check_array, check_params
+from rbmtransfer._checks import check_actions, check_array, check_key, check_params
 from rbmtransfer._types import Task, TaskState
 
 Array = jax.Array
@@ -192,7 +192,7 @@ def from_gymnax(env, env_params=None, action_values=None) -> tuple[Task, GymnaxP
     name = env.name if isinstance(getattr(env, "name", None), str) else type(env).__name__
 
     def reset(key, params: GymnaxParams):
-        _, state = env.reset_env(key, params.env_params)
+        _, state = env.reset_env(check_key("key", key), params.env_params)
         s = _to_vector(layout, state)
         return TaskState(s=s, t=jnp.zeros((), jnp.int32)), s
 
@@ -203,7 +203,7 @@ def from_gymnax(env, env_params=None, action_values=None) -> tuple[Task, GymnaxP
                 jnp.asarray(done).astype(bool).reshape(()))
 
     def dynamics(key, s_tm1, a_tm1, params: GymnaxParams):
-        return _step_env(key, s_tm1, a_tm1, params, 0)[0]
+        return _step_env(check_key("key", key), s_tm1, a_tm1, params, 0)[0]
 
     def reward(s_tm1, a_tm1, s_t, params: GymnaxParams):
         del s_t  # gymnax computes the reward inside its step, from s_tm1
@@ -214,6 +214,7 @@ def from_gymnax(env, env_params=None, action_values=None) -> tuple[Task, GymnaxP
         return jnp.asarray(done).astype(bool).reshape(())
 
     def step(key, state: TaskState, a_tm1, params: GymnaxParams):
+        key = check_key("key", key)
         num_actions = check_params("params", params)
         check_array("state.s", state.s, shape=(d,), finite=False)
         if not isinstance(a_tm1, jax.core.Tracer):

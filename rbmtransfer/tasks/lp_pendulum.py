@@ -20,7 +20,7 @@ import chex
 import jax
 import jax.numpy as jnp
 
-from rbmtransfer import _prng
+from rbmtransfer import _checks, _prng
 from rbmtransfer.tasks._base import action_value, make_task
 
 Array = jax.Array
@@ -52,7 +52,7 @@ def dynamics(key: Array, s_tm1: Array, a_tm1: Array, params: LPPendulumParams) -
     """One RK4 step of dt with the noisy force held constant.
 
     Args:
-        key: PRNG key for the force noise.
+        key: PRNG key for the force noise (typed, or a legacy uint32[2] one).
         s_tm1: [2] state (theta, theta_dot).
         a_tm1: [] int action index into `params.action_values`.
         params: `LPPendulumParams`.
@@ -60,6 +60,7 @@ def dynamics(key: Array, s_tm1: Array, a_tm1: Array, params: LPPendulumParams) -
     Returns:
         s_t: [2] float32 next state.
     """
+    key = _checks.check_key("key", key)
     chex.assert_shape(s_tm1, (2,))
     u = action_value(params, a_tm1) + _prng.uniform(key, (), -1.0, 1.0) * params.noise
 

@@ -18,11 +18,13 @@ from rbmtransfer._types import Task, TaskState, Transitions
 Array = jax.Array
 
 
-def _check_common(key, task, params) -> None:
-    # Host checks shared by the samplers (shapes/types only: no device work, trace-safe).
-    _checks.check_key("key", key)
+def _check_common(key, task, params) -> Array:
+    # Host checks shared by the samplers (shapes/types only: no device work, trace-safe);
+    # returns the key typed (a legacy uint32[2] key wrapped).
+    key = _checks.check_key("key", key)
     _checks.check_task("task", task)
     _checks.check_params("params", params)
+    return key
 
 
 def _num_actions(params) -> int:
@@ -200,7 +202,7 @@ def random_transitions(key: Array, task: Task, params, n: int, num_envs: int = 2
     >>> random_transitions(jax.random.key(0), task, params, 10).s_t.shape
     (10, 2)
     """
-    _check_common(key, task, params)
+    key = _check_common(key, task, params)
     check_positive("n", n, integer=True)
     check_positive("num_envs", num_envs, integer=True)
     return _random_transitions(key, task, params, n, min(num_envs, n))
@@ -257,7 +259,7 @@ def random_episodes(key: Array, task: Task, params, n_episodes: int,
     >>> tr.s_t.shape, mask.shape
     ((200, 2), (200,))
     """
-    _check_common(key, task, params)
+    key = _check_common(key, task, params)
     check_positive("n_episodes", n_episodes, integer=True)
     check_positive("max_len", max_len, integer=True)
     return _episodes_scan(key, task, params, n_episodes, max_len)
@@ -345,7 +347,7 @@ def rollout(key: Array, task: Task, params, policy: Callable, policy_params: Any
     >>> tr.r_t.shape, stats.first_length.shape
     ((8, 100), (8,))
     """
-    _check_common(key, task, params)
+    key = _check_common(key, task, params)
     check_positive("num_envs", num_envs, integer=True)
     check_positive("num_steps", num_steps, integer=True)
     _checks.check_policy("policy", policy)
