@@ -23,7 +23,7 @@ import chex
 import jax
 import jax.numpy as jnp
 
-from rbmtransfer._checks import check_positive
+from rbmtransfer._checks import check_key, check_positive
 from rbmtransfer.rbm import _gaussian, trrbm
 
 
@@ -39,10 +39,6 @@ class Params(NamedTuple):
     target_log_var: chex.Array  # [n_target]  log sigma_t^2 (clamped)
 
 
-# Jitted (sizes static): called eagerly, its PRNG ops would each be dispatched and compiled
-# one by one (seconds on CPU); inside another jit this is inlined.
-@functools.partial(jax.jit, static_argnames=("n_source", "n_target", "n_hidden", "n_factors",
-                                             "factor_std"))
 def init(key, n_source: int, n_target: int, n_hidden: int, n_factors: int = 25, *,
          factor_std: float = 0.1) -> Params:
     """Random FTrRBM parameters: factors ~ N(0, factor_std^2), biases and log-variances zero.
@@ -58,12 +54,24 @@ def init(key, n_source: int, n_target: int, n_hidden: int, n_factors: int = 25, 
         `Params`; `source_factors` has shape [n_factors, n_source].
 
     Raises:
-        ValueError: a size that is not a positive integer, or a non-positive `factor_std`.
+        ValueError: a bad key, a size that is not a positive integer, or a non-positive
+          `factor_std`.
 
     >>> p = init(jax.random.key(0), 5, 9, 80, 25)
     >>> p.source_factors.shape, p.hidden_factors.shape, p.target_factors.shape
     ((25, 5), (25, 80), (25, 9))
     """
+    # The key is checked outside the jit, so a legacy key shares the typed key's compile.
+    return _init(check_key("key", key), n_source, n_target, n_hidden, n_factors,
+                 factor_std=factor_std)
+
+
+# Jitted (sizes static): called eagerly, its PRNG ops would each be dispatched and compiled
+# one by one (seconds on CPU); inside another jit this is inlined.
+@functools.partial(jax.jit, static_argnames=("n_source", "n_target", "n_hidden", "n_factors",
+                                             "factor_std"))
+def _init(key, n_source: int, n_target: int, n_hidden: int, n_factors: int, *,
+          factor_std: float) -> Params:
     for name, n in (("n_source", n_source), ("n_target", n_target), ("n_hidden", n_hidden),
                     ("n_factors", n_factors)):
         check_positive(name, n, integer=True)

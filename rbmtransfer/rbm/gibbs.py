@@ -25,7 +25,7 @@ import chex
 import jax
 import jax.numpy as jnp
 
-from rbmtransfer import _prng
+from rbmtransfer import _checks, _prng
 
 
 class Chain(NamedTuple):
@@ -42,6 +42,7 @@ def uniform16(key, shape):
     >>> u.shape, bool((u > 0).all() & (u < 1).all())
     ((3, 5), True)
     """
+    key = _checks.check_key("key", key)
     return words_to_uniform16(_prng.bits(key, (n_words16(shape),)), shape)
 
 

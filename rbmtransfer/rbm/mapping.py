@@ -66,7 +66,7 @@ def fit_core(key, model: Any, source, target, n_hidden: int, n_factors: Optional
     outside the trace (`fit` does that itself).
     """
     chex.assert_rank([source, target], 2)
-    k_init, k_train = jax.random.split(key)
+    k_init, k_train = jax.random.split(_checks.check_key("key", key))
     s_scaler, t_scaler = standardise.fit(source), standardise.fit(target)
     sizes = (source.shape[1], target.shape[1], n_hidden) + (
         (n_factors,) if n_factors is not None else ())
@@ -108,7 +108,7 @@ def fit(key, model: Any, source, target, n_hidden: int, n_factors: Optional[int]
     >>> transfer(k2, ftrrbm, st, jnp.ones((3, 5)), 5).shape
     (3, 9)
     """
-    _checks.check_key("key", key)
+    key = _checks.check_key("key", key)
     _train.check_model(model)
     _check_sizes(model, n_hidden, n_factors)
     _train.check_config(config)
@@ -156,7 +156,7 @@ def map_source_to_target(key, model: Any, state, source_triplets, k: int = DEFAU
             width. Concrete (not traced) triplets must also be non-empty and finite; under a
             trace only the static shapes are checked.
     """
-    _checks.check_key("key", key)
+    key = _checks.check_key("key", key)
     _train.check_model(model)
     _checks.check_positive("k", k, integer=True)
     if isinstance(state, TrainedMapping):

@@ -190,6 +190,7 @@ def epoch_pairs(key, m: int, n: int, paired: bool = False):
     >>> sorted(s.tolist()), sorted(t.tolist())
     ([0, 1, 2, 3, 4, 5], [0, 0, 1, 1, 2, 2])
     """
+    key = _checks.check_key("key", key)
     big = max(m, n)
     # Both permutations from one draw of random words (`_prng.bits`: the fused threefry) and
     # one sort call (jax.random.permutation makes several of each; all slow on CPU).
@@ -227,6 +228,7 @@ def train_core(key, model: Any, params, source, target, config: TrainConfig = Tr
     Returns:
         `(params, history)`: the finite parameters of the best epoch and a `History`.
     """
+    key = _checks.check_key("key", key)
     chex.assert_rank([source, target], 2)
     m, n = source.shape[0], target.shape[0]
     n_pairs = m if config.paired else max(m, n)
@@ -417,7 +419,7 @@ def train(key, model: Any, params, source, target, config: TrainConfig = TrainCo
     >>> int(h.epochs_run), bool(h.finite)
     (3, True)
     """
-    _checks.check_key("key", key)
+    key = _checks.check_key("key", key)
     source, target = check_inputs(model, params, source, target, config)
     params, history = _train_jit(key, model, params, source, target, config)
     if not isinstance(history.finite, jax.core.Tracer):

@@ -15,7 +15,7 @@ import chex
 import jax
 import jax.numpy as jnp
 
-from rbmtransfer._checks import check_positive
+from rbmtransfer._checks import check_key, check_positive
 from rbmtransfer.rbm import _gaussian
 
 
@@ -29,10 +29,6 @@ class Params(NamedTuple):
     target_log_var: chex.Array  # [n_target]  log sigma_t^2 (clamped)
 
 
-# Jitted (sizes static): called eagerly, its PRNG ops would each be dispatched and compiled
-# one by one (seconds on CPU); inside another jit this is inlined.
-@functools.partial(jax.jit,
-                   static_argnames=("n_source", "n_target", "n_hidden", "weight_std"))
 def init(key, n_source: int, n_target: int, n_hidden: int, *, weight_std: float = 0.01) -> Params:
     """Random TrRBM parameters: weights ~ N(0, weight_std^2), biases and log-variances zero.
 
@@ -45,12 +41,22 @@ def init(key, n_source: int, n_target: int, n_hidden: int, *, weight_std: float 
         `Params` with `weights` of shape [n_source, n_hidden, n_target].
 
     Raises:
-        ValueError: a size that is not a positive integer, or a non-positive `weight_std`.
+        ValueError: a bad key, a size that is not a positive integer, or a non-positive
+          `weight_std`.
 
     >>> p = init(jax.random.key(0), 5, 9, 8)
     >>> p.weights.shape
     (5, 8, 9)
     """
+    # The key is checked outside the jit, so a legacy key shares the typed key's compile.
+    return _init(check_key("key", key), n_source, n_target, n_hidden, weight_std=weight_std)
+
+
+# Jitted (sizes static): called eagerly, its PRNG ops would each be dispatched and compiled
+# one by one (seconds on CPU); inside another jit this is inlined.
+@functools.partial(jax.jit,
+                   static_argnames=("n_source", "n_target", "n_hidden", "weight_std"))
+def _init(key, n_source: int, n_target: int, n_hidden: int, *, weight_std: float) -> Params:
     for name, n in (("n_source", n_source), ("n_target", n_target), ("n_hidden", n_hidden)):
         check_positive(name, n, integer=True)
     check_positive("weight_std", weight_std)
