@@ -32,6 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rbmtransfer import _checks
 from rbmtransfer import tasks as _tasks
 from rbmtransfer.mapping import Mapping
 from rbmtransfer.rl.lspi import lspi
@@ -85,9 +86,9 @@ def policy_transitions(key: Array, task: Task, params, policy: Callable[[Any, Ar
     >>> tr.s_tm1.shape, tr.a_tm1.dtype
     ((50, 2), dtype('int32'))
     """
+    k_roll, k_perm = jax.random.split(_checks.check_key("key", key))
     num_envs = min(num_envs, n)
     num_steps = -(-n // num_envs)
-    k_roll, k_perm = jax.random.split(key)
     tr, _ = _tasks.rollout(k_roll, task, params, policy, policy_params, num_envs, num_steps)
     flat = jax.tree.map(lambda x: x.reshape((num_envs * num_steps,) + x.shape[2:]), tr)
     order = jax.random.permutation(k_perm, num_envs * num_steps)[:n]
@@ -102,6 +103,7 @@ def shuffle_rows(key: Array, transitions: Transitions) -> Transitions:
     >>> sorted(shuffle_rows(jax.random.key(0), tr).a_tm1.tolist())
     [0, 1, 2, 3]
     """
+    key = _checks.check_key("key", key)
     n = transitions.a_tm1.shape[0]
     order = jax.random.permutation(key, n)
     return jax.tree.map(lambda x: x[order], transitions)
@@ -129,6 +131,7 @@ def shuffle_columns(key: Array, triplets: Array) -> Array:
     >>> bool(jnp.all(jnp.sort(y, axis=0) == x))
     True
     """
+    key = _checks.check_key("key", key)
     chex.assert_rank(triplets, 2)
     n, w = triplets.shape
     keys = jax.random.split(key, w)
@@ -170,7 +173,8 @@ def transfer(key: Array, mapping: Mapping, state: Any, source_triplets: Array, t
     """Maps source triplets through a fitted mapping and labels them in the target task.
 
     Args:
-        key: PRNG key (the mapping's inference may be stochastic, e.g. Gibbs steps).
+        key: PRNG key, passed to `mapping.apply` as it is (the mapping checks it; its
+          inference may be stochastic, e.g. Gibbs steps; a deterministic one may ignore it).
         mapping: a `Mapping`.
         state: the mapping's fitted state (`mapping.fit(...)`).
         source_triplets: [n, 2 d_s + 1] source triplets (physical units).
@@ -240,6 +244,7 @@ def transition_fidelity(key: Array, transitions: Transitions, target: Task, targ
     >>> float(transition_fidelity(jax.random.key(1), real, cp, cpp, real).normalised) < 1e-5
     True
     """
+    key = _checks.check_key("key", key)
     n, d = transitions.s_tm1.shape
     chex.assert_shape(transitions.s_t, (n, d))
     mask = jnp.ones((n,), bool) if mask is None else mask
@@ -305,7 +310,7 @@ def algorithm1(key: Array, source: Task, source_params, target: Task, target_par
     >>> res.transitions.s_t.shape, res.lspi.weights.shape
     ((200, 4), (246,))
     """
-    k_s, k_t, k_fit, k_pol, k_map = jax.random.split(key, 5)
+    k_s, k_t, k_fit, k_pol, k_map = jax.random.split(_checks.check_key("key", key), 5)
     src = random_triplets(k_s, source, source_params, n_source_random)
     tgt = random_triplets(k_t, target, target_params, n_target_random)
     state = mapping.fit(k_fit, src, tgt)

@@ -71,7 +71,7 @@ def evaluate(key: Array, task: Task, params, policy: Callable[[Any, Array], Arra
     >>> bool((res.steps < 100).all())   # always pushing right fails quickly
     True
     """
-    _checks.check_key("key", key)
+    key = _checks.check_key("key", key)
     _checks.check_task("task", task)
     _checks.num_actions_of("params", params)
     _checks.check_policy("policy", policy)

@@ -87,7 +87,7 @@ def online_lspi(key: Array, task, params, basis: Basis, config: LSPIConfig,
         ValueError: (before anything is traced) bad sizes or rates, an `initial` batch that
           does not fit the task, or a basis that does not fit its states (see `lspi`).
     """
-    _checks.check_key("key", key)
+    key = _checks.check_key("key", key)
     _checks.check_task("task", task)
     _checks.check_params("params", params)
     check_config(config)

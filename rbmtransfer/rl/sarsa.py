@@ -121,7 +121,7 @@ def train_sarsa(key: Array, task: Task, params, features: Basis,
     >>> w.shape, hist.steps.tolist()
     ((200,), [50, 50])
     """
-    _checks.check_key("key", key)
+    key = _checks.check_key("key", key)
     _checks.check_task("task", task)
     num_actions = _checks.num_actions_of("params", params)
     if not isinstance(features, Basis):
@@ -268,6 +268,7 @@ def source_policy(key: Array, name: str, *, num_episodes: int | None = None,
         int32` (static, hashable), its weights [num_actions * k] (traced), and `info` with
         `features`, `history` and `episodes_trained`.
     """
+    key = _checks.check_key("key", key)  # before the jit: one compile for both key kinds
     setup = source_setup(name)
     config = _source_config(setup, num_episodes, max_episode_steps)
     check_positive("num_episodes", config.num_episodes, integer=True)
