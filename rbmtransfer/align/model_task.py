@@ -17,7 +17,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from rbmtransfer import _prng, tasks
+from rbmtransfer import _checks, _prng, tasks
 from rbmtransfer._types import Task, TaskState
 from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics
 from rbmtransfer.align.statemap import rollout_change
@@ -68,6 +68,7 @@ def model_task(target: Task, model: DynamicsModel) -> Task:
         return target.terminated(s2, p.target_params)
 
     def reset(key, p: ModelTaskParams):
+        key = _checks.check_key("key", key)
         n = p.starts.shape[0]
         i = jnp.minimum(jnp.floor(_prng.uniform(key, (), 0.0, 1.0) * n).astype(jnp.int32),
                         n - 1)
@@ -83,7 +84,7 @@ def episode_triplets(key: Array, task: Task, target_params, mstate: RidgeDynamic
     """[n, 2dt+1] triplets of uniform-random-action episodes in `task` (a `model_task`),
     started at the states of `target_data` [m, 2dt+1], in a random order (so that every
     prefix mixes early and late steps of the episodes)."""
-    k_run, k_order = jax.random.split(key)
+    k_run, k_order = jax.random.split(_checks.check_key("key", key))
     p = model_params(target_params, mstate, target_data)
     tr = tasks.random_transitions(k_run, task, p, n)
     return tasks.to_triplets(tr, p)[jax.random.permutation(k_order, n)]

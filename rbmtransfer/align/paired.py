@@ -15,6 +15,7 @@ from typing import Any, NamedTuple, Optional
 import jax
 import jax.numpy as jnp
 
+from rbmtransfer._checks import check_key
 from rbmtransfer.mapping import Mapping
 from rbmtransfer.rbm import standardise
 from rbmtransfer.rbm.mapping import DEFAULT_TRANSFER_STEPS, rbm_mapping
@@ -60,7 +61,7 @@ def train_on_pairs(key: Array, rbm: Mapping, aligner: Mapping, aligner_state: An
                    source: Array, target: Array) -> PairedState:
     """Pairs every source row with the target row nearest its image under the fitted aligner
     and trains `rbm` (`paired_rbm(...)`) on those pairs."""
-    k_map, k_rbm = jax.random.split(key)
+    k_map, k_rbm = jax.random.split(check_key("key", key))
     image = aligner.apply(k_map, aligner_state, source)
     scaler = standardise.fit(target)
     idx = nearest_rows(standardise.transform(scaler, image),
@@ -92,7 +93,7 @@ def paired_rbm_mapping(model: Any, n_hidden: int, n_factors: Optional[int], alig
     rbm = paired_rbm(model, n_hidden, n_factors, config, k, name, **init_kwargs)
 
     def fit(key, source, target):
-        k_align, k_pairs = jax.random.split(key)
+        k_align, k_pairs = jax.random.split(check_key("key", key))
         a_state = aligner.fit(k_align, source, target)
         return train_on_pairs(k_pairs, rbm, aligner, a_state, source, target)
 

@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from rbmtransfer._checks import check_choice, check_positive
+from rbmtransfer._checks import check_choice, check_key, check_positive
 from rbmtransfer.align import search as _search
 from rbmtransfer.align import statemap as sm
 from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics, ridge_dynamics
@@ -99,7 +99,7 @@ def _soft_map(p: _Params, mapped: Array, pattern: Array, offset_mask: Array) -> 
 def refine_core(key, source, target_data, source_task, source_params, target, target_params,
                 search_settings, settings: RefineSettings, model: DynamicsModel) -> RefinedState:
     """Pure, jittable `fit` of `refined_mapping` (no host checks)."""
-    k_search, k_refine = jax.random.split(key)
+    k_search, k_refine = jax.random.split(check_key("key", key))
     st = _search.search_core(k_search, source, target_data, source_task, source_params,
                              target, target_params, search_settings, model)
     return refine_from_search(k_refine, st, source, target_data, source_task, source_params,
@@ -113,7 +113,7 @@ def refine_from_search(key, st: _search.SearchState, source, target_data, source
     """The refinement of a fitted search's best candidates (pure, jittable): what
     `refined_mapping(...).fit` does after its search, for a search already run."""
     model = ridge_dynamics() if model is None else model
-    k_rows, k_mmd = jax.random.split(key)
+    k_rows, k_mmd = jax.random.split(check_key("key", key))
     ds, dt = source_task.state_dim, target.state_dim
     n_ta = int(jnp.shape(target_params.action_values)[0])
     s_vals = jnp.asarray(source_params.action_values, jnp.float32)

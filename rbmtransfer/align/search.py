@@ -43,7 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rbmtransfer._checks import check_array, check_choice, check_positive, is_traced
+from rbmtransfer._checks import check_array, check_choice, check_key, check_positive, is_traced
 from rbmtransfer.align import model_task
 from rbmtransfer.align import statemap as sm
 from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics, ridge_dynamics
@@ -420,7 +420,7 @@ def score_candidates(key: Array, source: Array, target_data: Array, candidates: 
     the key `fit` got). Each candidate's own `steps` are used. A diagnostic: the search
     itself never calls it."""
     model = ridge_dynamics() if model is None else model
-    k_rows, _ = jax.random.split(key)
+    k_rows, _ = jax.random.split(check_key("key", key))
     scorer, _, _ = _scorer(k_rows, source, target_data, source_task, source_params, target,
                            target_params, settings, model)
     n_ta = scorer.n_ta
@@ -446,7 +446,7 @@ def search_core(key: Array, source: Array, target_data: Array, source_task, sour
     off (False gives the dynamics-only choice), so that both variants can share one vmapped
     call."""
     ds, dt = source_task.state_dim, target.state_dim
-    k_rows, k_null = jax.random.split(key)
+    k_rows, k_null = jax.random.split(check_key("key", key))
     scorer, reward, r_t = _scorer(k_rows, source, target_data, source_task, source_params,
                                   target, target_params, settings, model, use_reward)
     rows, mstate = scorer.rows, scorer.mstate
@@ -565,12 +565,14 @@ def hard_mapping(source, source_params, target, target_params, settings, model, 
     episodes = model_task.model_task(target, model)
 
     def fit(key, src, tgt):
+        key = check_key("key", key)  # before the jit: one compile for both key kinds
         src, tgt = check_triplets(src, tgt, ds, dt, 2, min_t)
         if is_traced(key, src, tgt):
             return fit_core(key, src, tgt)
         return fit_jit(key, src, tgt)
 
     def apply(key, state, src):
+        key = check_key("key", key)
         chex.assert_rank(src, 2)
         chex.assert_axis_dimension(src, 1, 2 * ds + 1)
         smap = statemap_of(state, dt, n_ta)

@@ -33,6 +33,7 @@ import chex
 import jax
 import jax.numpy as jnp
 
+from rbmtransfer._checks import check_key
 from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics
 
 Array = jax.Array
@@ -223,7 +224,7 @@ def score_rows(key: Array, source: Array, target_data: Array, n_rows: int,
     its fill; `source_reward(s, a, s') -> r` labels them (zeros when None)."""
     ds = (source.shape[1] - 1) // 2
     dt = (target_data.shape[1] - 1) // 2
-    k_rows, k_fill = jax.random.split(key)
+    k_rows, k_fill = jax.random.split(check_key("key", key))
     n = min(n_rows, source.shape[0])
     pick = jax.random.permutation(k_rows, source.shape[0])[:n]
     src = source[pick]
@@ -262,7 +263,8 @@ def transfer_triplets(key: Array, smap: StateMap, model: DynamicsModel, mstate: 
     dt = (target_data.shape[1] - 1) // 2
     p = source.shape[0]
     n_ta = smap.action_probs.shape[1]
-    fill = target_data[jax.random.randint(key, (p,), 0, target_data.shape[0])]
+    fill = target_data[jax.random.randint(check_key("key", key), (p,), 0,
+                                          target_data.shape[0])]
     a_src = decode_actions(source_action_values, source[:, ds])
     a_t = jnp.argmax(smap.action_probs, axis=1)[a_src]
     ms = jax.vmap(map_states, (None, 0, 0))

@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 
 from rbmtransfer import _linalg
-from rbmtransfer._checks import check_array
+from rbmtransfer._checks import check_array, check_key
 
 __all__ = ["sparse_codes", "learn_dictionary", "lasso_objective"]
 
@@ -111,7 +111,6 @@ def _normalise_rows(new: chex.Array, old: chex.Array) -> chex.Array:
     return jnp.where(ok, new / jnp.where(ok, norm, 1.0), old)
 
 
-@functools.partial(jax.jit, static_argnames=("n_atoms", "n_iter", "n_code_iter"))
 def learn_dictionary(key: chex.PRNGKey, x: chex.Array, n_atoms: int, lam, n_iter: int = 30,
                      n_code_iter: int = 50, ridge: float = 1e-4) -> chex.Array:
     """Learns a dictionary of `n_atoms` unit-norm atoms for the rows of `x`.
@@ -137,6 +136,12 @@ def learn_dictionary(key: chex.PRNGKey, x: chex.Array, n_atoms: int, lam, n_iter
     >>> learn_dictionary(jax.random.key(1), x, 9, 0.1, n_iter=5).shape
     (9, 3)
     """
+    # The key is checked outside the jit, so a legacy key shares the typed key's compile.
+    return _learn_dictionary(check_key("key", key), x, n_atoms, lam, n_iter, n_code_iter, ridge)
+
+
+@functools.partial(jax.jit, static_argnames=("n_atoms", "n_iter", "n_code_iter"))
+def _learn_dictionary(key, x, n_atoms: int, lam, n_iter: int, n_code_iter: int, ridge):
     check_array("x", x, ndim=2, min_len=1, finite=False)
     n, d = x.shape
     k_init, k_noise = jax.random.split(key)

@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import optax
 
 from rbmtransfer import _linalg
-from rbmtransfer._checks import check_array
+from rbmtransfer._checks import check_array, check_key
 
 __all__ = ["GPState", "fit_sparse_gp", "predict", "negative_log_marginal_likelihood"]
 
@@ -123,8 +123,6 @@ def _median_distance(key, x: chex.Array, n_max: int = 256) -> chex.Array:
     return jnp.maximum(jnp.sqrt(jnp.median(sq[iu])), 1e-3)
 
 
-@functools.partial(jax.jit, static_argnames=(
-    "n_inducing", "n_steps", "n_opt", "optimise_inducing", "approximation"))
 def fit_sparse_gp(key: chex.PRNGKey, x: chex.Array, y: chex.Array, n_inducing: int = 64,
                   n_steps: int = 50, learning_rate: float = 0.05, n_opt: int = 1000,
                   optimise_inducing: bool = True, approximation: str = "fitc",
@@ -151,6 +149,15 @@ def fit_sparse_gp(key: chex.PRNGKey, x: chex.Array, y: chex.Array, n_inducing: i
     >>> bool(abs(predict(state, jnp.array([0.5]))[0] - jnp.sin(0.5)) < 0.1)
     True
     """
+    # The key is checked outside the jit, so a legacy key shares the typed key's compile.
+    return _fit_sparse_gp(check_key("key", key), x, y, n_inducing, n_steps, learning_rate,
+                          n_opt, optimise_inducing, approximation, jitter)
+
+
+@functools.partial(jax.jit, static_argnames=(
+    "n_inducing", "n_steps", "n_opt", "optimise_inducing", "approximation"))
+def _fit_sparse_gp(key, x, y, n_inducing: int, n_steps: int, learning_rate, n_opt: int,
+                   optimise_inducing: bool, approximation: str, jitter) -> GPState:
     # Shape checks only (jitted: values are tracers here).
     check_array("x", x, ndim=2, min_len=1, finite=False)
     check_array("y", y, ndim=2, shape=(x.shape[0], None), finite=False)

@@ -40,7 +40,7 @@ import chex
 import jax
 import jax.numpy as jnp
 
-from rbmtransfer._checks import check_array, check_choice, check_positive
+from rbmtransfer._checks import check_array, check_choice, check_key, check_positive
 from rbmtransfer.baselines.sparse_coding import learn_dictionary, sparse_codes
 from rbmtransfer.baselines.sparse_gp import GPState, fit_sparse_gp, predict
 from rbmtransfer.mapping import Mapping
@@ -239,6 +239,7 @@ def sparse_coded_mapping(n_atoms: int = 16, lam: float = 0.1, n_inducing: int = 
                                  int(chunk_size))
 
     def fit(key, source, target) -> SparseMappingState:
+        key = check_key("key", key)  # before the jit: one compile for both key kinds
         source = check_array("source", source, ndim=2, min_len=config.n_inducing)
         target = check_array("target", target, ndim=2, min_len=1)
         return _fit_jit(config, key, jnp.asarray(source, jnp.float32),
