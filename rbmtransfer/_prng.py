@@ -9,7 +9,10 @@ with their own counter layout, so their values differ from `jax.random.bits`/`sp
 `uniform` for the same key, but they are as random and equally reproducible per key.
 
 Keys are JAX typed keys of the default threefry implementation (`jax.random.key`); other
-key implementations fall back to the `jax.random` functions.
+key implementations fall back to the `jax.random` functions. Raw uint32 keys are refused:
+`jax.random` would read them as threefry keys while this module's layout differs, so a
+legacy `jax.random.PRNGKey` would silently give other streams than the typed key with the
+same data. The public entry points wrap legacy keys first (`rbmtransfer._checks.check_key`).
 """
 import jax
 import jax.numpy as jnp
@@ -39,6 +42,10 @@ def threefry2x32(k1: Array, k2: Array, x1: Array, x2: Array) -> tuple[Array, Arr
 
 
 def _is_threefry(key: Array) -> bool:
+    if not jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
+        raise TypeError(f"rbmtransfer._prng takes typed keys, got {key.dtype}{list(key.shape)}: "
+                        f"the public entry point should have passed it through "
+                        f"_checks.check_key")
     return jnp.shape(jax.random.key_data(key))[-1:] == (2,) and "fry" in str(key.dtype)
 
 
