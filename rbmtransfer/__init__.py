@@ -14,6 +14,9 @@ Subpackages (each re-exports its public API by name):
 - `rbmtransfer.io`: saving and loading trained mappings.
 - `rbmtransfer.metrics`: the transfer metrics of Taylor & Stone (2009).
 
+Every function that takes a PRNG key takes a typed key (`jax.random.key(seed)`) or a legacy
+one (`jax.random.PRNGKey(seed)`, uint32[2]) alike: the same key data gives the same results.
+
 >>> import rbmtransfer
 >>> task, params = rbmtransfer.tasks.make("cartpole")
 >>> task.state_dim
