@@ -16,6 +16,9 @@ Subpackages (each re-exports its public API by name):
 - `environment_info`: the versions, CPU and XLA settings of this process (recorded in every
   result of the CLI's jobs; printed by `rbmtransfer info`).
 
+Every function that takes a PRNG key takes a typed key (`jax.random.key(seed)`) or a legacy
+one (`jax.random.PRNGKey(seed)`, uint32[2]) alike: the same key data gives the same results.
+
 >>> import rbmtransfer
 >>> task, params = rbmtransfer.tasks.make("cartpole")
 >>> task.state_dim
