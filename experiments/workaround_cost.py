@@ -1,12 +1,15 @@
 """What the XLA:CPU crash workaround (YNN fusions off) costs: the same jobs with it and without.
 
     python experiments/workaround_cost.py [repeats] [out.json]
+    python experiments/workaround_cost.py --summary [out.json]
 
 Runs `bench rbm`, `bench lspi` and `run ip-cp --seeds 4` as fresh processes, each once with
 the workaround (the default) and once with `RBMTRANSFER_XLA_WORKAROUND=off`, taking turns
 (the order alternates between repetitions, so a change of load falls on both alike). Records
 every process's wall time and exit status (-11: SIGSEGV), the figures each bench reports, and
 the environment. Default: 2 repetitions, `experiments/results/workaround_cost.json`.
+`--summary` prints the comparison from that file: wall times, the benches' figures, and the
+IP->CP control steps per seed next to those of the committed 20-seed run.
 """
 import json
 import os
@@ -23,6 +26,14 @@ JOBS = {
     "run ip-cp --seeds 4": ["run", "ip-cp", "--seeds", "4", "--json", "--quiet"],
 }
 MODES = {"workaround": {}, "no workaround": {"RBMTRANSFER_XLA_WORKAROUND": "off"}}
+DEFAULT_PATH = os.path.join("experiments", "results", "workaround_cost.json")
+COMMITTED_IP_CP = os.path.join("experiments", "results", "ip_cp", "ip_cp.json")
+BENCH_FIGURES = {
+    "bench rbm": ("numpy_epoch_ms", "jax_epoch_ms", "jax_sweep32_per_seed_epoch_ms",
+                  "ratio_single", "ratio_sweep32", "compile_s", "train_to_plateau_s"),
+    "bench lspi": ("numpy_solve_ms", "jax_solve_ms", "jax_batch32_per_solve_ms",
+                   "ratio_single", "ratio_batch32", "compile_single_s"),
+}
 
 
 def run_once(argv, extra_env, out):
@@ -42,10 +53,37 @@ def run_once(argv, extra_env, out):
             "stderr_tail": proc.stderr[-400:] if proc.returncode else ""}
 
 
+def summary(path):
+    with open(path) as f:
+        res = json.load(f)
+    for job, modes in res["runs"].items():
+        print(job)
+        for mode, recs in modes.items():
+            walls = [r["wall_s"] for r in recs]
+            codes = [r["returncode"] for r in recs]
+            print(f"  {mode:14s} wall {walls} s, exit {codes}")
+            for name in BENCH_FIGURES.get(job, ()):
+                vals = [r["result"].get(name) if r["result"] else None for r in recs]
+                print(f"    {name}: {[round(v, 3) if isinstance(v, float) else v for v in vals]}")
+    with open(COMMITTED_IP_CP) as f:
+        committed = json.load(f)["per_seed_values"]["control_steps"]
+    for mode, recs in res["runs"]["run ip-cp --seeds 4"].items():
+        for i, r in enumerate(recs):
+            if not r["result"]:
+                continue
+            got = r["result"]["per_seed_values"]["control_steps"]
+            same = {m: sum(g == c for g, c in zip(got[m], committed[m][:len(got[m])]))
+                    for m in got if m in committed}
+            print(f"ip-cp [{mode}] rep {i}: seeds equal to the committed run, per method "
+                  f"(of {len(got['random'])}): {same}")
+
+
 def main(argv):
+    if len(argv) > 1 and argv[1] == "--summary":
+        summary(argv[2] if len(argv) > 2 else DEFAULT_PATH)
+        return
     repeats = int(argv[1]) if len(argv) > 1 else 2
-    path = argv[2] if len(argv) > 2 else os.path.join("experiments", "results",
-                                                      "workaround_cost.json")
+    path = argv[2] if len(argv) > 2 else DEFAULT_PATH
     runs = {job: {mode: [] for mode in MODES} for job in JOBS}
     for rep in range(repeats):
         for job, job_argv in JOBS.items():
