@@ -2,6 +2,7 @@
 
     python experiments/workaround_cost.py [repeats] [out.json]
     python experiments/workaround_cost.py --summary [out.json]
+    python experiments/workaround_cost.py --compare NEW.json [COMMITTED.json]
 
 Runs `bench rbm`, `bench lspi` and `run ip-cp --seeds 4` as fresh processes, each once with
 the workaround (the default) and once with `RBMTRANSFER_XLA_WORKAROUND=off`, taking turns
@@ -9,7 +10,9 @@ the workaround (the default) and once with `RBMTRANSFER_XLA_WORKAROUND=off`, tak
 every process's wall time and exit status (-11: SIGSEGV), the figures each bench reports, and
 the environment. Default: 2 repetitions, `experiments/results/workaround_cost.json`.
 `--summary` prints the comparison from that file: wall times, the benches' figures, and the
-IP->CP control steps per seed next to those of the committed 20-seed run.
+IP->CP control steps per seed next to those of the committed 20-seed run. `--compare`
+compares a `run ip-cp` result JSON with the committed one (default
+`experiments/results/ip_cp/ip_cp.json`) cell by cell: method x seed x sample count.
 """
 import json
 import os
@@ -78,7 +81,34 @@ def summary(path):
                   f"(of {len(got['random'])}): {same}")
 
 
+def compare(new_path, committed_path=COMMITTED_IP_CP):
+    """Prints how many control-step cells of two `run ip-cp` results agree, and the means."""
+    import numpy as np
+
+    with open(new_path) as f:
+        new = json.load(f)["per_seed_values"]["control_steps"]
+    with open(committed_path) as f:
+        old = json.load(f)["per_seed_values"]["control_steps"]
+    gaps, equal = [], 0
+    for m in new:
+        if m in old:
+            a, b = np.asarray(new[m], float), np.asarray(old[m], float)[:len(new[m])]
+            ok = np.isfinite(a) & np.isfinite(b)
+            gaps.extend(np.abs(a - b)[ok])
+            equal += int(np.sum(a[ok] == b[ok]))
+    gaps = np.asarray(gaps)
+    print(f"{len(gaps)} cells: {equal} identical, {np.mean(gaps <= 5):.1%} within 5 steps, "
+          f"{np.mean(gaps <= 150):.1%} within 150, largest gap {gaps.max():.0f}")
+    for m in ("random", "hand_coded", "search"):
+        means = np.mean(new[m], axis=0).round().tolist()
+        ref = np.mean(np.asarray(old[m])[:len(new[m])], axis=0).round().tolist()
+        print(f"  {m}: means {means} against {ref}")
+
+
 def main(argv):
+    if len(argv) > 2 and argv[1] == "--compare":
+        compare(*argv[2:4])
+        return
     if len(argv) > 1 and argv[1] == "--summary":
         summary(argv[2] if len(argv) > 2 else DEFAULT_PATH)
         return
