@@ -2,6 +2,7 @@
 search's vmapped fit, which segfaults without it on AVX2-only AMD CPUs, runs."""
 import json
 import os
+import platform
 import subprocess
 import sys
 import textwrap
@@ -107,8 +108,9 @@ def test_the_opt_out_variable_leaves_xla_flags_untouched():
     got = _probe(XLA_FLAGS=None, **{_runtime.OPT_OUT_VARIABLE: "off"})
     assert got["workaround"] == "off"
     assert got["flags"] is None
-    if _runtime._version_tuple(_runtime.jaxlib_version()) >= (0, 10):
-        assert got["ynn"] > 0  # the probe does reach YNN fusions when they are on
+    if (_runtime._version_tuple(_runtime.jaxlib_version()) >= (0, 10)
+            and platform.machine().lower() in ("x86_64", "amd64")):
+        assert got["ynn"] > 0  # the probe does reach YNN fusions when they are on (x86-64)
 
 
 def test_importing_after_the_backend_started_warns_and_changes_nothing():
