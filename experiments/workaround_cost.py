@@ -72,23 +72,16 @@ def summary(path):
         committed = json.load(f)["per_seed_values"]["control_steps"]
     for mode, recs in res["runs"]["run ip-cp --seeds 4"].items():
         for i, r in enumerate(recs):
-            if not r["result"]:
-                continue
-            got = r["result"]["per_seed_values"]["control_steps"]
-            same = {m: sum(g == c for g, c in zip(got[m], committed[m][:len(got[m])]))
-                    for m in got if m in committed}
-            print(f"ip-cp [{mode}] rep {i}: seeds equal to the committed run, per method "
-                  f"(of {len(got['random'])}): {same}")
+            if r["result"]:
+                print(f"ip-cp [{mode}] rep {i} against the committed run's first seeds:")
+                compare_steps(r["result"]["per_seed_values"]["control_steps"], committed)
 
 
-def compare(new_path, committed_path=COMMITTED_IP_CP):
-    """Prints how many control-step cells of two `run ip-cp` results agree, and the means."""
+def compare_steps(new, old):
+    """Prints how many control-step cells (method x seed x sample count) of `new` equal
+    those of `old`'s first seeds, and the means of three rows."""
     import numpy as np
 
-    with open(new_path) as f:
-        new = json.load(f)["per_seed_values"]["control_steps"]
-    with open(committed_path) as f:
-        old = json.load(f)["per_seed_values"]["control_steps"]
     gaps, equal = [], 0
     for m in new:
         if m in old:
@@ -103,6 +96,15 @@ def compare(new_path, committed_path=COMMITTED_IP_CP):
         means = np.mean(new[m], axis=0).round().tolist()
         ref = np.mean(np.asarray(old[m])[:len(new[m])], axis=0).round().tolist()
         print(f"  {m}: means {means} against {ref}")
+
+
+def compare(new_path, committed_path=COMMITTED_IP_CP):
+    """`compare_steps` of two `run ip-cp` result files."""
+    steps = []
+    for path in (new_path, committed_path):
+        with open(path) as f:
+            steps.append(json.load(f)["per_seed_values"]["control_steps"])
+    compare_steps(*steps)
 
 
 def main(argv):
