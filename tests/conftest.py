@@ -1,13 +1,39 @@
-"""Test configuration: strict rank promotion (as equinox's tests) and a PRNG key fixture."""
+"""Test configuration: strict rank promotion (as equinox's tests), a PRNG key fixture, a
+compile counter, and one persistent compilation cache shared by the whole test session."""
 import os
+import shutil
+import tempfile
 
 import jax
 import pytest
 
+from rbmtransfer import _runtime
+
 jax.config.update("jax_numpy_rank_promotion", "raise")
-# The command's persistent compilation cache stays off in the tests (they count compiles,
-# and must not write to the user's cache folder); tests/test_compile_cache.py turns it on.
-os.environ.setdefault("RBMTRANSFER_COMPILATION_CACHE", "off")
+
+# Many tests compile the same programs (the `--small` jobs, each resume test's three runs,
+# the command in subprocesses), so the session shares one persistent compilation cache: a
+# fresh folder per session, never the user's, removed at the end. The xdist workers and the
+# subprocesses inherit the folder through the environment. `RBMTRANSFER_TEST_CACHE=off`
+# turns it off (every program compiled by the test that needs it).
+_SESSION_CACHE = "RBMTRANSFER_TEST_CACHE"
+_OWNED: list[str] = []
+
+
+def pytest_configure(config):
+    folder = os.environ.get(_SESSION_CACHE)
+    if folder is None:  # the controller (or a run without xdist): make the folder
+        folder = tempfile.mkdtemp(prefix="rbmtransfer-test-cache-")
+        os.environ[_SESSION_CACHE] = folder
+        _OWNED.append(folder)
+    os.environ[_runtime.CACHE_VARIABLE] = folder if folder != "off" else "off"
+    if folder != "off":
+        _runtime.enable_compilation_cache(folder)
+
+
+def pytest_unconfigure(config):
+    for folder in _OWNED:
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 @pytest.fixture
@@ -30,11 +56,19 @@ def _count_compiles(event: str, duration: float, *args, **kwargs) -> None:
         _COMPILES.append(event)
 
 
+def _count_cache_hits(event: str, *args, **kwargs) -> None:
+    # A program the session cache hands back was built all the same: it counts as a compile.
+    if event == "/jax/compilation_cache/cache_hits":
+        _COMPILES.append(event)
+
+
 jax.monitoring.register_event_duration_secs_listener(_count_compiles)
+jax.monitoring.register_event_listener(_count_cache_hits)
 
 
 class _CompileCounter:
-    """Counts XLA backend compiles since it was created (`counter.count`); also a context."""
+    """Counts the programs XLA built (compiled, or taken from the session's cache) since it
+    was created (`counter.count`); also a context."""
 
     def __init__(self):
         self.start = len(_COMPILES)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from rbmtransfer import tasks
-from rbmtransfer.experiments import figures, offline
+from rbmtransfer.experiments import figures, offline, progress
 from rbmtransfer.experiments import preset as fig_preset
 from rbmtransfer.rl.lspi import lspi
 
@@ -56,7 +56,7 @@ def _check_layout(res, preset):
     json.dumps(res)  # JSON-able
 
 
-def test_ip_cp_small_job_layout_files_and_same_seed_same_numbers(tmp_path):
+def test_ip_cp_small_job_layout_files_and_same_seed_same_numbers(tmp_path, monkeypatch, capsys):
     preset = fig_preset.preset("ip_cp", small=True)
     res = figures.ip_cp_job(_args(tmp_path))
     _check_layout(res, preset)
@@ -64,8 +64,12 @@ def test_ip_cp_small_job_layout_files_and_same_seed_same_numbers(tmp_path):
     assert (tmp_path / "ip_cp_online.png").exists()
     saved = json.loads((tmp_path / "ip_cp.json").read_text())
     assert saved["control_steps"] == res["control_steps"]
-    # Same seeds, same numbers (the compiled sweep is reused).
-    again = figures.ip_cp_job(_args(tmp_path / "again"))
+    # Same seeds, same numbers (the compiled sweep is reused); the bar names each stage.
+    monkeypatch.setattr(progress, "EVERY_S", 0.01)
+    again = figures.ip_cp_job(_args(tmp_path / "again", quiet=False, json=False))
+    shown = capsys.readouterr().err
+    for stage in ("chunk 1/1: offline sweep (compiles first)", "chunk 1/1: online curves"):
+        assert stage in shown
     for key in ("lspi_iterations", "control_steps", "transition_fidelity"):
         assert again[key] == res[key]
     assert again["online"]["from_transfer"] == res["online"]["from_transfer"]

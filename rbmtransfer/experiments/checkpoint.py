@@ -29,7 +29,6 @@ from __future__ import annotations
 import json
 import os
 import pathlib
-import sys
 import tempfile
 from typing import Any, Callable, Iterable, Mapping, NamedTuple
 
@@ -37,6 +36,7 @@ import jax
 import numpy as np
 
 from rbmtransfer.environment import environment_info
+from rbmtransfer.experiments import progress
 
 __all__ = ["Plan", "add_wall", "check_fresh", "dumps", "finish", "partial_path", "plan",
            "progress_bar", "record", "results", "load", "save_partial", "split", "stack", "todo",
@@ -369,12 +369,8 @@ def plan(path: str | os.PathLike, config: Mapping[str, Any], *, seeds: int | Non
 
 def progress_bar(desc: str, p: Plan, enabled: bool):
     """A tqdm bar on stderr counting seeds: finished (resumed ones included) / asked."""
-    from tqdm import tqdm
-
     done = sum(1 for s in p.seeds.tolist() if s in p.done)
-    return tqdm(total=len(p.seeds), initial=done, desc=desc, unit="seed", file=sys.stderr,
-                disable=not enabled,
-                bar_format="{desc}: {n}/{total} seeds {bar} [{elapsed}<{remaining}]")
+    return progress.bar(desc, len(p.seeds), enabled, initial=done)
 
 
 def todo(p: Plan) -> np.ndarray:

@@ -14,14 +14,12 @@ from __future__ import annotations
 import argparse
 import os
 import pathlib
-import sys
 import time
 from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from tqdm import tqdm
 
 from rbmtransfer import io, metrics, sweep
 from rbmtransfer.experiments import aligned, checkpoint
@@ -45,6 +43,8 @@ from rbmtransfer.experiments.preset import (
     make_setup,
     preset,
 )
+from rbmtransfer.experiments.progress import bar as progress_bar
+from rbmtransfer.experiments.progress import heartbeat
 from rbmtransfer.experiments.report import clean, fmt, stat, write_results
 from rbmtransfer.rl.online import OnlineLSPIResult
 
@@ -129,9 +129,9 @@ def run(p: Preset, seeds, *, progress: bool = True, maps: Mappings | None = None
     chunk = len(seeds) if chunk is None else sweep.check_chunk(chunk)
     own_bar = bar is None
     if own_bar:
-        bar = tqdm(total=len(seeds), desc=p.experiment, unit="seed", file=sys.stderr,
-                   disable=not progress,
-                   bar_format="{desc}: {n}/{total} seeds {bar} [{elapsed}<{remaining}]")
+        bar = progress_bar(p.experiment, len(seeds), progress)
+    n_chunks = -(-len(seeds) // chunk)
+    stage = [_sweep_stage(1, n_chunks)]  # what the heartbeat shows while a chunk runs
     wall = dict.fromkeys(("offline_sweep", "online_compile", "online_transfer",
                           "online_nothing"), 0.0)
     parts, chunk_wall = [], []
@@ -144,6 +144,7 @@ def run(p: Preset, seeds, *, progress: bool = True, maps: Mappings | None = None
         out, _, batch, diag = jax.block_until_ready(off)
         k = len(block)
         wall["offline_sweep"] += time.perf_counter() - mark[0]
+        stage[0] = f"chunk {len(parts) + 1}/{n_chunks}: online curves"
         t = time.perf_counter()
         # The online calls take the chunk's shape too (one compile): pad, then drop.
         keys = jax.vmap(lambda s: jax.random.fold_in(jax.random.key(s), 1))(
@@ -166,27 +167,36 @@ def run(p: Preset, seeds, *, progress: bool = True, maps: Mappings | None = None
         if on_chunk is not None:
             on_chunk(block, res, dict(wall))
         bar.update(k)
+        stage[0] = _sweep_stage(len(parts) + 1, n_chunks)
         mark[0] = time.perf_counter()
 
-    if maps is None:
-        maps_out = sweep.run(_offline_fn(setup), seeds, chunk=chunk, callback=finish_chunk)[1]
-    else:
-        offline = _loaded_offline_fn(setup)
-        maps_parts = []
-        for start in range(0, len(seeds), chunk):
-            block = seeds[start:start + chunk]
-            keys = jax.vmap(jax.random.key)(jnp.asarray(_pad(block, chunk), jnp.uint32))
-            m = jax.tree.map(lambda x: _pad(x[start:start + chunk], chunk), maps)
-            off = jax.tree.map(lambda x: x[:len(block)], offline(keys, m))
-            maps_parts.append(off[1])
-            finish_chunk(block, off)
-        maps_out = jax.tree.map(lambda *xs: jnp.concatenate(xs), *maps_parts)
+    with heartbeat(bar, lambda: stage[0]):
+        if maps is None:
+            maps_out = sweep.run(_offline_fn(setup), seeds, chunk=chunk,
+                                 callback=finish_chunk)[1]
+        else:
+            offline = _loaded_offline_fn(setup)
+            maps_parts = []
+            for start in range(0, len(seeds), chunk):
+                block = seeds[start:start + chunk]
+                keys = jax.vmap(jax.random.key)(jnp.asarray(_pad(block, chunk), jnp.uint32))
+                m = jax.tree.map(lambda x: _pad(x[start:start + chunk], chunk), maps)
+                off = jax.tree.map(lambda x: x[:len(block)], offline(keys, m))
+                maps_parts.append(off[1])
+                finish_chunk(block, off)
+            maps_out = jax.tree.map(lambda *xs: jnp.concatenate(xs), *maps_parts)
     wall["total"] = time.perf_counter() - t_all
     if own_bar:
         bar.close()
     raw = jax.tree.map(lambda *xs: np.concatenate(xs), *parts)
     return {**raw, "maps": maps_out, "wall_s": wall, "chunk_wall_s": chunk_wall,
             "chunk": chunk, "seeds": seeds}
+
+
+def _sweep_stage(i: int, n_chunks: int) -> str:
+    """The heartbeat's text while chunk `i` of `n_chunks` runs its offline sweep."""
+    first = " (compiles first)" if i == 1 else ""
+    return f"chunk {i}/{n_chunks}: offline sweep{first}"
 
 
 _OFFLINE_FNS: dict = {}

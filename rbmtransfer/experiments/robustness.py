@@ -41,14 +41,12 @@ from __future__ import annotations
 import argparse
 import os
 import pathlib
-import sys
 import time
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from tqdm import tqdm
 
 from rbmtransfer import sweep, tasks, transfer
 from rbmtransfer.align import paired, refine
@@ -56,6 +54,8 @@ from rbmtransfer.baselines.sparse_mapping import sparse_coded_mapping
 from rbmtransfer.experiments import checkpoint
 from rbmtransfer.experiments import preset as figures_preset
 from rbmtransfer.experiments.offline import solve_sets
+from rbmtransfer.experiments.progress import bar as progress_bar
+from rbmtransfer.experiments.progress import heartbeat
 from rbmtransfer.experiments.report import clean, fmt, stat, write_results
 from rbmtransfer.rl import sarsa
 
@@ -305,9 +305,9 @@ def run(p: Preset, seeds, *, chunk: int | None = None, progress: bool = True,
     mark = [t_all]
     own_bar = bar is None
     if own_bar:
-        bar = tqdm(total=len(seeds), desc=f"robustness {p.source}->cp", unit="seed",
-                   file=sys.stderr, disable=not progress,
-                   bar_format="{desc}: {n}/{total} seeds {bar} [{elapsed}<{remaining}]")
+        bar = progress_bar(f"robustness {p.source}->cp", len(seeds), progress)
+    n_chunks = -(-len(seeds) // chunk)
+    stage = [f"chunk 1/{n_chunks}: sweep (compiles first)"]
 
     def finish_chunk(block, out):
         now = time.perf_counter()
@@ -317,9 +317,11 @@ def run(p: Preset, seeds, *, chunk: int | None = None, progress: bool = True,
         if on_chunk is not None:
             on_chunk(block, jax.tree.map(np.asarray, out), dict(wall))
         bar.update(len(block))
+        stage[0] = f"chunk {len(chunk_wall) + 1}/{n_chunks}: sweep"
         mark[0] = time.perf_counter()
 
-    result = sweep.run(fn, seeds, chunk=chunk, callback=finish_chunk)
+    with heartbeat(bar, lambda: stage[0]):
+        result = sweep.run(fn, seeds, chunk=chunk, callback=finish_chunk)
     if own_bar:
         bar.close()
     wall["total"] = time.perf_counter() - t_all

@@ -33,6 +33,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from rbmtransfer.environment import environment_info
+from rbmtransfer.experiments import progress
+from rbmtransfer.experiments.progress import heartbeat
 from rbmtransfer.rl.basis import lp_pendulum_basis
 from rbmtransfer.rl.evaluation import evaluate
 from rbmtransfer.rl.lspi import LSPIConfig, lspi
@@ -145,7 +147,11 @@ def lspi_job(args) -> dict:
     seeds = getattr(args, "seeds", None) or 20
     if seeds < 2:
         raise ValueError(f"--seeds must be at least 2 for a 95% interval, got {seeds}")
-    res = run_lspi(seeds=seeds)
+    stages = progress.bar("validate lspi", 1, not (args.quiet or args.json), unit="stage")
+    with heartbeat(stages, f"L&P pendulum, {seeds} repetitions (compiles first)"):
+        res = run_lspi(seeds=seeds)
+    stages.update(1)
+    stages.close()
     out = _out_dir(args)
     png = os.path.join(out, "validate_lspi.png")
     try:
@@ -218,7 +224,11 @@ def sarsa_job(args) -> dict:
     seeds = getattr(args, "seeds", None) or 8
     if seeds < 2:
         raise ValueError(f"--seeds must be at least 2 for a 95% interval, got {seeds}")
-    res = run_sarsa(seeds=seeds)
+    stages = progress.bar("validate sarsa", 1, not (args.quiet or args.json), unit="stage")
+    with heartbeat(stages, f"pendulum and mountain car, {seeds} seeds each"):
+        res = run_sarsa(seeds=seeds)
+    stages.update(1)
+    stages.close()
     out = _out_dir(args)
     _write(res, out, "validate_sarsa")
     if not (args.quiet or args.json):

@@ -1,0 +1,83 @@
+"""Progress a user can watch: a job's stage and its elapsed time, shown while a call runs.
+
+A compiled sweep is one long call: its seed bar cannot move until the call returns (the
+first call of a job also compiles for minutes). `heartbeat` shows, in the bar's postfix,
+what is running and for how long, and refreshes it every `EVERY_S` seconds from a
+background thread, so a job says where it is at least that often.
+
+>>> import io
+>>> from tqdm import tqdm
+>>> seeds = tqdm(total=2, file=io.StringIO())
+>>> with heartbeat(seeds, "chunk 1/2: sweep", every=0.01):
+...     time.sleep(0.05)
+>>> seeds.postfix
+'chunk 1/2: sweep took 0s'
+"""
+from __future__ import annotations
+
+import contextlib
+import sys
+import threading
+import time
+
+# Seconds between refreshes: well under the minute a user should wait for a sign of life.
+EVERY_S = 20.0
+
+
+def _clock(seconds: float) -> str:
+    """`1m05s` / `42s`.
+
+    >>> _clock(65.2), _clock(4.0)
+    ('1m05s', '4s')
+    """
+    m, s = divmod(int(seconds), 60)
+    return f"{m}m{s:02d}s" if m else f"{s}s"
+
+
+def bar(desc: str, total: int, enabled: bool, unit: str = "seed", initial: int = 0):
+    """A tqdm bar on stderr counting `total` seeds (or stages), with room for the stage."""
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, desc=desc, unit=unit, file=sys.stderr,
+                disable=not enabled,
+                bar_format="{desc}: {n}/{total} " + unit + "s {bar} [{elapsed}<{remaining}]"
+                           "{postfix}")
+
+
+@contextlib.contextmanager
+def heartbeat(bar, stage, every: float | None = None):
+    """Shows `stage` and its elapsed time in `bar`'s postfix while the block runs.
+
+    Refreshed every `every` seconds by a daemon thread; at the end the postfix says how
+    long the stage took. A disabled bar (`--quiet`) gets nothing and starts no thread.
+
+    Args:
+        bar: a tqdm bar.
+        stage: what the block does, e.g. "chunk 1/4: offline sweep", or a function
+          returning it (read at every refresh: a block that moves through stages).
+        every: seconds between refreshes (default `EVERY_S`).
+    """
+    if getattr(bar, "disable", False):
+        yield
+        return
+    every = EVERY_S if every is None else every
+    t0 = time.perf_counter()
+    done = threading.Event()
+    name = stage if callable(stage) else lambda: stage
+
+    def show(text):
+        bar.set_postfix_str(text, refresh=True)
+
+    def beat():
+        while not done.wait(every):
+            show(f"{name()} {_clock(time.perf_counter() - t0)}")
+
+    show(f"{name()} (started)")
+    thread = threading.Thread(target=beat, daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        done.set()
+        thread.join()
+        show(f"{name()} took {_clock(time.perf_counter() - t0)}")
