@@ -54,7 +54,7 @@ def seed_fn(setup):
         k_fit, k_apply, k_rand = align_keys[0], align_keys[7], align_keys[9]
         st = search_module.search_core(k_fit, src, tgt, setup.source, setup.source_params,
                                        tt, tp, search_module.check_settings(settings),
-                                       aligned._MODEL, jnp.array(True))
+                                       setup.align.model, jnp.array(True))
         family = search_module.candidate_family(
             setup.source.state_dim, tt.state_dim,
             int(np.shape(setup.source_params.action_values)[0]),
@@ -67,8 +67,10 @@ def seed_fn(setup):
         mask = jnp.arange(setup.preset.n_transfer) < N_SAMPLES
 
         def steps_of(c):
-            state = st._replace(choice=c, informative=jnp.array(True))
-            tr = transfer.label(setup.align.search.apply(k_apply, state, greedy_tr), tt, tp)
+            # Every candidate is transferred whatever its verdict: no fallback.
+            state = search_module.with_choice(st, c)
+            tr = transfer.label(setup.align.search_no_fallback.apply(k_apply, state, greedy_tr),
+                                tt, tp)
             res = lspi(tr, setup.basis, setup.num_actions, setup.lspi_config, mask=mask)
             return offline.control_steps(k_solve, setup, res.weights)
 

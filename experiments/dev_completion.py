@@ -23,12 +23,11 @@ import sys
 import dev_common
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from rbmtransfer import transfer
 from rbmtransfer.align import search as search_module
 from rbmtransfer.align import statemap as sm
-from rbmtransfer.experiments import aligned, offline
+from rbmtransfer.experiments import offline
 
 SIZES = (2000, 5000, 10000)
 WAYS = ("model_1", "model_k", "data_fill")
@@ -38,17 +37,17 @@ def seed_fn(setup):
     tt, tp = setup.target, setup.target_params
     dt = tt.state_dim
     solve_setup = setup._replace(preset=setup.preset._replace(sizes=SIZES))
-    s_vals = jnp.asarray(setup.source_params.action_values, jnp.float32)
 
     def one(key):
         src, tgt, greedy_tr, _, ak, k_solve = offline.seed_inputs(key, setup)
         st = search_module.search_core(ak[0], src, tgt, setup.source, setup.source_params,
-                                       tt, tp, search_module.SearchSettings(), aligned._MODEL)
-        smap = search_module.statemap_of(st, dt, int(np.shape(tp.action_values)[0]))
-        mapped = sm.transfer_triplets(ak[7], smap, aligned._MODEL, st.model, tgt, greedy_tr,
-                                      s_vals, "mapped", st.choice.steps)
-        model_k = sm.transfer_triplets(ak[7], smap, aligned._MODEL, st.model, tgt, greedy_tr,
-                                       s_vals, "model", st.choice.steps)
+                                       tt, tp, setup.align.search_settings, setup.align.model)
+        smap = st.statemap
+        sp, model = setup.source_params, setup.align.model
+        mapped = sm.transfer_triplets(ak[7], smap, model, st.model, tgt, greedy_tr, sp,
+                                      "mapped", st.choice.model_steps)
+        model_k = sm.transfer_triplets(ak[7], smap, model, st.model, tgt, greedy_tr, sp,
+                                       "model", st.choice.model_steps)
         # The fill rows transfer_triplets drew with the same key.
         fill = tgt[jax.random.randint(ak[7], (greedy_tr.shape[0],), 0, tgt.shape[0])]
         unmapped = (smap.mapped == 0)[None, :]

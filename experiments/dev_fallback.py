@@ -21,7 +21,7 @@ import jax.numpy as jnp
 from rbmtransfer import tasks, transfer
 from rbmtransfer.align import model_task
 from rbmtransfer.align import statemap as sm
-from rbmtransfer.experiments import aligned, offline
+from rbmtransfer.experiments import offline
 
 SIZES = (1000, 2000, 5000, 10000)
 TARGET_ROWS = (500, 1000, 2000)
@@ -30,7 +30,7 @@ TARGET_ROWS = (500, 1000, 2000)
 def seed_fn(setup):
     tt, tp = setup.target, setup.target_params
     solve_setup = setup._replace(preset=setup.preset._replace(sizes=SIZES))
-    episodes = model_task.model_task(tt, aligned._MODEL)
+    episodes = model_task.model_task(tt, setup.align.model)
     n = setup.preset.n_transfer
 
     def one(key):
@@ -38,7 +38,7 @@ def seed_fn(setup):
         sets = []
         for rows in TARGET_ROWS:
             data = tgt[:rows]
-            mstate = aligned._MODEL.fit(data, tp.action_values)
+            mstate = setup.align.model.fit(data, tp.action_values)
             sets.append(transfer.label(sm.tile_rows(data, n), tt, tp))
             sets.append(transfer.label(model_task.episode_triplets(
                 ak[9], episodes, tp, mstate, data, n), tt, tp))

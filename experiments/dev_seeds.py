@@ -21,7 +21,7 @@ import numpy as np
 
 from rbmtransfer import tasks, transfer
 from rbmtransfer.align import search as search_module
-from rbmtransfer.experiments import aligned, offline
+from rbmtransfer.experiments import offline
 
 SIZES = (2000, 5000, 10000)
 
@@ -47,7 +47,7 @@ def seed_fn(setup, variants):
         for v in variants:
             st = search_module.search_core(
                 ak[0], src, tgt, setup.source, setup.source_params, tt, tp,
-                search_module.SearchSettings(**parse(v)), aligned._MODEL)
+                search_module.SearchSettings(**parse(v)), setup.align.model)
             sets.append(transfer.label(setup.align.search.apply(ak[7], st, greedy_tr), tt, tp))
             choices.append((st.choice, st.ratio, st.informative))
         hand = setup.hand_coded.fit(None, greedy_tr, jnp.zeros((1, 2 * tt.state_dim + 1)))
@@ -70,7 +70,7 @@ def main(argv):
     for v, (c, ratio, informative) in zip(variants, choices):
         recs[v] = {"slots": np.asarray(c.slots).tolist(), "signs": np.asarray(c.signs).tolist(),
                    "scales": np.round(np.asarray(c.scales), 3).tolist(),
-                   "steps": np.asarray(c.steps).tolist(), "ratio": np.asarray(ratio).tolist(),
+                   "steps": np.asarray(c.model_steps).tolist(), "ratio": np.asarray(ratio).tolist(),
                    "informative": np.asarray(informative).tolist()}
         print(f"{v}: velocity scales {[s[1] for s in recs[v]['scales']]}")
     stem = f"dev_seeds_{seeds[0]}_{'_'.join(variants).replace('=', '')}"

@@ -9,7 +9,7 @@ import pytest
 
 from rbmtransfer import align, tasks, transfer
 from rbmtransfer.align import statemap as sm
-from rbmtransfer.align.search import Correspondence, to_statemap
+from rbmtransfer.align.search import Correspondence, SearchSettings, to_statemap
 from rbmtransfer.tasks._base import make_task
 
 # Source variable i = SIGNS[i] * SCALES[i] * base variable PERM[i]; source action a is base
@@ -72,7 +72,7 @@ def pair():
 
 def test_search_recovers_the_inverse_transform_exactly(pair):
     base, bp, st_task, sp, src, tgt = pair
-    m = align.search_mapping(st_task, sp, base, bp, reward_aware=False)
+    m = align.search_mapping(st_task, sp, base, bp, SearchSettings(reward_aware=False))
     st = m.fit(jax.random.key(0), src, tgt)
     c = jax.tree.map(np.asarray, st.choice)
     np.testing.assert_array_equal(c.slots, PERM)
@@ -80,7 +80,7 @@ def test_search_recovers_the_inverse_transform_exactly(pair):
     # The grid holds the true scales: equal up to float32 rounding of the grid's factors.
     np.testing.assert_allclose(c.scales, 1.0 / SCALES, rtol=1e-6)
     np.testing.assert_array_equal(c.actions, ACTION_PERM)
-    assert int(c.steps) == 1
+    assert int(c.model_steps) == 1
     assert bool(st.informative) and float(st.ratio) < 0.1
     # Mapped source triplets are the base task's own transitions.
     out = m.apply(jax.random.key(1), st, src[:50])
@@ -105,8 +105,10 @@ def test_refined_recovers_off_grid_scales_within_a_few_percent(structure):
     k1, k2 = jax.random.split(jax.random.key(3))
     src = transfer.random_triplets(k1, st_task, sp, 1500)
     tgt = transfer.random_triplets(k2, base, bp, 1500)
-    m = align.refined_mapping(st_task, sp, base, bp, reward_aware=False, mmd_weight=0.0,
-                              anchor_weight=0.0, steps=300, structure=structure)
+    m = align.refined_mapping(st_task, sp, base, bp,
+                              align.RefineSettings(mmd_weight=0.0, anchor_weight=0.0,
+                                                   n_gradient_steps=300, structure=structure),
+                              SearchSettings(reward_aware=False))
     st = m.fit(jax.random.key(0), src, tgt)
     matrix = np.asarray(st.statemap.matrix)
     got = matrix[PERM, np.arange(2)] * SIGNS         # the recovered inverse scales
@@ -122,7 +124,7 @@ def test_collapse_onto_a_fixed_point_scores_worse_than_the_truth():
     src = transfer.random_triplets(k2, cp, cpp, 2000)
     model = align.ridge_dynamics()
     mstate = model.fit(tgt, cpp.action_values)
-    rows = sm.score_rows(k3, src, tgt, 1000, cpp.action_values)
+    rows = sm.scored_transitions(k3, src, tgt, 1000, cpp)
     truth = to_statemap(Correspondence(jnp.arange(4), jnp.ones(4), jnp.ones(4),
                                        jnp.arange(3), 1), 4, 3)
     # Every state to the upright rest state, every action to zero force: a fixed point.
@@ -141,7 +143,7 @@ def test_dynamics_model_explains_cartpole_inside_its_data():
     test = transfer.random_triplets(jax.random.key(1), cp, cpp, 500)
     model = align.ridge_dynamics()
     st = model.fit(data, cpp.action_values)
-    a = sm.decode_actions(cpp.action_values, test[:, 4])
+    a = tasks.from_triplets(test, cpp)[1]
     pred = jax.vmap(model.predict, (None, 0, 0))(st, test[:, :4], jax.nn.one_hot(a, 3))
     err = (pred - (test[:, 5:] - test[:, :4])) / st.delta_std[None, :]
     assert float(jnp.sqrt(jnp.mean(err ** 2))) < 0.05
@@ -158,17 +160,17 @@ def test_transferred_next_states_follow_the_transferred_action(next_state):
     c = Correspondence(jnp.array([2, 3]), jnp.array([1.0, -1.0]), jnp.array([0.8, 0.5]),
                        jnp.array([2, 0]), jnp.int32(2))
     smap = to_statemap(c, 4, 3)
-    out = sm.transfer_triplets(jax.random.key(2), smap, model, mstate, tgt, src,
-                               ipp.action_values, next_state, c.steps)
+    out = sm.transfer_triplets(jax.random.key(2), smap, model, mstate, tgt, src, ipp,
+                               next_state, c.model_steps)
     s, a, s2 = out[:, :4], out[:, 4], out[:, 5:]
-    a_src = sm.decode_actions(ipp.action_values, src[:, 2])
+    a_src = tasks.from_triplets(src, ipp)[1]
     np.testing.assert_array_equal(np.asarray(a), np.asarray(cpp.action_values)[
         np.asarray(c.actions)[np.asarray(a_src)]])
     np.testing.assert_allclose(s[:, 2:], np.asarray(src[:, :2]) * np.array([0.8, -0.5]), rtol=1e-6)
     # The cart (unmapped) starts at real target states: rows of the target data.
     assert np.all(np.any(np.all(np.asarray(s[:, None, :2]) == np.asarray(tgt[None, :, :2]),
                                 axis=-1), axis=1))
-    onehot = jax.nn.one_hot(sm.decode_actions(cpp.action_values, a), 3)
+    onehot = jax.nn.one_hot(tasks.from_triplets(out, cpp)[1], 3)
     roll = jax.vmap(sm.rollout_change, (None, None, 0, 0, None))
     # "model": every variable from the model over the candidate's 2 steps; "mapped": the
     # pole mapped from the source's own next state, the cart (unmapped) completed by one
@@ -182,7 +184,8 @@ def test_transferred_next_states_follow_the_transferred_action(next_state):
 
 def test_same_key_same_result_jit_equals_eager_vmap_equals_loop(pair):
     base, bp, st_task, sp, src, tgt = pair
-    m = align.search_mapping(st_task, sp, base, bp, n_score_rows=300, n_top=2, sweeps=1)
+    m = align.search_mapping(st_task, sp, base, bp,
+                             SearchSettings(n_score_rows=300, n_top=2, sweeps=1))
     keys = jax.random.split(jax.random.key(5), 2)
     a = m.fit(keys[0], src, tgt)
     b = m.fit(keys[0], src, tgt)
@@ -204,9 +207,10 @@ def test_same_key_same_result_jit_equals_eager_vmap_equals_loop(pair):
 
 def test_fallback_returns_the_real_target_samples(pair):
     base, bp, st_task, sp, src, tgt = pair
-    m = align.search_mapping(st_task, sp, base, bp, reward_aware=False, n_top=2, sweeps=1,
-                             max_null_ratio=1e-9,     # nothing can pass: forced fallback
-                             fallback="real")
+    m = align.search_mapping(st_task, sp, base, bp, SearchSettings(
+        reward_aware=False, n_top=2, sweeps=1,
+        max_null_ratio=1e-9,     # nothing can pass: forced fallback
+        fallback="real"))
     st = m.fit(jax.random.key(0), src, tgt)
     assert not bool(st.informative)
     assert "NO better than its null" in align.describe(st)
@@ -219,13 +223,14 @@ def test_fallback_runs_random_episodes_in_the_target_model():
     cp, cpp = tasks.make("cartpole")
     src = transfer.random_triplets(jax.random.key(0), ip, ipp, 600)
     tgt = transfer.random_triplets(jax.random.key(1), cp, cpp, 1000)   # 4 steps from upright
-    m = align.search_mapping(ip, ipp, cp, cpp, n_top=2, sweeps=1, max_null_ratio=1e-9)
+    m = align.search_mapping(ip, ipp, cp, cpp,
+                             SearchSettings(n_top=2, sweeps=1, max_null_ratio=1e-9))
     st = m.fit(jax.random.key(2), src, tgt)
     assert not bool(st.informative)
     out = m.apply(jax.random.key(3), st, jnp.concatenate([src] * 9))          # 5400 rows
     np.testing.assert_array_equal(out, m.apply(jax.random.key(3), st, jnp.concatenate([src] * 9)))
     s, a, s2 = out[:, :4], out[:, 4], out[:, 5:]
-    onehot = jax.nn.one_hot(sm.decode_actions(cpp.action_values, a), 3)
+    onehot = jax.nn.one_hot(tasks.from_triplets(out, cpp)[1], 3)
     step = jax.vmap(sm.rollout_change, (None, None, 0, 0, None))(align.ridge_dynamics(),
                                                                   st.model, s, onehot, 1)
     np.testing.assert_allclose(s2, s + step, rtol=1e-5, atol=1e-5)
@@ -249,12 +254,34 @@ def test_bad_input_is_rejected_before_any_compile(pair):
         m.fit(jax.random.key(0), src, tgt[:5])
     with pytest.raises(ValueError, match="source must be finite"):
         m.fit(jax.random.key(0), src.at[3, 1].set(jnp.nan), tgt)
+    with pytest.raises(ValueError, match="source must hold at least 2 rows"):
+        m.fit(jax.random.key(0), src[:1], tgt)
+    with pytest.raises(ValueError, match="source must have shape"):
+        m.fit(jax.random.key(0), src[:, :3], tgt)
+    with pytest.raises(ValueError, match="target must be finite"):
+        m.fit(jax.random.key(0), src, tgt.at[0, 0].set(jnp.inf))
     with pytest.raises(ValueError, match="next_state"):
-        align.search_mapping(st_task, sp, base, bp, next_state="oracle")
+        align.search_mapping(st_task, sp, base, bp, SearchSettings(next_state="oracle"))
     with pytest.raises(ValueError, match="coarse_scales"):
-        align.search_mapping(st_task, sp, base, bp, coarse_scales=(0.0,))
+        align.search_mapping(st_task, sp, base, bp, SearchSettings(coarse_scales=(0.0,)))
     with pytest.raises(ValueError, match="anchor_weight"):
-        align.refined_mapping(st_task, sp, base, bp, anchor_weight=-1.0)
+        align.refined_mapping(st_task, sp, base, bp, align.RefineSettings(anchor_weight=-1.0))
+    # An impossible settings object: the error names the field and what it expects.
+    for bad, msg in ((SearchSettings(n_top=0), r"SearchSettings\.n_top must be a positive int"),
+                     (SearchSettings(tolerance=0.7), r"SearchSettings\.tolerance must be a "
+                                                     r"number in \[0, 0\.5\)"),
+                     (SearchSettings(reward_aware=1), r"SearchSettings\.reward_aware must be "
+                                                      "True or False"),
+                     ({"n_top": 2}, "settings must be a SearchSettings, got dict")):
+        with pytest.raises(ValueError, match=msg):
+            align.search_mapping(st_task, sp, base, bp, bad)
+    with pytest.raises(ValueError, match=r"RefineSettings\.n_gradient_steps must be a positive"):
+        align.refined_mapping(st_task, sp, base, bp, align.RefineSettings(n_gradient_steps=1.5))
+    with pytest.raises(ValueError, match="settings must be a SearchSettings, got RefineSettings"):
+        align.refined_mapping(st_task, sp, base, bp, align.RefineSettings(),
+                              align.RefineSettings())
+    with pytest.raises(ValueError, match="fallback"):
+        align.with_fallback(m, base, bp, "oracle")
     # Host checks only: a compile of the search would take seconds.
     assert time.perf_counter() - t < 2.0
 
@@ -263,8 +290,8 @@ def test_paired_rbm_trains_on_nearest_target_rows(pair):
     from rbmtransfer.rbm import TrainConfig, ftrrbm
 
     base, bp, st_task, sp, src, tgt = pair
-    aligner = align.search_mapping(st_task, sp, base, bp, reward_aware=False, n_top=2,
-                                   sweeps=1)
+    aligner = align.search_mapping(st_task, sp, base, bp,
+                                   SearchSettings(reward_aware=False, n_top=2, sweeps=1))
     m = align.paired_rbm_mapping(ftrrbm, 8, 4, aligner, TrainConfig(max_epochs=3))
     st = m.fit(jax.random.key(0), src[:400], tgt[:400])
     # The proposed partner of a source row is the real target row nearest its image.
@@ -281,9 +308,9 @@ def test_switching_the_reward_off_gives_the_dynamics_only_search(pair):
     from rbmtransfer.align import search as search_module
 
     base, bp, st_task, sp, src, tgt = pair
-    kw = dict(n_score_rows=300, n_top=2, sweeps=1)
-    blind = align.search_mapping(st_task, sp, base, bp, reward_aware=False, **kw)
-    settings = search_module.check_settings(search_module.SearchSettings(**kw))
+    settings = search_module.check_settings(SearchSettings(n_score_rows=300, n_top=2,
+                                                           sweeps=1))
+    blind = align.search_mapping(st_task, sp, base, bp, settings._replace(reward_aware=False))
     a = blind.fit(jax.random.key(2), src, tgt)
     b = jax.jit(lambda k: search_module.search_core(
         k, src, tgt, st_task, sp, base, bp, settings, align.ridge_dynamics(),
@@ -296,22 +323,27 @@ def test_score_candidates_reproduces_the_search_scores(pair):
     from rbmtransfer.align import search as search_module
 
     base, bp, st_task, sp, src, tgt = pair
-    kw = dict(reward_aware=False, n_score_rows=300, n_top=3, sweeps=1)
-    st = align.search_mapping(st_task, sp, base, bp, **kw).fit(jax.random.key(4), src, tgt)
-    settings = search_module.check_settings(search_module.SearchSettings(**kw))
+    settings = search_module.check_settings(SearchSettings(reward_aware=False,
+                                                           n_score_rows=300, n_top=3, sweeps=1))
+    st = align.search_mapping(st_task, sp, base, bp, settings).fit(jax.random.key(4), src, tgt)
     dyn, ba = jax.jit(lambda k, c: search_module.score_candidates(
         k, src, tgt, c, st_task, sp, base, bp, settings))(jax.random.key(4), st.top)
     np.testing.assert_allclose(np.asarray(dyn), np.asarray(st.top_scores), rtol=1e-4)
     assert float(dyn[0]) == pytest.approx(float(st.score), rel=1e-4)
 
 
-def test_rollouts_under_each_maps_own_actions_score_as_the_shared_ones(pair):
+def _pair_scorer(pair, seed):
+    """The search's shared-rollout scorer on 300 rows of the synthetic pair."""
     from rbmtransfer.align import search as search_module
 
     base, bp, st_task, sp, src, tgt = pair
-    settings = search_module.check_settings(search_module.SearchSettings(n_score_rows=300))
-    scorer, _, _ = search_module._scorer(jax.random.key(5), src, tgt, st_task, sp, base, bp,
-                                         settings, align.ridge_dynamics())
+    settings = search_module.check_settings(SearchSettings(n_score_rows=300))
+    return search_module._scoring_setup(jax.random.key(seed), src, tgt, st_task, sp, base, bp,
+                                        settings, align.ridge_dynamics()).scorer
+
+
+def test_rollouts_under_each_maps_own_actions_score_as_the_shared_ones(pair):
+    scorer = _pair_scorer(pair, 5)
     maps = jnp.array([[1, 0], [0, 0], [0, 1]], jnp.int32)
     slots, signs = jnp.array([1, 0], jnp.int32), jnp.array([-1.0, 1.0], jnp.float32)
     for scales in (jnp.array([0.5, 2.0]), jnp.array([1.3, 0.7])):
@@ -320,3 +352,139 @@ def test_rollouts_under_each_maps_own_actions_score_as_the_shared_ones(pair):
         np.testing.assert_allclose(own[0], shared[0], rtol=1e-5)
         np.testing.assert_array_equal(own[1], shared[1])
         np.testing.assert_allclose(own[2], shared[2], rtol=1e-6)
+
+
+# Hand-worked values of each scoring piece (the numbers in the comments are the arithmetic).
+def _hand_model(delta_std, low=(0.0, 0.0), high=(1.0, 1.0)):
+    d = len(delta_std)
+    f = lambda x: jnp.asarray(x, jnp.float32)
+    return align.RidgeDynamics(s_mean=jnp.zeros(d), s_scale=jnp.ones(d),
+                               weights=jnp.zeros((1, 1, d)), delta_std=f(delta_std),
+                               residual_std=jnp.zeros(d), low=f(low), high=f(high),
+                               action_values=jnp.zeros(1))
+
+
+def test_balanced_accuracy_by_hand():
+    pred = jnp.array([True, True, False, False, False])
+    truth = jnp.array([True, False, False, False, True])
+    # Positives 0, 4: predicted 0 -> TPR 1/2. Negatives 1, 2, 3: not predicted 2, 3 -> TNR
+    # 2/3. (Counting `pred & neg` would give 1/3 and 5/12.)
+    assert float(sm.balanced_accuracy(pred, truth)) == pytest.approx(0.5 * (1 / 2 + 2 / 3))
+    # An empty class: no information.
+    assert float(sm.balanced_accuracy(pred, jnp.ones(5, bool))) == 0.5
+
+
+def test_normalised_error_and_collapse_penalty_by_hand():
+    mstate = _hand_model([1.0, 2.0])
+    change = jnp.array([[1.0, 0.0], [-1.0, 2.0]])
+    pred = jnp.array([[0.0, 0.0], [-1.0, 0.0]])
+    w = jnp.array([6.0, 6.0])                   # 12 rows in the box: reliable, weights 1/2
+    both = jnp.ones(2)
+    # err = mean of (pred - change)^2 / delta_std^2 = (1/2, (4/2)/4) = (0.5, 0.5); the change's
+    # std is (1, 1), so collapse = relu(1 - std / delta_std)^2 = (0, 0.25).
+    # Score = mean over mapped variables of err + collapse = (0.5 + 0.75) / 2.
+    assert float(sm.normalised_error(change, pred, w, mstate, both, 1)) == pytest.approx(0.625)
+    # Only variable 0 mapped: 0.5 + 0.
+    assert float(sm.normalised_error(change, pred, w, mstate, jnp.array([1.0, 0.0]), 1)) == \
+        pytest.approx(0.5)
+    # Two model steps: norm (2, 4): err (1/8, 1/8), collapse (1/4, 9/16).
+    assert float(sm.normalised_error(change, pred, w, mstate, both, 2)) == \
+        pytest.approx((0.125 + 0.25 + 0.125 + 0.5625) / 2)
+    # Fewer than MIN_ROWS_IN_BOX rows in the box: marked unreliable.
+    assert float(sm.normalised_error(change, pred, jnp.ones(2), mstate, both, 1)) == \
+        pytest.approx(sm.UNRELIABLE + 0.625)
+    # The per-row residuals: row 0 (1/1 + 0) / 2, row 1 (0 + 4/4) / 2.
+    np.testing.assert_allclose(sm.row_residuals(change, pred, mstate, both, 1), [0.5, 0.5])
+
+
+def test_box_weights_by_hand():
+    mstate = _hand_model([1.0, 1.0])            # box [0, 1]^2: margin 0.05, soft edge 0.02
+    s = jnp.array([[0.5, 0.5], [-0.05, 0.5], [-0.05, 1.05], [0.5, 1.07]])
+    sig = lambda x: 1.0 / (1.0 + np.exp(-x))
+    want = [sig(27.5) ** 4,                      # deep inside
+            0.5 * sig(55.0) * sig(27.5) ** 2,    # on the margin's edge in one variable
+            0.5 * sig(55.0) * sig(55.0) * 0.5,   # on two edges
+            sig(27.5) ** 2 * sig(56.0) * sig(-1.0)]  # one soft edge beyond the margin
+    np.testing.assert_allclose(sm.box_weights(mstate, s), want, rtol=1e-5)
+
+
+def test_reward_thresholds_and_agreement_by_hand():
+    th = sm.reward_thresholds(jnp.array([0.0, 0.0, 1.0, 3.0]), jnp.array([-1.0, 1.0, 5.0]))
+    # Source range [0, 3]: midpoint 1.5, 1 row in 4 above it; target range [-1, 5]: 2.
+    assert float(th.source_mid) == 1.5 and bool(th.source_varies)
+    assert float(th.target_mid) == 2.0
+    # 1 row in 200 above the midpoint (under 1%): the source reward does not vary.
+    assert not bool(sm.reward_thresholds((jnp.arange(200) == 199).astype(jnp.float32),
+                                        jnp.zeros(3)).source_varies)
+    good = sm.target_good(th, jnp.array([1.0, 3.0, 2.5, 4.0]), jnp.zeros(4, bool), "reward")
+    np.testing.assert_array_equal(good, [False, True, True, True])
+    np.testing.assert_array_equal(
+        sm.target_good(th, jnp.zeros(4), jnp.array([True, False, True, False]), "terminated"),
+        [False, True, False, True])
+    rows = sm.ScoredTransitions(*(jnp.zeros((4, 1)),) * 3, jnp.array([0.0, 0.0, 1.0, 3.0]),
+                                *(jnp.zeros((4, 1)),) * 2)
+    # Source good (reward above 1.5): row 3 only, good in the target too -> TPR 1; of rows
+    # 0, 1, 2 only row 0 is not good in the target -> TNR 1/3.
+    assert float(sm.agreement(good, rows, th)) == pytest.approx(0.5 * (1 + 1 / 3))
+    assert float(sm.agreement(good, rows, th._replace(source_varies=jnp.array(False)))) == 0.5
+
+
+def test_the_shared_rollout_scorer_equals_the_plain_scores(pair):
+    base, bp = pair[:2]
+    scorer = _pair_scorer(pair, 6)
+    maps = jnp.array([[1, 0], [0, 0], [0, 1]], jnp.int32)
+    for slots, signs, scales in (([1, 0], [-1.0, 1.0], [0.5, 2.0]),
+                                 ([0, 1], [1.0, 1.0], [1.3, 0.7])):
+        slots, signs, scales = jnp.array(slots), jnp.array(signs), jnp.array(scales)
+        dyn, k, ba = jax.jit(lambda sc: scorer(slots, signs, sc, maps))(scales)
+        for i in range(maps.shape[0]):
+            c = Correspondence(slots, signs, scales, maps[i], k[i])
+            smap = to_statemap(c, 2, 2)
+            plain = sm.dynamics_error(align.ridge_dynamics(), scorer.mstate, smap, scorer.rows,
+                                      int(k[i]))
+            assert float(dyn[i]) == pytest.approx(float(plain), rel=1e-5)
+            # The chosen model steps are the best of the plain scores.
+            others = [float(sm.dynamics_error(align.ridge_dynamics(), scorer.mstate, smap,
+                                              scorer.rows, j))
+                      for j in range(1, sm.MAX_MODEL_STEPS + 1)]
+            assert float(plain) == pytest.approx(min(others), rel=1e-5)
+            agree = sm.reward_agreement(smap, scorer.rows, scorer.thresholds, base, bp)
+            assert float(ba[i]) == pytest.approx(float(agree), rel=1e-6)
+
+
+def test_the_state_carries_its_statemap_and_fallback_is_a_wrapper(pair):
+    base, bp, st_task, sp, src, tgt = pair
+    settings = SearchSettings(reward_aware=False, n_score_rows=300, n_top=2, sweeps=1,
+                              fallback="off")
+    inner = align.search_mapping(st_task, sp, base, bp, settings)
+    st = inner.fit(jax.random.key(0), src, tgt)
+    jax.tree.map(np.testing.assert_array_equal, st.statemap, to_statemap(st.choice, 2, 2))
+    swapped = align.search.with_choice(st, jax.tree.map(lambda x: x[1], st.top))
+    jax.tree.map(np.testing.assert_array_equal, swapped.statemap,
+                 to_statemap(swapped.choice, 2, 2))
+    key, x = jax.random.key(1), src[:30]
+    out = inner.apply(key, st, x)
+    # The verdict is a hook: True keeps the inner output, False falls back.
+    keep = align.with_fallback(inner, base, bp, "real", decide=lambda s: jnp.array(True))
+    drop = align.with_fallback(inner, base, bp, "real", decide=lambda s: jnp.array(False))
+    np.testing.assert_array_equal(keep.apply(key, st, x), out)
+    np.testing.assert_array_equal(drop.apply(key, st, x), tgt[:30])
+    assert keep.fit is inner.fit and keep.name == inner.name
+    with pytest.raises(ValueError, match="must be an rbmtransfer.mapping.Mapping"):
+        align.with_fallback(lambda k, s, x: x, base, bp)
+
+
+def test_no_function_in_align_is_longer_than_50_lines():
+    import ast
+    import pathlib
+
+    import rbmtransfer.align as pkg
+
+    long = []
+    for path in sorted(pathlib.Path(pkg.__file__).parent.glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                n = node.end_lineno - node.lineno + 1
+                if n > 50:
+                    long.append(f"{path.name}:{node.lineno} {node.name} ({n} lines)")
+    assert not long, long

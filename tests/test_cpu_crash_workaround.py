@@ -33,7 +33,8 @@ _VMAPPED_SEARCH_FIT = textwrap.dedent("""
     k1, k2 = jax.random.split(jax.random.key(7))
     src = transfer.random_triplets(k1, ip, ipp, 300)
     tgt = transfer.random_triplets(k2, cp, cpp, 300)
-    m = align.search_mapping(ip, ipp, cp, cpp, n_score_rows=50, n_top=2, sweeps=1)
+    m = align.search_mapping(ip, ipp, cp, cpp,
+                           align.SearchSettings(n_score_rows=50, n_top=2, sweeps=1))
     keys = jax.random.split(jax.random.key(5), 2)
     out = jax.vmap(m.fit)(keys, jnp.stack([src, src[::-1]]), jnp.stack([tgt, tgt[::-1]]))
     jax.block_until_ready(out)

@@ -32,8 +32,8 @@ CFG = rbm.TrainConfig(batch_size=10, max_epochs=2)
 LP_START = TaskState(s=jnp.array([0.05, -0.02], jnp.float32), t=jnp.zeros((), jnp.int32))
 # A search small enough to compile in seconds: one scale, one sweep, two finalists (its
 # model-episodes fallback has a case of its own, `model_task.episode_triplets`).
-SEARCH = dict(coarse_scales=(1.0,), fine_octaves=0.0, sweeps=1, n_top=2, n_score_rows=40,
-              fallback="real")
+SEARCH = align.SearchSettings(coarse_scales=(1.0,), fine_octaves=0.0, sweeps=1, n_top=2,
+                              n_score_rows=40, fallback="real")
 # A one-feature basis and one LSPI iteration: the solver's compile is what costs.
 TINY_BASIS = rl.rbf_basis(np.zeros((1, 4), np.float32))
 LSPI = rl.LSPIConfig(gamma=0.9, max_iterations=1)
@@ -65,7 +65,7 @@ def _rbm():
 @functools.cache
 def _search():
     src, tgt, _ = _data()
-    m = align.search_mapping(IP, IPP, CP, CPP, **SEARCH)
+    m = align.search_mapping(IP, IPP, CP, CPP, SEARCH)
     return m, m.fit(jax.random.key(6), src, tgt)
 
 
@@ -154,11 +154,11 @@ CASES = {
     "model_task reset": lambda k: _model()[0].reset(k, _model()[1]),
     "model_task.episode_triplets": lambda k: mt.episode_triplets(
         k, _model()[0], CPP, _model()[2], _data()[1], 10),
-    "statemap.score_rows": lambda k: sm.score_rows(k, _data()[0], _data()[1], 10,
-                                                   IPP.action_values),
+    "statemap.scored_transitions": lambda k: sm.scored_transitions(k, _data()[0], _data()[1],
+                                                                   10, IPP),
     "statemap.transfer_triplets": lambda k: sm.transfer_triplets(
-        k, align.search.statemap_of(_search()[1], 4, 3), align.ridge_dynamics(),
-        _search()[1].model, _data()[1], _data()[0][:6], IPP.action_values, "mapped"),
+        k, _search()[1].statemap, align.ridge_dynamics(), _search()[1].model, _data()[1],
+        _data()[0][:6], IPP, "mapped"),
 }
 # Mappings whose key is unused (None will do): nothing to reject.
 IGNORES_KEY = {"hand_coded_mapping.fit/apply"}

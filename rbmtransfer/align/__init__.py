@@ -13,28 +13,42 @@ transitions. Each learner is an `rbmtransfer.mapping.Mapping` (`fit(key, source,
   (`refine`).
 - `paired_rbm_mapping`: the paper's FTrRBM trained on pairs proposed by a learned mapping
   (`paired`).
-- `model_task`: the fitted target model as a task (the search's default fallback runs
-  random episodes in it).
+- `with_fallback`: any mapping whose fit can be judged uninformative, with random episodes
+  in the fitted target model (`model_task`) or the real target rows instead (`fallback`).
 - `statemap`: the map representation and the scores.
 """
-from rbmtransfer.align import dynamics, model_task, paired, refine, search, statemap
+from rbmtransfer.align import (
+    adapter,
+    dynamics,
+    fallback,
+    model_task,
+    paired,
+    refine,
+    search,
+    statemap,
+)
 from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics, ridge_dynamics
+from rbmtransfer.align.fallback import FALLBACKS, with_fallback
 from rbmtransfer.align.model_task import ModelTaskParams
 from rbmtransfer.align.paired import PairedState, nearest_rows, paired_rbm_mapping
-from rbmtransfer.align.refine import RefinedState, refined_mapping
+from rbmtransfer.align.refine import RefinedState, RefineSettings, refined_mapping
 from rbmtransfer.align.search import (
-                                      Correspondence,
-                                      SearchState,
-                                      candidate_family,
-                                      describe,
-                                      master_mapping,
-                                      search_mapping,
+    MASTER_SETTINGS,
+    Correspondence,
+    SearchSettings,
+    SearchState,
+    candidate_family,
+    describe,
+    master_mapping,
+    search_mapping,
 )
 from rbmtransfer.align.statemap import StateMap
 
 __all__ = [
-    "Correspondence", "DynamicsModel", "ModelTaskParams", "PairedState", "RefinedState",
-    "RidgeDynamics", "SearchState", "StateMap", "candidate_family", "describe", "dynamics",
-    "master_mapping", "model_task", "nearest_rows", "paired", "paired_rbm_mapping", "refine",
-    "refined_mapping", "ridge_dynamics", "search", "search_mapping", "statemap",
+    "FALLBACKS", "MASTER_SETTINGS", "Correspondence", "DynamicsModel", "ModelTaskParams",
+    "PairedState", "RefineSettings", "RefinedState", "RidgeDynamics", "SearchSettings",
+    "SearchState", "StateMap", "adapter", "candidate_family", "describe", "dynamics",
+    "fallback", "master_mapping", "model_task", "nearest_rows", "paired", "paired_rbm_mapping",
+    "refine", "refined_mapping", "ridge_dynamics", "search", "search_mapping", "statemap",
+    "with_fallback",
 ]

@@ -85,6 +85,36 @@ def _features(z: Array, exponents: np.ndarray) -> Array:
     return jnp.prod(table[exponents, cols], axis=1)
 
 
+def _fit(triplets: Array, action_values: Array, degree: int, ridge: float) -> RidgeDynamics:
+    """Per-action ridge fit of `s' - s` on the monomials of the standardised `s`."""
+    chex.assert_rank(triplets, 2)
+    d = (triplets.shape[1] - 1) // 2
+    values = jnp.asarray(action_values, jnp.float32)
+    num_actions = values.shape[0]
+    s, a_val, s_next = triplets[:, :d], triplets[:, d], triplets[:, d + 1:]
+    delta = s_next - s
+    a = jnp.argmin(jnp.abs(a_val[:, None] - values[None, :]), axis=1)
+    s_mean = jnp.mean(s, axis=0)
+    s_std = jnp.std(s, axis=0)
+    s_scale = jnp.where(s_std > 1e-8, s_std, 1.0)
+    exps = monomials(d, degree)
+    phi = jax.vmap(lambda x: _features((x - s_mean) / s_scale, exps))(s)
+    onehot = jax.nn.one_hot(a, num_actions, dtype=phi.dtype)          # [n, A]
+    count = jnp.sum(onehot, axis=0)                                    # [A]
+    gram = jnp.einsum("na,nf,ng->afg", onehot, phi, phi)
+    rhs = jnp.einsum("na,nf,nd->afd", onehot, phi, delta)
+    eye = jnp.eye(phi.shape[1], dtype=phi.dtype)[None]
+    lam = ridge * jnp.maximum(count, 1.0)[:, None, None]
+    # One small system per action (LAPACK one matrix per call, see rbmtransfer._linalg).
+    weights = jax.lax.map(lambda ab: _linalg.solve(*ab), (gram + lam * eye, rhs))
+    pred = jnp.einsum("nf,afd,na->nd", phi, weights, onehot)
+    return RidgeDynamics(
+        s_mean=s_mean, s_scale=s_scale, weights=weights,
+        delta_std=jnp.maximum(jnp.std(delta, axis=0), 1e-8),
+        residual_std=jnp.sqrt(jnp.mean((pred - delta) ** 2, axis=0)),
+        low=jnp.min(s, axis=0), high=jnp.max(s, axis=0), action_values=values)
+
+
 def ridge_dynamics(degree: int = 3, ridge: float = 1e-3) -> DynamicsModel:
     """Per-action ridge regression of `s' - s` on monomials of the standardised `s`.
 
@@ -102,32 +132,7 @@ def ridge_dynamics(degree: int = 3, ridge: float = 1e-3) -> DynamicsModel:
         raise ValueError(f"ridge must be a positive number, got {ridge!r}")
 
     def fit(triplets: Array, action_values: Array) -> RidgeDynamics:
-        chex.assert_rank(triplets, 2)
-        d = (triplets.shape[1] - 1) // 2
-        values = jnp.asarray(action_values, jnp.float32)
-        num_actions = values.shape[0]
-        s, a_val, s_next = triplets[:, :d], triplets[:, d], triplets[:, d + 1:]
-        delta = s_next - s
-        a = jnp.argmin(jnp.abs(a_val[:, None] - values[None, :]), axis=1)
-        s_mean = jnp.mean(s, axis=0)
-        s_std = jnp.std(s, axis=0)
-        s_scale = jnp.where(s_std > 1e-8, s_std, 1.0)
-        exps = monomials(d, degree)
-        phi = jax.vmap(lambda x: _features((x - s_mean) / s_scale, exps))(s)
-        onehot = jax.nn.one_hot(a, num_actions, dtype=phi.dtype)          # [n, A]
-        count = jnp.sum(onehot, axis=0)                                    # [A]
-        gram = jnp.einsum("na,nf,ng->afg", onehot, phi, phi)
-        rhs = jnp.einsum("na,nf,nd->afd", onehot, phi, delta)
-        eye = jnp.eye(phi.shape[1], dtype=phi.dtype)[None]
-        lam = ridge * jnp.maximum(count, 1.0)[:, None, None]
-        # One small system per action (LAPACK one matrix per call, see rbmtransfer._linalg).
-        weights = jax.lax.map(lambda ab: _linalg.solve(*ab), (gram + lam * eye, rhs))
-        pred = jnp.einsum("nf,afd,na->nd", phi, weights, onehot)
-        return RidgeDynamics(
-            s_mean=s_mean, s_scale=s_scale, weights=weights,
-            delta_std=jnp.maximum(jnp.std(delta, axis=0), 1e-8),
-            residual_std=jnp.sqrt(jnp.mean((pred - delta) ** 2, axis=0)),
-            low=jnp.min(s, axis=0), high=jnp.max(s, axis=0), action_values=values)
+        return _fit(triplets, action_values, degree, ridge)
 
     def predict(state: RidgeDynamics, s: Array, action_probs: Array) -> Array:
         d = state.s_mean.shape[0]

@@ -1,14 +1,12 @@
 """The fitted target model as a task: random episodes in the model, for a mapping's fallback.
 
-When a mapping explains the source no better than its null, its fallback could only hand
-LSPI the real target triplets it was fitted on. Random target samples drawn as the paper
-draws them (`tasks.random_transitions`: the first steps of episodes started near the reset
-state) then hold few failures or none: 1000 Cart-Pole triplets of 256 environments are 4
-steps from upright. `model_task` lets the samplers run long random episodes inside the
-target model instead: each starts at a real target state (a random row of the data), steps
-with the model's predicted change and ends on the target's own `terminated` (or its
-horizon), so the samples reach the failures the real ones never saw. Nothing from the source
-enters them.
+Random target samples drawn as the paper draws them (`tasks.random_transitions`: the first
+steps of episodes started near the reset state) may hold few failures or none. `model_task`
+lets the samplers run long random episodes inside the target model instead: each starts at
+a real target state (a random row of the data), steps with the model's predicted change and
+ends on the target's own `terminated` (or its horizon), so the samples reach the failures
+the real ones never saw. Nothing from the source enters them
+(`rbmtransfer.align.fallback`).
 """
 from __future__ import annotations
 

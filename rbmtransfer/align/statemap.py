@@ -7,7 +7,7 @@ transition the target model completes the unmapped variables of `s'` (`transfer_
 Actions go through `action_probs` [n_source_actions, n_target_actions] (one-hot rows for a
 hard assignment).
 
-Scores (lower is better), all over a batch of source transitions `Rows`:
+Scores (lower is better), all over a batch of `ScoredTransitions`:
 
 - `dynamics_error`: the target model's error on the mapped change `s' - s`, per mapped
   variable normalised by the target's own spread of that change, on the mapped states that
@@ -21,9 +21,11 @@ Scores (lower is better), all over a batch of source transitions `Rows`:
   or a target reward in the upper half of the target data's range (`"reward"`, for targets
   without failure states). A termination boundary pins a scale that the dynamics cannot:
   the dynamics of a pendulum stay consistent under many scalings, but only one makes the
-  source's "balanced" region land on the target's "not failed" one. (Random target data
-  need not contain a single failure: Cart-Pole's random triplets here are the first steps
-  of episodes started upright, so the boundary comes from `terminated`, not from the data.)
+  source's "balanced" region land on the target's "not failed" one. The boundary comes
+  from the target's `terminated`, not from the data, which need not hold a single failure.
+
+`dynamics_error` is the one definition of the dynamics score; the search's shared-rollout
+scorer is a faster evaluation of the same `normalised_error`, tested equal to it.
 """
 from __future__ import annotations
 
@@ -33,6 +35,7 @@ import chex
 import jax
 import jax.numpy as jnp
 
+from rbmtransfer import tasks, transfer
 from rbmtransfer._checks import check_key
 from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics
 
@@ -63,8 +66,9 @@ class StateMap(NamedTuple):
     action_probs: Array
 
 
-class Rows(NamedTuple):
-    """Source transitions to score a map on, with their fills (leading axis `n`).
+class ScoredTransitions(NamedTuple):
+    """Source transitions a map is scored on, each with a real target transition as its fill
+    (leading axis `n`).
 
     Attributes:
         s_tm1, s_t: [n, ds] source states.
@@ -80,8 +84,8 @@ class Rows(NamedTuple):
     fill_t: Array
 
 
-class Outcome(NamedTuple):
-    """Thresholds of the reward-agreement score (from the data; pytree).
+class RewardThresholds(NamedTuple):
+    """The thresholds of the reward agreement, read off the data (a pytree).
 
     Attributes:
         source_mid: [] midpoint of the source rewards' range.
@@ -108,7 +112,7 @@ def _box_weight(model: RidgeDynamics, s: Array) -> Array:
     return jnp.prod(inside)
 
 
-def mapped_rows(smap: StateMap, rows: Rows) -> tuple[Array, Array, Array]:
+def mapped_rows(smap: StateMap, rows: ScoredTransitions) -> tuple[Array, Array, Array]:
     """Maps every row: `(s_tm1 [n, dt], action_probs [n, n_ta], s_t [n, dt])`."""
     ms = jax.vmap(map_states, (None, 0, 0))
     return (ms(smap, rows.s_tm1, rows.fill_tm1), smap.action_probs[rows.a_tm1],
@@ -116,13 +120,13 @@ def mapped_rows(smap: StateMap, rows: Rows) -> tuple[Array, Array, Array]:
 
 
 # Most target-model steps one source step may span (a static bound: the rollouts are scans).
-MAX_STEPS = 3
+MAX_MODEL_STEPS = 3
 
 
 def rollout_changes(model: DynamicsModel, mstate: RidgeDynamics, s: Array,
                     action_probs: Array) -> Array:
-    """[MAX_STEPS, d] change of the target model's state after 1, 2, ... steps from `s` [d],
-    the action (distribution `action_probs` [A]) held."""
+    """[MAX_MODEL_STEPS, d] change of the target model's state after 1, 2, ... model steps
+    from `s` [d], the action (distribution `action_probs` [A]) held."""
     span = mstate.high - mstate.low
     lo, hi = mstate.low - span, mstate.high + span
 
@@ -131,22 +135,22 @@ def rollout_changes(model: DynamicsModel, mstate: RidgeDynamics, s: Array,
         # a cubic grows without bound and would overflow in a few steps.
         x = x + model.predict(mstate, jnp.clip(x, lo, hi), action_probs)
         return x, x - s
-    return jax.lax.scan(body, s, None, length=MAX_STEPS)[1]
+    return jax.lax.scan(body, s, None, length=MAX_MODEL_STEPS)[1]
 
 
 def rollout_change(model: DynamicsModel, mstate: RidgeDynamics, s: Array, action_probs: Array,
-                   steps) -> Array:
-    """[d] change after `steps` ([] int in [1, MAX_STEPS], may be traced) model steps."""
-    return rollout_changes(model, mstate, s, action_probs)[steps - 1]
+                   model_steps) -> Array:
+    """[d] change after `model_steps` ([] int in [1, MAX_MODEL_STEPS], may be traced)."""
+    return rollout_changes(model, mstate, s, action_probs)[model_steps - 1]
 
 
 def normalised_error(change: Array, pred: Array, w: Array, mstate: RidgeDynamics,
-                     mapped: Array, steps) -> Array:
+                     mapped: Array, model_steps) -> Array:
     """[] the dynamics score of mapped changes `change` [n, dt] against model changes `pred`
-    [n, dt] over `steps` target steps, rows weighted by `w` [n] (module docstring)."""
+    [n, dt] over `model_steps` model steps, rows weighted by `w` [n] (module docstring)."""
     total = jnp.sum(w)
     wn = w / jnp.maximum(total, 1e-6)
-    norm = steps * mstate.delta_std
+    norm = model_steps * mstate.delta_std
     sq = jnp.where(wn[:, None] > 0, (pred - change) ** 2, 0.0)
     err = jnp.sum(wn[:, None] * sq, axis=0) / norm ** 2                          # [dt]
     mean = jnp.sum(wn[:, None] * change, axis=0)
@@ -156,36 +160,55 @@ def normalised_error(change: Array, pred: Array, w: Array, mstate: RidgeDynamics
     return jnp.where(total >= MIN_ROWS_IN_BOX, score, UNRELIABLE + score)
 
 
+def row_residuals(change: Array, pred: Array, mstate: RidgeDynamics, mapped: Array,
+                  model_steps) -> Array:
+    """[n] each row's own squared error of `normalised_error` (no weights, no collapse term),
+    averaged over the mapped variables: how far the model is from explaining that row."""
+    sq = ((change - pred) / (model_steps * mstate.delta_std)[None, :]) ** 2
+    return jnp.sum(sq * mapped[None, :], axis=1) / jnp.maximum(jnp.sum(mapped), 1.0)
+
+
 def box_weights(mstate: RidgeDynamics, s: Array) -> Array:
     """[n] soft indicators that the target states `s` [n, d] lie in the model's data box."""
     return jax.vmap(_box_weight, (None, 0))(mstate, s)
 
 
 def dynamics_error(model: DynamicsModel, mstate: RidgeDynamics, smap: StateMap,
-                   rows: Rows, steps: int = 1) -> Array:
+                   rows: ScoredTransitions, model_steps=1) -> Array:
     """[] normalised dynamics error plus collapse penalty of `smap` on `rows` (module doc);
-    one source step is compared with `steps` target-model steps."""
+    one source step is compared with `model_steps` target-model steps."""
     s_tm1, p, s_t = mapped_rows(smap, rows)
-    pred = jax.vmap(rollout_change, (None, None, 0, 0, None))(model, mstate, s_tm1, p, steps)
+    pred = jax.vmap(rollout_change, (None, None, 0, 0, None))(model, mstate, s_tm1, p,
+                                                              model_steps)
     return normalised_error(s_t - s_tm1, pred, box_weights(mstate, s_tm1), mstate,
-                            smap.mapped, steps)
+                            smap.mapped, model_steps)
 
 
-def fit_outcome(source_rewards: Array, target_rewards: Array) -> Outcome:
+def reward_thresholds(source_rewards: Array, target_rewards: Array) -> RewardThresholds:
     """The reward-agreement thresholds from the source rows' rewards [n] and the target data's
     rewards [m]."""
     lo, hi = jnp.min(source_rewards), jnp.max(source_rewards)
     mid = 0.5 * (lo + hi)
     frac = jnp.mean(source_rewards > mid)
-    return Outcome(source_mid=mid, source_varies=(frac >= 0.01) & (frac <= 0.99),
-                   target_mid=0.5 * (jnp.min(target_rewards) + jnp.max(target_rewards)))
+    return RewardThresholds(source_mid=mid, source_varies=(frac >= 0.01) & (frac <= 0.99),
+                            target_mid=0.5 * (jnp.min(target_rewards) + jnp.max(target_rewards)))
 
 
-def target_good(outcome: Outcome, r_t: Array, terminated_t: Array, target_outcome: str):
+def target_outcomes(target, target_params, s_tm1: Array, a_tm1: Array, s_t: Array):
+    """`(reward [n] float32, terminated [n] bool)` of target transitions given as states
+    [n, dt] and action indices [n] (labelled as `transfer.label` labels triplets)."""
+    values = jnp.asarray(target_params.action_values, jnp.float32)
+    triplets = jnp.concatenate([s_tm1, values[a_tm1][:, None], s_t], axis=1)
+    tr = transfer.label(triplets, target, target_params)
+    return tr.r_t, tr.terminated_t
+
+
+def target_good(thresholds: RewardThresholds, r_t: Array, terminated_t: Array,
+                target_outcome: str):
     """Bool "the mapped transition is good in the target" (module docstring)."""
     if target_outcome == "terminated":
         return jnp.logical_not(terminated_t)
-    return r_t > outcome.target_mid
+    return r_t > thresholds.target_mid
 
 
 def balanced_accuracy(pred: Array, truth: Array) -> Array:
@@ -197,84 +220,65 @@ def balanced_accuracy(pred: Array, truth: Array) -> Array:
     return jnp.where((n_pos > 0) & (n_neg > 0), 0.5 * (tpr + tnr), 0.5)
 
 
-def reward_agreement(smap: StateMap, rows: Rows, outcome: Outcome, target, target_params,
-                     target_outcome: str = "terminated") -> Array:
-    """[] balanced accuracy of source reward against target outcome of the mapped rows.
+def agreement(good_t: Array, rows: ScoredTransitions, thresholds: RewardThresholds) -> Array:
+    """[] balanced accuracy of "good in the target" `good_t` [n] against the source rewards;
+    0.5 (no information) when the source reward barely varies."""
+    good_s = rows.r_t > thresholds.source_mid
+    return jnp.where(thresholds.source_varies, balanced_accuracy(good_t, good_s), 0.5)
 
-    0.5 (no information) when the source reward barely varies (`outcome.source_varies`).
-    """
+
+def reward_agreement(smap: StateMap, rows: ScoredTransitions, thresholds: RewardThresholds,
+                     target, target_params, target_outcome: str = "terminated") -> Array:
+    """[] balanced accuracy of source reward against target outcome of the mapped rows."""
     s_tm1, p, s_t = mapped_rows(smap, rows)
-    a = jnp.argmax(p, axis=1)
-    r = jax.vmap(target.reward, (0, 0, 0, None))(s_tm1, a, s_t, target_params)
-    term = jax.vmap(target.terminated, (0, None))(s_t, target_params)
-    good_t = target_good(outcome, r, term, target_outcome)
-    good_s = rows.r_t > outcome.source_mid
-    return jnp.where(outcome.source_varies, balanced_accuracy(good_t, good_s), 0.5)
+    r, term = target_outcomes(target, target_params, s_tm1, jnp.argmax(p, axis=1), s_t)
+    return agreement(target_good(thresholds, r, term, target_outcome), rows, thresholds)
 
 
-def decode_actions(values: Array, action_column: Array) -> Array:
-    """[n] int32 index of the action value nearest each entry of `action_column` [n]."""
-    return jnp.argmin(jnp.abs(action_column[:, None] - values[None, :]), axis=1).astype(
-        jnp.int32)
-
-
-def score_rows(key: Array, source: Array, target_data: Array, n_rows: int,
-               source_action_values: Array, source_reward=None) -> Rows:
-    """Up to `n_rows` random source triplets as `Rows`, each with a random real target row as
-    its fill; `source_reward(s, a, s') -> r` labels them (zeros when None)."""
-    ds = (source.shape[1] - 1) // 2
+def scored_transitions(key: Array, source: Array, target_data: Array, n_rows: int,
+                       source_params, source_reward=None) -> ScoredTransitions:
+    """Up to `n_rows` random source triplets, each with a random real target row as its fill;
+    `source_reward(s, a, s') -> r` labels them (zeros when None)."""
     dt = (target_data.shape[1] - 1) // 2
     k_rows, k_fill = jax.random.split(check_key("key", key))
     n = min(n_rows, source.shape[0])
     pick = jax.random.permutation(k_rows, source.shape[0])[:n]
-    src = source[pick]
+    s_tm1, a, s_t = tasks.from_triplets(source[pick], source_params)
     fill = target_data[jax.random.randint(k_fill, (n,), 0, target_data.shape[0])]
-    a = decode_actions(source_action_values, src[:, ds])
-    s_tm1, s_t = src[:, :ds], src[:, ds + 1:]
     r = (jnp.zeros((n,), jnp.float32) if source_reward is None
          else jax.vmap(source_reward)(s_tm1, a, s_t).astype(jnp.float32))
-    return Rows(s_tm1=s_tm1, a_tm1=a, s_t=s_t, r_t=r, fill_tm1=fill[:, :dt],
-                fill_t=fill[:, dt + 1:])
+    return ScoredTransitions(s_tm1=s_tm1, a_tm1=a, s_t=s_t, r_t=r, fill_tm1=fill[:, :dt],
+                             fill_t=fill[:, dt + 1:])
 
 
 def transfer_triplets(key: Array, smap: StateMap, model: DynamicsModel, mstate: RidgeDynamics,
-                      target_data: Array, source: Array, source_action_values: Array,
-                      next_state: str, steps=1) -> Array:
+                      target_data: Array, source: Array, source_params, next_state: str,
+                      model_steps=1) -> Array:
     """Maps source triplets [p, 2ds+1] to target triplets [p, 2dt+1] (physical units).
 
     Actions take the most probable target action of `smap.action_probs`; the unmapped
     target variables of `s` are filled from a random row of `target_data`. `next_state` is
     "mapped" (the mapped variables of `s'` mapped from the source's `s'`, the unmapped ones
-    completed by one step of the target model under the transferred action) or "model"
-    (every variable of `s'` from the model, rolled `steps` target steps per source step: the
-    mapping supplies the state and action, the model the outcome).
-
-    Why the completion, and why one step (measured on IP->CP development seeds, see
-    `experiments/dev_completion.py`): taking the unmapped variables of `s'` from the fill
-    row's own `s'` (motion under that row's action, unrelated to the transferred one) left
-    LSPI oscillating without converging on some sets, whose policies then balanced 15-18
-    steps. Completing them over `steps` target steps made them move as fast as the mapped
-    variables, and LSPI failed when the real target samples were added to the transferred
-    ones. The unmapped variables have no source counterpart, so one target step of their own
-    motion is what they get.
+    completed by one step of the target model under the transferred action: they have no
+    source counterpart, so one target step of their own motion is what they get) or "model"
+    (every variable of `s'` from the model, rolled `model_steps` steps per source step).
     """
     chex.assert_rank([source, target_data], 2)
-    ds = (source.shape[1] - 1) // 2
     dt = (target_data.shape[1] - 1) // 2
     p = source.shape[0]
     n_ta = smap.action_probs.shape[1]
     fill = target_data[jax.random.randint(check_key("key", key), (p,), 0,
                                           target_data.shape[0])]
-    a_src = decode_actions(source_action_values, source[:, ds])
+    s_src, a_src, s2_src = tasks.from_triplets(source, source_params)
     a_t = jnp.argmax(smap.action_probs, axis=1)[a_src]
     ms = jax.vmap(map_states, (None, 0, 0))
-    s_tm1 = ms(smap, source[:, :ds], fill[:, :dt])
+    s_tm1 = ms(smap, s_src, fill[:, :dt])
     onehot = jax.nn.one_hot(a_t, n_ta, dtype=s_tm1.dtype)
     changes = jax.vmap(rollout_changes, (None, None, 0, 0))(model, mstate, s_tm1, onehot)
     if next_state == "model":
-        s_t = s_tm1 + changes[:, steps - 1]
+        s_t = s_tm1 + changes[:, model_steps - 1]
     else:
-        s_t = ms(smap, source[:, ds + 1:], s_tm1 + changes[:, 0])
+        s_t = ms(smap, s2_src, s_tm1 + changes[:, 0])
     force = mstate.action_values[a_t]
     return jnp.concatenate([s_tm1, force[:, None], s_t], axis=1)
 

@@ -26,7 +26,9 @@ and the controls that would expose a fake gain:
 - `model_only`: random target `(s, a)` with `s'` from the same target model, the
   augmentation a model alone gives without any mapping.
 
-Every set is labelled with Cart-Pole's own reward and termination functions. The search is
+Every mapping is built once (`make_align_setup`) from one `SearchSettings`, one
+`RefineSettings` and one target model, and the fits and the transfers read those same
+objects. Every set is labelled with Cart-Pole's own reward and termination functions. The search is
 also run without its reward agreement (dynamics error alone): what it chooses, and whether
 it passes its null, is recorded per seed (`AlignDiagnostics`), not solved by LSPI.
 """
@@ -39,10 +41,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from rbmtransfer import tasks, transfer
-from rbmtransfer.align import paired, refine, refined_mapping, search_mapping
+from rbmtransfer.align import paired, refine
 from rbmtransfer.align import search as _search
 from rbmtransfer.align import statemap as sm
-from rbmtransfer.align.search import master_mapping
+from rbmtransfer.align.dynamics import DynamicsModel, ridge_dynamics
+from rbmtransfer.align.refine import RefineSettings, refined_mapping
+from rbmtransfer.align.search import SearchSettings, master_mapping, search_mapping
+from rbmtransfer.mapping import Mapping
 from rbmtransfer.rbm import TrainConfig, ftrrbm
 
 Array = jax.Array
@@ -59,25 +64,36 @@ MAX_RESIDUAL = 1.0
 
 
 class AlignSetup(NamedTuple):
-    """The learned mappings of one experiment (host side, once)."""
-    search: Any
-    search_model: Any
-    master: Any
-    refined: Any
-    paired_rbm: Any
+    """The learned mappings of one experiment and the objects they are built from (host
+    side, once): what fits a state and what applies it read the same settings and model."""
+    search_settings: SearchSettings
+    refine_settings: RefineSettings
+    model: DynamicsModel
+    search: Mapping
+    search_model: Mapping
+    search_no_fallback: Mapping
+    master: Mapping
+    refined: Mapping
+    paired_rbm: Mapping
 
 
 def make_align_setup(source, source_params, target, target_params, n_hidden: int,
-                     n_factors: int, rbm_max_epochs: int) -> AlignSetup:
-    """The `align` mappings with their default settings (chosen on seeds 100-103; the
-    search's third sweep on 300-309)."""
-    search = search_mapping(source, source_params, target, target_params)
+                     n_factors: int, rbm_max_epochs: int,
+                     search_settings: SearchSettings = SearchSettings(),
+                     refine_settings: RefineSettings = RefineSettings(),
+                     model: DynamicsModel | None = None) -> AlignSetup:
+    """The `align` mappings (the README says how their default settings were chosen)."""
+    model = ridge_dynamics() if model is None else model
+    tasks_ = (source, source_params, target, target_params)
+    search = lambda st, name: search_mapping(*tasks_, st, model=model, name=name)
     return AlignSetup(
-        search=search,
-        search_model=search_mapping(source, source_params, target, target_params,
-                                    next_state="model", name="search_model"),
-        master=master_mapping(source, source_params, target, target_params),
-        refined=refined_mapping(source, source_params, target, target_params),
+        search_settings=search_settings, refine_settings=refine_settings, model=model,
+        search=search(search_settings, "search"),
+        search_model=search(search_settings._replace(next_state="model"), "search_model"),
+        search_no_fallback=search(search_settings._replace(fallback="off"),
+                                  "search_no_fallback"),
+        master=master_mapping(*tasks_, model=model),
+        refined=refined_mapping(*tasks_, refine_settings, search_settings, model=model),
         paired_rbm=paired.paired_rbm(ftrrbm, n_hidden, n_factors,
                                      TrainConfig(max_epochs=rbm_max_epochs)))
 
@@ -89,7 +105,7 @@ class AlignDiagnostics(NamedTuple):
         slots, signs, scales: [n_learners, ds] chosen correspondence of `search`,
           `search_dynamics_only`, `master`, `search_no_dynamics`.
         actions: [n_learners, n_sa] int32.
-        steps: [n_learners] int32 target steps per source step.
+        model_steps: [n_learners] int32 target-model steps per source step.
         score, null_score, ratio, reward_agreement: [n_learners].
         informative: [n_learners] bool.
         refined_matrix: [dt, ds] the refined map's linear part.
@@ -101,7 +117,7 @@ class AlignDiagnostics(NamedTuple):
     signs: Array
     scales: Array
     actions: Array
-    steps: Array
+    model_steps: Array
     score: Array
     null_score: Array
     ratio: Array
@@ -116,25 +132,19 @@ class AlignDiagnostics(NamedTuple):
 LEARNERS = ("search", "search_dynamics_only", "master", "search_no_dynamics")
 
 
-def residuals(state, triplets: Array, dt: int) -> tuple[Array, Array]:
+def residuals(model: DynamicsModel, state, triplets: Array,
+              target_params) -> tuple[Array, Array]:
     """Per-row normalised residual [n] of target triplets under the search's model (over the
-    steps its choice spans, averaged over the mapped variables: the model itself completes
-    the others), and whether the row lies in the model's data box [n]."""
+    model steps its choice spans, averaged over the mapped variables: the model itself
+    completes the others, `statemap.row_residuals`), and whether the row lies in the
+    model's data box [n]."""
     mstate = state.model
-    s, a, s2 = triplets[:, :dt], triplets[:, dt], triplets[:, dt + 1:]
-    n_ta = mstate.action_values.shape[0]
-    onehot = jax.nn.one_hot(sm.decode_actions(mstate.action_values, a), n_ta)
-    k = _search.steps_of(state)
-    pred = jax.vmap(sm.rollout_change, (None, None, 0, 0, None))(
-        _MODEL, mstate, s, onehot, k)
-    mapped = _search.statemap_of(state, dt, n_ta).mapped
-    sq = ((s2 - s - pred) / (k * mstate.delta_std)[None, :]) ** 2
-    res = jnp.sum(sq * mapped[None, :], axis=1) / jnp.maximum(jnp.sum(mapped), 1.0)
+    s, a, s2 = tasks.from_triplets(triplets, target_params)
+    onehot = jax.nn.one_hot(a, mstate.action_values.shape[0])
+    k = state.choice.model_steps
+    pred = jax.vmap(sm.rollout_change, (None, None, 0, 0, None))(model, mstate, s, onehot, k)
+    res = sm.row_residuals(s2 - s, pred, mstate, state.statemap.mapped, k)
     return res, sm.box_weights(mstate, s) > 0.5
-
-
-# The target model of every mapping built by `make_align_setup` (their default).
-_MODEL = _search.ridge_dynamics()
 
 
 def random_candidate(key: Array, family: _search.Correspondence,
@@ -145,8 +155,119 @@ def random_candidate(key: Array, family: _search.Correspondence,
     c = jax.tree.map(lambda x: jnp.asarray(x)[i], family)
     grid = jnp.asarray(coarse, jnp.float32)
     scales = grid[jax.random.randint(k_s, c.scales.shape, 0, grid.shape[0])]
-    steps = jax.random.randint(k_k, (), 1, sm.MAX_STEPS + 1)
-    return c._replace(scales=scales, steps=steps)
+    model_steps = jax.random.randint(k_k, (), 1, sm.MAX_MODEL_STEPS + 1)
+    return c._replace(scales=scales, model_steps=model_steps)
+
+
+class AlignKeys(NamedTuple):
+    """The twelve key slots of `aligned_sets` (each use keeps its random numbers)."""
+    fit: Array
+    fit_dynamics_only: Array
+    fit_master: Array
+    fit_refined: Array
+    fit_paired: Array
+    no_dynamics_perm: Array
+    fit_no_dynamics: Array
+    apply: Array
+    shuffle: Array
+    random_candidate: Array
+    model_only: Array
+    order: Array
+
+
+class AlignStates(NamedTuple):
+    """The seed's fitted states."""
+    search: Any
+    dynamics_only: Any
+    master: Any
+    no_dynamics: Any
+    refined: Any
+    paired: Any
+
+
+def fit_states(ks: AlignKeys, setup, aset: AlignSetup, src: Array, tgt: Array) -> AlignStates:
+    """Every learner's fit on the seed's random triplets."""
+    ds = setup.source.state_dim
+    perm = jax.random.permutation(ks.no_dynamics_perm, src.shape[0])
+    src_nodyn = src.at[:, ds + 1:].set(src[perm, ds + 1:])
+    # The search, its no-dynamics control and its dynamics-only variant (the reward agreement
+    # switched off) in one vmapped call: one compiled search, with `aset.search`'s settings.
+    fit3 = jax.vmap(lambda k, s, use: _search.search_core(
+        k, s, tgt, setup.source, setup.source_params, setup.target, setup.target_params,
+        aset.search_settings, aset.model, use))
+    three = fit3(jnp.stack([ks.fit, ks.fit_no_dynamics, ks.fit_dynamics_only]),
+                 jnp.stack([src, src_nodyn, src]), jnp.array([True, True, False]))
+    st, st_nodyn, st_dyn = (jax.tree.map(lambda x: x[i], three) for i in range(3))
+    # The refined map and the paired FTrRBM start from this seed's search.
+    st_ref = refine.refine_from_search(ks.fit_refined, st, src, tgt, setup.source,
+                                       setup.source_params, setup.target, setup.target_params,
+                                       aset.refine_settings, aset.model)
+    st_pair = paired.train_on_pairs(ks.fit_paired, aset.paired_rbm, aset.search, st, src, tgt)
+    return AlignStates(st, st_dyn, aset.master.fit(ks.fit_master, src, tgt), st_nodyn, st_ref,
+                       st_pair)
+
+
+def transferred(ks: AlignKeys, setup, aset: AlignSetup, states: AlignStates,
+                greedy_tr: Array) -> dict:
+    """method -> [n, 2dt+1] triplets of the mappings' own sets (every one applied with the
+    same key)."""
+    apply = lambda m, st, x: m.apply(ks.apply, st, x)
+    tp = setup.target_params
+    family = _search.candidate_family(setup.source.state_dim, setup.target.state_dim,
+                                      int(np.shape(setup.source_params.action_values)[0]),
+                                      int(np.shape(tp.action_values)[0]))
+    cand = random_candidate(ks.random_candidate, family, aset.search_settings.coarse_scales)
+    return {
+        "search": apply(aset.search, states.search, greedy_tr),
+        "search_model": apply(aset.search_model, states.search, greedy_tr),
+        "master": apply(aset.master, states.master, greedy_tr),
+        "refined": apply(aset.refined, states.refined, greedy_tr),
+        "ftrrbm_paired": apply(aset.paired_rbm, states.paired.rbm, greedy_tr),
+        "search_shuffled_source": apply(aset.search, states.search,
+                                        transfer.shuffle_columns(ks.shuffle, greedy_tr)),
+        "search_no_dynamics": apply(aset.search, states.no_dynamics, greedy_tr),
+        # A random candidate is transferred whatever its verdict: no fallback.
+        "search_random_candidate": apply(aset.search_no_fallback,
+                                         _search.with_choice(states.search, cand), greedy_tr),
+    }
+
+
+def filtered(aset: AlignSetup, state, triplets: Array, labelled, target_params):
+    """(`search`'s set with the rows the model cannot explain last, its valid mask, the
+    kept mask [n]) of the residual filter."""
+    res, in_box = residuals(aset.model, state, triplets, target_params)
+    keep = jnp.logical_or(~in_box, res <= MAX_RESIDUAL)
+    # Kept rows first (in their random order), so a prefix of the set holds kept rows.
+    order = jnp.argsort(~keep, stable=True)
+    return jax.tree.map(lambda x: x[order], labelled), keep[order], keep
+
+
+def model_only(ks: AlignKeys, setup, aset: AlignSetup, state, n: int):
+    """Random target `(s, a)` with `s'` from the search's target model (labelled, shuffled)."""
+    tt, tp = setup.target, setup.target_params
+    rand = tasks.random_transitions(ks.model_only, tt, tp, n)
+    rand_tr = tasks.to_triplets(rand, tp)
+    onehot = jax.nn.one_hot(rand.a_tm1, int(np.shape(tp.action_values)[0]))
+    pred = jax.vmap(sm.rollout_change, (None, None, 0, 0, None))(
+        aset.model, state.model, rand.s_tm1, onehot, 1)
+    model_tr = rand_tr.at[:, tt.state_dim + 1:].set(rand.s_tm1 + pred)
+    return transfer.shuffle_rows(ks.order, transfer.label(model_tr, tt, tp))
+
+
+def diagnostics(states: AlignStates, keep: Array) -> AlignDiagnostics:
+    """The learners' choices (`LEARNERS` order) and the refined and paired records."""
+    learners = (states.search, states.dynamics_only, states.master, states.no_dynamics)
+    stack = lambda f: jnp.stack([f(s) for s in learners])
+    smap = states.refined.statemap
+    return AlignDiagnostics(
+        slots=stack(lambda s: s.choice.slots), signs=stack(lambda s: s.choice.signs),
+        scales=stack(lambda s: s.choice.scales), actions=stack(lambda s: s.choice.actions),
+        model_steps=stack(lambda s: s.choice.model_steps), score=stack(lambda s: s.score),
+        null_score=stack(lambda s: s.null_score), ratio=stack(lambda s: s.ratio),
+        reward_agreement=stack(lambda s: s.reward_agreement),
+        informative=stack(lambda s: s.informative), refined_matrix=smap.matrix,
+        refined_actions=jnp.argmax(smap.action_probs, axis=1).astype(jnp.int32),
+        filtered_kept=jnp.mean(keep), paired_finite=states.paired.rbm.history.finite)
 
 
 def aligned_sets(key: Array, setup, aset: AlignSetup, src: Array, tgt: Array,
@@ -166,75 +287,15 @@ def aligned_sets(key: Array, setup, aset: AlignSetup, src: Array, tgt: Array,
         `(sets, valid, diagnostics)`: method -> `Transitions` [n] (rows in random order,
         except `search_plus_target`, real rows first); method -> [n] bool rows LSPI may use.
     """
-    (k_fit, k_fit_dyn, k_fit_master, k_fit_ref, k_fit_pair, k_nodyn_perm, k_fit_nodyn,
-     k_apply, k_shuffle, k_rand_cand, k_model_only, k_order) = jax.random.split(key, 12)
+    ks = AlignKeys(*jax.random.split(key, 12))
     tt, tp = setup.target, setup.target_params
-    dt = tt.state_dim
-    ds = setup.source.state_dim
-    perm = jax.random.permutation(k_nodyn_perm, src.shape[0])
-    src_nodyn = src.at[:, ds + 1:].set(src[perm, ds + 1:])
-    # The search, its no-dynamics control and its dynamics-only variant (the reward agreement
-    # switched off) in one vmapped call: one compiled search.
-    fit3 = jax.vmap(lambda k, s, use: _search.search_core(
-        k, s, tgt, setup.source, setup.source_params, tt, tp, _search.SearchSettings(),
-        _MODEL, use))
-    three = fit3(jnp.stack([k_fit, k_fit_nodyn, k_fit_dyn]), jnp.stack([src, src_nodyn, src]),
-                 jnp.array([True, True, False]))
-    st, st_nodyn, st_dyn = (jax.tree.map(lambda x: x[i], three) for i in range(3))
-    st_master = aset.master.fit(k_fit_master, src, tgt)
-    # The refined map and the paired FTrRBM start from this seed's search.
-    st_ref = refine.refine_from_search(k_fit_ref, st, src, tgt, setup.source,
-                                       setup.source_params, tt, tp)
-    st_pair = paired.train_on_pairs(k_fit_pair, aset.paired_rbm, aset.search, st, src, tgt)
-
-    label = lambda v: transfer.label(v, tt, tp)
-    out = {
-        "search": aset.search.apply(k_apply, st, greedy_tr),
-        "search_model": aset.search_model.apply(k_apply, st, greedy_tr),
-        "master": aset.master.apply(k_apply, st_master, greedy_tr),
-        "refined": aset.refined.apply(k_apply, st_ref, greedy_tr),
-        "ftrrbm_paired": aset.paired_rbm.apply(k_apply, st_pair.rbm, greedy_tr),
-        "search_shuffled_source": aset.search.apply(
-            k_apply, st, transfer.shuffle_columns(k_shuffle, greedy_tr)),
-        "search_no_dynamics": aset.search.apply(k_apply, st_nodyn, greedy_tr),
-    }
-    family = _search.candidate_family(ds, dt, int(np.shape(setup.source_params.action_values)[0]),
-                                      int(np.shape(tp.action_values)[0]))
-    cand = random_candidate(k_rand_cand, family, _search.SearchSettings().coarse_scales)
-    out["search_random_candidate"] = aset.search.apply(
-        k_apply, st._replace(choice=cand, informative=jnp.array(True)), greedy_tr)
-    sets = {m: label(v) for m, v in out.items()}
+    states = fit_states(ks, setup, aset, src, tgt)
+    out = transferred(ks, setup, aset, states, greedy_tr)
+    sets = {m: transfer.label(v, tt, tp) for m, v in out.items()}
     valid = {m: jnp.ones((n,), bool) for m in sets}
-
-    res, in_box = residuals(st, out["search"], dt)
-    keep = jnp.logical_or(~in_box, res <= MAX_RESIDUAL)
-    # Kept rows first (in their random order), so a prefix of the set holds kept rows.
-    order = jnp.argsort(~keep, stable=True)
-    sets["search_filtered"] = jax.tree.map(lambda x: x[order], sets["search"])
-    valid["search_filtered"] = keep[order]
-
-    real = label(tgt)
+    sets["search_filtered"], valid["search_filtered"], keep = filtered(
+        aset, states.search, out["search"], sets["search"], tp)
     sets["search_plus_target"] = jax.tree.map(lambda a, b: jnp.concatenate([a, b])[:n],
-                                              real, sets["search"])
-
-    rand = tasks.random_transitions(k_model_only, tt, tp, n)
-    rand_tr = tasks.to_triplets(rand, tp)
-    onehot = jax.nn.one_hot(rand.a_tm1, int(np.shape(tp.action_values)[0]))
-    pred = jax.vmap(sm.rollout_change, (None, None, 0, 0, None))(
-        _MODEL, st.model, rand.s_tm1, onehot, 1)
-    model_tr = rand_tr.at[:, dt + 1:].set(rand.s_tm1 + pred)
-    sets["model_only"] = transfer.shuffle_rows(k_order, label(model_tr))
-
-    states = (st, st_dyn, st_master, st_nodyn)
-    stack = lambda f: jnp.stack([f(s) for s in states])
-    diag = AlignDiagnostics(
-        slots=stack(lambda s: s.choice.slots), signs=stack(lambda s: s.choice.signs),
-        scales=stack(lambda s: s.choice.scales), actions=stack(lambda s: s.choice.actions),
-        steps=stack(lambda s: s.choice.steps), score=stack(lambda s: s.score),
-        null_score=stack(lambda s: s.null_score), ratio=stack(lambda s: s.ratio),
-        reward_agreement=stack(lambda s: s.reward_agreement),
-        informative=stack(lambda s: s.informative),
-        refined_matrix=st_ref.statemap.matrix,
-        refined_actions=jnp.argmax(st_ref.statemap.action_probs, axis=1).astype(jnp.int32),
-        filtered_kept=jnp.mean(keep), paired_finite=st_pair.rbm.history.finite)
-    return sets, valid, diag
+                                              transfer.label(tgt, tt, tp), sets["search"])
+    sets["model_only"] = model_only(ks, setup, aset, states.search, n)
+    return sets, valid, diagnostics(states, keep)

@@ -256,7 +256,7 @@ def align_report(p: Preset, raw: dict) -> dict:
         entry = {
             "slots": diag.slots[:, i].tolist(), "signs": diag.signs[:, i].tolist(),
             "scales": clean(diag.scales[:, i]), "actions": diag.actions[:, i].tolist(),
-            "steps": diag.steps[:, i].tolist(), "score": clean(diag.score[:, i]),
+            "steps": diag.model_steps[:, i].tolist(), "score": clean(diag.score[:, i]),
             "null_score": clean(diag.null_score[:, i]), "ratio": clean(diag.ratio[:, i]),
             "reward_agreement": clean(diag.reward_agreement[:, i]),
             "informative": diag.informative[:, i].tolist(),

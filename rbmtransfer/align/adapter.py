@@ -1,0 +1,85 @@
+"""`statemap_mapping`: the `Mapping` around a fit whose state carries the `StateMap` it applies,
+and the host-side checks of its inputs and settings.
+
+The search and the refinement share it: host checks of the triplets before any compile, one
+jitted fit per factory, and an `apply` that maps with `state.statemap` over
+`state.choice.model_steps` target-model steps. It never falls back: wrap it with
+`rbmtransfer.align.fallback.with_fallback` for that.
+"""
+from __future__ import annotations
+
+import itertools
+from typing import Callable
+
+import chex
+import jax
+import numpy as np
+
+from rbmtransfer._checks import check_array, check_key, is_traced
+from rbmtransfer.align import statemap as sm
+from rbmtransfer.align.dynamics import DynamicsModel
+from rbmtransfer.mapping import Mapping
+
+Array = jax.Array
+
+
+def is_number(x) -> bool:
+    """A real Python or NumPy number, not a bool."""
+    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, bool)
+
+
+def is_count(x) -> bool:
+    """A positive Python or NumPy integer, not a bool."""
+    return isinstance(x, (int, np.integer)) and not isinstance(x, bool) and x >= 1
+
+
+def check_fields(settings, kind: type, rules) -> None:
+    """Raises a ValueError unless `settings` is a `kind` whose every `(field, ok, expected)`
+    of `rules` is `ok`; the error names the first bad field and what it expects."""
+    if not isinstance(settings, kind):
+        raise ValueError(f"settings must be a {kind.__name__}, got {type(settings).__name__}")
+    for name, ok, expected in rules(settings):
+        if not ok:
+            raise ValueError(f"{kind.__name__}.{name} must be {expected}, got "
+                             f"{getattr(settings, name)!r}")
+
+
+def min_target_rows(dt: int) -> int:
+    """Fewest target triplets `fit` accepts: twice the cubic model's coefficients per output."""
+    return 2 * len(list(itertools.combinations_with_replacement(range(dt + 1), 3)))
+
+
+def check_triplets(source, target, ds: int, dt: int, min_source: int, min_target: int):
+    """Host-side checks of `fit`'s inputs (shapes always; values when concrete)."""
+    source = check_array("source", source, ndim=2, shape=(None, 2 * ds + 1), min_len=min_source)
+    target = check_array("target", target, ndim=2, shape=(None, 2 * dt + 1), min_len=min_target)
+    return source, target
+
+
+def statemap_mapping(source, source_params, target, fit_core: Callable, next_state: str,
+                     model: DynamicsModel, name: str) -> Mapping:
+    """A `Mapping` whose `fit` is `fit_core(key, source [m, 2ds+1], target [n, 2dt+1])` and
+    whose `apply` maps source triplets [p, 2ds+1] with the fitted state's `statemap`.
+
+    The state must carry `statemap` (`StateMap`), `choice.model_steps` ([] int), `model`
+    (the fitted `RidgeDynamics` of `model`) and `target_data` ([n, 2dt+1]).
+    """
+    ds, dt = source.state_dim, target.state_dim
+    min_t = min_target_rows(dt)
+    fit_jit = jax.jit(fit_core)
+
+    def fit(key, src, tgt):
+        key = check_key("key", key)  # before the jit: one compile for both key kinds
+        src, tgt = check_triplets(src, tgt, ds, dt, 2, min_t)
+        if is_traced(key, src, tgt):
+            return fit_core(key, src, tgt)
+        return fit_jit(key, src, tgt)
+
+    def apply(key, state, src):
+        key = check_key("key", key)
+        chex.assert_rank(src, 2)
+        chex.assert_axis_dimension(src, 1, 2 * ds + 1)
+        return sm.transfer_triplets(key, state.statemap, model, state.model, state.target_data,
+                                    src, source_params, next_state, state.choice.model_steps)
+
+    return Mapping(name=name, fit=fit, apply=apply)
