@@ -96,8 +96,8 @@ def check_refine_settings(settings: RefineSettings) -> RefineSettings:
     """The settings, checked whole (at factory time); the weights as floats. Raises a
     ValueError naming the first bad field and what it expects."""
     check_fields(settings, RefineSettings, _settings_rules)
+    check_choice("structure", settings.structure, ("slots", "full"))
     st = settings
-    check_choice("structure", st.structure, ("slots", "full"))
     return st._replace(learning_rate=float(st.learning_rate), mmd_weight=float(st.mmd_weight),
                        cycle_weight=float(st.cycle_weight),
                        anchor_weight=float(st.anchor_weight))

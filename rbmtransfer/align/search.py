@@ -144,11 +144,10 @@ def check_settings(settings: SearchSettings) -> SearchSettings:
     """The settings, checked whole (at factory time, before any trace); `coarse_scales` as
     floats. Raises a ValueError naming the first bad field and what it expects."""
     check_fields(settings, SearchSettings, _settings_rules)
-    st = settings
-    check_choice("next_state", st.next_state, ("mapped", "model"))
-    check_choice("target_outcome", st.target_outcome, ("terminated", "reward"))
-    check_choice("fallback", st.fallback, FALLBACKS)
-    return st._replace(coarse_scales=tuple(float(s) for s in st.coarse_scales))
+    check_choice("next_state", settings.next_state, ("mapped", "model"))
+    check_choice("target_outcome", settings.target_outcome, ("terminated", "reward"))
+    check_choice("fallback", settings.fallback, FALLBACKS)
+    return settings._replace(coarse_scales=tuple(float(s) for s in settings.coarse_scales))
 
 
 def _scales(x) -> tuple:
