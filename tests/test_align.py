@@ -488,3 +488,26 @@ def test_no_function_in_align_is_longer_than_50_lines():
                 if n > 50:
                     long.append(f"{path.name}:{node.lineno} {node.name} ({n} lines)")
     assert not long, long
+
+
+def test_the_experiments_fit_and_apply_with_one_settings_object(pair):
+    from rbmtransfer.align import search as search_module
+    from rbmtransfer.experiments import aligned
+
+    base, bp, st_task, sp, src, tgt = pair
+    aset = aligned.make_align_setup(st_task, sp, base, bp, 8, 4, 2, search_settings=SearchSettings(
+        n_score_rows=300, n_top=2, sweeps=1, coarse_scales=[0.5, 1, 2]))
+    assert aset.search_settings.coarse_scales == (0.5, 1.0, 2.0)       # checked once
+    key = jax.random.key(3)
+    # What `aligned.fit_states` runs (the shared core, reward switched on) is the search
+    # mapping's own fit.
+    core = jax.jit(lambda k: search_module.search_core(
+        k, src, tgt, st_task, sp, base, bp, aset.search_settings, aset.model,
+        jnp.array(True)))(key)
+    fit = aset.search.fit(key, src, tgt)
+    jax.tree.map(np.testing.assert_array_equal, core.choice, fit.choice)
+    np.testing.assert_allclose(float(core.score), float(fit.score), rtol=1e-5)
+    # An informative fit transfers the same rows with and without the fallback.
+    assert bool(fit.informative)
+    np.testing.assert_array_equal(aset.search.apply(key, fit, src[:20]),
+                                  aset.search_no_fallback.apply(key, fit, src[:20]))

@@ -82,8 +82,11 @@ def make_align_setup(source, source_params, target, target_params, n_hidden: int
                      search_settings: SearchSettings = SearchSettings(),
                      refine_settings: RefineSettings = RefineSettings(),
                      model: DynamicsModel | None = None) -> AlignSetup:
-    """The `align` mappings (the README says how their default settings were chosen)."""
+    """The `align` mappings (the README says how their default settings were chosen), with
+    the checked settings and the model they are built from."""
     model = ridge_dynamics() if model is None else model
+    search_settings = _search.check_settings(search_settings)
+    refine_settings = refine.check_refine_settings(refine_settings)
     tasks_ = (source, source_params, target, target_params)
     search = lambda st, name: search_mapping(*tasks_, st, model=model, name=name)
     return AlignSetup(
