@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rbmtransfer import _linalg
+from rbmtransfer import _linalg, tasks
 
 Array = jax.Array
 
@@ -85,15 +85,18 @@ def _features(z: Array, exponents: np.ndarray) -> Array:
     return jnp.prod(table[exponents, cols], axis=1)
 
 
+class _ActionValues(NamedTuple):
+    action_values: Array   # [A] what `tasks.from_triplets` snaps the action column to
+
+
 def _fit(triplets: Array, action_values: Array, degree: int, ridge: float) -> RidgeDynamics:
     """Per-action ridge fit of `s' - s` on the monomials of the standardised `s`."""
     chex.assert_rank(triplets, 2)
     d = (triplets.shape[1] - 1) // 2
     values = jnp.asarray(action_values, jnp.float32)
     num_actions = values.shape[0]
-    s, a_val, s_next = triplets[:, :d], triplets[:, d], triplets[:, d + 1:]
+    s, a, s_next = tasks.from_triplets(triplets, _ActionValues(values))
     delta = s_next - s
-    a = jnp.argmin(jnp.abs(a_val[:, None] - values[None, :]), axis=1)
     s_mean = jnp.mean(s, axis=0)
     s_std = jnp.std(s, axis=0)
     s_scale = jnp.where(s_std > 1e-8, s_std, 1.0)
