@@ -1,0 +1,396 @@
+"""`guarded_mapping`: judge a mapping's transferred samples from target data only.
+
+A mapping can be right and its samples still useless: source policy samples that never
+reach the target's failure region hold no terminal row, and LSPI learns nothing about
+failure from them. The guard wraps any `rbmtransfer.mapping.Mapping`. Its `apply` builds
+candidate sets of the requested size from the same source rows (`CANDIDATES`;
+`settings.candidates` picks those compared):
+
+- "transferred": the inner mapping's output, as it is;
+- "mixed": a random `mix_fraction` of those rows replaced by rows of the fallback;
+- "fallback": uniform-random-action episodes in the fitted target model, started at the
+  real target states (`rbmtransfer.align.model_task`); nothing from the source.
+
+Model-based policy selection: the target learner (LSPI, at most `lspi_iterations`) is
+solved on the same `n_solve` random rows of each labelled candidate; each greedy policy is
+rolled out for `horizon` steps in the fitted target model from `n_starts` real target states
+(rows of the target data), with the target's own reward and termination. The first
+candidate in `CANDIDATES` order whose mean return is within `min_gain` (relative) of the best
+is kept: ties go to the source. Only the random target triplets decide: no real rollout and
+no LSPI result on the real target.
+
+The model is fitted on the random target triplets and is trusted inside the box of their
+states (`RidgeDynamics.low`/`high`); outside it the polynomial extrapolates (and is clipped
+one box-width out). `GuardDecision.rollout_in_box` records the share of each rollout's
+steps inside that box, beside the coverage of each set (terminal rows, reward spread)
+against the real random target samples. `describe_guard` says all of it in words.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, Callable, NamedTuple
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rbmtransfer import transfer
+from rbmtransfer._checks import (
+    check_array,
+    check_key,
+    check_params,
+    check_positive,
+    check_task,
+    is_traced,
+)
+from rbmtransfer.align import model_task
+from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics, ridge_dynamics
+from rbmtransfer.mapping import Mapping
+from rbmtransfer.rl.lspi import LSPIConfig, check_basis, check_config, lspi
+from rbmtransfer.rl.policy import greedy_policy
+
+Array = jax.Array
+
+CANDIDATES = ("transferred", "mixed", "fallback")
+
+
+class GuardLearner(NamedTuple):
+    """The target's learner: LSPI on `basis` with `config` (its validated setting, e.g.
+    `cartpole_basis()`, `LSPIConfig(gamma=0.95)`; L&P: ridge 1e-8, solver "qr")."""
+    basis: Any
+    config: LSPIConfig
+
+
+class GuardSettings(NamedTuple):
+    """Static settings of `guarded_mapping` (hashable).
+
+    Attributes:
+        enabled: False: `apply` returns the inner mapping's output exactly.
+        n_solve: rows of each candidate LSPI is solved on (a random subset, the same rows of
+          each; bounds the cost).
+        lspi_iterations: the guard's LSPI iteration cap (replaces `config.max_iterations`).
+        n_starts: real target states each policy is rolled out from in the model.
+        horizon: model steps per rollout.
+        candidates: the candidates compared, in `CANDIDATES` order with "transferred"
+          first ("mixed" is opt-in: on IP->CP dev seeds the search's samples mixed with model
+          episodes fell to ~360 real steps from ~2200, and the model did not see it).
+        mix_fraction: share of the "mixed" set's rows taken from the fallback.
+        min_gain: a candidate replaces an earlier one only if its model return beats it by
+          more than `min_gain` times the largest absolute return.
+    """
+    enabled: bool = True
+    n_solve: int = 2000
+    lspi_iterations: int = 10
+    n_starts: int = 32
+    horizon: int = 200
+    candidates: tuple = ("transferred", "fallback")
+    mix_fraction: float = 0.5
+    min_gain: float = 0.1
+
+
+class GuardState(NamedTuple):
+    """What `fit` learns (a pytree; leading seed axis when vmapped).
+
+    Attributes:
+        inner: the inner mapping's state.
+        model: the target `RidgeDynamics` fitted on the target triplets.
+        target_data: [n, 2dt+1] the real random target triplets.
+    """
+    inner: Any
+    model: RidgeDynamics
+    target_data: Array
+
+
+class GuardDecision(NamedTuple):
+    """Why `decide` kept the set it kept (a pytree; leading seed axis when vmapped).
+
+    Attributes:
+        choice: [] int32 index into `CANDIDATES`.
+        enabled: [] bool, False when the guard is off (then only the coverage is filled).
+        model_returns: [3] mean return of each candidate's greedy policy in the model (NaN
+          for a candidate not in `settings.candidates`; so are the next two).
+        model_steps: [3] mean steps before the model's state terminated (or `horizon`).
+        rollout_in_box: [3] share of those steps inside the model's data box.
+        terminal_fraction: [3] share of terminal rows in each candidate set.
+        reward_std: [3] standard deviation of each set's rewards.
+        real_terminal_fraction: [] the same for the real random target triplets.
+        real_reward_std: [] likewise.
+    """
+    choice: Array
+    enabled: Array
+    model_returns: Array
+    model_steps: Array
+    rollout_in_box: Array
+    terminal_fraction: Array
+    reward_std: Array
+    real_terminal_fraction: Array
+    real_reward_std: Array
+
+
+class GuardedMapping(NamedTuple):
+    """A `Mapping` (`name`, `fit`, `apply`) plus `decide(key, state, source) -> (triplets
+    [p, 2dt+1], GuardDecision)` (`apply` is `decide(...)[0]`) and `candidates(key, state,
+    source) -> [3, p, 2dt+1]`, the sets `decide` chose from. `.mapping` is the plain
+    `Mapping`."""
+    name: str
+    fit: Callable
+    apply: Callable
+    decide: Callable
+    candidates: Callable
+
+    @property
+    def mapping(self) -> Mapping:
+        return Mapping(self.name, self.fit, self.apply)
+
+
+def check_settings(st: GuardSettings) -> GuardSettings:
+    """Clear errors for bad settings (at factory time)."""
+    if not isinstance(st, GuardSettings):
+        raise ValueError(f"settings must be a GuardSettings, got {type(st).__name__}")
+    if not isinstance(st.enabled, bool):
+        raise ValueError(f"settings.enabled must be True or False, got {st.enabled!r}")
+    for f in ("n_solve", "lspi_iterations", "n_starts", "horizon"):
+        check_positive(f"settings.{f}", getattr(st, f), integer=True)
+    mix = st.mix_fraction
+    if isinstance(mix, bool) or not isinstance(mix, (int, float)) or not 0 < mix < 1:
+        raise ValueError(f"settings.mix_fraction must be a number in (0, 1), got {mix!r}")
+    gain = st.min_gain
+    if isinstance(gain, bool) or not isinstance(gain, (int, float)) or not (
+            0 <= gain < math.inf):
+        raise ValueError(f"settings.min_gain must be a finite number >= 0, got {gain!r}")
+    cands = tuple(st.candidates) if isinstance(st.candidates, (tuple, list)) else None
+    if (not cands or cands[0] != "transferred" or len(set(cands)) != len(cands)
+            or len(cands) < 2 or any(c not in CANDIDATES for c in cands)
+            or list(cands) != sorted(cands, key=CANDIDATES.index)):
+        raise ValueError(f"settings.candidates must be 'transferred' and at least one of "
+                         f"'mixed', 'fallback', in the order {CANDIDATES}, got "
+                         f"{st.candidates!r}")
+    return st._replace(candidates=cands)
+
+
+def _min_target_rows(dt: int) -> int:
+    # Twice the cubic model's coefficients per output, as the search asks.
+    return 2 * math.comb(dt + 3, 3)
+
+
+def _coverage(tr) -> tuple[Array, Array]:
+    """([] share of terminal rows, [] reward standard deviation) of labelled `Transitions`."""
+    return jnp.mean(tr.terminated_t.astype(jnp.float32)), jnp.std(tr.r_t)
+
+
+def choose(returns: Array, min_gain: float) -> Array:
+    """[] int32: the first candidate whose return [c] is within `min_gain * max|returns|` of
+    the best (ties go to the earlier, more source-informed candidate); NaN: not compared.
+
+    >>> int(choose(jnp.array([26.0, 190.0, 200.0]), 0.1)), int(choose(jnp.array(
+    ...     [195.0, jnp.nan, 200.0]), 0.1))
+    (1, 0)
+    """
+    used = ~jnp.isnan(returns)
+    best = jnp.max(jnp.where(used, returns, -jnp.inf))
+    tol = min_gain * jnp.max(jnp.where(used, jnp.abs(returns), 0.0)) + 1e-6
+    ok = used & (returns >= best - tol)
+    return jnp.argmax(ok).astype(jnp.int32)
+
+
+def guarded_mapping(mapping, target, target_params, learner: GuardLearner,
+                    settings: GuardSettings = GuardSettings(),
+                    model: DynamicsModel | None = None, name: str | None = None
+                    ) -> GuardedMapping:
+    """Wraps `mapping` with the guard (module docstring).
+
+    Args:
+        mapping: any `Mapping` (`fit(key, source, target)`, `apply(key, state, source)`).
+        target, target_params: the target task (its `reward` and `terminated` label the sets
+          and score the model rollouts).
+        learner: `GuardLearner(basis, config)`, the target's own LSPI setting.
+        settings: `GuardSettings`.
+        model: the target dynamics model (default `ridge_dynamics()`).
+        name: the mapping's name (default `"guarded_" + mapping.name`).
+
+    Returns:
+        `GuardedMapping`: `fit(key, source [m, ws], target [n, 2dt+1]) -> GuardState`,
+        `apply(key, state, source [p, ws]) -> [p, 2dt+1]`, `decide(...) -> (triplets,
+        GuardDecision)`.
+
+    Raises:
+        ValueError: (at once) a bad mapping, task, params, learner or settings; (in `fit`
+          and `decide`, before any compile) target triplets of the wrong width or too few,
+          non-finite values, a bad key, a state not from `fit`.
+    """
+    if not all(callable(getattr(mapping, f, None)) for f in ("fit", "apply")):
+        raise ValueError(f"mapping must be a Mapping with callable fit and apply, got "
+                         f"{type(mapping).__name__}")
+    check_task("target", target)
+    num_actions = check_params("target_params", target_params)
+    if not isinstance(learner, GuardLearner):
+        raise ValueError(f"learner must be a GuardLearner(basis, config), got "
+                         f"{type(learner).__name__}")
+    check_basis(learner.basis, target.state_dim)
+    if not isinstance(learner.config, LSPIConfig):
+        raise ValueError(f"learner.config must be an LSPIConfig, got "
+                         f"{type(learner.config).__name__}")
+    check_config(learner.config)
+    settings = check_settings(settings)
+    model = ridge_dynamics() if model is None else model
+    name = f"guarded_{getattr(mapping, 'name', 'mapping')}" if name is None else name
+    dt = target.state_dim
+    width = 2 * dt + 1
+    min_rows = _min_target_rows(dt)
+    values = jnp.asarray(target_params.action_values, jnp.float32)
+    config = learner.config._replace(max_iterations=settings.lspi_iterations)
+    policy = greedy_policy(learner.basis, num_actions)
+    episodes = model_task.model_task(target, model)
+    label = lambda x: transfer.label(x, target, target_params)
+
+    def fit_core(key, src, tgt):
+        return GuardState(mapping.fit(key, src, tgt), model.fit(tgt, values), tgt)
+
+    fit_jit = jax.jit(fit_core)
+
+    def fit(key, src, tgt):
+        tgt = check_array("target", tgt, ndim=2, shape=(None, width), min_len=min_rows)
+        src = check_array("source", src, ndim=2)
+        if is_traced(key, src, tgt):
+            return fit_core(key, src, tgt)
+        return fit_jit(key, src, tgt)
+
+    def rollout(weights, p, starts):
+        """(mean return [], mean steps [], share of steps in the box []) of one policy."""
+        lo, hi = p.model.low, p.model.high
+
+        def body(carry, _):
+            s, alive, ret, steps, inside = carry
+            a = jax.vmap(policy, (None, 0))(weights, s)
+            s2 = jax.vmap(episodes.dynamics, (None, 0, 0, None))(None, s, a, p)
+            r = jax.vmap(target.reward, (0, 0, 0, None))(s, a, s2, target_params)
+            done = jax.vmap(target.terminated, (0, None))(s2, target_params)
+            live = alive.astype(jnp.float32)
+            in_box = jnp.all((s >= lo) & (s <= hi), axis=1).astype(jnp.float32)
+            carry = (jnp.where(alive[:, None], s2, s), alive & ~done,
+                     ret + live * r.astype(jnp.float32), steps + live, inside + live * in_box)
+            return carry, None
+
+        n = starts.shape[0]
+        zeros = jnp.zeros((n,), jnp.float32)
+        init = (starts, jnp.ones((n,), bool), zeros, zeros, zeros)
+        (_, _, ret, steps, inside), _ = jax.lax.scan(body, init, None, length=settings.horizon)
+        return jnp.mean(ret), jnp.mean(steps), jnp.sum(inside) / jnp.maximum(jnp.sum(steps), 1)
+
+    # Seed by seed under an outer vmap (`lax.map` of the unbatched body): the decision is then
+    # the same computation as an unbatched call, and a batched LSPI loop would run every seed
+    # for as many iterations as the slowest one needs.
+    @jax.custom_batching.sequential_vmap
+    def judge(sets, p, starts):
+        """(returns [3], steps [3], in_box [3]) of the candidate sets (leaves [3, n_solve])."""
+        def one(tr):
+            w = lspi(tr, learner.basis, num_actions, config).weights
+            return rollout(w, p, starts)
+        return jax.lax.map(one, sets)
+
+    def candidates_core(key, state: GuardState, src, inner_key):
+        out = mapping.apply(inner_key, state.inner, src)
+        n = src.shape[0]
+        if out.shape != (n, width):
+            raise ValueError(f"mapping {name!r}: the inner mapping's apply returned shape "
+                             f"{tuple(out.shape)}, expected ({n}, {width}) target triplets")
+        k_fb, k_mix = jax.random.split(jax.random.fold_in(key, 0), 2)
+        fallback = model_task.episode_triplets(k_fb, episodes, target_params, state.model,
+                                               state.target_data, n)
+        take = jax.random.permutation(k_mix, n) < round(settings.mix_fraction * n)
+        mixed = jnp.where(take[:, None], fallback, out)
+        cands = jnp.stack([out, mixed, fallback])                      # [3, n, width]
+        chex.assert_shape(cands, (3, n, width))
+        return cands
+
+    def decide_core(key, state: GuardState, src, inner_key):
+        real_term, real_std = _coverage(label(state.target_data))
+        if not settings.enabled:
+            out = mapping.apply(inner_key, state.inner, src)
+            term, std = _coverage(label(out))
+            nan = jnp.full((3,), jnp.nan, jnp.float32)
+            pad = lambda x: nan.at[0].set(x)
+            return out, GuardDecision(jnp.int32(0), jnp.array(False), nan, nan, nan, pad(term),
+                                      pad(std), real_term, real_std)
+        cands = candidates_core(key, state, src, inner_key)
+        n = src.shape[0]
+        k_rows, k_starts = jax.random.split(jax.random.fold_in(key, 1), 2)
+        sets = jax.vmap(label)(cands)
+        term, std = jax.vmap(_coverage)(sets)
+        rows = jax.random.permutation(k_rows, n)[:min(n, settings.n_solve)]
+        sub = jax.tree.map(lambda x: x[:, rows], sets)
+        m = state.target_data.shape[0]
+        pick = jax.random.choice(k_starts, m, (settings.n_starts,),
+                                 replace=m < settings.n_starts)
+        starts = state.target_data[pick, :dt]
+        p = model_task.model_params(target_params, state.model, state.target_data)
+        used = np.asarray([c in settings.candidates for c in CANDIDATES])
+        scored = judge(jax.tree.map(lambda x: x[np.flatnonzero(used)], sub), p, starts)
+        # [3] per candidate, NaN for those not compared.
+        returns, steps, in_box = (jnp.full((3,), jnp.nan, jnp.float32).at[
+            np.flatnonzero(used)].set(x) for x in scored)
+        choice = choose(returns, settings.min_gain)
+        return cands[choice], GuardDecision(choice, jnp.array(True), returns, steps, in_box,
+                                            term, std, real_term, real_std)
+
+    decide_jit = jax.jit(decide_core)
+    candidates_jit = jax.jit(candidates_core)
+
+    def checked(fn, fn_jit):
+        def run(key, state, src):
+            if not isinstance(state, GuardState):
+                raise ValueError(f"state must be the GuardState of this mapping's fit, got "
+                                 f"{type(state).__name__}")
+            inner_key = key
+            # The guard's own streams come from a fold of the key: the inner mapping gets the
+            # key as it is, so the transferred candidate is the inner mapping's own output.
+            key = jax.random.fold_in(check_key("key", key), 0x6A2D)
+            src = check_array("source", src, ndim=2, min_len=1)
+            check_array("state.target_data", state.target_data, ndim=2, shape=(None, width),
+                        min_len=min_rows)
+            if is_traced(key, state, src, inner_key):
+                return fn(key, state, src, inner_key)
+            return fn_jit(key, state, src, inner_key)
+        return run
+
+    decide = checked(decide_core, decide_jit)
+    candidates = checked(candidates_core, candidates_jit)
+
+    def apply(key, state, src):
+        if not settings.enabled:
+            if not isinstance(state, GuardState):
+                raise ValueError(f"state must be the GuardState of this mapping's fit, got "
+                                 f"{type(state).__name__}")
+            return mapping.apply(key, state.inner, src)
+        return decide(key, state, src)[0]
+
+    return GuardedMapping(name=name, fit=fit, apply=apply, decide=decide, candidates=candidates)
+
+
+def describe_guard(decision: GuardDecision) -> str:
+    """The guard's decision and its reasons in plain words (host side, one seed)."""
+    d = jax.tree.map(np.asarray, decision)
+    if d.choice.ndim:
+        raise ValueError(f"describe_guard takes one seed's decision, got a choice of shape "
+                         f"{d.choice.shape} (index the seed axis first)")
+    real = (f"{100 * float(d.real_terminal_fraction):.1f}% terminal rows and reward spread "
+            f"{float(d.real_reward_std):.3g} in the real random target samples")
+    cover = (f"the transferred set holds {100 * float(d.terminal_fraction[0]):.1f}% terminal "
+             f"rows and reward spread {float(d.reward_std[0]):.3g}, against {real}")
+    if float(d.terminal_fraction[0]) == 0 and float(d.real_terminal_fraction) > 0:
+        cover += ": it never shows the learner a failure"
+    if not bool(d.enabled):
+        return f"guard off: the transferred set is used as it is ({cover})."
+    c = int(d.choice)
+    used = [i for i in range(len(CANDIDATES)) if not np.isnan(d.model_returns[i])]
+    rets = ", ".join(f"{CANDIDATES[i]} {float(d.model_returns[i]):.3g}" for i in used)
+    box = ", ".join(f"{CANDIDATES[i]} {100 * float(d.rollout_in_box[i]):.0f}%" for i in used)
+    trust = f"the rollouts' steps inside the model's data box (where it is trusted): {box}"
+    if c == 0:
+        verdict = ("guard kept the transferred set: in the fitted target model its policy "
+                   "does as well as any candidate's")
+    else:
+        verdict = (f"guard REFUSED the transferred set and used the {CANDIDATES[c]} set: in the "
+                   f"fitted target model the transferred set's policy does worse")
+    return f"{verdict} (mean model returns: {rets}); {cover}; {trust}."
