@@ -7,9 +7,11 @@ candidate sets of the requested size from the same source rows (`CANDIDATES`;
 `settings.candidates` picks those compared):
 
 - "transferred": the inner mapping's output, as it is;
-- "mixed": a random `mix_fraction` of those rows replaced by rows of the fallback;
-- "fallback": uniform-random-action episodes in the fitted target model, started at the
-  real target states (`rbmtransfer.align.model_task`); nothing from the source.
+- "mixed": a random `mix_fraction` of those rows replaced by rows of "model_episodes";
+- "model_episodes": uniform-random-action episodes in the fitted target model, started at
+  the real target states and run until the target's `terminated`
+  (`rbmtransfer.align.model_task`); nothing from the source;
+- "target_data": the real random target triplets, in order, repeated to the size.
 
 Model-based policy selection: the target learner (LSPI, at most `lspi_iterations`) is
 solved on the same `n_solve` random rows of each labelled candidate; each greedy policy is
@@ -44,7 +46,6 @@ from rbmtransfer._checks import (
     check_task,
     is_traced,
 )
-from rbmtransfer.align import model_task
 from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics, ridge_dynamics
 from rbmtransfer.mapping import Mapping
 from rbmtransfer.rl.lspi import LSPIConfig, check_basis, check_config, lspi
@@ -52,7 +53,7 @@ from rbmtransfer.rl.policy import greedy_policy
 
 Array = jax.Array
 
-CANDIDATES = ("transferred", "mixed", "fallback")
+CANDIDATES = ("transferred", "mixed", "model_episodes", "target_data")
 
 
 class GuardLearner(NamedTuple):
@@ -75,7 +76,9 @@ class GuardSettings(NamedTuple):
         candidates: the candidates compared, in `CANDIDATES` order with "transferred"
           first ("mixed" is opt-in: on IP->CP dev seeds the search's samples mixed with model
           episodes fell to ~360 real steps from ~2200, and the model did not see it).
-        mix_fraction: share of the "mixed" set's rows taken from the fallback.
+        model_envs: episodes run side by side for "model_episodes" (few, so that they run
+          long enough to fail: 256 episodes of 1000 rows in all stop 4 steps from the start).
+        mix_fraction: share of the "mixed" set's rows taken from "model_episodes".
         min_gain: a candidate replaces an earlier one only if its model return beats it by
           more than `min_gain` times the largest absolute return.
     """
@@ -84,7 +87,8 @@ class GuardSettings(NamedTuple):
     lspi_iterations: int = 10
     n_starts: int = 32
     horizon: int = 200
-    candidates: tuple = ("transferred", "fallback")
+    candidates: tuple = ("transferred", "model_episodes", "target_data")
+    model_envs: int = 16
     mix_fraction: float = 0.5
     min_gain: float = 0.1
 
@@ -108,12 +112,12 @@ class GuardDecision(NamedTuple):
     Attributes:
         choice: [] int32 index into `CANDIDATES`.
         enabled: [] bool, False when the guard is off (then only the coverage is filled).
-        model_returns: [3] mean return of each candidate's greedy policy in the model (NaN
+        model_returns: [4] mean return of each candidate's greedy policy in the model (NaN
           for a candidate not in `settings.candidates`; so are the next two).
-        model_steps: [3] mean steps before the model's state terminated (or `horizon`).
-        rollout_in_box: [3] share of those steps inside the model's data box.
-        terminal_fraction: [3] share of terminal rows in each candidate set.
-        reward_std: [3] standard deviation of each set's rewards.
+        model_steps: [4] mean steps before the model's state terminated (or `horizon`).
+        rollout_in_box: [4] share of those steps inside the model's data box.
+        terminal_fraction: [4] share of terminal rows in each candidate set.
+        reward_std: [4] standard deviation of each set's rewards.
         real_terminal_fraction: [] the same for the real random target triplets.
         real_reward_std: [] likewise.
     """
@@ -131,7 +135,7 @@ class GuardDecision(NamedTuple):
 class GuardedMapping(NamedTuple):
     """A `Mapping` (`name`, `fit`, `apply`) plus `decide(key, state, source) -> (triplets
     [p, 2dt+1], GuardDecision)` (`apply` is `decide(...)[0]`) and `candidates(key, state,
-    source) -> [3, p, 2dt+1]`, the sets `decide` chose from. `.mapping` is the plain
+    source) -> [4, p, 2dt+1]`, the sets `decide` chose from. `.mapping` is the plain
     `Mapping`."""
     name: str
     fit: Callable
@@ -150,7 +154,7 @@ def check_settings(st: GuardSettings) -> GuardSettings:
         raise ValueError(f"settings must be a GuardSettings, got {type(st).__name__}")
     if not isinstance(st.enabled, bool):
         raise ValueError(f"settings.enabled must be True or False, got {st.enabled!r}")
-    for f in ("n_solve", "lspi_iterations", "n_starts", "horizon"):
+    for f in ("n_solve", "lspi_iterations", "n_starts", "horizon", "model_envs"):
         check_positive(f"settings.{f}", getattr(st, f), integer=True)
     mix = st.mix_fraction
     if isinstance(mix, bool) or not isinstance(mix, (int, float)) or not 0 < mix < 1:
@@ -164,8 +168,7 @@ def check_settings(st: GuardSettings) -> GuardSettings:
             or len(cands) < 2 or any(c not in CANDIDATES for c in cands)
             or list(cands) != sorted(cands, key=CANDIDATES.index)):
         raise ValueError(f"settings.candidates must be 'transferred' and at least one of "
-                         f"'mixed', 'fallback', in the order {CANDIDATES}, got "
-                         f"{st.candidates!r}")
+                         f"{CANDIDATES[1:]}, in that order, got {st.candidates!r}")
     return st._replace(candidates=cands)
 
 
@@ -192,6 +195,46 @@ def choose(returns: Array, min_gain: float) -> Array:
     tol = min_gain * jnp.max(jnp.where(used, jnp.abs(returns), 0.0)) + 1e-6
     ok = used & (returns >= best - tol)
     return jnp.argmax(ok).astype(jnp.int32)
+
+
+def model_step(model: DynamicsModel, mstate: RidgeDynamics, s: Array, a: Array) -> Array:
+    """[d] the model's next state from `s` [d] under action index `a` [] (the state clipped
+    one box-width outside the data first, as `model_task` steps: far out a cubic overflows)."""
+    span = mstate.high - mstate.low
+    x = jnp.clip(s, mstate.low - span, mstate.high + span)
+    onehot = jax.nn.one_hot(a, mstate.weights.shape[0], dtype=jnp.float32)
+    return s + model.predict(mstate, x, onehot)
+
+
+def model_episodes(key: Array, model: DynamicsModel, mstate: RidgeDynamics, target,
+                   target_params, target_data: Array, n: int, num_envs: int) -> Array:
+    """[n, 2dt+1] triplets of uniform-random-action episodes in the model, `num_envs` side by
+    side, each started (and restarted on the target's `terminated` or horizon) at a random
+    state of `target_data` [m, 2dt+1]; rows shuffled. `model_task.episode_triplets` in one
+    small scan (a tenth of its compile time here)."""
+    m, w = target_data.shape
+    dt = (w - 1) // 2
+    num_envs = min(num_envs, n)
+    steps = -(-n // num_envs)
+    values = jnp.asarray(target_params.action_values, jnp.float32)
+    k0, k_a, k_r, k_order = jax.random.split(key, 4)
+    starts = target_data[:, :dt]
+    acts = jax.random.randint(k_a, (steps, num_envs), 0, values.shape[0])
+    resets = jax.random.randint(k_r, (steps, num_envs), 0, m)
+    step = jax.vmap(model_step, (None, None, 0, 0))
+    term = jax.vmap(target.terminated, (0, None))
+
+    def body(carry, xs):
+        s, t = carry
+        a, r = xs
+        s2 = step(model, mstate, s, a)
+        done = term(s2, target_params) | (t + 1 >= target_params.max_steps)
+        row = jnp.concatenate([s, values[a][:, None], s2], axis=1)
+        return (jnp.where(done[:, None], starts[r], s2), jnp.where(done, 0, t + 1)), row
+
+    s0 = starts[jax.random.randint(k0, (num_envs,), 0, m)]
+    _, rows = jax.lax.scan(body, (s0, jnp.zeros((num_envs,), jnp.int32)), (acts, resets))
+    return rows.reshape(steps * num_envs, w)[:n][jax.random.permutation(k_order, n)]
 
 
 def guarded_mapping(mapping, target, target_params, learner: GuardLearner,
@@ -241,33 +284,31 @@ def guarded_mapping(mapping, target, target_params, learner: GuardLearner,
     values = jnp.asarray(target_params.action_values, jnp.float32)
     config = learner.config._replace(max_iterations=settings.lspi_iterations)
     policy = greedy_policy(learner.basis, num_actions)
-    episodes = model_task.model_task(target, model)
     label = lambda x: transfer.label(x, target, target_params)
 
-    def fit_core(key, src, tgt):
-        return GuardState(mapping.fit(key, src, tgt), model.fit(tgt, values), tgt)
-
-    fit_jit = jax.jit(fit_core)
+    fit_model = lambda tgt: model.fit(tgt, values)
+    fit_model_jit = jax.jit(fit_model)
 
     def fit(key, src, tgt):
         tgt = check_array("target", tgt, ndim=2, shape=(None, width), min_len=min_rows)
         src = check_array("source", src, ndim=2)
-        if is_traced(key, src, tgt):
-            return fit_core(key, src, tgt)
-        return fit_jit(key, src, tgt)
+        # The inner mapping fits as it would alone (its own checks and compile).
+        inner = mapping.fit(key, src, tgt)
+        mstate = fit_model(tgt) if is_traced(tgt) else fit_model_jit(tgt)
+        return GuardState(inner, mstate, tgt)
 
-    def rollout(weights, p, starts):
+    def rollout(weights, mstate, starts):
         """(mean return [], mean steps [], share of steps in the box []) of one policy."""
-        lo, hi = p.model.low, p.model.high
+        lo, hi = mstate.low, mstate.high
 
         def body(carry, _):
             s, alive, ret, steps, inside = carry
             a = jax.vmap(policy, (None, 0))(weights, s)
-            s2 = jax.vmap(episodes.dynamics, (None, 0, 0, None))(None, s, a, p)
+            s2 = jax.vmap(model_step, (None, None, 0, 0))(model, mstate, s, a)
             r = jax.vmap(target.reward, (0, 0, 0, None))(s, a, s2, target_params)
             done = jax.vmap(target.terminated, (0, None))(s2, target_params)
             live = alive.astype(jnp.float32)
-            in_box = jnp.all((s >= lo) & (s <= hi), axis=1).astype(jnp.float32)
+            in_box = jnp.all((s >= lo[None]) & (s <= hi[None]), axis=1).astype(jnp.float32)
             carry = (jnp.where(alive[:, None], s2, s), alive & ~done,
                      ret + live * r.astype(jnp.float32), steps + live, inside + live * in_box)
             return carry, None
@@ -282,80 +323,76 @@ def guarded_mapping(mapping, target, target_params, learner: GuardLearner,
     # the same computation as an unbatched call, and a batched LSPI loop would run every seed
     # for as many iterations as the slowest one needs.
     @jax.custom_batching.sequential_vmap
-    def judge(sets, p, starts):
-        """(returns [3], steps [3], in_box [3]) of the candidate sets (leaves [3, n_solve])."""
+    def judge(sets, mstate, starts):
+        """(returns [c], steps [c], in_box [c]) of the c candidate sets (leaves [c, n_solve])."""
         def one(tr):
             w = lspi(tr, learner.basis, num_actions, config).weights
-            return rollout(w, p, starts)
+            return rollout(w, mstate, starts)
         return jax.lax.map(one, sets)
 
-    def candidates_core(key, state: GuardState, src, inner_key):
-        out = mapping.apply(inner_key, state.inner, src)
-        n = src.shape[0]
-        if out.shape != (n, width):
-            raise ValueError(f"mapping {name!r}: the inner mapping's apply returned shape "
-                             f"{tuple(out.shape)}, expected ({n}, {width}) target triplets")
+    def candidates_core(key, state: GuardState, out):
+        """[4, n, width] the candidate sets built around the transferred `out` [n, width]."""
+        n = out.shape[0]
         k_fb, k_mix = jax.random.split(jax.random.fold_in(key, 0), 2)
-        fallback = model_task.episode_triplets(k_fb, episodes, target_params, state.model,
-                                               state.target_data, n)
+        fallback = model_episodes(k_fb, model, state.model, target, target_params,
+                                  state.target_data, n, settings.model_envs)
         take = jax.random.permutation(k_mix, n) < round(settings.mix_fraction * n)
         mixed = jnp.where(take[:, None], fallback, out)
-        cands = jnp.stack([out, mixed, fallback])                      # [3, n, width]
-        chex.assert_shape(cands, (3, n, width))
+        real = state.target_data[jnp.arange(n) % state.target_data.shape[0]]
+        cands = jnp.stack([out, mixed, fallback, real])
+        chex.assert_shape(cands, (len(CANDIDATES), n, width))
         return cands
 
-    def decide_core(key, state: GuardState, src, inner_key):
+    def decide_core(key, state: GuardState, out):
         real_term, real_std = _coverage(label(state.target_data))
+        nan = jnp.full((len(CANDIDATES),), jnp.nan, jnp.float32)
         if not settings.enabled:
-            out = mapping.apply(inner_key, state.inner, src)
             term, std = _coverage(label(out))
-            nan = jnp.full((3,), jnp.nan, jnp.float32)
-            pad = lambda x: nan.at[0].set(x)
-            return out, GuardDecision(jnp.int32(0), jnp.array(False), nan, nan, nan, pad(term),
-                                      pad(std), real_term, real_std)
-        cands = candidates_core(key, state, src, inner_key)
-        n = src.shape[0]
+            return out, GuardDecision(jnp.int32(0), jnp.array(False), nan, nan, nan,
+                                      nan.at[0].set(term), nan.at[0].set(std), real_term,
+                                      real_std)
+        cands = candidates_core(key, state, out)
+        n = out.shape[0]
         k_rows, k_starts = jax.random.split(jax.random.fold_in(key, 1), 2)
         sets = jax.vmap(label)(cands)
         term, std = jax.vmap(_coverage)(sets)
+        used = np.flatnonzero([c in settings.candidates for c in CANDIDATES])
         rows = jax.random.permutation(k_rows, n)[:min(n, settings.n_solve)]
-        sub = jax.tree.map(lambda x: x[:, rows], sets)
+        sub = jax.tree.map(lambda x: x[used][:, rows], sets)
         m = state.target_data.shape[0]
         pick = jax.random.choice(k_starts, m, (settings.n_starts,),
                                  replace=m < settings.n_starts)
         starts = state.target_data[pick, :dt]
-        p = model_task.model_params(target_params, state.model, state.target_data)
-        used = np.asarray([c in settings.candidates for c in CANDIDATES])
-        scored = judge(jax.tree.map(lambda x: x[np.flatnonzero(used)], sub), p, starts)
-        # [3] per candidate, NaN for those not compared.
-        returns, steps, in_box = (jnp.full((3,), jnp.nan, jnp.float32).at[
-            np.flatnonzero(used)].set(x) for x in scored)
+        returns, steps, in_box = (nan.at[used].set(x) for x in judge(sub, state.model, starts))
         choice = choose(returns, settings.min_gain)
         return cands[choice], GuardDecision(choice, jnp.array(True), returns, steps, in_box,
                                             term, std, real_term, real_std)
 
-    decide_jit = jax.jit(decide_core)
-    candidates_jit = jax.jit(candidates_core)
+    def checked(core):
+        core_jit = jax.jit(core)
 
-    def checked(fn, fn_jit):
         def run(key, state, src):
             if not isinstance(state, GuardState):
                 raise ValueError(f"state must be the GuardState of this mapping's fit, got "
                                  f"{type(state).__name__}")
-            inner_key = key
-            # The guard's own streams come from a fold of the key: the inner mapping gets the
-            # key as it is, so the transferred candidate is the inner mapping's own output.
-            key = jax.random.fold_in(check_key("key", key), 0x6A2D)
             src = check_array("source", src, ndim=2, min_len=1)
             check_array("state.target_data", state.target_data, ndim=2, shape=(None, width),
                         min_len=min_rows)
-            if is_traced(key, state, src, inner_key):
-                return fn(key, state, src, inner_key)
-            return fn_jit(key, state, src, inner_key)
+            # The inner mapping gets the key as it is (and runs as it would alone), so the
+            # transferred candidate is its own output; the guard's streams use a fold of it.
+            guard_key = jax.random.fold_in(check_key("key", key), 0x6A2D)
+            out = mapping.apply(key, state.inner, src)
+            if out.shape != (src.shape[0], width):
+                raise ValueError(f"mapping {name!r}: the inner mapping's apply returned shape "
+                                 f"{tuple(out.shape)}, expected ({src.shape[0]}, {width}) "
+                                 "target triplets")
+            if is_traced(guard_key, state, out):
+                return core(guard_key, state, out)
+            return core_jit(guard_key, state, out)
         return run
 
-    decide = checked(decide_core, decide_jit)
-    candidates = checked(candidates_core, candidates_jit)
+    decide = checked(decide_core)
+    candidates = checked(candidates_core)
 
     def apply(key, state, src):
         if not settings.enabled:
@@ -374,11 +411,15 @@ def describe_guard(decision: GuardDecision) -> str:
     if d.choice.ndim:
         raise ValueError(f"describe_guard takes one seed's decision, got a choice of shape "
                          f"{d.choice.shape} (index the seed axis first)")
-    real = (f"{100 * float(d.real_terminal_fraction):.1f}% terminal rows and reward spread "
-            f"{float(d.real_reward_std):.3g} in the real random target samples")
-    cover = (f"the transferred set holds {100 * float(d.terminal_fraction[0]):.1f}% terminal "
-             f"rows and reward spread {float(d.reward_std[0]):.3g}, against {real}")
-    if float(d.terminal_fraction[0]) == 0 and float(d.real_terminal_fraction) > 0:
+    pct = lambda x: f"{100 * float(x):.1f}%"
+    cover = (f"the transferred set holds {pct(d.terminal_fraction[0])} terminal rows and reward "
+             f"spread {float(d.reward_std[0]):.3g}, against {pct(d.real_terminal_fraction)} and "
+             f"{float(d.real_reward_std):.3g} in the real random target samples")
+    model_term = d.terminal_fraction[CANDIDATES.index("model_episodes")]
+    if bool(d.enabled):
+        cover += f" and {pct(model_term)} terminal rows in the model episodes"
+    can_fail = float(d.real_terminal_fraction) > 0 or (bool(d.enabled) and model_term > 0)
+    if float(d.terminal_fraction[0]) == 0 and can_fail:
         cover += ": it never shows the learner a failure"
     if not bool(d.enabled):
         return f"guard off: the transferred set is used as it is ({cover})."

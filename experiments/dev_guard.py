@@ -1,0 +1,134 @@
+"""The transfer guard (`rbmtransfer.align.guard`) on development pairs and seeds (never the
+reported seeds 0-19).
+
+    python experiments/dev_guard.py [pair ...] [--seeds 500,501] [--n 5000]
+
+Pairs: `ip-cp` (pendulum SARSA policy -> Cart-Pole), `lp-cp` (L&P pendulum, LSPI on 1000
+random episodes -> Cart-Pole), `ip-lp` (pendulum -> L&P pendulum). Per seed: the search
+(`search_mapping`, default settings) wrapped by the guard; the guard's choice and model
+returns; and, to judge the guard only (never inside it), the real LSPI result of each
+candidate set and of random target samples (the target's own learner, real evaluation).
+Writes `experiments/results/dev_guard.json`.
+"""
+import argparse
+import json
+import pathlib
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rbmtransfer import tasks, transfer
+from rbmtransfer.align import guard, search_mapping
+from rbmtransfer.baselines import hand_coded_mapping
+from rbmtransfer.rl import sarsa
+from rbmtransfer.rl.basis import cartpole_basis, lp_pendulum_basis
+from rbmtransfer.rl.evaluation import evaluate
+from rbmtransfer.rl.lspi import LSPIConfig, lspi
+from rbmtransfer.rl.policy import greedy_policy
+
+OUT = pathlib.Path(__file__).resolve().parent / "results" / "dev_guard.json"
+PAIRS = {"ip-cp": ("pendulum", "cartpole"), "lp-cp": ("lp_pendulum", "cartpole"),
+         "ip-lp": ("pendulum", "lp_pendulum")}
+LP_RIDGE = 1e-8
+
+
+def learner_of(name):
+    if name == "lp_pendulum":
+        return guard.GuardLearner(lp_pendulum_basis(),
+                                  LSPIConfig(gamma=0.95, ridge=LP_RIDGE, solver="qr"))
+    return guard.GuardLearner(cartpole_basis(), LSPIConfig(gamma=0.95, max_iterations=40))
+
+
+def source_policy(key, name):
+    """(policy, weights) near-optimal on the source."""
+    if name == "lp_pendulum":
+        task, params = tasks.make(name)
+        basis = lp_pendulum_basis()
+        tr, mask = tasks.random_episodes(key, task, params, 1000, 50)
+        res = lspi(tr, basis, 3, LSPIConfig(gamma=0.95, ridge=LP_RIDGE, solver="qr"), mask=mask)
+        return greedy_policy(basis, 3), res.weights
+    policy, weights, _ = sarsa.source_policy(key, name)
+    return policy, weights
+
+
+def run_pair(pair, seeds, n):
+    sname, tname = PAIRS[pair]
+    src_task, sp = tasks.make(sname)
+    tt, tp = tasks.make(tname)
+    learner = learner_of(tname)
+    na = int(tp.action_values.shape[0])
+    n_target = 1500 if tname == "lp_pendulum" else 2000
+    envs = 16 if tname == "lp_pendulum" else 256
+    inners = {"search": search_mapping(src_task, sp, tt, tp)}
+    if pair == "ip-cp":
+        inners["hand_coded"] = hand_coded_mapping()
+    guarded = {k: guard.guarded_mapping(m, tt, tp, learner) for k, m in inners.items()}
+    rows = []
+    for seed in seeds:
+        t0 = time.perf_counter()
+        k_s, k_t, k_fit, k_pol, k_greedy, k_apply, k_rand, k_eval = jax.random.split(
+            jax.random.key(seed), 8)
+        src = transfer.random_triplets(k_s, src_task, sp, 3000)
+        # The target data holds failures (16 environments on L&P: 256 stop before it fails).
+        tgt = tasks.to_triplets(tasks.random_transitions(k_t, tt, tp, n_target, num_envs=envs),
+                                tp)
+        policy = source_policy(k_pol, sname)
+        greedy = tasks.to_triplets(transfer.policy_transitions(k_greedy, src_task, sp, *policy,
+                                                               n), sp)
+        t_prep = time.perf_counter() - t0
+
+        def real(tr):
+            w = lspi(tr, learner.basis, na, learner.config).weights
+            ev = evaluate(k_eval, tt, tp, greedy_policy(learner.basis, na), w, 10, cap=3000)
+            return float(jnp.mean(ev.steps.astype(jnp.float32)))
+
+        rand = real(tasks.random_transitions(k_rand, tt, tp, n, num_envs=envs))
+        row = {"pair": pair, "seed": int(seed), "random": rand, "prep_s": round(t_prep, 1)}
+        for iname in inners:
+            g = guarded[iname]
+            t1 = time.perf_counter()
+            st = jax.block_until_ready(g.fit(k_fit, src, tgt))
+            t_fit = time.perf_counter() - t1
+            t1 = time.perf_counter()
+            out, dec = jax.block_until_ready(g.decide(k_apply, st, greedy))
+            t_dec = time.perf_counter() - t1
+            cands = g.candidates(k_apply, st, greedy)
+            reals = [real(transfer.label(c, tt, tp)) for c in cands]
+            row[iname] = {"choice": guard.CANDIDATES[int(dec.choice)],
+                          "model_returns": np.round(np.asarray(dec.model_returns), 2).tolist(),
+                          "model_in_box": np.round(np.asarray(dec.rollout_in_box), 2).tolist(),
+                          "terminal_fraction": np.round(np.asarray(dec.terminal_fraction),
+                                                        4).tolist(),
+                          "real_terminal_fraction": round(float(dec.real_terminal_fraction), 4),
+                          "real": dict(zip(guard.CANDIDATES, reals)),
+                          "guarded": reals[int(dec.choice)],
+                          "fit_s": round(t_fit, 2), "decide_s": round(t_dec, 2),
+                          "describe": guard.describe_guard(dec)}
+            if iname == "search":
+                row[iname]["informative"] = bool(st.inner.informative)
+            print(pair, seed, iname, row[iname]["choice"], "model", row[iname]["model_returns"],
+                  "real", {k: round(v) for k, v in row[iname]["real"].items()}, "random",
+                  round(rand), f"fit {t_fit:.1f}s decide {t_dec:.1f}s", flush=True)
+        rows.append(row)
+    return rows
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("pairs", nargs="*", default=list(PAIRS))
+    ap.add_argument("--seeds", default="500,501")
+    ap.add_argument("--n", type=int, default=5000)
+    args = ap.parse_args()
+    seeds = [int(s) for s in args.seeds.split(",")]
+    rows = []
+    for pair in args.pairs:
+        rows += run_pair(pair, seeds, 1500 if PAIRS[pair][1] == "lp_pendulum" else args.n)
+    OUT.parent.mkdir(parents=True, exist_ok=True)
+    OUT.write_text(json.dumps(rows, indent=1))
+    print(f"wrote {OUT}")
+
+
+if __name__ == "__main__":
+    main()

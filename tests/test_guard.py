@@ -1,0 +1,146 @@
+"""The transfer guard (`rbmtransfer.align.guard`): it judges the transferred samples from
+target data only, refuses (or mixes) samples that never show a failure, keeps samples that
+do, decides the same under jit, vmap and eager, and is off when asked."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rbmtransfer import tasks, transfer
+from rbmtransfer.align import guard
+from rbmtransfer.mapping import Mapping
+from rbmtransfer.rl.basis import cartpole_basis
+from rbmtransfer.rl.lspi import LSPIConfig
+
+CP, CPP = tasks.make("cartpole")
+LEARNER = guard.GuardLearner(cartpole_basis(), LSPIConfig(gamma=0.95, max_iterations=20))
+# Small sizes keep the file fast; the decision does not depend on them here.
+SETTINGS = guard.GuardSettings(n_solve=1000, lspi_iterations=8, n_starts=16, horizon=100)
+N = 1000
+
+# An exact mapping: Cart-Pole triplets into Cart-Pole, as they are.
+IDENTITY = Mapping("identity", lambda key, src, tgt: jnp.zeros(()),
+                   lambda key, state, src: src)
+
+
+def balancing(_, s):
+    """A PD controller that keeps the pole upright: its samples never fail."""
+    return jnp.where(s[2] + 0.2 * s[3] + 0.01 * s[0] + 0.05 * s[1] > 0, 2, 0).astype(jnp.int32)
+
+
+@pytest.fixture(scope="module")
+def data():
+    k_t, k_pol, k_rand = jax.random.split(jax.random.key(11), 3)
+    tgt = transfer.random_triplets(k_t, CP, CPP, 600)
+    confined = tasks.to_triplets(transfer.policy_transitions(k_pol, CP, CPP, balancing, None,
+                                                             N), CPP)
+    # Random episodes of 16 environments run until they fail: they cover the failures.
+    covering = tasks.to_triplets(tasks.random_transitions(k_rand, CP, CPP, N, num_envs=16),
+                                 CPP)
+    return tgt, confined, covering
+
+
+@pytest.fixture(scope="module")
+def guarded():
+    return guard.guarded_mapping(IDENTITY, CP, CPP, LEARNER, SETTINGS)
+
+
+def test_samples_that_never_fail_are_refused_or_mixed(data, guarded):
+    tgt, confined, _ = data
+    assert float(np.max(np.abs(confined[:, [2, 7]]))) < 0.15    # never near the 0.21 edge
+    st = guarded.fit(jax.random.key(0), confined, tgt)
+    out, dec = guarded.decide(jax.random.key(1), st, confined)
+    assert int(dec.choice) in (1, 2)
+    assert float(dec.terminal_fraction[0]) == 0.0
+    assert float(dec.terminal_fraction[int(dec.choice)]) > 0.0
+    ret = np.asarray(dec.model_returns)
+    assert ret[int(dec.choice)] > 1.1 * ret[0]
+    np.testing.assert_array_equal(np.asarray(out),
+                                  np.asarray(guarded.candidates(jax.random.key(1), st,
+                                                                confined)[int(dec.choice)]))
+    words = guard.describe_guard(dec)
+    assert "REFUSED" in words and "never shows the learner a failure" in words
+
+
+def test_samples_that_cover_the_failures_are_used_as_they_are(data, guarded):
+    tgt, _, covering = data
+    st = guarded.fit(jax.random.key(0), covering, tgt)
+    out, dec = guarded.decide(jax.random.key(1), st, covering)
+    assert float(dec.terminal_fraction[0]) > 0.02
+    assert int(dec.choice) == 0, guard.describe_guard(dec)
+    np.testing.assert_array_equal(np.asarray(out), np.asarray(covering))
+    assert "kept the transferred set" in guard.describe_guard(dec)
+
+
+def test_same_decision_under_jit_vmap_and_eager(data, guarded):
+    tgt, confined, covering = data
+    src = jnp.stack([confined, covering])
+    keys = jax.random.split(jax.random.key(5), 2)
+    states = jax.vmap(guarded.fit, (0, 0, None))(keys, src, tgt)
+    _, batched = jax.vmap(guarded.decide)(keys, states, src)
+    jitted = jax.jit(guarded.decide)
+    for i in range(2):
+        st = guarded.fit(keys[i], src[i], tgt)
+        _, eager = guarded.decide(keys[i], st, src[i])
+        _, jit = jitted(keys[i], st, src[i])
+        for other in (jit, jax.tree.map(lambda x: x[i], batched)):
+            assert int(other.choice) == int(eager.choice)
+            np.testing.assert_allclose(np.asarray(other.model_returns),
+                                       np.asarray(eager.model_returns), rtol=1e-4)
+    # The two sources get different verdicts, so agreement is not a constant.
+    assert int(batched.choice[0]) != 0 and int(batched.choice[1]) == 0
+
+
+def test_guard_off_returns_the_inner_output_exactly(data):
+    tgt, confined, _ = data
+    inner = Mapping("noisy", lambda key, src, tgt: jnp.float32(0.5),
+                    lambda key, state, src: src + state * jax.random.normal(key, src.shape))
+    off = guard.guarded_mapping(inner, CP, CPP, LEARNER, SETTINGS._replace(enabled=False))
+    st = off.fit(jax.random.key(0), confined, tgt)
+    key = jax.random.key(3)
+    want = inner.apply(key, inner.fit(jax.random.key(0), confined, tgt), confined)
+    np.testing.assert_array_equal(np.asarray(off.apply(key, st, confined)), np.asarray(want))
+    out, dec = off.decide(key, st, confined)
+    np.testing.assert_array_equal(np.asarray(out), np.asarray(want))
+    assert not bool(dec.enabled) and int(dec.choice) == 0
+    assert guard.describe_guard(dec).startswith("guard off")
+
+
+def test_bad_inputs_are_named_before_any_compile(data, guarded, compiles):
+    tgt, confined, _ = data
+    k = jax.random.key(0)
+    narrow, few, bad = tgt[:, :5], tgt[:10], tgt.at[3, 2].set(jnp.nan)
+    row = confined[0]
+    st = guard.GuardState(jnp.zeros(()), None, tgt)
+    batch = guard.GuardDecision(*([jnp.zeros((2,))] * 9))
+    counter = compiles()
+    cases = [
+        (lambda: guard.guarded_mapping(object(), CP, CPP, LEARNER), "mapping must be a Mapping"),
+        (lambda: guard.guarded_mapping(IDENTITY, "cartpole", CPP, LEARNER), "target must be"),
+        (lambda: guard.guarded_mapping(IDENTITY, CP, CPP, (1, 2)), "learner must be a Guard"),
+        (lambda: guard.guarded_mapping(IDENTITY, CP, CPP, LEARNER._replace(config=None)),
+         "learner.config must be an LSPIConfig"),
+        (lambda: guard.guarded_mapping(IDENTITY, CP, CPP, LEARNER, SETTINGS._replace(
+            n_solve=0)), "settings.n_solve must be"),
+        (lambda: guard.guarded_mapping(IDENTITY, CP, CPP, LEARNER, SETTINGS._replace(
+            mix_fraction=1.0)), "settings.mix_fraction must be"),
+        (lambda: guard.guarded_mapping(IDENTITY, CP, CPP, LEARNER, SETTINGS._replace(
+            enabled="yes")), "settings.enabled must be"),
+        (lambda: guarded.fit(k, confined, narrow),
+         r"target must have shape \(n, 9\)"),
+        (lambda: guarded.fit(k, confined, few),
+         "target must hold at least 70 rows"),
+        (lambda: guarded.fit(k, confined, bad),
+         "target must be finite"),
+        (lambda: guarded.decide(k, None, confined), "state must be the Guard"),
+    ]
+    for call, msg in cases:
+        with pytest.raises(ValueError, match=msg):
+            call()
+    with pytest.raises(ValueError, match="key must be a PRNG key"):
+        guarded.decide(None, st, confined)
+    with pytest.raises(ValueError, match="source must be a 2-d array"):
+        guarded.decide(k, st, row)
+    with pytest.raises(ValueError, match="describe_guard takes one seed"):
+        guard.describe_guard(batch)
+    assert counter.count == 0
