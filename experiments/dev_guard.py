@@ -2,6 +2,7 @@
 reported seeds 0-19).
 
     python experiments/dev_guard.py [pair ...] [--seeds 500,501] [--n 5000]
+    python experiments/dev_guard.py --cost
 
 Pairs: `ip-cp` (pendulum SARSA policy -> Cart-Pole), `lp-cp` (L&P pendulum, LSPI on 1000
 random episodes -> Cart-Pole), `ip-lp` (pendulum -> L&P pendulum). Per seed: the search
@@ -115,12 +116,41 @@ def run_pair(pair, seeds, n):
     return rows
 
 
+def cost(n_seeds=4, n=5000):
+    """The guard's added time per seed on IP->CP (hand-coded inner map: its own cost is nil):
+    eager with compile, eager again, and vmapped over `n_seeds` seeds (with compile, again)."""
+    ip, ipp = tasks.make("pendulum")
+    cp, cpp = tasks.make("cartpole")
+    g = guard.guarded_mapping(hand_coded_mapping(), cp, cpp, learner_of("cartpole"))
+    keys = jax.random.split(jax.random.key(600), n_seeds)
+    src = jax.vmap(lambda k: transfer.random_triplets(k, ip, ipp, n))(keys)
+    tgt = jax.vmap(lambda k: transfer.random_triplets(k, cp, cpp, 2000))(keys)
+    st = jax.vmap(g.fit)(keys, src, tgt)
+    one = jax.tree.map(lambda x: x[0], st)
+    out = {}
+    for label, fn in (("eager_first", lambda: g.decide(keys[0], one, src[0])),
+                      ("eager_again", lambda: g.decide(keys[1], one, src[0])),
+                      ("vmap_first", lambda: jax.vmap(g.decide)(keys, st, src)),
+                      ("vmap_again", lambda: jax.vmap(g.decide)(keys, st, src))):
+        t = time.perf_counter()
+        jax.block_until_ready(fn())
+        out[label] = time.perf_counter() - t
+    out["vmap_first_per_seed"] = out["vmap_first"] / n_seeds
+    out["vmap_again_per_seed"] = out["vmap_again"] / n_seeds
+    print({k: round(v, 2) for k, v in out.items()})
+    return out
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("pairs", nargs="*", default=list(PAIRS))
+    ap.add_argument("--cost", action="store_true", help="time the guard instead")
     ap.add_argument("--seeds", default="500,501")
     ap.add_argument("--n", type=int, default=5000)
     args = ap.parse_args()
+    if args.cost:
+        cost()
+        return
     seeds = [int(s) for s in args.seeds.split(",")]
     rows = []
     for pair in args.pairs:

@@ -16,9 +16,18 @@ transitions. Each learner is an `rbmtransfer.mapping.Mapping` (`fit(key, source,
 - `model_task`: the fitted target model as a task (the search's default fallback runs
   random episodes in it).
 - `statemap`: the map representation and the scores.
+- `guarded_mapping`: a guard over any mapping that judges its samples from target data (`guard`).
 """
-from rbmtransfer.align import dynamics, model_task, paired, refine, search, statemap
+from rbmtransfer.align import dynamics, guard, model_task, paired, refine, search, statemap
 from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics, ridge_dynamics
+from rbmtransfer.align.guard import (
+                                     GuardDecision,
+                                     GuardLearner,
+                                     GuardSettings,
+                                     GuardState,
+                                     describe_guard,
+                                     guarded_mapping,
+)
 from rbmtransfer.align.model_task import ModelTaskParams
 from rbmtransfer.align.paired import PairedState, nearest_rows, paired_rbm_mapping
 from rbmtransfer.align.refine import RefinedState, refined_mapping
@@ -33,6 +42,8 @@ from rbmtransfer.align.search import (
 from rbmtransfer.align.statemap import StateMap
 
 __all__ = [
+    "GuardDecision", "GuardLearner", "GuardSettings", "GuardState", "describe_guard", "guard",
+    "guarded_mapping",
     "Correspondence", "DynamicsModel", "ModelTaskParams", "PairedState", "RefinedState",
     "RidgeDynamics", "SearchState", "StateMap", "candidate_family", "describe", "dynamics",
     "master_mapping", "model_task", "nearest_rows", "paired", "paired_rbm_mapping", "refine",
