@@ -50,7 +50,7 @@ def test_samples_that_never_fail_are_refused_or_mixed(data, guarded):
     assert float(np.max(np.abs(confined[:, [2, 7]]))) < 0.15    # never near the 0.21 edge
     st = guarded.fit(jax.random.key(0), confined, tgt)
     out, dec = guarded.decide(jax.random.key(1), st, confined)
-    assert int(dec.choice) in (1, 2)
+    assert int(dec.choice) != 0
     assert float(dec.terminal_fraction[0]) == 0.0
     assert float(dec.terminal_fraction[int(dec.choice)]) > 0.0
     ret = np.asarray(dec.model_returns)

@@ -8,10 +8,10 @@ candidate sets of the requested size from the same source rows (`CANDIDATES`;
 
 - "transferred": the inner mapping's output, as it is;
 - "mixed": a random `mix_fraction` of those rows replaced by rows of "model_episodes";
+- "target_data": the real random target triplets, in order, repeated to the size;
 - "model_episodes": uniform-random-action episodes in the fitted target model, started at
-  the real target states and run until the target's `terminated`
-  (`rbmtransfer.align.model_task`); nothing from the source;
-- "target_data": the real random target triplets, in order, repeated to the size.
+  the real target states and run until the target's `terminated` (as
+  `rbmtransfer.align.model_task` runs them); nothing from the source.
 
 Model-based policy selection: the target learner (LSPI, at most `lspi_iterations`) is
 solved on the same `n_solve` random rows of each labelled candidate; each greedy policy is
@@ -53,7 +53,10 @@ from rbmtransfer.rl.policy import greedy_policy
 
 Array = jax.Array
 
-CANDIDATES = ("transferred", "mixed", "model_episodes", "target_data")
+# In order of preference on a tie: source-informed first, then real target data, then the
+# model's own (on IP->L&P dev seed 501 model episodes and real data tied in the model, and
+# gave 6 and 3000 real steps).
+CANDIDATES = ("transferred", "mixed", "target_data", "model_episodes")
 
 
 class GuardLearner(NamedTuple):
@@ -72,10 +75,11 @@ class GuardSettings(NamedTuple):
           each; bounds the cost).
         lspi_iterations: the guard's LSPI iteration cap (replaces `config.max_iterations`).
         n_starts: real target states each policy is rolled out from in the model.
-        horizon: model steps per rollout.
+        horizon: model steps per rollout (200 and `min_gain` 0.1: on dev seeds 500-502 they
+          kept IP->CP's transferred set and refused L&P->CP's and IP->L&P's, 9 of 9).
         candidates: the candidates compared, in `CANDIDATES` order with "transferred"
-          first ("mixed" is opt-in: on IP->CP dev seeds the search's samples mixed with model
-          episodes fell to ~360 real steps from ~2200, and the model did not see it).
+          first ("mixed" is opt-in: on IP->CP dev seeds 500-502 the search's samples mixed
+          with model episodes gave 398-691 real steps against 2070-2422, unseen by the model).
         model_envs: episodes run side by side for "model_episodes" (few, so that they run
           long enough to fail: 256 episodes of 1000 rows in all stop 4 steps from the start).
         mix_fraction: share of the "mixed" set's rows taken from "model_episodes".
@@ -87,7 +91,7 @@ class GuardSettings(NamedTuple):
     lspi_iterations: int = 10
     n_starts: int = 32
     horizon: int = 200
-    candidates: tuple = ("transferred", "model_episodes", "target_data")
+    candidates: tuple = ("transferred", "target_data", "model_episodes")
     model_envs: int = 16
     mix_fraction: float = 0.5
     min_gain: float = 0.1
@@ -339,7 +343,7 @@ def guarded_mapping(mapping, target, target_params, learner: GuardLearner,
         take = jax.random.permutation(k_mix, n) < round(settings.mix_fraction * n)
         mixed = jnp.where(take[:, None], fallback, out)
         real = state.target_data[jnp.arange(n) % state.target_data.shape[0]]
-        cands = jnp.stack([out, mixed, fallback, real])
+        cands = jnp.stack([out, mixed, real, fallback])
         chex.assert_shape(cands, (len(CANDIDATES), n, width))
         return cands
 
