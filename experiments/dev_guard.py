@@ -127,11 +127,14 @@ def cost(n_seeds=4, n=5000):
     tgt = jax.vmap(lambda k: transfer.random_triplets(k, cp, cpp, 2000))(keys)
     st = jax.vmap(g.fit)(keys, src, tgt)
     one = jax.tree.map(lambda x: x[0], st)
+    # Jitted around the vmap, as `rbmtransfer.sweep.run` runs seeds (an un-jitted vmap runs
+    # op by op).
+    vmapped = jax.jit(jax.vmap(g.decide))
     out = {}
     for label, fn in (("eager_first", lambda: g.decide(keys[0], one, src[0])),
                       ("eager_again", lambda: g.decide(keys[1], one, src[0])),
-                      ("vmap_first", lambda: jax.vmap(g.decide)(keys, st, src)),
-                      ("vmap_again", lambda: jax.vmap(g.decide)(keys, st, src))):
+                      ("vmap_first", lambda: vmapped(keys, st, src)),
+                      ("vmap_again", lambda: vmapped(keys, st, src))):
         t = time.perf_counter()
         jax.block_until_ready(fn())
         out[label] = time.perf_counter() - t
