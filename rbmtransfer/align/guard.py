@@ -46,6 +46,8 @@ from rbmtransfer._checks import (
     check_task,
     is_traced,
 )
+from rbmtransfer.align import statemap as sm
+from rbmtransfer.align.adapter import min_target_rows
 from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics, ridge_dynamics
 from rbmtransfer.mapping import Mapping
 from rbmtransfer.rl.lspi import LSPIConfig, check_basis, check_config, lspi
@@ -176,11 +178,6 @@ def check_settings(st: GuardSettings) -> GuardSettings:
     return st._replace(candidates=cands)
 
 
-def _min_target_rows(dt: int) -> int:
-    # Twice the cubic model's coefficients per output, as the search asks.
-    return 2 * math.comb(dt + 3, 3)
-
-
 def _coverage(tr) -> tuple[Array, Array]:
     """([] share of terminal rows, [] reward standard deviation) of labelled `Transitions`."""
     return jnp.mean(tr.terminated_t.astype(jnp.float32)), jnp.std(tr.r_t)
@@ -241,6 +238,165 @@ def model_episodes(key: Array, model: DynamicsModel, mstate: RidgeDynamics, targ
     return rows.reshape(steps * num_envs, w)[:n][jax.random.permutation(k_order, n)]
 
 
+class _Guard(NamedTuple):
+    """The static parts of one `guarded_mapping` (what its pure functions close over)."""
+    mapping: Any
+    target: Any
+    target_params: Any
+    learner: GuardLearner
+    settings: GuardSettings
+    model: DynamicsModel
+    num_actions: int
+    name: str
+
+    @property
+    def width(self) -> int:
+        return 2 * self.target.state_dim + 1
+
+    def label(self, triplets: Array):
+        return transfer.label(triplets, self.target, self.target_params)
+
+
+def _check_learner(learner, target) -> None:
+    if not isinstance(learner, GuardLearner):
+        raise ValueError(f"learner must be a GuardLearner(basis, config), got "
+                         f"{type(learner).__name__}")
+    check_basis(learner.basis, target.state_dim)
+    if not isinstance(learner.config, LSPIConfig):
+        raise ValueError(f"learner.config must be an LSPIConfig, got "
+                         f"{type(learner.config).__name__}")
+    check_config(learner.config)
+
+
+def _rollout(g: _Guard, weights: Array, mstate: RidgeDynamics, starts: Array):
+    """(mean return [], mean steps [], share of steps in the box []) of the greedy policy of
+    `weights` run in the model from `starts` [k, dt]."""
+    policy = greedy_policy(g.learner.basis, g.num_actions)
+    lo, hi = mstate.low, mstate.high
+
+    def body(carry, _):
+        s, alive, ret, steps, inside = carry
+        a = jax.vmap(policy, (None, 0))(weights, s)
+        s2 = jax.vmap(model_step, (None, None, 0, 0))(g.model, mstate, s, a)
+        r = jax.vmap(g.target.reward, (0, 0, 0, None))(s, a, s2, g.target_params)
+        done = jax.vmap(g.target.terminated, (0, None))(s2, g.target_params)
+        live = alive.astype(jnp.float32)
+        in_box = jnp.all((s >= lo[None]) & (s <= hi[None]), axis=1).astype(jnp.float32)
+        carry = (jnp.where(alive[:, None], s2, s), alive & ~done,
+                 ret + live * r.astype(jnp.float32), steps + live, inside + live * in_box)
+        return carry, None
+
+    n = starts.shape[0]
+    zeros = jnp.zeros((n,), jnp.float32)
+    init = (starts, jnp.ones((n,), bool), zeros, zeros, zeros)
+    (_, _, ret, steps, inside), _ = jax.lax.scan(body, init, None, length=g.settings.horizon)
+    return jnp.mean(ret), jnp.mean(steps), jnp.sum(inside) / jnp.maximum(jnp.sum(steps), 1)
+
+
+def _judge(g: _Guard, sets, mstate: RidgeDynamics, starts: Array):
+    """(returns [c], steps [c], in_box [c]) of the c labelled candidate sets (leaves
+    [c, n_solve]): LSPI on each, its greedy policy rolled out in the model."""
+    config = g.learner.config._replace(max_iterations=g.settings.lspi_iterations)
+
+    # Seed by seed under an outer vmap: the decision is then the same computation as an
+    # unbatched call, and a batched LSPI loop would run every seed as long as the slowest.
+    @jax.custom_batching.sequential_vmap
+    def judge(sets, mstate, starts):
+        def one(tr):
+            w = lspi(tr, g.learner.basis, g.num_actions, config).weights
+            return _rollout(g, w, mstate, starts)
+        return jax.lax.map(one, sets)
+
+    return judge(sets, mstate, starts)
+
+
+def _candidates(g: _Guard, key: Array, state: GuardState, out: Array) -> Array:
+    """[4, n, width] the candidate sets (`CANDIDATES`) around the transferred `out` [n, width]."""
+    n = out.shape[0]
+    k_fb, k_mix = jax.random.split(jax.random.fold_in(key, 0), 2)
+    fallback = model_episodes(k_fb, g.model, state.model, g.target, g.target_params,
+                              state.target_data, n, g.settings.model_envs)
+    take = jax.random.permutation(k_mix, n) < round(g.settings.mix_fraction * n)
+    mixed = jnp.where(take[:, None], fallback, out)
+    real = sm.tile_rows(state.target_data, n)
+    cands = jnp.stack([out, mixed, real, fallback])
+    chex.assert_shape(cands, (len(CANDIDATES), n, g.width))
+    return cands
+
+
+def _decide(g: _Guard, key: Array, state: GuardState, out: Array):
+    """(the kept set [n, width], `GuardDecision`) for the transferred `out` [n, width]."""
+    st = g.settings
+    real_term, real_std = _coverage(g.label(state.target_data))
+    nan = jnp.full((len(CANDIDATES),), jnp.nan, jnp.float32)
+    if not st.enabled:
+        term, std = _coverage(g.label(out))
+        return out, GuardDecision(jnp.int32(0), jnp.array(False), nan, nan, nan,
+                                  nan.at[0].set(term), nan.at[0].set(std), real_term, real_std)
+    cands = _candidates(g, key, state, out)
+    n, m = out.shape[0], state.target_data.shape[0]
+    k_rows, k_starts = jax.random.split(jax.random.fold_in(key, 1), 2)
+    sets = jax.vmap(g.label)(cands)
+    term, std = jax.vmap(_coverage)(sets)
+    used = np.flatnonzero([c in st.candidates for c in CANDIDATES])
+    rows = jax.random.permutation(k_rows, n)[:min(n, st.n_solve)]
+    sub = jax.tree.map(lambda x: x[used][:, rows], sets)
+    pick = jax.random.choice(k_starts, m, (st.n_starts,), replace=m < st.n_starts)
+    starts = state.target_data[pick, :g.target.state_dim]
+    returns, steps, in_box = (nan.at[used].set(x) for x in _judge(g, sub, state.model, starts))
+    choice = choose(returns, st.min_gain)
+    return cands[choice], GuardDecision(choice, jnp.array(True), returns, steps, in_box,
+                                        term, std, real_term, real_std)
+
+
+def _check_state(state) -> None:
+    if not isinstance(state, GuardState):
+        raise ValueError(f"state must be the GuardState of this mapping's fit, got "
+                         f"{type(state).__name__}")
+
+
+def _checked(g: _Guard, core: Callable) -> Callable:
+    """`run(key, state, source)`: host checks, the inner mapping's apply, then `core(g,
+    guard_key, state, transferred)` (jitted unless traced)."""
+    core_jit = jax.jit(lambda *a: core(g, *a))
+    min_rows = min_target_rows(g.target.state_dim)
+
+    def run(key, state, src):
+        _check_state(state)
+        src = check_array("source", src, ndim=2, min_len=1)
+        check_array("state.target_data", state.target_data, ndim=2, shape=(None, g.width),
+                    min_len=min_rows)
+        # The inner mapping gets the key as it is (and runs as it would alone), so the
+        # transferred candidate is its own output; the guard's streams use a fold of it.
+        guard_key = jax.random.fold_in(check_key("key", key), 0x6A2D)
+        out = g.mapping.apply(key, state.inner, src)
+        if out.shape != (src.shape[0], g.width):
+            raise ValueError(f"mapping {g.name!r}: the inner mapping's apply returned shape "
+                             f"{tuple(out.shape)}, expected ({src.shape[0]}, {g.width}) "
+                             "target triplets")
+        if is_traced(guard_key, state, out):
+            return core(g, guard_key, state, out)
+        return core_jit(guard_key, state, out)
+    return run
+
+
+def _fit(g: _Guard) -> Callable:
+    """`fit(key, source, target) -> GuardState`: the inner fit and the target model."""
+    values = jnp.asarray(g.target_params.action_values, jnp.float32)
+    fit_model = lambda tgt: g.model.fit(tgt, values)
+    fit_model_jit = jax.jit(fit_model)
+    min_rows = min_target_rows(g.target.state_dim)
+
+    def fit(key, src, tgt):
+        tgt = check_array("target", tgt, ndim=2, shape=(None, g.width), min_len=min_rows)
+        src = check_array("source", src, ndim=2)
+        # The inner mapping fits as it would alone (its own checks and compile).
+        inner = g.mapping.fit(key, src, tgt)
+        mstate = fit_model(tgt) if is_traced(tgt) else fit_model_jit(tgt)
+        return GuardState(inner, mstate, tgt)
+    return fit
+
+
 def guarded_mapping(mapping, target, target_params, learner: GuardLearner,
                     settings: GuardSettings = GuardSettings(),
                     model: DynamicsModel | None = None, name: str | None = None
@@ -271,142 +427,20 @@ def guarded_mapping(mapping, target, target_params, learner: GuardLearner,
                          f"{type(mapping).__name__}")
     check_task("target", target)
     num_actions = check_params("target_params", target_params)
-    if not isinstance(learner, GuardLearner):
-        raise ValueError(f"learner must be a GuardLearner(basis, config), got "
-                         f"{type(learner).__name__}")
-    check_basis(learner.basis, target.state_dim)
-    if not isinstance(learner.config, LSPIConfig):
-        raise ValueError(f"learner.config must be an LSPIConfig, got "
-                         f"{type(learner.config).__name__}")
-    check_config(learner.config)
-    settings = check_settings(settings)
-    model = ridge_dynamics() if model is None else model
+    _check_learner(learner, target)
     name = f"guarded_{getattr(mapping, 'name', 'mapping')}" if name is None else name
-    dt = target.state_dim
-    width = 2 * dt + 1
-    min_rows = _min_target_rows(dt)
-    values = jnp.asarray(target_params.action_values, jnp.float32)
-    config = learner.config._replace(max_iterations=settings.lspi_iterations)
-    policy = greedy_policy(learner.basis, num_actions)
-    label = lambda x: transfer.label(x, target, target_params)
-
-    fit_model = lambda tgt: model.fit(tgt, values)
-    fit_model_jit = jax.jit(fit_model)
-
-    def fit(key, src, tgt):
-        tgt = check_array("target", tgt, ndim=2, shape=(None, width), min_len=min_rows)
-        src = check_array("source", src, ndim=2)
-        # The inner mapping fits as it would alone (its own checks and compile).
-        inner = mapping.fit(key, src, tgt)
-        mstate = fit_model(tgt) if is_traced(tgt) else fit_model_jit(tgt)
-        return GuardState(inner, mstate, tgt)
-
-    def rollout(weights, mstate, starts):
-        """(mean return [], mean steps [], share of steps in the box []) of one policy."""
-        lo, hi = mstate.low, mstate.high
-
-        def body(carry, _):
-            s, alive, ret, steps, inside = carry
-            a = jax.vmap(policy, (None, 0))(weights, s)
-            s2 = jax.vmap(model_step, (None, None, 0, 0))(model, mstate, s, a)
-            r = jax.vmap(target.reward, (0, 0, 0, None))(s, a, s2, target_params)
-            done = jax.vmap(target.terminated, (0, None))(s2, target_params)
-            live = alive.astype(jnp.float32)
-            in_box = jnp.all((s >= lo[None]) & (s <= hi[None]), axis=1).astype(jnp.float32)
-            carry = (jnp.where(alive[:, None], s2, s), alive & ~done,
-                     ret + live * r.astype(jnp.float32), steps + live, inside + live * in_box)
-            return carry, None
-
-        n = starts.shape[0]
-        zeros = jnp.zeros((n,), jnp.float32)
-        init = (starts, jnp.ones((n,), bool), zeros, zeros, zeros)
-        (_, _, ret, steps, inside), _ = jax.lax.scan(body, init, None, length=settings.horizon)
-        return jnp.mean(ret), jnp.mean(steps), jnp.sum(inside) / jnp.maximum(jnp.sum(steps), 1)
-
-    # Seed by seed under an outer vmap (`lax.map` of the unbatched body): the decision is then
-    # the same computation as an unbatched call, and a batched LSPI loop would run every seed
-    # for as many iterations as the slowest one needs.
-    @jax.custom_batching.sequential_vmap
-    def judge(sets, mstate, starts):
-        """(returns [c], steps [c], in_box [c]) of the c candidate sets (leaves [c, n_solve])."""
-        def one(tr):
-            w = lspi(tr, learner.basis, num_actions, config).weights
-            return rollout(w, mstate, starts)
-        return jax.lax.map(one, sets)
-
-    def candidates_core(key, state: GuardState, out):
-        """[4, n, width] the candidate sets built around the transferred `out` [n, width]."""
-        n = out.shape[0]
-        k_fb, k_mix = jax.random.split(jax.random.fold_in(key, 0), 2)
-        fallback = model_episodes(k_fb, model, state.model, target, target_params,
-                                  state.target_data, n, settings.model_envs)
-        take = jax.random.permutation(k_mix, n) < round(settings.mix_fraction * n)
-        mixed = jnp.where(take[:, None], fallback, out)
-        real = state.target_data[jnp.arange(n) % state.target_data.shape[0]]
-        cands = jnp.stack([out, mixed, real, fallback])
-        chex.assert_shape(cands, (len(CANDIDATES), n, width))
-        return cands
-
-    def decide_core(key, state: GuardState, out):
-        real_term, real_std = _coverage(label(state.target_data))
-        nan = jnp.full((len(CANDIDATES),), jnp.nan, jnp.float32)
-        if not settings.enabled:
-            term, std = _coverage(label(out))
-            return out, GuardDecision(jnp.int32(0), jnp.array(False), nan, nan, nan,
-                                      nan.at[0].set(term), nan.at[0].set(std), real_term,
-                                      real_std)
-        cands = candidates_core(key, state, out)
-        n = out.shape[0]
-        k_rows, k_starts = jax.random.split(jax.random.fold_in(key, 1), 2)
-        sets = jax.vmap(label)(cands)
-        term, std = jax.vmap(_coverage)(sets)
-        used = np.flatnonzero([c in settings.candidates for c in CANDIDATES])
-        rows = jax.random.permutation(k_rows, n)[:min(n, settings.n_solve)]
-        sub = jax.tree.map(lambda x: x[used][:, rows], sets)
-        m = state.target_data.shape[0]
-        pick = jax.random.choice(k_starts, m, (settings.n_starts,),
-                                 replace=m < settings.n_starts)
-        starts = state.target_data[pick, :dt]
-        returns, steps, in_box = (nan.at[used].set(x) for x in judge(sub, state.model, starts))
-        choice = choose(returns, settings.min_gain)
-        return cands[choice], GuardDecision(choice, jnp.array(True), returns, steps, in_box,
-                                            term, std, real_term, real_std)
-
-    def checked(core):
-        core_jit = jax.jit(core)
-
-        def run(key, state, src):
-            if not isinstance(state, GuardState):
-                raise ValueError(f"state must be the GuardState of this mapping's fit, got "
-                                 f"{type(state).__name__}")
-            src = check_array("source", src, ndim=2, min_len=1)
-            check_array("state.target_data", state.target_data, ndim=2, shape=(None, width),
-                        min_len=min_rows)
-            # The inner mapping gets the key as it is (and runs as it would alone), so the
-            # transferred candidate is its own output; the guard's streams use a fold of it.
-            guard_key = jax.random.fold_in(check_key("key", key), 0x6A2D)
-            out = mapping.apply(key, state.inner, src)
-            if out.shape != (src.shape[0], width):
-                raise ValueError(f"mapping {name!r}: the inner mapping's apply returned shape "
-                                 f"{tuple(out.shape)}, expected ({src.shape[0]}, {width}) "
-                                 "target triplets")
-            if is_traced(guard_key, state, out):
-                return core(guard_key, state, out)
-            return core_jit(guard_key, state, out)
-        return run
-
-    decide = checked(decide_core)
-    candidates = checked(candidates_core)
+    g = _Guard(mapping, target, target_params, learner, check_settings(settings),
+               ridge_dynamics() if model is None else model, num_actions, name)
+    decide = _checked(g, _decide)
 
     def apply(key, state, src):
-        if not settings.enabled:
-            if not isinstance(state, GuardState):
-                raise ValueError(f"state must be the GuardState of this mapping's fit, got "
-                                 f"{type(state).__name__}")
+        if not g.settings.enabled:
+            _check_state(state)
             return mapping.apply(key, state.inner, src)
         return decide(key, state, src)[0]
 
-    return GuardedMapping(name=name, fit=fit, apply=apply, decide=decide, candidates=candidates)
+    return GuardedMapping(name=name, fit=_fit(g), apply=apply, decide=decide,
+                          candidates=_checked(g, _candidates))
 
 
 def describe_guard(decision: GuardDecision) -> str:
