@@ -1,7 +1,7 @@
 """The transfer guard (`rbmtransfer.align.guard`) on development pairs and seeds (never the
 reported seeds 0-19).
 
-    python experiments/dev_guard.py [pair ...] [--seeds 500,501] [--n 5000]
+    python experiments/dev_guard.py [pair ...] [--seeds 500,501,502] [--n 5000]
     python experiments/dev_guard.py --cost
 
 Pairs: `ip-cp` (pendulum SARSA policy -> Cart-Pole), `lp-cp` (L&P pendulum, LSPI on 1000
@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rbmtransfer import tasks, transfer
+from rbmtransfer import environment_info, tasks, transfer
 from rbmtransfer.align import guard, search_mapping
 from rbmtransfer.baselines import hand_coded_mapping
 from rbmtransfer.rl import sarsa
@@ -148,7 +148,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("pairs", nargs="*", default=list(PAIRS))
     ap.add_argument("--cost", action="store_true", help="time the guard instead")
-    ap.add_argument("--seeds", default="500,501")
+    ap.add_argument("--seeds", default="500,501,502")
     ap.add_argument("--n", type=int, default=5000)
     args = ap.parse_args()
     if args.cost:
@@ -159,7 +159,10 @@ def main():
     for pair in args.pairs:
         rows += run_pair(pair, seeds, 1500 if PAIRS[pair][1] == "lp_pendulum" else args.n)
     OUT.parent.mkdir(parents=True, exist_ok=True)
-    OUT.write_text(json.dumps(rows, indent=1))
+    # NaN (a candidate not compared) is written as null: strict JSON.
+    nan_free = json.loads(json.dumps(rows), parse_constant=lambda c: None)
+    OUT.write_text(json.dumps({"environment": environment_info(), "seeds": seeds,
+                               "rows": nan_free}, indent=1, allow_nan=False))
     print(f"wrote {OUT}")
 
 
