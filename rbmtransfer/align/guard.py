@@ -198,13 +198,10 @@ def choose(returns: Array, min_gain: float) -> Array:
     return jnp.argmax(ok).astype(jnp.int32)
 
 
-def model_step(model: DynamicsModel, mstate: RidgeDynamics, s: Array, a: Array) -> Array:
-    """[d] the model's next state from `s` [d] under action index `a` [] (the state clipped
-    one box-width outside the data first, as `model_task` steps: far out a cubic overflows)."""
-    span = mstate.high - mstate.low
-    x = jnp.clip(s, mstate.low - span, mstate.high + span)
+def _step(model: DynamicsModel, mstate: RidgeDynamics, s: Array, a: Array) -> Array:
+    """[d] the model's next state from `s` [d] under action index `a` []."""
     onehot = jax.nn.one_hot(a, mstate.weights.shape[0], dtype=jnp.float32)
-    return s + model.predict(mstate, x, onehot)
+    return sm.model_step(model, mstate, s, onehot)
 
 
 def model_episodes(key: Array, model: DynamicsModel, mstate: RidgeDynamics, target,
@@ -222,7 +219,7 @@ def model_episodes(key: Array, model: DynamicsModel, mstate: RidgeDynamics, targ
     starts = target_data[:, :dt]
     acts = jax.random.randint(k_a, (steps, num_envs), 0, values.shape[0])
     resets = jax.random.randint(k_r, (steps, num_envs), 0, m)
-    step = jax.vmap(model_step, (None, None, 0, 0))
+    step = jax.vmap(_step, (None, None, 0, 0))
     term = jax.vmap(target.terminated, (0, None))
 
     def body(carry, xs):
@@ -277,7 +274,7 @@ def _rollout(g: _Guard, weights: Array, mstate: RidgeDynamics, starts: Array):
     def body(carry, _):
         s, alive, ret, steps, inside = carry
         a = jax.vmap(policy, (None, 0))(weights, s)
-        s2 = jax.vmap(model_step, (None, None, 0, 0))(g.model, mstate, s, a)
+        s2 = jax.vmap(_step, (None, None, 0, 0))(g.model, mstate, s, a)
         r = jax.vmap(g.target.reward, (0, 0, 0, None))(s, a, s2, g.target_params)
         done = jax.vmap(g.target.terminated, (0, None))(s2, g.target_params)
         live = alive.astype(jnp.float32)

@@ -123,17 +123,23 @@ def mapped_rows(smap: StateMap, rows: ScoredTransitions) -> tuple[Array, Array, 
 MAX_MODEL_STEPS = 3
 
 
+def model_step(model: DynamicsModel, mstate: RidgeDynamics, s: Array,
+               action_probs: Array) -> Array:
+    """[d] the model's next state from `s` [d] under `action_probs` [A] (one-hot: a hard
+    action)."""
+    span = mstate.high - mstate.low
+    # The polynomial is only evaluated within one box-width of its data: far outside it a
+    # cubic grows without bound and would overflow in a few steps.
+    return s + model.predict(mstate, jnp.clip(s, mstate.low - span, mstate.high + span),
+                             action_probs)
+
+
 def rollout_changes(model: DynamicsModel, mstate: RidgeDynamics, s: Array,
                     action_probs: Array) -> Array:
     """[MAX_MODEL_STEPS, d] change of the target model's state after 1, 2, ... model steps
     from `s` [d], the action (distribution `action_probs` [A]) held."""
-    span = mstate.high - mstate.low
-    lo, hi = mstate.low - span, mstate.high + span
-
     def body(x, _):
-        # The polynomial is only evaluated within one box-width of its data: far outside it
-        # a cubic grows without bound and would overflow in a few steps.
-        x = x + model.predict(mstate, jnp.clip(x, lo, hi), action_probs)
+        x = model_step(model, mstate, x, action_probs)
         return x, x - s
     return jax.lax.scan(body, s, None, length=MAX_MODEL_STEPS)[1]
 
