@@ -1,12 +1,13 @@
 """The transfer guard (`rbmtransfer.align.guard`) on development pairs and seeds (never the
 reported seeds 0-19).
 
-    python experiments/dev_guard.py [pair ...] [--seeds 500,501,502] [--n 5000]
+    python experiments/dev_guard.py [pair ...] [--seeds 500,501,502]
     python experiments/dev_guard.py --cost
 
 Pairs: `ip-cp` (pendulum SARSA policy -> Cart-Pole), `lp-cp` (L&P pendulum, LSPI on 1000
-random episodes -> Cart-Pole), `ip-lp` (pendulum -> L&P pendulum). Per seed: the search
-(`search_mapping`, default settings) wrapped by the guard; the guard's choice and model
+random episodes -> Cart-Pole), `ip-lp` (pendulum -> L&P pendulum), each set up as
+`rbmtransfer run matrix` sets it up (5000 samples into Cart-Pole, 1500 into L&P). Per seed:
+the search (`search_mapping`, default settings) wrapped by the guard; the guard's choice and model
 returns; and, to judge the guard only (never inside it), the real LSPI result of each
 candidate set and of random target samples (the target's own learner, real evaluation).
 Writes `experiments/results/dev_guard.json`.
@@ -21,61 +22,37 @@ import jax.numpy as jnp
 import numpy as np
 
 from rbmtransfer import environment_info, tasks, transfer
-from rbmtransfer.align import guard, search_mapping
-from rbmtransfer.baselines import hand_coded_mapping
-from rbmtransfer.rl import sarsa
-from rbmtransfer.rl.basis import cartpole_basis, lp_pendulum_basis
+from rbmtransfer.align import guard
+from rbmtransfer.experiments import matrix
 from rbmtransfer.rl.evaluation import evaluate
-from rbmtransfer.rl.lspi import LSPIConfig, lspi
+from rbmtransfer.rl.lspi import lspi
 from rbmtransfer.rl.policy import greedy_policy
 
 OUT = pathlib.Path(__file__).resolve().parent / "results" / "dev_guard.json"
-PAIRS = {"ip-cp": ("pendulum", "cartpole"), "lp-cp": ("lp_pendulum", "cartpole"),
-         "ip-lp": ("pendulum", "lp_pendulum")}
-LP_RIDGE = 1e-8
+PAIRS = matrix.DEVELOPMENT["pairs"]
 
 
-def learner_of(name):
-    if name == "lp_pendulum":
-        return guard.GuardLearner(lp_pendulum_basis(),
-                                  LSPIConfig(gamma=0.95, ridge=LP_RIDGE, solver="qr"))
-    return guard.GuardLearner(cartpole_basis(), LSPIConfig(gamma=0.95, max_iterations=40))
-
-
-def source_policy(key, name):
-    """(policy, weights) near-optimal on the source."""
-    if name == "lp_pendulum":
-        task, params = tasks.make(name)
-        basis = lp_pendulum_basis()
-        tr, mask = tasks.random_episodes(key, task, params, 1000, 50)
-        res = lspi(tr, basis, 3, LSPIConfig(gamma=0.95, ridge=LP_RIDGE, solver="qr"), mask=mask)
-        return greedy_policy(basis, 3), res.weights
-    policy, weights, _ = sarsa.source_policy(key, name)
-    return policy, weights
-
-
-def run_pair(pair, seeds, n):
-    sname, tname = PAIRS[pair]
-    src_task, sp = tasks.make(sname)
-    tt, tp = tasks.make(tname)
-    learner = learner_of(tname)
+def run_pair(pair, seeds):
+    """The guard on one development pair, with `run matrix`'s tasks, learners, source
+    policies and sizes (`matrix.make_pair_setup`) and this script's own key schedule."""
+    setup = matrix.make_pair_setup(pair)
+    src_task, sp, tt, tp = setup.source, setup.source_params, setup.target, setup.target_params
+    learner = guard.GuardLearner(setup.basis, setup.lspi_config)
     na = int(tp.action_values.shape[0])
-    n_target = 1500 if tname == "lp_pendulum" else 2000
-    envs = 16 if tname == "lp_pendulum" else 256
-    inners = {"search": search_mapping(src_task, sp, tt, tp)}
+    tspec = setup.target_spec
+    n = tspec.n_samples
+    guarded = {"search": setup.guarded}
     if pair == "ip-cp":
-        inners["hand_coded"] = hand_coded_mapping()
-    guarded = {k: guard.guarded_mapping(m, tt, tp, learner) for k, m in inners.items()}
+        guarded["hand_coded"] = guard.guarded_mapping(setup.hand_coded, tt, tp, learner)
     rows = []
     for seed in seeds:
         t0 = time.perf_counter()
         k_s, k_t, k_fit, k_pol, k_greedy, k_apply, k_rand, k_eval = jax.random.split(
             jax.random.key(seed), 8)
-        src = transfer.random_triplets(k_s, src_task, sp, 3000)
-        # The target data holds failures (16 environments on L&P: 256 stop before it fails).
-        tgt = tasks.to_triplets(tasks.random_transitions(k_t, tt, tp, n_target, num_envs=envs),
-                                tp)
-        policy = source_policy(k_pol, sname)
+        src = transfer.random_triplets(k_s, src_task, sp, setup.source_spec.n_random)
+        tgt = tasks.to_triplets(tasks.random_transitions(k_t, tt, tp, tspec.n_random,
+                                                         num_envs=tspec.num_envs), tp)
+        policy = matrix.source_policy(k_pol, setup)
         greedy = tasks.to_triplets(transfer.policy_transitions(k_greedy, src_task, sp, *policy,
                                                                n), sp)
         t_prep = time.perf_counter() - t0
@@ -85,10 +62,9 @@ def run_pair(pair, seeds, n):
             ev = evaluate(k_eval, tt, tp, greedy_policy(learner.basis, na), w, 10, cap=3000)
             return float(jnp.mean(ev.steps.astype(jnp.float32)))
 
-        rand = real(tasks.random_transitions(k_rand, tt, tp, n, num_envs=envs))
+        rand = real(tasks.random_transitions(k_rand, tt, tp, n, num_envs=tspec.num_envs))
         row = {"pair": pair, "seed": int(seed), "random": rand, "prep_s": round(t_prep, 1)}
-        for iname in inners:
-            g = guarded[iname]
+        for iname, g in guarded.items():
             t1 = time.perf_counter()
             st = jax.block_until_ready(g.fit(k_fit, src, tgt))
             t_fit = time.perf_counter() - t1
@@ -121,7 +97,9 @@ def cost(n_seeds=4, n=5000):
     eager with compile, eager again, and vmapped over `n_seeds` seeds (with compile, again)."""
     ip, ipp = tasks.make("pendulum")
     cp, cpp = tasks.make("cartpole")
-    g = guard.guarded_mapping(hand_coded_mapping(), cp, cpp, learner_of("cartpole"))
+    setup = matrix.make_pair_setup("ip-cp")
+    g = guard.guarded_mapping(setup.hand_coded, cp, cpp,
+                              guard.GuardLearner(setup.basis, setup.lspi_config))
     keys = jax.random.split(jax.random.key(600), n_seeds)
     src = jax.vmap(lambda k: transfer.random_triplets(k, ip, ipp, n))(keys)
     tgt = jax.vmap(lambda k: transfer.random_triplets(k, cp, cpp, 2000))(keys)
@@ -149,7 +127,6 @@ def main():
     ap.add_argument("pairs", nargs="*", default=list(PAIRS))
     ap.add_argument("--cost", action="store_true", help="time the guard instead")
     ap.add_argument("--seeds", default="500,501,502")
-    ap.add_argument("--n", type=int, default=5000)
     args = ap.parse_args()
     if args.cost:
         cost()
@@ -157,7 +134,7 @@ def main():
     seeds = [int(s) for s in args.seeds.split(",")]
     rows = []
     for pair in args.pairs:
-        rows += run_pair(pair, seeds, 1500 if PAIRS[pair][1] == "lp_pendulum" else args.n)
+        rows += run_pair(pair, seeds)
     OUT.parent.mkdir(parents=True, exist_ok=True)
     # NaN (a candidate not compared) is written as null: strict JSON.
     nan_free = json.loads(json.dumps(rows), parse_constant=lambda c: None)

@@ -1,6 +1,6 @@
 """Prints the README's result tables (Markdown) from the JSON files under experiments/results/.
 
-    python experiments/tables.py [validate|figures|align|robustness|bench] > /tmp/tables.md
+    python experiments/tables.py [validate|figures|align|matrix|robustness|bench] > /tmp/tables.md
 
 Every number comes from a measured JSON file; nothing here is typed by hand except the
 paper's published values, which the JSON files record themselves under "paper".
@@ -262,6 +262,36 @@ def bench_spread():
               "3.5 minutes | | | <= 5 s")
 
 
+def matrix():
+    d = _load("matrix/matrix.json")
+    if d is None:
+        return
+    cols = ("guarded", "unguarded", "search_plus_target", "hand_coded")
+    print(f"\n#### Transfer matrix ({d['n_seeds']} seeds): mean control steps, and the paired "
+          "difference against random target samples (mean ± 95% CI)\n")
+    print("pair | random | " + " | ".join(cols) + " | search informative | guard kept (seeds)")
+    print("---|" * (len(cols) + 4))
+    for pair, r in d["pairs"].items():
+        cells = []
+        for m in cols:
+            diff = r["paired_difference_vs_random"].get(m)
+            if diff is None:
+                cells.append("n/a")
+                continue
+            star = "**" if diff["significantly_below_random"] else ""
+            cells.append(f"{r['control_steps'][m]['mean']:.0f} ({star}{diff['mean']:+.0f} ± "
+                         f"{diff['ci95']:.0f}{star})")
+        rand = r["control_steps"]["random"]
+        kept = ", ".join(f"{c.replace('_', ' ')} {k}" for c, k in r["guard_choice"].items()
+                         if k)
+        print(f"{pair} | {_pm(rand['mean'], rand['ci95'])} | " + " | ".join(cells)
+              + f" | {r['search_informative']}/{d['n_seeds']} | {kept}")
+    w = d["wall_s"]
+    print(f"\nwall: {w['total']:.0f} s in all; per pair "
+          + ", ".join(f"{p} {t:.0f} s" for p, t in w["per_pair"].items()))
+    print(f"goals: {d['goals']}")
+
+
 def main(section="all"):
     if section in ("all", "validate"):
         validate()
@@ -271,6 +301,8 @@ def main(section="all"):
     if section in ("all", "align"):
         align("ip_cp")
         align("mc_cp")
+    if section in ("all", "matrix"):
+        matrix()
     if section in ("all", "robustness"):
         robustness("ip")
         robustness("mc")

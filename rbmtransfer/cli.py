@@ -45,6 +45,7 @@ JOBS: dict[tuple[str, str], str] = {
     ("run", "ip-cp"): "rbmtransfer.experiments:ip_cp_job",
     ("run", "mc-cp"): "rbmtransfer.experiments:mc_cp_job",
     ("run", "robustness"): "rbmtransfer.experiments:robustness_job",
+    ("run", "matrix"): "rbmtransfer.experiments:matrix_job",
 }
 
 # One-word commands: name -> "module:function".
@@ -58,7 +59,7 @@ ALL_CORES_JOBS = {("bench", "rbm")}
 _HELP = {
     "bench": "benchmarks against peers measured in the same run",
     "validate": "external checks of the RL solvers against published results",
-    "run": "the paper's experiments (Figures 3-6)",
+    "run": "the paper's experiments (Figures 3-6) and the transfer matrix",
     "info": "versions, CPU and XLA settings of this process (for a bug report)",
 }
 
@@ -90,6 +91,8 @@ def _add_common(p: argparse.ArgumentParser, group: str) -> None:
         p.add_argument("--load", default=None, help="reuse a mapping saved with --save")
         p.add_argument("--source", choices=("ip", "mc"), default="ip",
                        help="source task of the robustness study")
+        p.add_argument("--pairs", default=None, metavar="A,B",
+                       help="pairs of the transfer matrix (default all; the job lists them)")
         p.add_argument("--small", action="store_true",
                        help="tiny sizes (smoke run); not the paper's experiment")
         p.add_argument("--chunk", type=_chunk_size, default=None, metavar="K",

@@ -47,6 +47,8 @@ EPISODES = (50, 100, 200, 400, 700, 1000)
 PUBLISHED_MEAN_STEPS_1000 = 2850.0
 LP_RIDGE = 1e-8
 LP_MAX_LEN = 50
+# The validated L&P learner (L&P's discount; the library's default iteration cap).
+LP_CONFIG = LSPIConfig(gamma=0.95, ridge=LP_RIDGE, solver="qr")
 DEFAULT_OUT = os.path.join("experiments", "results")
 
 
@@ -75,7 +77,7 @@ def run_lspi(seeds: int = 20, n_starts: int = 100, cap: int = 3000, seed: int = 
     task, params = make("lp_pendulum")
     basis = lp_pendulum_basis()
     num_actions = int(params.action_values.shape[0])
-    config = LSPIConfig(gamma=0.95, ridge=ridge, solver="qr")  # L&P's discount
+    config = LP_CONFIG._replace(ridge=ridge)
     sizes = jnp.asarray(episodes, jnp.int32)
     largest = int(max(episodes))
 

@@ -1,0 +1,552 @@
+"""`rbmtransfer run matrix`: the guarded search on every built-in pair of tasks.
+
+Each pair (`PAIRS`) is a source with a validated near-optimal policy and a target with its
+validated learner. Per seed (`seed_result`, one jittable function of the key, vmapped over
+seeds by `rbmtransfer.sweep.run`):
+
+1. random source and target triplets (the target's drawn from few environments where many
+   would stop before the task fails: `TargetSpec.num_envs`), and `n` greedy source triplets
+   of the seed's source policy;
+2. the search (`align.search_mapping`, default settings, its fallback on) wrapped by the
+   guard (`align.guarded_mapping`, default `GuardSettings`), fitted once;
+3. the sets LSPI learns from, `n` rows each (`ROWS`):
+   - `random`: random target samples (no transfer; the baseline every row is paired with);
+   - `guarded`: the set the guard keeps (transferred, real target data or model episodes);
+   - `unguarded`: the search's transfer with no fallback and no guard;
+   - `search_plus_target`: the real target triplets the mapping used, then the search's
+     transfer (fallback on, guard off);
+   - `hand_coded`: the greedy source triplets through a hand-coded map, where one exists;
+4. the target's LSPI on each set and the greedy policy's mean steps from `n_eval_starts`
+   real target starts (the same starts for every row of a seed).
+
+Only random target triplets and the fitted target model reach the guard; the real
+evaluation judges the rows, never chooses them. Every pair runs as its own resumable sweep
+(`<out>/matrix_<pair>.json`, `--chunk`/`--resume` as the other jobs); `<out>/matrix.json`
+gathers the summaries and `matrix.png` is the heat map of paired differences against random.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import sys
+import time
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rbmtransfer import sweep, tasks, transfer
+from rbmtransfer.align import guard as _guard
+from rbmtransfer.align.search import SearchSettings, search_mapping
+from rbmtransfer.baselines.hand_coded import hand_coded_mapping
+from rbmtransfer.experiments import checkpoint
+from rbmtransfer.experiments.progress import heartbeat
+from rbmtransfer.experiments.report import fmt, stat, write_results
+from rbmtransfer.experiments.validate import LP_CONFIG, LP_MAX_LEN
+from rbmtransfer.rl import sarsa
+from rbmtransfer.rl.basis import cartpole_basis, lp_pendulum_basis
+from rbmtransfer.rl.evaluation import evaluate
+from rbmtransfer.rl.lspi import LSPIConfig, lspi
+from rbmtransfer.rl.policy import greedy_policy
+
+Array = jax.Array
+
+ROWS = ("random", "guarded", "unguarded", "search_plus_target", "hand_coded")
+# Seeds per compiled call: a pair's progress is reported (and saved) after each chunk.
+DEFAULT_CHUNK = 5
+
+
+class SourceSpec(NamedTuple):
+    """A source task and how its near-optimal policy is learnt.
+
+    Attributes:
+        task: `tasks.make` name; preset "paper".
+        policy: "sarsa" (`rl.sarsa.source_policy`, validated by `rbmtransfer validate sarsa`)
+          or "lspi_random" (LSPI on `lspi_episodes` random episodes, the setting validated by
+          `rbmtransfer validate lspi`: about 2850 balancing steps at 1000 episodes).
+        n_random: random source triplets the search learns from.
+    """
+    task: str
+    policy: str
+    n_random: int
+    lspi_episodes: int = 1000
+
+
+class TargetSpec(NamedTuple):
+    """A target task and its validated learner.
+
+    Attributes:
+        label: the name in pair names and reports.
+        make: `make() -> (task, params)` (host side, once).
+        learner: "cartpole" (Cart-Pole's RBF basis, ridge 1e-3, Cholesky, as in `run ip-cp`)
+          or "lp" (`validate.LP_CONFIG`: the L&P basis, ridge 1e-8, QR; the default ridge
+          leaves 1500 random samples near 50 steps).
+        n_samples: samples per row (transferred or random).
+        n_random: random target triplets the search and the guard learn from.
+        num_envs: environments the random target samples are drawn from (L&P: 16, since
+          256 environments of a few steps each stop before the pendulum falls).
+    """
+    label: str
+    make: Callable[[], tuple]
+    learner: str
+    n_samples: int
+    n_random: int
+    num_envs: int
+
+
+def _gymnax_cartpole():
+    try:
+        import gymnax
+    except ImportError as err:
+        raise ValueError("the pair needs gymnax (pip install 'rbmtransfer[gymnax]'); "
+                         "choose other pairs with --pairs") from err
+    env, env_params = gymnax.make("CartPole-v1")
+    return tasks.from_gymnax(env, env_params, action_values=[-10.0, 10.0])
+
+
+SOURCES = {
+    "ip": SourceSpec("pendulum", "sarsa", 3000),
+    "mc": SourceSpec("mountain_car", "sarsa", 4000),
+    "lp": SourceSpec("lp_pendulum", "lspi_random", 3000),
+}
+TARGETS = {
+    "cp": TargetSpec("cp", lambda: tasks.make("cartpole"), "cartpole", 5000, 2000, 256),
+    "cpgym": TargetSpec("cpgym", lambda: tasks.make("cartpole", "gymnasium"), "cartpole",
+                        5000, 2000, 256),
+    "gxcp": TargetSpec("gxcp", _gymnax_cartpole, "cartpole", 5000, 2000, 256),
+    "lp": TargetSpec("lp", lambda: tasks.make("lp_pendulum"), "lp", 1500, 1500, 16),
+}
+# pair -> (source, target, hand-coded action sign or None). The hand-coded map copies the
+# angle and angular velocity and sets the cart at rest; its sign maps an action to the one
+# with the same effect on the pole (a pendulum torque raises theta_ddot, an L&P or Cart-Pole
+# force lowers it; `baselines.hand_coded`).
+PAIRS = {
+    "ip-cp": ("ip", "cp", -1.0),
+    "mc-cp": ("mc", "cp", None),
+    "lp-cp": ("lp", "cp", 1.0),
+    "ip-cpgym": ("ip", "cpgym", -1.0),
+    "lp-cpgym": ("lp", "cpgym", 1.0),
+    "ip-gxcp": ("ip", "gxcp", -1.0),
+    "ip-lp": ("ip", "lp", None),
+    "mc-lp": ("mc", "lp", None),
+}
+# The pairs and seeds the guard's settings were chosen on (experiments/dev_guard.py).
+DEVELOPMENT = {"pairs": ("ip-cp", "lp-cp", "ip-lp"), "seeds": (500, 501, 502)}
+
+
+class Preset(NamedTuple):
+    """Sizes of the matrix (hashable, static under jit); `small` shrinks them for a smoke run.
+
+    Attributes:
+        n_eval_starts: real target starts each greedy policy is evaluated from.
+        cap: evaluation step cap.
+        lspi_max_iterations: the Cart-Pole learner's LSPI iteration cap (the `run ip-cp`
+          experiments'); the L&P learner keeps its validated 20 (`validate.LP_CONFIG`)
+          below it.
+        scale: sample counts are multiplied by it (1 for the real run).
+        sarsa_episodes: SARSA episodes (None: the validated default).
+    """
+    n_eval_starts: int = 10
+    cap: int = 3000
+    lspi_max_iterations: int = 40
+    scale: float = 1.0
+    sarsa_episodes: int | None = None
+
+
+def scaled(n: int, p: Preset, least: int = 40) -> int:
+    """A sample count at the preset's scale (at least `least`)."""
+    return max(int(round(n * p.scale)), least)
+
+
+SMALL = Preset(n_eval_starts=2, cap=100, lspi_max_iterations=4, scale=0.08, sarsa_episodes=3)
+
+
+def check_pairs(pairs) -> tuple[str, ...]:
+    """The asked pairs (None: all), in `PAIRS` order; an unknown one names the valid ones."""
+    if pairs is None:
+        return tuple(PAIRS)
+    asked = [p.strip() for p in (pairs.split(",") if isinstance(pairs, str) else pairs)]
+    unknown = [p for p in asked if p not in PAIRS]
+    if unknown or not asked:
+        raise ValueError(f"--pairs: unknown pair(s) {unknown or asked}; valid pairs: "
+                         f"{', '.join(PAIRS)}")
+    return tuple(p for p in PAIRS if p in asked)
+
+
+class PairSetup(NamedTuple):
+    """The static objects of one pair (host side, once; keys the compile cache)."""
+    pair: str
+    preset: Preset
+    source_spec: SourceSpec
+    target_spec: TargetSpec
+    source: Any
+    source_params: Any
+    target: Any
+    target_params: Any
+    basis: Any
+    lspi_config: LSPIConfig
+    guarded: _guard.GuardedMapping
+    unguarded: Any
+    search: Any
+    hand_coded: Any
+    rows: tuple
+
+    def size(self, n: int) -> int:
+        return scaled(n, self.preset)
+
+
+def _learner(kind: str, p: Preset) -> tuple[Any, LSPIConfig]:
+    """(basis, config) of a validated learner, its iterations capped by the preset."""
+    if kind == "lp":
+        cap = min(LP_CONFIG.max_iterations, p.lspi_max_iterations)
+        return lp_pendulum_basis(), LP_CONFIG._replace(max_iterations=cap)
+    return cartpole_basis(), LSPIConfig(gamma=0.95, max_iterations=p.lspi_max_iterations,
+                                        solver="cholesky")
+
+
+def make_pair_setup(pair: str, p: Preset = Preset()) -> PairSetup:
+    """Builds a pair's tasks, learner and mappings (host side)."""
+    s_name, t_name, sign = PAIRS[pair]
+    sspec, tspec = SOURCES[s_name], TARGETS[t_name]
+    source, sp = tasks.make(sspec.task)
+    target, tp = tspec.make()
+    basis, config = _learner(tspec.learner, p)
+    search = search_mapping(source, sp, target, tp, SearchSettings())
+    unguarded = search_mapping(source, sp, target, tp, SearchSettings(fallback="off"),
+                               name="unguarded")
+    n = scaled(tspec.n_samples, p)
+    guarded = _guard.guarded_mapping(
+        search, target, tp, _guard.GuardLearner(basis, config),
+        _guard.GuardSettings(n_solve=min(_guard.GuardSettings().n_solve, n)))
+    hand = None if sign is None else hand_coded_mapping(action_sign=sign)
+    rows = tuple(r for r in ROWS if r != "hand_coded" or hand is not None)
+    return PairSetup(pair, p, sspec, tspec, source, sp, target, tp, basis, config, guarded,
+                     unguarded, search, hand, rows)
+
+
+class SeedResult(NamedTuple):
+    """One seed of one pair (leading seed axis when swept).
+
+    Attributes:
+        control_steps: [n_rows] float32 mean steps of each row's greedy policy.
+        converged: [n_rows] bool, LSPI converged.
+        iterations: [n_rows] int32 LSPI iterations.
+        guard: the guard's `GuardDecision`.
+        informative: [] bool, the search's own verdict.
+        ratio: [] the search's score over its null.
+        source_reward: [] mean reward of the greedy source samples (policy quality).
+        guarded_terminal_fraction: [] share of terminal rows in the guarded set.
+    """
+    control_steps: Array
+    converged: Array
+    iterations: Array
+    guard: _guard.GuardDecision
+    informative: Array
+    ratio: Array
+    source_reward: Array
+    guarded_terminal_fraction: Array
+
+
+def source_policy(key: Array, setup: PairSetup):
+    """`(policy, weights)`: the source's near-optimal policy for this seed (`SourceSpec`)."""
+    spec, p = setup.source_spec, setup.preset
+    if spec.policy == "sarsa":
+        policy, weights, _ = sarsa.source_policy(key, spec.task, num_episodes=p.sarsa_episodes)
+        return policy, weights
+    basis, config = _learner("lp", p)
+    n_episodes = scaled(spec.lspi_episodes, p, least=10)
+    tr, mask = tasks.random_episodes(key, setup.source, setup.source_params, n_episodes,
+                                     LP_MAX_LEN)
+    na = int(setup.source_params.action_values.shape[0])
+    return greedy_policy(basis, na), lspi(tr, basis, na, config, mask=mask).weights
+
+
+def _solve(setup: PairSetup, sets):
+    """LSPI on each set (leaves [n_rows, n]), one after the other (seed by seed under a
+    vmap, as `offline.solve_sets` solves: a batched loop runs as long as its slowest seed)."""
+    na = int(setup.target_params.action_values.shape[0])
+
+    @jax.custom_batching.sequential_vmap
+    def solve(sets):
+        return jax.lax.map(lambda tr: lspi(tr, setup.basis, na, setup.lspi_config), sets)
+    return solve(sets)
+
+
+def seed_result(key: Array, setup: PairSetup) -> SeedResult:
+    """The matrix's rows for one seed of one pair (module docstring); jittable."""
+    (k_src, k_tgt, k_pol, k_greedy, k_fit, k_apply, k_rand, k_order, k_hand,
+     k_eval) = jax.random.split(key, 10)
+    tspec = setup.target_spec
+    S, sp, T, tp = setup.source, setup.source_params, setup.target, setup.target_params
+    n = setup.size(tspec.n_samples)
+    src = transfer.random_triplets(k_src, S, sp, setup.size(setup.source_spec.n_random))
+    tgt = tasks.to_triplets(tasks.random_transitions(
+        k_tgt, T, tp, setup.size(tspec.n_random), num_envs=tspec.num_envs), tp)
+    policy = source_policy(k_pol, setup)
+    greedy = transfer.policy_transitions(k_greedy, S, sp, *policy, n)
+    greedy_tr = tasks.to_triplets(greedy, sp)
+
+    state = setup.guarded.fit(k_fit, src, tgt)
+    kept, decision = setup.guarded.decide(k_apply, state, greedy_tr)
+    label = lambda x: transfer.label(x, T, tp)
+    searched = label(setup.search.apply(k_apply, state.inner, greedy_tr))
+    sets = {
+        "random": transfer.shuffle_rows(k_order, tasks.random_transitions(
+            k_rand, T, tp, n, num_envs=tspec.num_envs)),
+        "guarded": label(kept),
+        "unguarded": label(setup.unguarded.apply(k_apply, state.inner, greedy_tr)),
+        "search_plus_target": jax.tree.map(lambda a, b: jnp.concatenate([a, b])[:n],
+                                           label(tgt), searched),
+    }
+    if setup.hand_coded is not None:
+        hstate = setup.hand_coded.fit(None, greedy_tr, tgt)
+        sets["hand_coded"] = label(setup.hand_coded.apply(k_hand, hstate, greedy_tr))
+    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *[sets[r] for r in setup.rows])
+    res = _solve(setup, stacked)
+    na = int(tp.action_values.shape[0])
+    p = setup.preset
+    steps = jax.vmap(lambda w: jnp.mean(evaluate(
+        k_eval, T, tp, greedy_policy(setup.basis, na), w, p.n_eval_starts,
+        cap=p.cap).steps.astype(jnp.float32)))(res.weights)
+    return SeedResult(
+        control_steps=steps, converged=res.converged, iterations=res.iterations,
+        guard=decision, informative=state.inner.informative, ratio=state.inner.ratio,
+        source_reward=jnp.mean(greedy.r_t),
+        guarded_terminal_fraction=jnp.mean(sets["guarded"].terminated_t.astype(jnp.float32)))
+
+
+_SEED_FNS: dict = {}
+
+
+def _seed_fn(setup: PairSetup):
+    # One function object per pair and preset, so sweep.run's compile cache is reused.
+    k = (setup.pair, setup.preset)
+    if k not in _SEED_FNS:
+        _SEED_FNS[k] = lambda key: seed_result(key, setup)
+    return _SEED_FNS[k]
+
+
+def run_pair(setup: PairSetup, seeds, *, chunk: int, bar, on_chunk=None, label: str = "") -> dict:
+    """Sweeps `seed_result` of one pair over `seeds` in chunks, reporting each chunk.
+
+    Returns:
+        dict with `result` (SeedResult of NumPy arrays `[n_seeds, ...]`) and `wall_s`
+        (`first_chunk_incl_compile`, `total`).
+    """
+    seeds = np.asarray(seeds)
+    fn = _seed_fn(setup)
+    t_all = time.perf_counter()
+    wall, mark, n_done = {}, [t_all], [0]
+    n_chunks = -(-len(seeds) // chunk)
+    stage = [f"{label}chunk 1/{n_chunks} (compiles first)"]
+
+    def finish_chunk(block, out):
+        now = time.perf_counter()
+        wall.setdefault("first_chunk_incl_compile", now - mark[0])
+        wall["total"] = now - t_all
+        if on_chunk is not None:
+            on_chunk(block, jax.tree.map(np.asarray, out), dict(wall))
+        bar.update(len(block))
+        if not getattr(bar, "disable", False):  # --quiet and --json print nothing
+            bar.write(f"{label}{len(block)} seeds in {now - mark[0]:.0f} s", file=sys.stderr)
+        n_done[0] += 1
+        stage[0] = (f"{label}chunk {n_done[0] + 1}/{n_chunks}" if n_done[0] < n_chunks
+                    else f"{label}done")
+        mark[0] = time.perf_counter()
+
+    with heartbeat(bar, lambda: stage[0]):
+        result = sweep.run(fn, seeds, chunk=chunk, callback=finish_chunk)
+    wall["total"] = time.perf_counter() - t_all
+    return {"result": jax.tree.map(np.asarray, result), "wall_s": wall}
+
+
+def _interval(d: np.ndarray) -> tuple[float, float, float]:
+    s = stat(d)
+    mean, ci = s["mean"], s["ci95"] or 0.0
+    return mean, mean - ci, mean + ci
+
+
+def summarise_pair(setup: PairSetup, r: SeedResult) -> dict:
+    """A pair's report: per-row statistics, paired differences against random, the guard."""
+    steps = np.asarray(r.control_steps, np.float64)
+    rows = setup.rows
+    rand = steps[:, rows.index("random")]
+    diff = {}
+    for i, m in enumerate(rows):
+        if m == "random":
+            continue
+        mean, lo, hi = _interval(steps[:, i] - rand)
+        diff[m] = {**stat(steps[:, i] - rand), "low": lo, "high": hi,
+                   "significantly_below_random": bool(hi < 0),
+                   "significantly_above_random": bool(lo > 0)}
+    choices = np.asarray(r.guard.choice)
+    seeds_describe = [_guard.describe_guard(jax.tree.map(lambda x: x[i], r.guard))
+                      for i in range(len(choices))]
+    return {
+        "source": setup.source_spec.task, "target": setup.target_spec.label,
+        "n_samples": setup.size(setup.target_spec.n_samples), "rows": list(rows),
+        "control_steps": {m: stat(steps[:, i]) for i, m in enumerate(rows)},
+        "paired_difference_vs_random": diff,
+        "per_seed_control_steps": {m: np.round(steps[:, i], 1).tolist()
+                                   for i, m in enumerate(rows)},
+        "guard_choice": {c: int(np.sum(choices == k)) for k, c in enumerate(_guard.CANDIDATES)},
+        "guard_choice_per_seed": [_guard.CANDIDATES[int(c)] for c in choices],
+        "guard_describe_per_seed": seeds_describe,
+        "search_informative": int(np.sum(np.asarray(r.informative))),
+        "search_ratio": stat(np.asarray(r.ratio)),
+        "guarded_terminal_fraction": stat(np.asarray(r.guarded_terminal_fraction)),
+        "source_reward": stat(np.asarray(r.source_reward)),
+        "lspi_not_converged": {m: int(np.sum(~np.asarray(r.converged)[:, i]))
+                               for i, m in enumerate(rows)},
+    }
+
+
+def goals(pairs: dict) -> dict:
+    """The matrix's goals, checked on its summaries (a goal whose pairs did not run: None)."""
+    d = lambda p, m: pairs[p]["paired_difference_vs_random"].get(m)
+    no_negative = all(d(p, "guarded")["high"] >= 0 for p in pairs)
+
+    def kept(p):
+        if p not in pairs:
+            return None
+        g, h = pairs[p]["control_steps"]["guarded"]["mean"], pairs[p]["control_steps"]
+        return bool(g >= 0.8 * h["hand_coded"]["mean"] and d(p, "guarded")["low"] > 0)
+
+    earns = [p for p in pairs if d(p, "unguarded")["significantly_below_random"]
+             and d(p, "guarded")["high"] >= 0]
+    return {"no_negative_transfer": no_negative,
+            "gains_kept": {p: kept(p) for p in ("ip-cp", "ip-cpgym")},
+            "guard_earns_its_place": earns}
+
+
+_LABELS = {"guarded": "guarded search", "unguarded": "unguarded search",
+           "search_plus_target": "search + target data", "hand_coded": "hand-coded map"}
+
+
+def plot(res: dict, out_dir: pathlib.Path) -> list[str]:
+    """Writes `matrix.png`: pairs by rows, each cell the paired difference against random
+    (mean and 95% interval, control steps), coloured by the mean."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pairs = list(res["pairs"])
+    cols = [m for m in ROWS if m != "random"]
+    mean = np.full((len(pairs), len(cols)), np.nan)
+    text = [["n/a"] * len(cols) for _ in pairs]
+    for i, p in enumerate(pairs):
+        for j, m in enumerate(cols):
+            d = res["pairs"][p]["paired_difference_vs_random"].get(m)
+            if d is not None:
+                mean[i, j] = d["mean"]
+                star = "*" if d["significantly_below_random"] or d[
+                    "significantly_above_random"] else ""
+                text[i][j] = f"{d['mean']:+.0f}{star}\n[{d['low']:+.0f}, {d['high']:+.0f}]"
+    lim = max(np.nanmax(np.abs(mean)), 1.0) if np.isfinite(mean).any() else 1.0
+    fig, ax = plt.subplots(figsize=(2.0 * len(cols) + 2.5, 0.62 * len(pairs) + 1.6))
+    cmap = plt.get_cmap("RdBu").with_extremes(bad="0.85")
+    im = ax.imshow(np.ma.masked_invalid(mean), cmap=cmap, vmin=-lim, vmax=lim, aspect="auto")
+    for i in range(len(pairs)):
+        for j in range(len(cols)):
+            dark = np.isfinite(mean[i, j]) and abs(mean[i, j]) > 0.6 * lim
+            ax.text(j, i, text[i][j], ha="center", va="center", fontsize=7.5,
+                    color="white" if dark else "black")
+    rand = [res["pairs"][p]["control_steps"]["random"]["mean"] for p in pairs]
+    ax.set_yticks(range(len(pairs)), [f"{p} (random {r:.0f})" for p, r in zip(pairs, rand)])
+    ax.set_xticks(range(len(cols)), [_LABELS[m] for m in cols], fontsize=8)
+    fig.colorbar(im, ax=ax, label="steps minus random")
+    ax.set_title(f"Transfer matrix: paired difference against random target samples\n"
+                 f"{res['n_seeds']} seeds, 95% interval in brackets, * significant",
+                 fontsize=9)
+    fig.tight_layout()
+    path = out_dir / "matrix.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return [str(path)]
+
+
+def _report(res: dict) -> str:
+    cols = [m for m in ROWS if m != "random"]
+    lines = [f"transfer matrix: {res['n_seeds']} seeds, wall {res['wall_s']['total']:.0f} s",
+             "mean control steps; in brackets the paired difference against random samples "
+             "(mean+-95% CI)",
+             "pair".ljust(10) + "random".rjust(14) + "".join(f"{m:>26}" for m in cols)
+             + "  guard kept"]
+    for p, r in res["pairs"].items():
+        cells = []
+        for m in cols:
+            d = r["paired_difference_vs_random"].get(m)
+            cells.append("n/a" if d is None else
+                         f"{r['control_steps'][m]['mean']:.0f} ({fmt(d['mean'], d['ci95'])})")
+        rand = r["control_steps"]["random"]
+        kept = ", ".join(f"{c} {k}" for c, k in r["guard_choice"].items() if k)
+        lines.append(p.ljust(10) + fmt(rand["mean"], rand["ci95"]).rjust(14)
+                     + "".join(f"{c:>26}" for c in cells) + f"  {kept}")
+    lines.append(f"goals: {res['goals']}")
+    return "\n".join(lines)
+
+
+# The structure of a `SeedResult` (`checkpoint.stack`'s template).
+_LIKE = SeedResult(*SeedResult._fields)._replace(
+    guard=_guard.GuardDecision(*_guard.GuardDecision._fields))
+
+
+def matrix_job(args: argparse.Namespace) -> dict:
+    """`rbmtransfer run matrix`: the transfer matrix over `PAIRS` (module docstring).
+
+    Options: `--pairs a,b` (default all), `--seeds` (default 20), `--out` (default
+    experiments/results/matrix/), `--json`, `--quiet`, `--small` (tiny sizes: a smoke run),
+    `--chunk K` (seeds per compiled call, default `DEFAULT_CHUNK`), `--resume` (continue
+    each pair from `matrix_<pair>.partial.json`, or add seeds to its finished result).
+
+    JSON layout (`matrix.json`): `pairs`: pair -> `summarise_pair`'s report; `goals`;
+    `development` (the pairs and seeds the guard was tuned on); `n_seeds`; `preset`;
+    `wall_s` (per pair and total); `environment`; `plots`. Each pair's own
+    `matrix_<pair>.json` holds its per-seed raw results (`rbmtransfer.experiments.checkpoint`).
+    """
+    pairs = check_pairs(getattr(args, "pairs", None))
+    if args.seeds is not None and args.seeds < 2:
+        raise ValueError(f"--seeds must be at least 2 for a paired interval, got {args.seeds}")
+    for opt in ("save", "load"):
+        if getattr(args, opt, None):
+            raise ValueError(f"--{opt} is not supported by the matrix job")
+    small = bool(getattr(args, "small", False))
+    p = SMALL if small else Preset()
+    out_dir = pathlib.Path(args.out or os.path.join("experiments", "results", "matrix"))
+    show = not (args.quiet or args.json)
+    setups = [make_pair_setup(pair, p) for pair in pairs]  # gymnax missing: an error now
+    summaries, walls, n_seeds = {}, {}, 0
+    t0 = time.perf_counter()
+    for i, setup in enumerate(setups):
+        plan = checkpoint.plan(
+            out_dir / f"matrix_{setup.pair}.json",
+            {"experiment": "matrix", "pair": setup.pair, "small": small,
+             "preset": p._asdict()},
+            seeds=args.seeds, default_seeds=20, chunk=getattr(args, "chunk", None),
+            default_chunk=DEFAULT_CHUNK, resume=bool(getattr(args, "resume", False)))
+        todo = checkpoint.todo(plan)
+        bar = checkpoint.progress_bar(f"matrix {setup.pair} ({i + 1}/{len(setups)})", plan,
+                                      enabled=show)
+        wall = {}
+        if len(todo):
+            wall = run_pair(setup, todo, chunk=plan.chunk, bar=bar, label=f"{setup.pair}: ",
+                            on_chunk=lambda block, r, w: checkpoint.record(plan, block, r, w)
+                            )["wall_s"]
+        bar.close()
+        raw = checkpoint.results(plan, _LIKE)
+        summary = summarise_pair(setup, raw)
+        summary["wall_s"] = checkpoint.add_wall(plan.wall_s, wall)
+        walls[setup.pair] = summary["wall_s"].get("total", 0.0)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        checkpoint.write_final(plan, {"pair": setup.pair, **summary})
+        summaries[setup.pair] = summary
+        n_seeds = len(plan.seeds)
+    res = {"experiment": "matrix", "small": small, "n_seeds": n_seeds, "preset": p._asdict(),
+           "pairs": summaries, "goals": goals(summaries), "development": DEVELOPMENT,
+           "wall_s": {"per_pair": walls, "total": sum(walls.values()),
+                      "this_run": time.perf_counter() - t0}}
+    res["plots"] = plot(res, out_dir)
+    return write_results(res, out_dir / "matrix.json", _report, args)
