@@ -20,7 +20,7 @@ run: install-run
 	$(BIN)/rbmtransfer run ip-cp
 
 test: install-test
-	$(BIN)/python -m pytest -n 2 rbmtransfer tests --junitxml=$(VENV)/junit.xml
+	$(BIN)/python -m pytest -n 2 --dist loadgroup rbmtransfer tests --junitxml=$(VENV)/junit.xml
 
 # The declared lower bounds of pyproject.toml, installed exactly in a fresh venv, with the
 # test tools at their own lower bounds. Keep in step with pyproject.toml.
@@ -38,7 +38,7 @@ test-min:
 	$(MIN_VENV)/bin/python -m pip install -q $(MIN_DEPS) $(MIN_TEST_DEPS)
 	$(MIN_VENV)/bin/python -m pip install -q --no-deps -e .
 	$(MIN_VENV)/bin/python -m pip check
-	$(MIN_VENV)/bin/python -m pytest -n 2 rbmtransfer tests -p no:cacheprovider \
+	$(MIN_VENV)/bin/python -m pytest -n 2 --dist loadgroup rbmtransfer tests -p no:cacheprovider \
 		--ignore=tests/test_transfer_pipeline.py --ignore=tests/test_robustness.py
 
 clean:

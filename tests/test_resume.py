@@ -29,7 +29,11 @@ def _args(out, **kw):
     return argparse.Namespace(**base)
 
 
-@pytest.mark.parametrize("name", ["ip_cp", "robustness"])
+# Each job on one xdist worker with the other tests of its small sweep (`make test` runs
+# `--dist loadgroup`), so that the process compiles that sweep once.
+@pytest.mark.parametrize("name", [
+    pytest.param("ip_cp", marks=pytest.mark.xdist_group("ip_cp_small")),
+    pytest.param("robustness", marks=pytest.mark.xdist_group("robustness_small"))])
 def test_resume_after_an_interruption_gives_the_uninterrupted_result(tmp_path, monkeypatch, name):
     job, filename = JOBS[name]
     full = job(_args(tmp_path / "full"))

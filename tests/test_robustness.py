@@ -10,6 +10,9 @@ import pytest
 
 from rbmtransfer.experiments import robustness as rob
 
+# On the xdist worker of the resume test's robustness runs (the same compiled sweep).
+pytestmark = pytest.mark.xdist_group("robustness_small")
+
 
 @pytest.fixture(scope="module")
 def small_job(tmp_path_factory):

@@ -56,6 +56,8 @@ def _check_layout(res, preset):
     json.dumps(res)  # JSON-able
 
 
+# On the xdist worker of the resume test's IP->CP runs: the same 2-seed compiled sweep.
+@pytest.mark.xdist_group("ip_cp_small")
 def test_ip_cp_small_job_layout_files_and_same_seed_same_numbers(tmp_path, monkeypatch, capsys):
     preset = fig_preset.preset("ip_cp", small=True)
     res = figures.ip_cp_job(_args(tmp_path))
