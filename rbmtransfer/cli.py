@@ -134,6 +134,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"rbmtransfer: error: --seeds must be a positive integer, got {seeds}",
               file=sys.stderr)
         return 2
+    if getattr(args, "pairs", None) is not None and args.name != "matrix":
+        print(f"rbmtransfer: error: --pairs is an option of 'run matrix', not of "
+              f"'run {args.name}'", file=sys.stderr)
+        return 2
     if not getattr(args, "no_compile_cache", False):
         _runtime.enable_compilation_cache()
     try:

@@ -85,6 +85,11 @@ def test_an_unknown_pair_names_the_valid_ones(capsys):
     assert "cp-ip" in err and all(p in err for p in matrix.PAIRS)
 
 
+def test_pairs_given_to_another_job_is_an_error(capsys):
+    assert cli.main(["run", "ip-cp", "--pairs", "ip-cp", "--small"]) == 2
+    assert "--pairs is an option of 'run matrix'" in capsys.readouterr().err
+
+
 def test_check_pairs_keeps_the_matrix_order():
     assert matrix.check_pairs("ip-lp, ip-cp") == ("ip-cp", "ip-lp")
     assert matrix.check_pairs(None) == tuple(matrix.PAIRS)
