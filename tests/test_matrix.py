@@ -90,9 +90,19 @@ def test_pairs_given_to_another_job_is_an_error(capsys):
     assert "--pairs is an option of 'run matrix'" in capsys.readouterr().err
 
 
+def test_without_gymnax_the_default_pairs_leave_the_gymnax_pair_out(monkeypatch):
+    real = matrix.importlib.util.find_spec
+    monkeypatch.setattr(matrix.importlib.util, "find_spec",
+                        lambda name: None if name == "gymnax" else real(name))
+    assert matrix.check_pairs(None) == tuple(p for p in matrix.PAIRS if p != "ip-gxcp")
+    assert matrix.missing_package("ip-gxcp") == "gymnax"
+    assert matrix.check_pairs("ip-gxcp") == ("ip-gxcp",)  # asked for: its setup says why
+
+
 def test_check_pairs_keeps_the_matrix_order():
     assert matrix.check_pairs("ip-lp, ip-cp") == ("ip-cp", "ip-lp")
-    assert matrix.check_pairs(None) == tuple(matrix.PAIRS)
+    if matrix.missing_package("ip-gxcp") is None:
+        assert matrix.check_pairs(None) == tuple(matrix.PAIRS)
     with pytest.raises(ValueError, match="valid pairs"):
         matrix.check_pairs("")
 

@@ -27,6 +27,7 @@ gathers the summaries and `matrix.png` is the heat map of paired differences aga
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import os
 import pathlib
 import sys
@@ -87,6 +88,7 @@ class TargetSpec(NamedTuple):
         n_random: random target triplets the search and the guard learn from.
         num_envs: environments the random target samples are drawn from (L&P: 16, since
           256 environments of a few steps each stop before the pendulum falls).
+        needs: an optional package the target needs (None: none).
     """
     label: str
     make: Callable[[], tuple]
@@ -94,6 +96,7 @@ class TargetSpec(NamedTuple):
     n_samples: int
     n_random: int
     num_envs: int
+    needs: str | None = None
 
 
 def _gymnax_cartpole():
@@ -115,7 +118,7 @@ TARGETS = {
     "cp": TargetSpec("cp", lambda: tasks.make("cartpole"), "cartpole", 5000, 2000, 256),
     "cpgym": TargetSpec("cpgym", lambda: tasks.make("cartpole", "gymnasium"), "cartpole",
                         5000, 2000, 256),
-    "gxcp": TargetSpec("gxcp", _gymnax_cartpole, "cartpole", 5000, 2000, 256),
+    "gxcp": TargetSpec("gxcp", _gymnax_cartpole, "cartpole", 5000, 2000, 256, "gymnax"),
     "lp": TargetSpec("lp", lambda: tasks.make("lp_pendulum"), "lp", 1500, 1500, 16),
 }
 # pair -> (source, target, hand-coded action sign or None). The hand-coded map copies the
@@ -163,10 +166,17 @@ def scaled(n: int, p: Preset, least: int = 40) -> int:
 SMALL = Preset(n_eval_starts=2, cap=100, lspi_max_iterations=4, scale=0.08, sarsa_episodes=3)
 
 
+def missing_package(pair: str) -> str | None:
+    """The package a pair needs and this environment lacks (None: it can run)."""
+    needs = TARGETS[PAIRS[pair][1]].needs
+    return needs if needs and importlib.util.find_spec(needs) is None else None
+
+
 def check_pairs(pairs) -> tuple[str, ...]:
-    """The asked pairs (None: all), in `PAIRS` order; an unknown one names the valid ones."""
+    """The asked pairs (None: every pair whose packages are installed), in `PAIRS` order; an
+    unknown one names the valid ones."""
     if pairs is None:
-        return tuple(PAIRS)
+        return tuple(p for p in PAIRS if missing_package(p) is None)
     asked = [p.strip() for p in (pairs.split(",") if isinstance(pairs, str) else pairs)]
     unknown = [p for p in asked if p not in PAIRS]
     if unknown or not asked:
@@ -497,7 +507,8 @@ _LIKE = SeedResult(*SeedResult._fields)._replace(
 def matrix_job(args: argparse.Namespace) -> dict:
     """`rbmtransfer run matrix`: the transfer matrix over `PAIRS` (module docstring).
 
-    Options: `--pairs a,b` (default all), `--seeds` (default 20), `--out` (default
+    Options: `--pairs a,b` (default all; without gymnax installed, all but the gymnax
+    pair, which `skipped_pairs` names), `--seeds` (default 20), `--out` (default
     experiments/results/matrix/), `--json`, `--quiet`, `--small` (tiny sizes: a smoke run),
     `--chunk K` (seeds per compiled call, default `DEFAULT_CHUNK`), `--resume` (continue
     each pair from `matrix_<pair>.partial.json`, or add seeds to its finished result).
@@ -544,8 +555,11 @@ def matrix_job(args: argparse.Namespace) -> dict:
         checkpoint.write_final(plan, {"pair": setup.pair, **summary})
         summaries[setup.pair] = summary
         n_seeds = len(plan.seeds)
+    skipped = {q: f"needs {missing_package(q)}" for q in PAIRS
+               if q not in pairs and missing_package(q)}
     res = {"experiment": "matrix", "small": small, "n_seeds": n_seeds, "preset": p._asdict(),
-           "pairs": summaries, "goals": goals(summaries), "development": DEVELOPMENT,
+           "pairs": summaries, "skipped_pairs": skipped, "goals": goals(summaries),
+           "development": DEVELOPMENT,
            "wall_s": {"per_pair": walls, "total": sum(walls.values()),
                       "this_run": time.perf_counter() - t0}}
     res["plots"] = plot(res, out_dir)
