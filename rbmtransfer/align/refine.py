@@ -54,6 +54,7 @@ class RefinedState(NamedTuple):
         winner: [] int32 index of the winning restart.
         search: the `SearchState` the restarts started from.
         informative: [] bool, the search's verdict against its null.
+        ambiguous: [] bool, the search could not tell its choice from a rival.
         model: the target `RidgeDynamics` (the search's).
         target_data: [n, 2dt+1] the real target triplets.
     """
@@ -63,6 +64,7 @@ class RefinedState(NamedTuple):
     winner: Array
     search: _search.SearchState
     informative: Array
+    ambiguous: Array
     model: RidgeDynamics
     target_data: Array
 
@@ -260,6 +262,7 @@ def refine_from_search(key, st: _search.SearchState, source, target_data, source
     smap = sm.StateMap(p.matrix * r.pattern, p.offset * r.offset_mask, r.mapped, hard)
     return RefinedState(statemap=smap, choice=jax.tree.map(lambda x: x[w], starts),
                         losses=losses, winner=w, search=st, informative=st.informative,
+                        ambiguous=st.ambiguous,
                         model=st.model, target_data=target_data)
 
 

@@ -6,7 +6,9 @@ mappings of state variables and actions, and keep the one under which the model 
 the mapped source transitions. Here:
 
 - Candidates: every injective assignment of the source state variables to target variables,
-  each with a sign, and every map of source actions to target actions. Each candidate's
+  each with a sign, and every map of source actions to target actions; or, for wide
+  states, the survivors of a beam search over partial assignments (`beam_search`,
+  `SearchSettings.search`). Each candidate's
   per-variable scales are fitted for it: a coarse common scale first, then, for the `n_top`
   best candidates, coordinate descent over each variable's scale (`SearchSettings`). One
   source step may span 1 to `statemap.MAX_MODEL_STEPS` target-model steps (tasks with
@@ -21,7 +23,8 @@ the mapped source transitions. Here:
 - Null: the same search on the same source rows with their `s'` permuted across rows (no
   dynamics left to match). `state.informative` is `score / null_score < max_null_ratio`;
   when it is False, `describe(state)` says so and the mapping's fallback
-  (`rbmtransfer.align.fallback`) replaces the transferred samples.
+  (`rbmtransfer.align.fallback`) replaces the transferred samples. So it does when a rival
+  candidate scores as well as the choice (`state.ambiguous`).
 
 All candidates of a stage are scored in one vmapped call; `fit` and `apply` are pure and
 jittable and vmap over seeds. Every candidate family, grid and threshold is static.
@@ -29,6 +32,7 @@ jittable and vmap over seeds. Every candidate family, grid and threshold is stat
 from __future__ import annotations
 
 import itertools
+import math
 from typing import Any, NamedTuple
 
 import jax
@@ -78,11 +82,18 @@ class SearchState(NamedTuple):
         null_score: [] the best dynamics error of the same search on `s'`-permuted rows.
         ratio: [] `score / null_score`.
         informative: [] bool, `ratio < max_null_ratio`.
+        ambiguous: [] bool, a rival (`runner_up`) scores within
+          `SearchSettings.ambiguity_margin` of the choice: the data cannot tell them apart,
+          so the default fallback verdict (`fallback.trusted`) does not transfer.
+        runner_up: the best finalist that differs from the choice in slots, signs or
+          actions and is not its mirror image (the choice itself when there is none).
+        runner_up_score: [] its lexicographic score (inf when there is none).
         top: `Correspondence` [n_top, ...], the best candidates after the scale fit, best
           first (where `refined_mapping` starts).
         top_scores: [n_top] their lexicographic scores.
         discrete_scores: [n_discrete] best coarse-stage score per (slots, signs, actions)
-          candidate, in `candidate_family` order (a diagnostic).
+          candidate, in `candidate_family` order (beam: the survivors' family order; a
+          diagnostic).
         model: the fitted target `RidgeDynamics`.
         target_data: [n, 2dt+1] the real target triplets (fills and fallback).
     """
@@ -93,6 +104,9 @@ class SearchState(NamedTuple):
     null_score: Array
     ratio: Array
     informative: Array
+    ambiguous: Array
+    runner_up: Correspondence
+    runner_up_score: Array
     top: Correspondence
     top_scores: Array
     discrete_scores: Array
@@ -122,6 +136,15 @@ class SearchSettings(NamedTuple):
           "model_episodes", "real" or "off" (`rbmtransfer.align.fallback`).
         target_outcome: what "good in the target" means for the reward agreement:
           "terminated" (not terminated) or "reward" (reward above the data's midrange).
+        ambiguity_margin: `state.ambiguous` when the runner-up's lexicographic score is
+          within this fraction of the choice's.
+        search: which (slots, signs) the scale fit starts from: "exhaustive" (the whole
+          `candidate_family`), "beam" (`beam_search`: polynomial in the state widths; also
+          maps a source with more state variables than the target, dropping the rest) or
+          "auto" (exhaustive when the family holds at most `max_exhaustive` candidates, else
+          beam; a wider source is refused, since dropping variables is the user's call).
+        beam_width: partial assignments the beam keeps per step.
+        max_exhaustive: the largest family "auto" enumerates.
     """
     reward_aware: bool = True
     coarse_scales: tuple = (0.25, 0.5, 1.0, 2.0, 4.0)
@@ -134,7 +157,14 @@ class SearchSettings(NamedTuple):
     next_state: str = "mapped"
     fallback: str = "model_episodes"
     target_outcome: str = "terminated"
+    ambiguity_margin: float = 0.1
+    search: str = "auto"
+    beam_width: int = 16
+    max_exhaustive: int = 2500
 
+
+# How the discrete candidates are found (`SearchSettings.search`).
+SEARCHES = ("auto", "exhaustive", "beam")
 
 # MASTER's own form: scale 1, dynamics error alone (`master_mapping`).
 MASTER_SETTINGS = SearchSettings(reward_aware=False, coarse_scales=(1.0,), fine_octaves=0.0)
@@ -147,6 +177,7 @@ def check_settings(settings: SearchSettings) -> SearchSettings:
     check_choice("next_state", settings.next_state, ("mapped", "model"))
     check_choice("target_outcome", settings.target_outcome, ("terminated", "reward"))
     check_choice("fallback", settings.fallback, FALLBACKS)
+    check_choice("search", settings.search, SEARCHES)
     return settings._replace(coarse_scales=tuple(float(s) for s in settings.coarse_scales))
 
 
@@ -168,6 +199,10 @@ def _settings_rules(st: SearchSettings):
         ("max_null_ratio", is_number(st.max_null_ratio) and st.max_null_ratio > 0,
          "a positive number"),
         ("n_score_rows", is_count(st.n_score_rows), "a positive integer"),
+        ("ambiguity_margin", is_number(st.ambiguity_margin) and st.ambiguity_margin >= 0,
+         "a number >= 0"),
+        ("beam_width", is_count(st.beam_width), "a positive integer"),
+        ("max_exhaustive", is_count(st.max_exhaustive), "a positive integer"),
     )
 
 
@@ -176,7 +211,28 @@ def check_widths(ds: int, dt: int) -> None:
     if ds > dt:
         raise ValueError(f"cannot map {ds} source state variables injectively into {dt} target "
                          "variables; the source must not have more state variables than the "
-                         "target")
+                         "target, or use SearchSettings(search=\"beam\"), which maps each "
+                         "target variable from one source variable and drops the rest")
+
+
+def action_maps(n_sa: int, n_ta: int) -> np.ndarray:
+    """[n_ta ** n_sa, n_sa] int32 every map of source actions to target actions (the last
+    source action varies fastest)."""
+    maps = list(itertools.product(range(n_ta), repeat=n_sa))
+    return np.asarray(maps, np.int32).reshape(len(maps), n_sa)
+
+
+def family_size(ds: int, dt: int, n_sa: int, n_ta: int) -> int:
+    """The number of candidates of `candidate_family(ds, dt, n_sa, n_ta)` (0 when ds > dt)."""
+    return math.perm(dt, ds) * 2 ** ds * n_ta ** n_sa if ds <= dt else 0
+
+
+def resolve_search(settings: SearchSettings, ds: int, dt: int, n_sa: int, n_ta: int) -> str:
+    """"exhaustive" or "beam": what `settings.search` means for these widths."""
+    if settings.search != "auto":
+        return settings.search
+    small = family_size(ds, dt, n_sa, n_ta) <= settings.max_exhaustive
+    return "exhaustive" if small or ds > dt else "beam"
 
 
 def candidate_family(ds: int, dt: int, n_sa: int, n_ta: int) -> Correspondence:
@@ -187,18 +243,15 @@ def candidate_family(ds: int, dt: int, n_sa: int, n_ta: int) -> Correspondence:
     432
     """
     check_widths(ds, dt)
-    slots, signs, actions = [], [], []
-    for sl in itertools.permutations(range(dt), ds):
-        for sg in itertools.product((1.0, -1.0), repeat=ds):
-            for ac in itertools.product(range(n_ta), repeat=n_sa):
-                slots.append(sl)
-                signs.append(sg)
-                actions.append(ac)
-    n = len(slots)
-    return Correspondence(np.asarray(slots, np.int32).reshape(n, ds),
-                          np.asarray(signs, np.float32).reshape(n, ds),
-                          np.ones((n, ds), np.float32),
-                          np.asarray(actions, np.int32).reshape(n, n_sa),
+    maps = action_maps(n_sa, n_ta)
+    states = [(sl, sg) for sl in itertools.permutations(range(dt), ds)
+              for sg in itertools.product((1.0, -1.0), repeat=ds)]
+    n_state, n_am = len(states), maps.shape[0]
+    slots = np.asarray([sl for sl, _ in states], np.int32).reshape(n_state, ds)
+    signs = np.asarray([sg for _, sg in states], np.float32).reshape(n_state, ds)
+    n = n_state * n_am
+    return Correspondence(np.repeat(slots, n_am, 0), np.repeat(signs, n_am, 0),
+                          np.ones((n, ds), np.float32), np.tile(maps, (n_state, 1)),
                           np.ones((n,), np.int32))
 
 
@@ -218,16 +271,23 @@ def with_choice(state: SearchState, choice: Correspondence) -> SearchState:
     return state._replace(choice=choice, statemap=to_statemap(choice, dt, n_ta))
 
 
+def _words(c: Correspondence, sn, tn) -> str:
+    """One hard candidate in words: "t2 <- +0.771 x s0; ...; actions a0 -> a2, ..."
+    (source variables without a slot are left out)."""
+    parts = [f"{tn[int(j)]} <- {'+' if g > 0 else '-'}{k:.3g} x {sn[i]}"
+             for i, (j, g, k) in enumerate(zip(c.slots, c.signs, c.scales)) if j >= 0]
+    acts = ", ".join(f"a{i} -> a{int(j)}" for i, j in enumerate(c.actions))
+    return f"{'; '.join(parts)}; actions {acts}"
+
+
 def describe(state: SearchState, source_names=None, target_names=None) -> str:
     """The chosen correspondence and its verdict in plain words (host side, one seed), e.g.
     "t2 <- +0.771 x s0; t3 <- +0.5 x s1; actions a0 -> a2, a1 -> a0; ... far better than
-    its null (...)" or "... it is NO better than its null (...)"."""
-    c = jax.tree.map(np.asarray, state.choice)
+    its null (...)" or "... it is NO better than its null (...)", and, when the fit is
+    ambiguous, "ambiguous: the runner-up ... scores within X% of it"."""
+    c, ru = (jax.tree.map(np.asarray, x) for x in (state.choice, state.runner_up))
     sn = source_names or [f"s{i}" for i in range(len(c.slots))]
-    tn = target_names or [f"t{j}" for j in range(int(np.max(c.slots)) + 1)]
-    parts = [f"{tn[int(j)]} <- {'+' if g > 0 else '-'}{k:.3g} x {sn[i]}"
-             for i, (j, g, k) in enumerate(zip(c.slots, c.signs, c.scales))]
-    acts = ", ".join(f"a{i} -> a{int(j)}" for i, j in enumerate(c.actions))
+    tn = target_names or [f"t{j}" for j in range(state.statemap.matrix.shape[0])]
     ratio = float(state.ratio)
     verdict = (f"it explains the mapped source transitions far better than its null "
                f"(score {float(state.score):.3g} vs {float(state.null_score):.3g}, ratio "
@@ -236,8 +296,15 @@ def describe(state: SearchState, source_names=None, target_names=None) -> str:
                f"{float(state.null_score):.3g}, ratio {ratio:.2f}): the source's dynamics do "
                "not match the target's under any candidate; transferred samples would be "
                "noise")
-    return f"{'; '.join(parts)}; actions {acts}; reward agreement " \
-           f"{float(state.reward_agreement):.2f}; {verdict}."
+    text = f"{_words(c, sn, tn)}; reward agreement {float(state.reward_agreement):.2f}; " \
+           f"{verdict}"
+    if bool(state.ambiguous):
+        best = float(state.top_scores[0])
+        gap = 100.0 * (float(state.runner_up_score) - best) / max(abs(best), 1e-12)
+        text += (f"; ambiguous: the runner-up ({_words(ru, sn, tn)}) scores within "
+                 f"{gap:.1f}% of it, so the data cannot tell the two apart and the "
+                 "fallback does not trust it")
+    return text + "."
 
 
 class _SharedRolloutScorer(NamedTuple):
@@ -327,10 +394,80 @@ def _lexicographic(dyn: Array, ba: Array, ba_ref: Array, tolerance: float) -> Ar
 
 def _state_family(family: Correspondence, n_am: int):
     """The distinct (slots, signs) of `family` (its action maps vary fastest) and the
-    distinct action maps."""
+    distinct action maps (the leaves may be traced: a beam's survivors)."""
     n = family.slots.shape[0] // n_am
-    take = lambda x: np.asarray(x)[::n_am][:n]
-    return take(family.slots), take(family.signs), np.asarray(family.actions)[:n_am]
+    take = lambda x: jnp.asarray(x)[::n_am][:n]
+    return take(family.slots), take(family.signs), jnp.asarray(family.actions)[:n_am]
+
+
+class Beam(NamedTuple):
+    """Partial assignments of `beam_search` (slot -1: not assigned yet, or dropped)."""
+    slots: Array              # [b, ds] int32
+    signs: Array              # [b, ds] float32
+    scores: Array             # [b] lexicographic score of the partial map
+
+
+def _partial_scores(scorer: _SharedRolloutScorer, slots: Array, signs: Array, amaps: Array,
+                    coarse: tuple, tolerance: float) -> Array:
+    """[c] lexicographic score of partial maps `slots`, `signs` [c, ds]: the coarse stage's
+    score (best common coarse scale and action map) on the mapped variables only."""
+    c, ds = slots.shape
+    g = len(coarse)
+    sc = jnp.tile(jnp.asarray(coarse, jnp.float32), c)[:, None] * jnp.ones((1, ds))
+    dyn, _, ba = _chunked_map(lambda a, b, k: scorer(a, b, k, amaps),
+                              (jnp.repeat(slots, g, 0), jnp.repeat(signs, g, 0), sc), 16)
+    tot = _lexicographic(dyn, ba, jnp.max(ba), tolerance)           # [c * g, n_am]
+    return jnp.min(tot.reshape(c, g * amaps.shape[0]), axis=1)
+
+
+def _beam_step(scorer: _SharedRolloutScorer, beam: Beam, t: int, width: int, amaps: Array,
+               coarse: tuple, tolerance: float) -> Beam:
+    """Step `t`: every member takes every free option with either sign, the best `width`
+    survive. With ds <= dt, source variable t takes a free target slot; else target
+    variable t takes a free source variable (MASTER's direction)."""
+    b, ds = beam.slots.shape
+    dt = scorer.dt
+    n_opt = max(ds, dt)
+    opt = jnp.tile(jnp.repeat(jnp.arange(n_opt), 2), b)             # [b * 2 n_opt]
+    sign = jnp.tile(jnp.asarray([1.0, -1.0], jnp.float32), b * n_opt)
+    member = jnp.repeat(jnp.arange(b), 2 * n_opt)
+    src, tgt = (jnp.full_like(opt, t), opt) if ds <= dt else (opt, jnp.full_like(opt, t))
+    old = beam.slots[member]
+    rows = jnp.arange(old.shape[0])
+    valid = (old[rows, src] < 0) & ~jnp.any(old == tgt[:, None], axis=1)
+    slots = old.at[rows, src].set(tgt)
+    signs = beam.signs[member].at[rows, src].set(sign)
+    scores = jnp.where(valid, _partial_scores(scorer, slots, signs, amaps, coarse, tolerance),
+                       jnp.inf)
+    _, keep = jax.lax.top_k(-scores, width)
+    return Beam(slots[keep], signs[keep], scores[keep])
+
+
+def _beam_widths(ds: int, dt: int, width: int) -> list:
+    """The beam's size after each step (static): never more than the partial maps there are,
+    so every survivor is a valid assignment."""
+    n_opt, sizes, b = max(ds, dt), [], 1
+    for t in range(min(ds, dt)):
+        b = min(width, b * 2 * (n_opt - t))
+        sizes.append(b)
+    return sizes
+
+
+def beam_search(scorer: _SharedRolloutScorer, ds: int, n_sa: int,
+                settings: SearchSettings) -> Correspondence:
+    """The (slots, signs) survivors of a beam search over partial assignments, each with
+    every action map: a family (leaves [beam * n_am, ...], action maps fastest) for the
+    coarse stage. Its cost grows polynomially in the state widths."""
+    amaps = jnp.asarray(action_maps(n_sa, scorer.n_ta))
+    beam = Beam(-jnp.ones((1, ds), jnp.int32), jnp.ones((1, ds), jnp.float32),
+                jnp.zeros((1,), jnp.float32))
+    for t, width in enumerate(_beam_widths(ds, scorer.dt, settings.beam_width)):
+        beam = _beam_step(scorer, beam, t, width, amaps, settings.coarse_scales,
+                          settings.tolerance)
+    b, n_am = beam.slots.shape[0], amaps.shape[0]
+    return Correspondence(jnp.repeat(beam.slots, n_am, 0), jnp.repeat(beam.signs, n_am, 0),
+                          jnp.ones((b * n_am, ds), jnp.float32), jnp.tile(amaps, (b, 1)),
+                          jnp.ones((b * n_am,), jnp.int32))
 
 
 class CoarseStage(NamedTuple):
@@ -359,6 +496,9 @@ class SearchResult(NamedTuple):
     top: Correspondence       # leaves [k, ...], best first
     top_scores: Array         # [k] lexicographic
     discrete_scores: Array    # [n_disc]
+    runner_up: Correspondence
+    runner_up_score: Array    # [] lexicographic; inf when no finalist is a rival
+    ambiguous: Array          # [] bool
 
 
 def _coarse_stage(scorer: _SharedRolloutScorer, family: Correspondence, coarse: tuple,
@@ -437,20 +577,48 @@ def _sweep_variable(scorer: _SharedRolloutScorer, fin: Finalists, i: Array, fact
     return Finalists(cur, dyn[r, j], ba[r, j], ba_ref)
 
 
-def _rank(fin: Finalists, tolerance: float, discrete_scores: Array) -> SearchResult:
-    """The finalists best first, and the best of them."""
+def _rivals(top: Correspondence) -> Array:
+    """[k] bool: finalist i differs from the best (`top` row 0) in slots, signs or actions
+    and is not its mirror image (same slots, every sign flipped: a mirror-symmetric target
+    explains both equally, and either transfers as well)."""
+    best = jax.tree.map(lambda x: x[0], top)
+    differs = lambda x, y: jnp.any(x != y[None], axis=1)
+    mirror = (jnp.all(top.slots == best.slots[None], axis=1)
+              & jnp.all(top.signs == -best.signs[None], axis=1))
+    return (differs(top.slots, best.slots) | differs(top.signs, best.signs)
+            | differs(top.actions, best.actions)) & ~mirror
+
+
+def _rank(fin: Finalists, tolerance: float, margin: float,
+          discrete_scores: Array) -> SearchResult:
+    """The finalists best first, the best of them, and its runner-up."""
     tot = _lexicographic(fin.dyn, fin.agreement, fin.best_agreement, tolerance)
     order = jnp.argsort(tot)
     best = order[0]
+    top, top_scores = jax.tree.map(lambda x: x[order], fin.candidates), tot[order]
+    rival_scores = jnp.where(_rivals(top), top_scores, jnp.inf)
+    ru = jnp.argmin(rival_scores)
+    ru_score = rival_scores[ru]
     return SearchResult(choice=jax.tree.map(lambda x: x[best], fin.candidates),
                         score=fin.dyn[best], agreement=fin.agreement[best],
-                        top=jax.tree.map(lambda x: x[order], fin.candidates),
-                        top_scores=tot[order], discrete_scores=discrete_scores)
+                        top=top, top_scores=top_scores, discrete_scores=discrete_scores,
+                        runner_up=jax.tree.map(lambda x: x[ru], top), runner_up_score=ru_score,
+                        ambiguous=ru_score <= top_scores[0] + margin * jnp.abs(top_scores[0]))
 
 
-def _search(scorer: _SharedRolloutScorer, family: Correspondence,
+def _candidates(scorer: _SharedRolloutScorer, ds: int, n_sa: int,
+                settings: SearchSettings) -> Correspondence:
+    """The discrete family the coarse stage scores: enumerated, or a beam's survivors."""
+    if resolve_search(settings, ds, scorer.dt, n_sa, scorer.n_ta) == "exhaustive":
+        return candidate_family(ds, scorer.dt, n_sa, scorer.n_ta)
+    return beam_search(scorer, ds, n_sa, settings)
+
+
+def _search(scorer: _SharedRolloutScorer, ds: int, n_sa: int,
             settings: SearchSettings) -> SearchResult:
-    """The two-stage search on one set of rows: the coarse stage, then the scale fit."""
+    """The search on one set of rows: the candidates, the coarse stage, then the scale
+    fit."""
+    family = _candidates(scorer, ds, n_sa, settings)
     coarse = _coarse_stage(scorer, family, settings.coarse_scales, settings.tolerance)
     fin = _finalists(family, settings.coarse_scales, coarse, settings.n_top)
     plan = _sweep_plan(family.slots.shape[1], settings.fine_octaves, settings.sweeps)
@@ -458,7 +626,8 @@ def _search(scorer: _SharedRolloutScorer, family: Correspondence,
         fin, _ = jax.lax.scan(
             lambda f, inp: (_sweep_variable(scorer, f, *inp, settings.tolerance), None),
             fin, plan)
-    return _rank(fin, settings.tolerance, coarse.discrete_scores)
+    return _rank(fin, settings.tolerance, settings.ambiguity_margin,
+                 coarse.discrete_scores)
 
 
 def _num_actions(params) -> int:
@@ -545,12 +714,11 @@ def search_core(key: Array, source: Array, target_data: Array, source_task, sour
     setup = _scoring_setup(k_rows, source, target_data, source_task, source_params, target,
                            target_params, settings, model, use_reward)
     scorer = setup.scorer
-    family = candidate_family(source_task.state_dim, target.state_dim,
-                              _num_actions(source_params), scorer.n_ta)
     # The real rows and the null's, searched in one vmapped call.
     both = jax.tree.map(lambda a, b: jnp.stack([a, b]), (scorer.rows, scorer.thresholds),
                         _null_rows(k_null, setup, use_reward))
-    out = jax.vmap(lambda r, t: _search(scorer._replace(rows=r, thresholds=t), family,
+    out = jax.vmap(lambda r, t: _search(scorer._replace(rows=r, thresholds=t),
+                                        source_task.state_dim, _num_actions(source_params),
                                         settings))(*both)
     res, null = (jax.tree.map(lambda x: x[i], out) for i in range(2))
     ratio = res.score / jnp.maximum(null.score, 1e-12)
@@ -558,7 +726,9 @@ def search_core(key: Array, source: Array, target_data: Array, source_task, sour
                                                                scorer.n_ta),
                        score=res.score, reward_agreement=res.agreement,
                        null_score=null.score, ratio=ratio,
-                       informative=ratio < settings.max_null_ratio, top=res.top,
+                       informative=ratio < settings.max_null_ratio,
+                       ambiguous=res.ambiguous, runner_up=res.runner_up,
+                       runner_up_score=res.runner_up_score, top=res.top,
                        top_scores=res.top_scores, discrete_scores=res.discrete_scores,
                        model=scorer.mstate, target_data=target_data)
 
@@ -583,12 +753,15 @@ def search_mapping(source, source_params, target, target_params,
         `with_fallback(..., settings.fallback)`.
 
     Raises:
-        ValueError: (at once) more source than target state variables, bad settings; (in
+        ValueError: (at once) more source than target state variables for an exhaustive
+          search, bad settings; (in
           `fit`, before any compile) triplets of the wrong width, fewer than 2 source rows or
           too few target rows for the model, non-finite values.
     """
     settings = check_settings(settings)
-    check_widths(source.state_dim, target.state_dim)
+    if resolve_search(settings, source.state_dim, target.state_dim,
+                      _num_actions(source_params), _num_actions(target_params)) == "exhaustive":
+        check_widths(source.state_dim, target.state_dim)
     model = ridge_dynamics() if model is None else model
 
     def fit_core(key, src, tgt):
