@@ -21,11 +21,13 @@ SCALES = np.array([2.0, 0.5], np.float32)
 ACTION_PERM = np.array([1, 0])
 
 
-def transformed_copy(base, base_params, scales=SCALES):
-    """`base` seen through the transform above, built from the base task's own functions."""
-    gain = jnp.asarray(SIGNS * scales)
-    perm = jnp.asarray(PERM)
-    inv = jnp.asarray(np.argsort(PERM))
+def transformed_copy(base, base_params, scales=SCALES, perm=PERM, signs=SIGNS,
+                     action_perm=ACTION_PERM):
+    """`base` seen through the transform above (or another one given), built from the base
+    task's own functions."""
+    gain = jnp.asarray(np.asarray(signs, np.float32) * np.asarray(scales, np.float32))
+    inv = jnp.asarray(np.argsort(perm))
+    perm = jnp.asarray(perm)
 
     def to_src(s):
         return gain * s[perm]
@@ -34,7 +36,7 @@ def transformed_copy(base, base_params, scales=SCALES):
         return (x / gain)[inv]
 
     params = base_params._replace(
-        action_values=jnp.asarray(base_params.action_values)[jnp.asarray(ACTION_PERM)])
+        action_values=jnp.asarray(base_params.action_values)[jnp.asarray(action_perm)])
 
     def dynamics(key, s, a, p):
         return to_src(base.dynamics(key, to_base(s), a, p))

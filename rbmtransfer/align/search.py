@@ -51,6 +51,9 @@ Array = jax.Array
 
 # A lexicographic loss: what a candidate outside the reward-agreement band adds to its score.
 _OUT_OF_BAND = 1e6
+# Scores below this fraction of the null's are near-perfect fits: the ambiguity margin is
+# taken relative to this floor there, not to the (noise-sized) score itself.
+NOISE_FLOOR = 0.01
 
 
 class Correspondence(NamedTuple):
@@ -137,14 +140,16 @@ class SearchSettings(NamedTuple):
         target_outcome: what "good in the target" means for the reward agreement:
           "terminated" (not terminated) or "reward" (reward above the data's midrange).
         ambiguity_margin: `state.ambiguous` when the runner-up's lexicographic score is
-          within this fraction of the choice's.
+          within this fraction of the choice's (`is_ambiguous`).
         search: which (slots, signs) the scale fit starts from: "exhaustive" (the whole
           `candidate_family`), "beam" (`beam_search`: polynomial in the state widths; also
           maps a source with more state variables than the target, dropping the rest) or
-          "auto" (exhaustive when the family holds at most `max_exhaustive` candidates, else
-          beam; a wider source is refused, since dropping variables is the user's call).
-        beam_width: partial assignments the beam keeps per step.
-        max_exhaustive: the largest family "auto" enumerates.
+          "auto" (exhaustive up to `max_exhaustive` (slots, signs) state maps, which covers
+          every pair of up to 4 variables, else beam; a wider source is refused, since
+          dropping variables is the user's call).
+        beam_width: partial assignments the beam keeps per step (narrower beams lose the
+          right one: a partial map is judged with the other variables unknown).
+        max_exhaustive: the most (slots, signs) state maps "auto" enumerates.
     """
     reward_aware: bool = True
     coarse_scales: tuple = (0.25, 0.5, 1.0, 2.0, 4.0)
@@ -159,8 +164,8 @@ class SearchSettings(NamedTuple):
     target_outcome: str = "terminated"
     ambiguity_margin: float = 0.1
     search: str = "auto"
-    beam_width: int = 16
-    max_exhaustive: int = 2500
+    beam_width: int = 64
+    max_exhaustive: int = 512
 
 
 # How the discrete candidates are found (`SearchSettings.search`).
@@ -222,16 +227,17 @@ def action_maps(n_sa: int, n_ta: int) -> np.ndarray:
     return np.asarray(maps, np.int32).reshape(len(maps), n_sa)
 
 
-def family_size(ds: int, dt: int, n_sa: int, n_ta: int) -> int:
-    """The number of candidates of `candidate_family(ds, dt, n_sa, n_ta)` (0 when ds > dt)."""
-    return math.perm(dt, ds) * 2 ** ds * n_ta ** n_sa if ds <= dt else 0
+def state_maps(ds: int, dt: int) -> int:
+    """The number of (slots, signs) of `candidate_family` (0 when ds > dt): what the coarse
+    stage's cost grows with, since the action maps share each state map's rollouts."""
+    return math.perm(dt, ds) * 2 ** ds if ds <= dt else 0
 
 
-def resolve_search(settings: SearchSettings, ds: int, dt: int, n_sa: int, n_ta: int) -> str:
+def resolve_search(settings: SearchSettings, ds: int, dt: int) -> str:
     """"exhaustive" or "beam": what `settings.search` means for these widths."""
     if settings.search != "auto":
         return settings.search
-    small = family_size(ds, dt, n_sa, n_ta) <= settings.max_exhaustive
+    small = state_maps(ds, dt) <= settings.max_exhaustive
     return "exhaustive" if small or ds > dt else "beam"
 
 
@@ -498,7 +504,6 @@ class SearchResult(NamedTuple):
     discrete_scores: Array    # [n_disc]
     runner_up: Correspondence
     runner_up_score: Array    # [] lexicographic; inf when no finalist is a rival
-    ambiguous: Array          # [] bool
 
 
 def _coarse_stage(scorer: _SharedRolloutScorer, family: Correspondence, coarse: tuple,
@@ -589,8 +594,7 @@ def _rivals(top: Correspondence) -> Array:
             | differs(top.actions, best.actions)) & ~mirror
 
 
-def _rank(fin: Finalists, tolerance: float, margin: float,
-          discrete_scores: Array) -> SearchResult:
+def _rank(fin: Finalists, tolerance: float, discrete_scores: Array) -> SearchResult:
     """The finalists best first, the best of them, and its runner-up."""
     tot = _lexicographic(fin.dyn, fin.agreement, fin.best_agreement, tolerance)
     order = jnp.argsort(tot)
@@ -602,14 +606,20 @@ def _rank(fin: Finalists, tolerance: float, margin: float,
     return SearchResult(choice=jax.tree.map(lambda x: x[best], fin.candidates),
                         score=fin.dyn[best], agreement=fin.agreement[best],
                         top=top, top_scores=top_scores, discrete_scores=discrete_scores,
-                        runner_up=jax.tree.map(lambda x: x[ru], top), runner_up_score=ru_score,
-                        ambiguous=ru_score <= top_scores[0] + margin * jnp.abs(top_scores[0]))
+                        runner_up=jax.tree.map(lambda x: x[ru], top), runner_up_score=ru_score)
+
+
+def is_ambiguous(best: Array, runner_up: Array, null: Array, margin: float) -> Array:
+    """[] bool: the runner-up's score is within `margin` of the best's, the best counted as
+    at least `NOISE_FLOOR` of the null's score (below it, gaps are fitting noise)."""
+    ref = jnp.maximum(jnp.abs(best), NOISE_FLOOR * jnp.abs(null))
+    return runner_up <= best + margin * ref
 
 
 def _candidates(scorer: _SharedRolloutScorer, ds: int, n_sa: int,
                 settings: SearchSettings) -> Correspondence:
     """The discrete family the coarse stage scores: enumerated, or a beam's survivors."""
-    if resolve_search(settings, ds, scorer.dt, n_sa, scorer.n_ta) == "exhaustive":
+    if resolve_search(settings, ds, scorer.dt) == "exhaustive":
         return candidate_family(ds, scorer.dt, n_sa, scorer.n_ta)
     return beam_search(scorer, ds, n_sa, settings)
 
@@ -626,8 +636,7 @@ def _search(scorer: _SharedRolloutScorer, ds: int, n_sa: int,
         fin, _ = jax.lax.scan(
             lambda f, inp: (_sweep_variable(scorer, f, *inp, settings.tolerance), None),
             fin, plan)
-    return _rank(fin, settings.tolerance, settings.ambiguity_margin,
-                 coarse.discrete_scores)
+    return _rank(fin, settings.tolerance, coarse.discrete_scores)
 
 
 def _num_actions(params) -> int:
@@ -727,7 +736,9 @@ def search_core(key: Array, source: Array, target_data: Array, source_task, sour
                        score=res.score, reward_agreement=res.agreement,
                        null_score=null.score, ratio=ratio,
                        informative=ratio < settings.max_null_ratio,
-                       ambiguous=res.ambiguous, runner_up=res.runner_up,
+                       ambiguous=is_ambiguous(res.top_scores[0], res.runner_up_score,
+                                              null.score, settings.ambiguity_margin),
+                       runner_up=res.runner_up,
                        runner_up_score=res.runner_up_score, top=res.top,
                        top_scores=res.top_scores, discrete_scores=res.discrete_scores,
                        model=scorer.mstate, target_data=target_data)
@@ -759,8 +770,7 @@ def search_mapping(source, source_params, target, target_params,
           too few target rows for the model, non-finite values.
     """
     settings = check_settings(settings)
-    if resolve_search(settings, source.state_dim, target.state_dim,
-                      _num_actions(source_params), _num_actions(target_params)) == "exhaustive":
+    if resolve_search(settings, source.state_dim, target.state_dim) == "exhaustive":
         check_widths(source.state_dim, target.state_dim)
     model = ridge_dynamics() if model is None else model
 

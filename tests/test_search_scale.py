@@ -1,0 +1,281 @@
+"""The scalable search: the beam equals the enumeration where both run, synthetic 4- and
+8-variable pairs behind a secret transform are recovered (or flagged ambiguous), a source
+wider than the target is mapped, and a tie between rivals is flagged."""
+import importlib.util
+import pathlib
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rbmtransfer import align, tasks, transfer
+from rbmtransfer.align import search as search_module
+from rbmtransfer.align.search import Correspondence, SearchSettings
+from rbmtransfer.tasks._base import make_task
+
+
+def _test_align():
+    # The suite imports test files by path (--import-mode=importlib), so load the sibling
+    # module that holds the transform the same way.
+    path = pathlib.Path(__file__).with_name("test_align.py")
+    spec = importlib.util.spec_from_file_location("_test_align_helpers", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+transformed_copy = _test_align().transformed_copy
+
+# Forces that break Cart-Pole's mirror symmetry, so exactly one correspondence is right.
+ASYMMETRIC_FORCES = jnp.array([-10.0, 0.0, 5.0], jnp.float32)
+
+
+class SecretTransform(NamedTuple):
+    """Source variable i = signs[i] * scales[i] * base variable perm[i]; source action a is
+    base action action_perm[a] (the search must find slots perm, signs, 1 / scales)."""
+    perm: np.ndarray
+    signs: np.ndarray
+    scales: np.ndarray
+    action_perm: np.ndarray
+
+
+def secret_transform(seed: int, d: int, n_actions: int) -> SecretTransform:
+    rng = np.random.default_rng(seed)
+    return SecretTransform(rng.permutation(d), rng.choice([-1.0, 1.0], d).astype(np.float32),
+                           rng.uniform(0.3, 3.0, d).astype(np.float32),
+                           rng.permutation(n_actions))
+
+
+def asymmetric_cartpole():
+    cp, p = tasks.make("cartpole")
+    return cp, p._replace(action_values=ASYMMETRIC_FORCES)
+
+
+class TwinParams(NamedTuple):
+    action_values: jax.Array
+    max_steps: int
+    reset_low: jax.Array
+    reset_high: jax.Array
+
+
+def twin_cartpole():
+    """Two different Cart-Poles side by side (8 variables), both carts pushed by one force;
+    the second pole is longer and heavier."""
+    cp, p = asymmetric_cartpole()
+    q = p._replace(length=1.0, masspole=0.3)
+
+    def dynamics(key, s, a, pp):
+        # The forces come from `pp`: a transformed copy reorders them.
+        f = lambda x, par: cp.dynamics(key, x, a, par._replace(action_values=pp.action_values))
+        return jnp.concatenate([f(s[:4], p), f(s[4:], q)])
+
+    def reward(s, a, s2, pp):
+        return cp.reward(s[:4], a, s2[:4], p) + cp.reward(s[4:], a, s2[4:], q)
+
+    def terminated(s2, pp):
+        return cp.terminated(s2[:4], p) | cp.terminated(s2[4:], q)
+
+    box = jnp.full((8,), 0.05, jnp.float32)
+    return (make_task("twin_cartpole", 8, dynamics, reward, terminated),
+            TwinParams(ASYMMETRIC_FORCES, 3000, -box, box))
+
+
+def synthetic_pair(base, bp, tr: SecretTransform, seed: int, n_src: int, n_tgt: int):
+    src_task, sp = transformed_copy(base, bp, tr.scales, tr.perm, tr.signs, tr.action_perm)
+    k1, k2 = jax.random.split(jax.random.key(seed))
+    return (src_task, sp, transfer.random_triplets(k1, src_task, sp, n_src),
+            transfer.random_triplets(k2, base, bp, n_tgt))
+
+
+def recovered(c: Correspondence, tr: SecretTransform) -> tuple[bool, bool]:
+    """(slots, signs and actions exact; every scale within 10% of the truth)."""
+    c = jax.tree.map(np.asarray, c)
+    exact = (np.array_equal(c.slots, tr.perm) and np.array_equal(c.signs, tr.signs)
+             and np.array_equal(c.actions, tr.action_perm))
+    return exact, exact and bool(np.all(np.abs(c.scales * tr.scales - 1.0) < 0.1))
+
+
+# Small settings: the tests compare searches and check recovery, not the tuned defaults.
+SMALL = SearchSettings(n_score_rows=300, n_top=4, sweeps=1, coarse_scales=(0.5, 1.0, 2.0),
+                       fine_octaves=1.0)
+
+
+def _same_choice(a, b):
+    jax.tree.map(np.testing.assert_array_equal, a.choice, b.choice)
+    np.testing.assert_allclose(float(a.score), float(b.score), rtol=1e-5)
+
+
+def test_beam_equals_the_enumeration_on_ip_to_cp():
+    ip, ipp = tasks.make("pendulum")
+    cp, cpp = tasks.make("cartpole")
+    k1, k2, k3 = jax.random.split(jax.random.key(0), 3)
+    src = transfer.random_triplets(k1, ip, ipp, 1500)
+    tgt = transfer.random_triplets(k2, cp, cpp, 2000)
+    fits = [align.search_mapping(ip, ipp, cp, cpp, SMALL._replace(search=s)).fit(k3, src, tgt)
+            for s in ("exhaustive", "beam")]
+    _same_choice(*fits)
+    # IP->CP's best rival (its mirror image aside) is far behind: not ambiguous.
+    assert bool(fits[0].informative) and not bool(fits[0].ambiguous)
+    assert "ambiguous" not in align.describe(fits[0])
+
+
+def test_auto_enumerates_small_families_and_beams_wide_ones():
+    st = search_module.check_settings(SearchSettings())
+    assert search_module.state_maps(2, 4) == 48                                # IP->CP
+    assert search_module.state_maps(4, 4) == 384
+    assert search_module.resolve_search(st, 2, 4) == "exhaustive"
+    assert search_module.resolve_search(st, 4, 4) == "exhaustive"
+    assert search_module.resolve_search(st, 5, 5) == "beam"                    # 3840
+    assert search_module.resolve_search(st, 8, 8) == "beam"
+    # A wider source is the user's call: refused unless the beam is asked for.
+    assert search_module.resolve_search(st, 4, 2) == "exhaustive"
+    assert search_module.resolve_search(st._replace(search="beam"), 4, 2) == "beam"
+    assert search_module._beam_widths(2, 4, 16) == [8, 16]
+    assert search_module._beam_widths(4, 2, 16) == [8, 16]
+    with pytest.raises(ValueError, match="unknown search .sinkhorn."):
+        search_module.check_settings(SearchSettings(search="sinkhorn"))
+    with pytest.raises(ValueError, match=r"SearchSettings\.beam_width must be a positive"):
+        search_module.check_settings(SearchSettings(beam_width=0))
+
+
+def twin_decays():
+    """Two identical, independent decaying variables pushed by one force: swapping them
+    explains the data exactly as well, so the search cannot tell the two apart."""
+    def dynamics(key, s, a, p):
+        return 0.9 * s + 0.05 * p.action_values[a]
+
+    box = jnp.ones((2,), jnp.float32)
+    return (make_task("twin_decays", 2, dynamics, lambda s, a, s2, p: jnp.float32(0.0),
+                      lambda s2, p: jnp.bool_(False)),
+            TwinParams(jnp.array([-1.0, 0.0, 0.5], jnp.float32), 50, -box, box))
+
+
+def test_a_tie_between_rivals_is_flagged_and_not_trusted():
+    task, p = twin_decays()
+    k1, k2 = jax.random.split(jax.random.key(1))
+    src = transfer.random_triplets(k1, task, p, 1000)
+    tgt = transfer.random_triplets(k2, task, p, 1000)
+    m = align.search_mapping(task, p, task, p, SMALL._replace(reward_aware=False,
+                                                               fallback="real"))
+    st = m.fit(jax.random.key(2), src, tgt)
+    assert bool(st.informative) and bool(st.ambiguous)
+    slots = {tuple(np.asarray(st.choice.slots)), tuple(np.asarray(st.runner_up.slots))}
+    assert slots == {(0, 1), (1, 0)}
+    assert "ambiguous: the runner-up" in align.describe(st)
+    # The default verdict does not transfer an ambiguous fit.
+    np.testing.assert_array_equal(m.apply(jax.random.key(3), st, src[:20]), tgt[:20])
+
+
+def _finalists(scores, slots, signs, actions):
+    n = len(scores)
+    c = Correspondence(jnp.asarray(slots, jnp.int32), jnp.asarray(signs, jnp.float32),
+                       jnp.ones((n, 2)), jnp.asarray(actions, jnp.int32), jnp.ones(n, jnp.int32))
+    return search_module.Finalists(c, jnp.asarray(scores, jnp.float32), jnp.full(n, 0.5),
+                                   jnp.float32(0.5))
+
+
+def test_the_runner_up_is_the_best_rival_and_the_mirror_is_no_rival():
+    # Row 1 is row 0's mirror image (every sign flipped) at the same score; row 2 differs in
+    # its actions only, 5% behind; row 3 swaps the slots.
+    slots = [[0, 1], [0, 1], [0, 1], [1, 0]]
+    signs = [[1, -1], [-1, 1], [1, -1], [1, -1]]
+    actions = [[0, 1], [1, 0], [0, 0], [0, 1]]
+    res = search_module._rank(_finalists([1.0, 1.0, 1.05, 1.5], slots, signs, actions),
+                              0.005, jnp.zeros(4))
+    assert float(res.runner_up_score) == pytest.approx(1.05)
+    np.testing.assert_array_equal(res.runner_up.actions, [0, 0])
+    # Only the mirror is left: no rival at all.
+    res = search_module._rank(_finalists([1.0, 1.0], slots[:2], signs[:2], actions[:2]),
+                              0.005, jnp.zeros(2))
+    assert float(res.runner_up_score) == np.inf
+    jax.tree.map(np.testing.assert_array_equal, res.runner_up,
+                 jax.tree.map(lambda x: x[0], res.top))
+
+
+def test_ambiguity_margin_by_hand():
+    amb = lambda b, r, n: bool(search_module.is_ambiguous(jnp.float32(b), jnp.float32(r),
+                                                          jnp.float32(n), 0.1))
+    assert amb(1.0, 1.05, 100.0) and not amb(1.0, 1.2, 100.0)       # within 10% of 1.0
+    assert not amb(1.0, np.inf, 100.0)
+    # A near-perfect fit (1e-4, null 1): the margin is 10% of the floor 0.01 = 1e-3.
+    assert amb(1e-4, 9e-4, 1.0) and not amb(1e-4, 1.2e-3, 1.0)
+
+
+def pendulum_with_a_passenger():
+    """The asymmetric pendulum with a third variable that decays on its own: a source wider
+    than the pendulum, whose extra variable has no target counterpart."""
+    pend, p = tasks.make("pendulum")
+    p = p._replace(action_values=jnp.array([-10.0, 4.0], jnp.float32))
+    box = jnp.concatenate([p.reset_high, jnp.ones((1,), jnp.float32)])
+
+    def dynamics(key, s, a, pp):
+        own = pend.dynamics(key, s[:2], a, p._replace(action_values=pp.action_values))
+        return jnp.concatenate([own, 0.5 * s[2:]])
+
+    task = make_task("pendulum_passenger", 3, dynamics,
+                     lambda s, a, s2, pp: pend.reward(s[:2], a, s2[:2], p),
+                     lambda s2, pp: pend.terminated(s2[:2], p))
+    return task, TwinParams(p.action_values, p.max_steps, -box, box), pend, p
+
+
+def test_a_wider_source_maps_each_target_variable_from_one_source_variable():
+    base3, p3, pend, pp = pendulum_with_a_passenger()
+    tr = SecretTransform(np.array([2, 0, 1]), np.array([1.0, -1.0, 1.0], np.float32),
+                         np.array([1.0, 2.0, 0.5], np.float32), np.array([1, 0]))
+    src_task, sp = transformed_copy(base3, p3, tr.scales, tr.perm, tr.signs, tr.action_perm)
+    k1, k2 = jax.random.split(jax.random.key(4))
+    src = transfer.random_triplets(k1, src_task, sp, 1500)
+    tgt = transfer.random_triplets(k2, pend, pp, 1500)
+    with pytest.raises(ValueError, match='search="beam"'):
+        align.search_mapping(src_task, sp, pend, pp)
+    # Scales are not checked: without the reward, the nearly linear random pendulum data
+    # hold both variables' scales only up to a common factor.
+    m = align.search_mapping(src_task, sp, pend, pp, SMALL._replace(search="beam",
+                                                                     reward_aware=False))
+    st = m.fit(jax.random.key(5), src, tgt)
+    c = jax.tree.map(np.asarray, st.choice)
+    # Source variable 0 is the passenger (dropped); 1 and 2 are the pendulum's 0 and 1.
+    np.testing.assert_array_equal(c.slots, [-1, 0, 1])
+    np.testing.assert_array_equal(c.signs[1:], tr.signs[1:])
+    np.testing.assert_array_equal(c.actions, tr.action_perm)
+    assert bool(st.informative) and " x s0" not in align.describe(st)
+    assert m.apply(jax.random.key(6), st, src[:7]).shape == (7, 5)
+
+
+def test_beam_equals_the_enumeration_on_the_pendulum_pair():
+    base, bp = _test_align().asymmetric_pendulum()
+    tr = SecretTransform(np.array([1, 0]), np.array([-1.0, 1.0], np.float32),
+                         np.array([2.0, 0.5], np.float32), np.array([1, 0]))
+    src_task, sp, src, tgt = synthetic_pair(base, bp, tr, 7, 1500, 1500)
+    fits = [align.search_mapping(src_task, sp, base, bp, SMALL._replace(search=s))
+            .fit(jax.random.key(0), src, tgt) for s in ("exhaustive", "beam")]
+    _same_choice(*fits)
+    assert recovered(fits[1].choice, tr)[0]
+
+
+def confidently_wrong(st, tr: SecretTransform) -> bool:
+    """The fit would be transferred (informative, not ambiguous) yet its slots, signs or
+    actions are wrong: what the ambiguity flag exists to prevent."""
+    return bool(st.informative & ~st.ambiguous) and not recovered(st.choice, tr)[0]
+
+
+@pytest.mark.parametrize("search", ["exhaustive", "beam"])
+def test_cartpole_behind_a_secret_transform_is_recovered(search):
+    base, bp = asymmetric_cartpole()
+    tr = secret_transform(1, 4, 3)
+    src_task, sp, src, tgt = synthetic_pair(base, bp, tr, 1, 3000, 2000)
+    st = align.search_mapping(src_task, sp, base, bp, SearchSettings(search=search)).fit(
+        jax.random.key(1), src, tgt)
+    assert recovered(st.choice, tr)[0] and bool(st.informative)
+
+
+def test_twin_cartpoles_behind_a_secret_transform_are_never_confidently_wrong():
+    base, bp = twin_cartpole()
+    tr = secret_transform(0, 8, 3)
+    src_task, sp, src, tgt = synthetic_pair(base, bp, tr, 0, 2000, 1500)
+    st = align.search_mapping(src_task, sp, base, bp, SMALL._replace(
+        search="beam", beam_width=4, n_score_rows=200)).fit(jax.random.key(0), src, tgt)
+    assert st.choice.slots.shape == (8,)
+    assert not confidently_wrong(st, tr)
