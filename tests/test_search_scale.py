@@ -279,3 +279,19 @@ def test_twin_cartpoles_behind_a_secret_transform_are_never_confidently_wrong():
         search="beam", beam_width=4, n_score_rows=200)).fit(jax.random.key(0), src, tgt)
     assert st.choice.slots.shape == (8,)
     assert not confidently_wrong(st, tr)
+
+
+def test_the_beam_under_vmap_equals_a_loop():
+    base, bp = _test_align().asymmetric_pendulum()
+    tr = SecretTransform(np.array([1, 0]), np.array([-1.0, 1.0], np.float32),
+                         np.array([2.0, 0.5], np.float32), np.array([1, 0]))
+    src_task, sp, src, tgt = synthetic_pair(base, bp, tr, 8, 800, 800)
+    m = align.search_mapping(src_task, sp, base, bp, SMALL._replace(
+        search="beam", beam_width=4, n_score_rows=200, reward_aware=False))
+    keys = jax.random.split(jax.random.key(9), 2)
+    batched = jax.vmap(m.fit, (0, None, None))(keys, src, tgt)
+    for i in range(2):
+        one = m.fit(keys[i], src, tgt)
+        jax.tree.map(np.testing.assert_array_equal, one.choice,
+                     jax.tree.map(lambda x: x[i], batched.choice))
+        np.testing.assert_array_equal(one.ambiguous, batched.ambiguous[i])
