@@ -15,12 +15,15 @@ transitions. Each learner is an `rbmtransfer.mapping.Mapping` (`fit(key, source,
   (`paired`).
 - `with_fallback`: any mapping whose fit can be judged uninformative, with random episodes
   in the fitted target model (`model_task`) or the real target rows instead (`fallback`).
+- `guarded_mapping`: a guard over any mapping that judges its transferred samples from target
+  data alone (`guard`).
 - `statemap`: the map representation and the scores.
 """
 from rbmtransfer.align import (
     adapter,
     dynamics,
     fallback,
+    guard,
     model_task,
     paired,
     refine,
@@ -29,6 +32,14 @@ from rbmtransfer.align import (
 )
 from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics, ridge_dynamics
 from rbmtransfer.align.fallback import FALLBACKS, with_fallback
+from rbmtransfer.align.guard import (
+    GuardDecision,
+    GuardLearner,
+    GuardSettings,
+    GuardState,
+    describe_guard,
+    guarded_mapping,
+)
 from rbmtransfer.align.model_task import ModelTaskParams
 from rbmtransfer.align.paired import PairedState, nearest_rows, paired_rbm_mapping
 from rbmtransfer.align.refine import RefinedState, RefineSettings, refined_mapping
@@ -45,10 +56,11 @@ from rbmtransfer.align.search import (
 from rbmtransfer.align.statemap import StateMap
 
 __all__ = [
-    "FALLBACKS", "MASTER_SETTINGS", "Correspondence", "DynamicsModel", "ModelTaskParams",
-    "PairedState", "RefineSettings", "RefinedState", "RidgeDynamics", "SearchSettings",
-    "SearchState", "StateMap", "adapter", "candidate_family", "describe", "dynamics",
-    "fallback", "master_mapping", "model_task", "nearest_rows", "paired", "paired_rbm_mapping",
-    "refine", "refined_mapping", "ridge_dynamics", "search", "search_mapping", "statemap",
-    "with_fallback",
+    "FALLBACKS", "MASTER_SETTINGS", "Correspondence", "DynamicsModel", "GuardDecision",
+    "GuardLearner", "GuardSettings", "GuardState", "ModelTaskParams", "PairedState",
+    "RefineSettings", "RefinedState", "RidgeDynamics", "SearchSettings", "SearchState",
+    "StateMap", "adapter", "candidate_family", "describe", "describe_guard", "dynamics",
+    "fallback", "guard", "guarded_mapping", "master_mapping", "model_task", "nearest_rows",
+    "paired", "paired_rbm_mapping", "refine", "refined_mapping", "ridge_dynamics", "search",
+    "search_mapping", "statemap", "with_fallback",
 ]

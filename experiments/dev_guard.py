@@ -1,0 +1,147 @@
+"""The transfer guard (`rbmtransfer.align.guard`) on development pairs and seeds (never the
+reported seeds 0-19).
+
+    python experiments/dev_guard.py [pair ...] [--seeds 500,501,502]
+    python experiments/dev_guard.py --cost
+
+Pairs: `ip-cp` (pendulum SARSA policy -> Cart-Pole), `lp-cp` (L&P pendulum, LSPI on 1000
+random episodes -> Cart-Pole), `ip-lp` (pendulum -> L&P pendulum), each set up as
+`rbmtransfer run matrix` sets it up (5000 samples into Cart-Pole, 1500 into L&P). Per seed:
+the search (`search_mapping`, default settings) wrapped by the guard; the guard's choice and model
+returns; and, to judge the guard only (never inside it), the real LSPI result of each
+candidate set and of random target samples (the target's own learner, real evaluation).
+Writes `experiments/results/dev_guard.json`.
+"""
+import argparse
+import json
+import pathlib
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rbmtransfer import environment_info, tasks, transfer
+from rbmtransfer.align import guard
+from rbmtransfer.experiments import matrix
+from rbmtransfer.rl.evaluation import evaluate
+from rbmtransfer.rl.lspi import lspi
+from rbmtransfer.rl.policy import greedy_policy
+
+OUT = pathlib.Path(__file__).resolve().parent / "results" / "dev_guard.json"
+PAIRS = matrix.DEVELOPMENT["pairs"]
+
+
+def run_pair(pair, seeds):
+    """The guard on one development pair, with `run matrix`'s tasks, learners, source
+    policies and sizes (`matrix.make_pair_setup`) and this script's own key schedule."""
+    setup = matrix.make_pair_setup(pair)
+    src_task, sp, tt, tp = setup.source, setup.source_params, setup.target, setup.target_params
+    learner = guard.GuardLearner(setup.basis, setup.lspi_config)
+    na = int(tp.action_values.shape[0])
+    tspec = setup.target_spec
+    n = tspec.n_samples
+    guarded = {"search": setup.guarded}
+    if pair == "ip-cp":
+        guarded["hand_coded"] = guard.guarded_mapping(setup.hand_coded, tt, tp, learner)
+    rows = []
+    for seed in seeds:
+        t0 = time.perf_counter()
+        k_s, k_t, k_fit, k_pol, k_greedy, k_apply, k_rand, k_eval = jax.random.split(
+            jax.random.key(seed), 8)
+        src = transfer.random_triplets(k_s, src_task, sp, setup.source_spec.n_random)
+        tgt = tasks.to_triplets(tasks.random_transitions(k_t, tt, tp, tspec.n_random,
+                                                         num_envs=tspec.num_envs), tp)
+        policy = matrix.source_policy(k_pol, setup)
+        greedy = tasks.to_triplets(transfer.policy_transitions(k_greedy, src_task, sp, *policy,
+                                                               n), sp)
+        t_prep = time.perf_counter() - t0
+
+        def real(tr):
+            w = lspi(tr, learner.basis, na, learner.config).weights
+            ev = evaluate(k_eval, tt, tp, greedy_policy(learner.basis, na), w, 10, cap=3000)
+            return float(jnp.mean(ev.steps.astype(jnp.float32)))
+
+        rand = real(tasks.random_transitions(k_rand, tt, tp, n, num_envs=tspec.num_envs))
+        row = {"pair": pair, "seed": int(seed), "random": rand, "prep_s": round(t_prep, 1)}
+        for iname, g in guarded.items():
+            t1 = time.perf_counter()
+            st = jax.block_until_ready(g.fit(k_fit, src, tgt))
+            t_fit = time.perf_counter() - t1
+            t1 = time.perf_counter()
+            out, dec = jax.block_until_ready(g.decide(k_apply, st, greedy))
+            t_dec = time.perf_counter() - t1
+            cands = g.candidates(k_apply, st, greedy)
+            reals = [real(transfer.label(c, tt, tp)) for c in cands]
+            row[iname] = {"choice": guard.CANDIDATES[int(dec.choice)],
+                          "model_returns": np.round(np.asarray(dec.model_returns), 2).tolist(),
+                          "model_in_box": np.round(np.asarray(dec.rollout_in_box), 2).tolist(),
+                          "terminal_fraction": np.round(np.asarray(dec.terminal_fraction),
+                                                        4).tolist(),
+                          "real_terminal_fraction": round(float(dec.real_terminal_fraction), 4),
+                          "real": dict(zip(guard.CANDIDATES, reals)),
+                          "guarded": reals[int(dec.choice)],
+                          "fit_s": round(t_fit, 2), "decide_s": round(t_dec, 2),
+                          "describe": guard.describe_guard(dec)}
+            if iname == "search":
+                row[iname]["informative"] = bool(st.inner.informative)
+            print(pair, seed, iname, row[iname]["choice"], "model", row[iname]["model_returns"],
+                  "real", {k: round(v) for k, v in row[iname]["real"].items()}, "random",
+                  round(rand), f"fit {t_fit:.1f}s decide {t_dec:.1f}s", flush=True)
+        rows.append(row)
+    return rows
+
+
+def cost(n_seeds=4, n=5000):
+    """The guard's added time per seed on IP->CP (hand-coded inner map: its own cost is nil):
+    eager with compile, eager again, and vmapped over `n_seeds` seeds (with compile, again)."""
+    ip, ipp = tasks.make("pendulum")
+    cp, cpp = tasks.make("cartpole")
+    setup = matrix.make_pair_setup("ip-cp")
+    g = guard.guarded_mapping(setup.hand_coded, cp, cpp,
+                              guard.GuardLearner(setup.basis, setup.lspi_config))
+    keys = jax.random.split(jax.random.key(600), n_seeds)
+    src = jax.vmap(lambda k: transfer.random_triplets(k, ip, ipp, n))(keys)
+    tgt = jax.vmap(lambda k: transfer.random_triplets(k, cp, cpp, 2000))(keys)
+    st = jax.vmap(g.fit)(keys, src, tgt)
+    one = jax.tree.map(lambda x: x[0], st)
+    # Jitted around the vmap, as `rbmtransfer.sweep.run` runs seeds (an un-jitted vmap runs
+    # op by op).
+    vmapped = jax.jit(jax.vmap(g.decide))
+    out = {}
+    for label, fn in (("eager_first", lambda: g.decide(keys[0], one, src[0])),
+                      ("eager_again", lambda: g.decide(keys[1], one, src[0])),
+                      ("vmap_first", lambda: vmapped(keys, st, src)),
+                      ("vmap_again", lambda: vmapped(keys, st, src))):
+        t = time.perf_counter()
+        jax.block_until_ready(fn())
+        out[label] = time.perf_counter() - t
+    out["vmap_first_per_seed"] = out["vmap_first"] / n_seeds
+    out["vmap_again_per_seed"] = out["vmap_again"] / n_seeds
+    print({k: round(v, 2) for k, v in out.items()})
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("pairs", nargs="*", default=list(PAIRS))
+    ap.add_argument("--cost", action="store_true", help="time the guard instead")
+    ap.add_argument("--seeds", default="500,501,502")
+    args = ap.parse_args()
+    if args.cost:
+        cost()
+        return
+    seeds = [int(s) for s in args.seeds.split(",")]
+    rows = []
+    for pair in args.pairs:
+        rows += run_pair(pair, seeds)
+    OUT.parent.mkdir(parents=True, exist_ok=True)
+    # NaN (a candidate not compared) is written as null: strict JSON.
+    nan_free = json.loads(json.dumps(rows), parse_constant=lambda c: None)
+    OUT.write_text(json.dumps({"environment": environment_info(), "seeds": seeds,
+                               "rows": nan_free}, indent=1, allow_nan=False))
+    print(f"wrote {OUT}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,472 @@
+"""`guarded_mapping`: judge a mapping's transferred samples from target data only.
+
+A mapping can be right and its samples still useless: source policy samples that never
+reach the target's failure region hold no terminal row, and LSPI learns nothing about
+failure from them. The guard wraps any `rbmtransfer.mapping.Mapping`. Its `apply` builds
+candidate sets of the requested size from the same source rows (`CANDIDATES`;
+`settings.candidates` picks those compared):
+
+- "transferred": the inner mapping's output, as it is;
+- "mixed": a random `mix_fraction` of those rows replaced by rows of "model_episodes";
+- "target_data": the real random target triplets, in order, repeated to the size;
+- "model_episodes": uniform-random-action episodes in the fitted target model, started at
+  the real target states and run until the target's `terminated` (as
+  `rbmtransfer.align.model_task` runs them); nothing from the source.
+
+Model-based policy selection: the target learner (LSPI, at most `lspi_iterations`) is
+solved on the same `n_solve` random rows of each labelled candidate; each greedy policy is
+rolled out for `horizon` steps in the fitted target model from `n_starts` real target states
+(rows of the target data), with the target's own reward and termination. The first
+candidate in `CANDIDATES` order whose mean return is within `min_gain` (relative) of the best
+is kept: ties go to the source. Only the random target triplets decide: no real rollout and
+no LSPI result on the real target.
+
+The model is fitted on the random target triplets and is trusted inside the box of their
+states (`RidgeDynamics.low`/`high`); outside it the polynomial extrapolates (and is clipped
+one box-width out). `GuardDecision.rollout_in_box` records the share of each rollout's
+steps inside that box, beside the coverage of each set (terminal rows, reward spread)
+against the real random target samples. `describe_guard` says all of it in words.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, Callable, NamedTuple
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rbmtransfer import transfer
+from rbmtransfer._checks import (
+    check_array,
+    check_key,
+    check_params,
+    check_positive,
+    check_task,
+    is_traced,
+)
+from rbmtransfer.align import statemap as sm
+from rbmtransfer.align.adapter import min_target_rows
+from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics, ridge_dynamics
+from rbmtransfer.mapping import Mapping
+from rbmtransfer.rl.lspi import LSPIConfig, check_basis, check_config, lspi
+from rbmtransfer.rl.policy import greedy_policy
+
+Array = jax.Array
+
+# In order of preference on a tie: source-informed first, then real target data, then the
+# model's own (on IP->L&P dev seed 501 model episodes and real data tied in the model, and
+# gave 6 and 3000 real steps).
+CANDIDATES = ("transferred", "mixed", "target_data", "model_episodes")
+
+
+class GuardLearner(NamedTuple):
+    """The target's learner: LSPI on `basis` with `config` (its validated setting, e.g.
+    `cartpole_basis()`, `LSPIConfig(gamma=0.95)`; L&P: ridge 1e-8, solver "qr")."""
+    basis: Any
+    config: LSPIConfig
+
+
+class GuardSettings(NamedTuple):
+    """Static settings of `guarded_mapping` (hashable).
+
+    Attributes:
+        enabled: False: `apply` returns the inner mapping's output exactly.
+        n_solve: rows of each candidate LSPI is solved on (a random subset, the same rows of
+          each; bounds the cost).
+        lspi_iterations: the guard's LSPI iteration cap (replaces `config.max_iterations`).
+        n_starts: real target states each policy is rolled out from in the model.
+        horizon: model steps per rollout (200 and `min_gain` 0.1: on dev seeds 500-502 they
+          kept IP->CP's transferred set and refused L&P->CP's and IP->L&P's, 9 of 9).
+        candidates: the candidates compared, in `CANDIDATES` order with "transferred"
+          first ("mixed" is opt-in: on IP->CP dev seeds 500-502 the search's samples mixed
+          with model episodes gave 398-691 real steps against 2070-2422, unseen by the model).
+        model_envs: episodes run side by side for "model_episodes" (few, so that they run
+          long enough to fail: 256 episodes of 1000 rows in all stop 4 steps from the start).
+        mix_fraction: share of the "mixed" set's rows taken from "model_episodes".
+        min_gain: a candidate replaces an earlier one only if its model return beats it by
+          more than `min_gain` times the largest absolute return.
+    """
+    enabled: bool = True
+    n_solve: int = 2000
+    lspi_iterations: int = 10
+    n_starts: int = 32
+    horizon: int = 200
+    candidates: tuple = ("transferred", "target_data", "model_episodes")
+    model_envs: int = 16
+    mix_fraction: float = 0.5
+    min_gain: float = 0.1
+
+
+class GuardState(NamedTuple):
+    """What `fit` learns (a pytree; leading seed axis when vmapped).
+
+    Attributes:
+        inner: the inner mapping's state.
+        model: the target `RidgeDynamics` fitted on the target triplets.
+        target_data: [n, 2dt+1] the real random target triplets.
+    """
+    inner: Any
+    model: RidgeDynamics
+    target_data: Array
+
+
+class GuardDecision(NamedTuple):
+    """Why `decide` kept the set it kept (a pytree; leading seed axis when vmapped).
+
+    Attributes:
+        choice: [] int32 index into `CANDIDATES`.
+        enabled: [] bool, False when the guard is off (then only the coverage is filled).
+        model_returns: [4] mean return of each candidate's greedy policy in the model (NaN
+          for a candidate not in `settings.candidates`; so are the next two).
+        model_steps: [4] mean steps before the model's state terminated (or `horizon`).
+        rollout_in_box: [4] share of those steps inside the model's data box.
+        terminal_fraction: [4] share of terminal rows in each candidate set.
+        reward_std: [4] standard deviation of each set's rewards.
+        real_terminal_fraction: [] the same for the real random target triplets.
+        real_reward_std: [] likewise.
+    """
+    choice: Array
+    enabled: Array
+    model_returns: Array
+    model_steps: Array
+    rollout_in_box: Array
+    terminal_fraction: Array
+    reward_std: Array
+    real_terminal_fraction: Array
+    real_reward_std: Array
+
+
+class GuardedMapping(NamedTuple):
+    """A `Mapping` (`name`, `fit`, `apply`) plus `decide(key, state, source) -> (triplets
+    [p, 2dt+1], GuardDecision)` (`apply` is `decide(...)[0]`) and `candidates(key, state,
+    source) -> [4, p, 2dt+1]`, the sets `decide` chose from. `.mapping` is the plain
+    `Mapping`."""
+    name: str
+    fit: Callable
+    apply: Callable
+    decide: Callable
+    candidates: Callable
+
+    @property
+    def mapping(self) -> Mapping:
+        return Mapping(self.name, self.fit, self.apply)
+
+
+def check_settings(st: GuardSettings) -> GuardSettings:
+    """Clear errors for bad settings (at factory time)."""
+    if not isinstance(st, GuardSettings):
+        raise ValueError(f"settings must be a GuardSettings, got {type(st).__name__}")
+    if not isinstance(st.enabled, bool):
+        raise ValueError(f"settings.enabled must be True or False, got {st.enabled!r}")
+    for f in ("n_solve", "lspi_iterations", "n_starts", "horizon", "model_envs"):
+        check_positive(f"settings.{f}", getattr(st, f), integer=True)
+    mix = st.mix_fraction
+    if isinstance(mix, bool) or not isinstance(mix, (int, float)) or not 0 < mix < 1:
+        raise ValueError(f"settings.mix_fraction must be a number in (0, 1), got {mix!r}")
+    gain = st.min_gain
+    if isinstance(gain, bool) or not isinstance(gain, (int, float)) or not (
+            0 <= gain < math.inf):
+        raise ValueError(f"settings.min_gain must be a finite number >= 0, got {gain!r}")
+    cands = tuple(st.candidates) if isinstance(st.candidates, (tuple, list)) else None
+    if (not cands or cands[0] != "transferred" or len(set(cands)) != len(cands)
+            or len(cands) < 2 or any(c not in CANDIDATES for c in cands)
+            or list(cands) != sorted(cands, key=CANDIDATES.index)):
+        raise ValueError(f"settings.candidates must be 'transferred' and at least one of "
+                         f"{CANDIDATES[1:]}, in that order, got {st.candidates!r}")
+    return st._replace(candidates=cands)
+
+
+def _coverage(tr) -> tuple[Array, Array]:
+    """([] share of terminal rows, [] reward standard deviation) of labelled `Transitions`."""
+    return jnp.mean(tr.terminated_t.astype(jnp.float32)), jnp.std(tr.r_t)
+
+
+def choose(returns: Array, min_gain: float) -> Array:
+    """[] int32: the first candidate whose return [c] is within `min_gain * max|returns|` of
+    the best (ties go to the earlier, more source-informed candidate); NaN: not compared.
+
+    >>> int(choose(jnp.array([26.0, 190.0, 200.0]), 0.1)), int(choose(jnp.array(
+    ...     [195.0, jnp.nan, 200.0]), 0.1))
+    (1, 0)
+    """
+    used = ~jnp.isnan(returns)
+    best = jnp.max(jnp.where(used, returns, -jnp.inf))
+    tol = min_gain * jnp.max(jnp.where(used, jnp.abs(returns), 0.0)) + 1e-6
+    ok = used & (returns >= best - tol)
+    return jnp.argmax(ok).astype(jnp.int32)
+
+
+def _step(model: DynamicsModel, mstate: RidgeDynamics, s: Array, a: Array) -> Array:
+    """[d] the model's next state from `s` [d] under action index `a` []."""
+    onehot = jax.nn.one_hot(a, mstate.weights.shape[0], dtype=jnp.float32)
+    return sm.model_step(model, mstate, s, onehot)
+
+
+def model_episodes(key: Array, model: DynamicsModel, mstate: RidgeDynamics, target,
+                   target_params, target_data: Array, n: int, num_envs: int) -> Array:
+    """[n, 2dt+1] triplets of uniform-random-action episodes in the model, `num_envs` side by
+    side, each started (and restarted on the target's `terminated` or horizon) at a random
+    state of `target_data` [m, 2dt+1]; rows shuffled. `model_task.episode_triplets` in one
+    small scan (a tenth of its compile time here)."""
+    m, w = target_data.shape
+    dt = (w - 1) // 2
+    num_envs = min(num_envs, n)
+    steps = -(-n // num_envs)
+    values = jnp.asarray(target_params.action_values, jnp.float32)
+    k0, k_a, k_r, k_order = jax.random.split(key, 4)
+    starts = target_data[:, :dt]
+    acts = jax.random.randint(k_a, (steps, num_envs), 0, values.shape[0])
+    resets = jax.random.randint(k_r, (steps, num_envs), 0, m)
+    step = jax.vmap(_step, (None, None, 0, 0))
+    term = jax.vmap(target.terminated, (0, None))
+
+    def body(carry, xs):
+        s, t = carry
+        a, r = xs
+        s2 = step(model, mstate, s, a)
+        done = term(s2, target_params) | (t + 1 >= target_params.max_steps)
+        row = jnp.concatenate([s, values[a][:, None], s2], axis=1)
+        return (jnp.where(done[:, None], starts[r], s2), jnp.where(done, 0, t + 1)), row
+
+    s0 = starts[jax.random.randint(k0, (num_envs,), 0, m)]
+    _, rows = jax.lax.scan(body, (s0, jnp.zeros((num_envs,), jnp.int32)), (acts, resets))
+    return rows.reshape(steps * num_envs, w)[:n][jax.random.permutation(k_order, n)]
+
+
+class _Guard(NamedTuple):
+    """The static parts of one `guarded_mapping` (what its pure functions close over)."""
+    mapping: Any
+    target: Any
+    target_params: Any
+    learner: GuardLearner
+    settings: GuardSettings
+    model: DynamicsModel
+    num_actions: int
+    name: str
+
+    @property
+    def width(self) -> int:
+        return 2 * self.target.state_dim + 1
+
+    def label(self, triplets: Array):
+        return transfer.label(triplets, self.target, self.target_params)
+
+
+def _check_learner(learner, target) -> None:
+    if not isinstance(learner, GuardLearner):
+        raise ValueError(f"learner must be a GuardLearner(basis, config), got "
+                         f"{type(learner).__name__}")
+    check_basis(learner.basis, target.state_dim)
+    if not isinstance(learner.config, LSPIConfig):
+        raise ValueError(f"learner.config must be an LSPIConfig, got "
+                         f"{type(learner.config).__name__}")
+    check_config(learner.config)
+
+
+def _rollout(g: _Guard, weights: Array, mstate: RidgeDynamics, starts: Array):
+    """(mean return [], mean steps [], share of steps in the box []) of the greedy policy of
+    `weights` run in the model from `starts` [k, dt]."""
+    policy = greedy_policy(g.learner.basis, g.num_actions)
+    lo, hi = mstate.low, mstate.high
+
+    def body(carry, _):
+        s, alive, ret, steps, inside = carry
+        a = jax.vmap(policy, (None, 0))(weights, s)
+        s2 = jax.vmap(_step, (None, None, 0, 0))(g.model, mstate, s, a)
+        r = jax.vmap(g.target.reward, (0, 0, 0, None))(s, a, s2, g.target_params)
+        done = jax.vmap(g.target.terminated, (0, None))(s2, g.target_params)
+        live = alive.astype(jnp.float32)
+        in_box = jnp.all((s >= lo[None]) & (s <= hi[None]), axis=1).astype(jnp.float32)
+        carry = (jnp.where(alive[:, None], s2, s), alive & ~done,
+                 ret + live * r.astype(jnp.float32), steps + live, inside + live * in_box)
+        return carry, None
+
+    n = starts.shape[0]
+    zeros = jnp.zeros((n,), jnp.float32)
+    init = (starts, jnp.ones((n,), bool), zeros, zeros, zeros)
+    (_, _, ret, steps, inside), _ = jax.lax.scan(body, init, None, length=g.settings.horizon)
+    return jnp.mean(ret), jnp.mean(steps), jnp.sum(inside) / jnp.maximum(jnp.sum(steps), 1)
+
+
+def _judge(g: _Guard, sets, mstate: RidgeDynamics, starts: Array):
+    """(returns [c], steps [c], in_box [c]) of the c labelled candidate sets (leaves
+    [c, n_solve]): LSPI on each, its greedy policy rolled out in the model."""
+    config = g.learner.config._replace(max_iterations=g.settings.lspi_iterations)
+
+    # Seed by seed under an outer vmap: the decision is then the same computation as an
+    # unbatched call, and a batched LSPI loop would run every seed as long as the slowest.
+    @jax.custom_batching.sequential_vmap
+    def judge(sets, mstate, starts):
+        def one(tr):
+            w = lspi(tr, g.learner.basis, g.num_actions, config).weights
+            return _rollout(g, w, mstate, starts)
+        return jax.lax.map(one, sets)
+
+    return judge(sets, mstate, starts)
+
+
+def _candidates(g: _Guard, key: Array, state: GuardState, out: Array) -> Array:
+    """[4, n, width] the candidate sets (`CANDIDATES`) around the transferred `out` [n, width]."""
+    n = out.shape[0]
+    k_fb, k_mix = jax.random.split(jax.random.fold_in(key, 0), 2)
+    fallback = model_episodes(k_fb, g.model, state.model, g.target, g.target_params,
+                              state.target_data, n, g.settings.model_envs)
+    take = jax.random.permutation(k_mix, n) < round(g.settings.mix_fraction * n)
+    mixed = jnp.where(take[:, None], fallback, out)
+    real = sm.tile_rows(state.target_data, n)
+    cands = jnp.stack([out, mixed, real, fallback])
+    chex.assert_shape(cands, (len(CANDIDATES), n, g.width))
+    return cands
+
+
+def _decide(g: _Guard, key: Array, state: GuardState, out: Array):
+    """(the kept set [n, width], `GuardDecision`) for the transferred `out` [n, width]."""
+    st = g.settings
+    real_term, real_std = _coverage(g.label(state.target_data))
+    nan = jnp.full((len(CANDIDATES),), jnp.nan, jnp.float32)
+    if not st.enabled:
+        term, std = _coverage(g.label(out))
+        return out, GuardDecision(jnp.int32(0), jnp.array(False), nan, nan, nan,
+                                  nan.at[0].set(term), nan.at[0].set(std), real_term, real_std)
+    cands = _candidates(g, key, state, out)
+    n, m = out.shape[0], state.target_data.shape[0]
+    k_rows, k_starts = jax.random.split(jax.random.fold_in(key, 1), 2)
+    sets = jax.vmap(g.label)(cands)
+    term, std = jax.vmap(_coverage)(sets)
+    used = np.flatnonzero([c in st.candidates for c in CANDIDATES])
+    rows = jax.random.permutation(k_rows, n)[:min(n, st.n_solve)]
+    sub = jax.tree.map(lambda x: x[used][:, rows], sets)
+    pick = jax.random.choice(k_starts, m, (st.n_starts,), replace=m < st.n_starts)
+    starts = state.target_data[pick, :g.target.state_dim]
+    returns, steps, in_box = (nan.at[used].set(x) for x in _judge(g, sub, state.model, starts))
+    choice = choose(returns, st.min_gain)
+    return cands[choice], GuardDecision(choice, jnp.array(True), returns, steps, in_box,
+                                        term, std, real_term, real_std)
+
+
+def _check_state(state) -> None:
+    if not isinstance(state, GuardState):
+        raise ValueError(f"state must be the GuardState of this mapping's fit, got "
+                         f"{type(state).__name__}")
+
+
+def _checked(g: _Guard, core: Callable) -> Callable:
+    """`run(key, state, source)`: host checks, the inner mapping's apply, then `core(g,
+    guard_key, state, transferred)` (jitted unless traced)."""
+    core_jit = jax.jit(lambda *a: core(g, *a))
+    min_rows = min_target_rows(g.target.state_dim)
+
+    def run(key, state, src):
+        _check_state(state)
+        src = check_array("source", src, ndim=2, min_len=1)
+        check_array("state.target_data", state.target_data, ndim=2, shape=(None, g.width),
+                    min_len=min_rows)
+        # The inner mapping gets the key as it is (and runs as it would alone), so the
+        # transferred candidate is its own output; the guard's streams use a fold of it.
+        guard_key = jax.random.fold_in(check_key("key", key), 0x6A2D)
+        out = g.mapping.apply(key, state.inner, src)
+        if out.shape != (src.shape[0], g.width):
+            raise ValueError(f"mapping {g.name!r}: the inner mapping's apply returned shape "
+                             f"{tuple(out.shape)}, expected ({src.shape[0]}, {g.width}) "
+                             "target triplets")
+        if is_traced(guard_key, state, out):
+            return core(g, guard_key, state, out)
+        return core_jit(guard_key, state, out)
+    return run
+
+
+def _fit(g: _Guard) -> Callable:
+    """`fit(key, source, target) -> GuardState`: the inner fit and the target model."""
+    values = jnp.asarray(g.target_params.action_values, jnp.float32)
+    fit_model = lambda tgt: g.model.fit(tgt, values)
+    fit_model_jit = jax.jit(fit_model)
+    min_rows = min_target_rows(g.target.state_dim)
+
+    def fit(key, src, tgt):
+        tgt = check_array("target", tgt, ndim=2, shape=(None, g.width), min_len=min_rows)
+        src = check_array("source", src, ndim=2)
+        # The inner mapping fits as it would alone (its own checks and compile).
+        inner = g.mapping.fit(key, src, tgt)
+        mstate = fit_model(tgt) if is_traced(tgt) else fit_model_jit(tgt)
+        return GuardState(inner, mstate, tgt)
+    return fit
+
+
+def guarded_mapping(mapping, target, target_params, learner: GuardLearner,
+                    settings: GuardSettings = GuardSettings(),
+                    model: DynamicsModel | None = None, name: str | None = None
+                    ) -> GuardedMapping:
+    """Wraps `mapping` with the guard (module docstring).
+
+    Args:
+        mapping: any `Mapping` (`fit(key, source, target)`, `apply(key, state, source)`).
+        target, target_params: the target task (its `reward` and `terminated` label the sets
+          and score the model rollouts).
+        learner: `GuardLearner(basis, config)`, the target's own LSPI setting.
+        settings: `GuardSettings`.
+        model: the target dynamics model (default `ridge_dynamics()`).
+        name: the mapping's name (default `"guarded_" + mapping.name`).
+
+    Returns:
+        `GuardedMapping`: `fit(key, source [m, ws], target [n, 2dt+1]) -> GuardState`,
+        `apply(key, state, source [p, ws]) -> [p, 2dt+1]`, `decide(...) -> (triplets,
+        GuardDecision)`.
+
+    Raises:
+        ValueError: (at once) a bad mapping, task, params, learner or settings; (in `fit`
+          and `decide`, before any compile) target triplets of the wrong width or too few,
+          non-finite values, a bad key, a state not from `fit`.
+    """
+    if not all(callable(getattr(mapping, f, None)) for f in ("fit", "apply")):
+        raise ValueError(f"mapping must be a Mapping with callable fit and apply, got "
+                         f"{type(mapping).__name__}")
+    check_task("target", target)
+    num_actions = check_params("target_params", target_params)
+    _check_learner(learner, target)
+    name = f"guarded_{getattr(mapping, 'name', 'mapping')}" if name is None else name
+    g = _Guard(mapping, target, target_params, learner, check_settings(settings),
+               ridge_dynamics() if model is None else model, num_actions, name)
+    decide = _checked(g, _decide)
+
+    def apply(key, state, src):
+        if not g.settings.enabled:
+            _check_state(state)
+            return mapping.apply(key, state.inner, src)
+        return decide(key, state, src)[0]
+
+    return GuardedMapping(name=name, fit=_fit(g), apply=apply, decide=decide,
+                          candidates=_checked(g, _candidates))
+
+
+def describe_guard(decision: GuardDecision) -> str:
+    """The guard's decision and its reasons in plain words (host side, one seed)."""
+    d = jax.tree.map(np.asarray, decision)
+    if d.choice.ndim:
+        raise ValueError(f"describe_guard takes one seed's decision, got a choice of shape "
+                         f"{d.choice.shape} (index the seed axis first)")
+    pct = lambda x: f"{100 * float(x):.1f}%"
+    cover = (f"the transferred set holds {pct(d.terminal_fraction[0])} terminal rows and reward "
+             f"spread {float(d.reward_std[0]):.3g}, against {pct(d.real_terminal_fraction)} and "
+             f"{float(d.real_reward_std):.3g} in the real random target samples")
+    model_term = d.terminal_fraction[CANDIDATES.index("model_episodes")]
+    if bool(d.enabled):
+        cover += f" and {pct(model_term)} terminal rows in the model episodes"
+    can_fail = float(d.real_terminal_fraction) > 0 or (bool(d.enabled) and model_term > 0)
+    if float(d.terminal_fraction[0]) == 0 and can_fail:
+        cover += ": it never shows the learner a failure"
+    if not bool(d.enabled):
+        return f"guard off: the transferred set is used as it is ({cover})."
+    c = int(d.choice)
+    used = [i for i in range(len(CANDIDATES)) if not np.isnan(d.model_returns[i])]
+    rets = ", ".join(f"{CANDIDATES[i]} {float(d.model_returns[i]):.3g}" for i in used)
+    box = ", ".join(f"{CANDIDATES[i]} {100 * float(d.rollout_in_box[i]):.0f}%" for i in used)
+    trust = f"the rollouts' steps inside the model's data box (where it is trusted): {box}"
+    if c == 0:
+        verdict = ("guard kept the transferred set: in the fitted target model its policy "
+                   "does as well as any candidate's")
+    else:
+        verdict = (f"guard REFUSED the transferred set and used the {CANDIDATES[c]} set: in the "
+                   f"fitted target model the transferred set's policy does worse")
+    return f"{verdict} (mean model returns: {rets}); {cover}; {trust}."
