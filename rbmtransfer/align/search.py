@@ -402,8 +402,9 @@ def _state_family(family: Correspondence, n_am: int):
     """The distinct (slots, signs) of `family` (its action maps vary fastest) and the
     distinct action maps (the leaves may be traced: a beam's survivors)."""
     n = family.slots.shape[0] // n_am
-    take = lambda x: jnp.asarray(x)[::n_am][:n]
-    return take(family.slots), take(family.signs), jnp.asarray(family.actions)[:n_am]
+    # Indexed as they come: an enumerated family stays NumPy (constants in the program).
+    take = lambda x: x[::n_am][:n]
+    return take(family.slots), take(family.signs), family.actions[:n_am]
 
 
 class Beam(NamedTuple):
