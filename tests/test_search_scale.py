@@ -158,13 +158,14 @@ def test_a_tie_between_rivals_is_flagged_and_not_trusted():
     src = transfer.random_triplets(k1, task, p, 1000)
     tgt = transfer.random_triplets(k2, task, p, 1000)
     m = align.search_mapping(task, p, task, p, SMALL._replace(reward_aware=False,
-                                                               fallback="real"))
+                                                               fallback="real",
+                                                               verdict="trusted"))
     st = m.fit(jax.random.key(2), src, tgt)
     assert bool(st.informative) and bool(st.ambiguous)
     slots = {tuple(np.asarray(st.choice.slots)), tuple(np.asarray(st.runner_up.slots))}
     assert slots == {(0, 1), (1, 0)}
     assert "ambiguous: the runner-up" in align.describe(st)
-    # The default verdict does not transfer an ambiguous fit.
+    # The "trusted" verdict does not transfer an ambiguous fit.
     np.testing.assert_array_equal(m.apply(jax.random.key(3), st, src[:20]), tgt[:20])
 
 

@@ -8,8 +8,8 @@ triplets may never show) or with the real target triplets the mapping was fitted
 (`"real"`, in order, repeated to the requested count); `"off"` returns the inner mapping
 unchanged.
 
-Composing: the verdict is `decide(state) -> [] bool` (default `trusted`: informative and
-not ambiguous, since a map the data cannot tell from a rival is a guess), so a
+Composing: the verdict is `decide(state) -> [] bool` (`VERDICTS`: default `informative`;
+`trusted` also refuses an ambiguous fit, a map the data cannot tell from a rival), so a
 guard that judges a fit in another way plugs in as `decide`; a guard that judges the
 transferred samples themselves wraps the result of `with_fallback` (or an `"off"` one) as
 another `Mapping`. Either way the decision is read from the state, never forged into it.
@@ -34,25 +34,29 @@ FALLBACKS = ("model_episodes", "real", "off")
 
 
 def informative(state: Any) -> Array:
-    """The null-ratio verdict alone: the fitted state's own `informative` ([] bool)."""
+    """The default verdict: the fitted state's own `informative` ([] bool)."""
     return state.informative
 
 
 def trusted(state: Any) -> Array:
-    """The default verdict ([] bool): `state.informative` and not `state.ambiguous`."""
+    """The cautious verdict ([] bool): `state.informative` and not `state.ambiguous`."""
     return state.informative & jnp.logical_not(state.ambiguous)
+
+
+# The verdicts `SearchSettings.verdict` names.
+VERDICTS = {"informative": informative, "trusted": trusted}
 
 
 def with_fallback(mapping: Mapping, target, target_params, fallback: str = "model_episodes",
                   *, model: DynamicsModel | None = None,
-                  decide: Callable[[Any], Array] = trusted) -> Mapping:
+                  decide: Callable[[Any], Array] = informative) -> Mapping:
     """`mapping` with an `apply` that falls back where `decide(state)` is False.
 
     Args:
         mapping: any `Mapping` whose fitted state carries `model` (the target model's
-          `RidgeDynamics`) and `target_data` ([n, 2dt+1] the real target triplets), and,
-          for the default `decide`, `informative` and `ambiguous`, as the search's and the
-          refinement's do.
+          `RidgeDynamics`) and `target_data` ([n, 2dt+1] the real target triplets), and
+          what `decide` reads (`informative`; `trusted`: `ambiguous` too), as the search's
+          and the refinement's do.
         target, target_params: the target task (its `terminated` ends the model episodes).
         fallback: "model_episodes", "real" or "off" (module docstring).
         model: the `DynamicsModel` the state's `model` was fitted with (default

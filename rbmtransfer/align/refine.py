@@ -38,7 +38,7 @@ from rbmtransfer.align import search as _search
 from rbmtransfer.align import statemap as sm
 from rbmtransfer.align.adapter import check_fields, is_count, is_number, statemap_mapping
 from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics, ridge_dynamics
-from rbmtransfer.align.fallback import with_fallback
+from rbmtransfer.align.fallback import VERDICTS, with_fallback
 from rbmtransfer.mapping import Mapping
 
 Array = jax.Array
@@ -294,4 +294,5 @@ def refined_mapping(source, source_params, target, target_params,
 
     inner = statemap_mapping(source, source_params, target, fit_core,
                              search_settings.next_state, model, name)
-    return with_fallback(inner, target, target_params, search_settings.fallback, model=model)
+    return with_fallback(inner, target, target_params, search_settings.fallback, model=model,
+                         decide=VERDICTS[search_settings.verdict])

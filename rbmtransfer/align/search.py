@@ -44,7 +44,7 @@ from rbmtransfer._checks import check_choice, check_key
 from rbmtransfer.align import statemap as sm
 from rbmtransfer.align.adapter import check_fields, is_count, is_number, statemap_mapping
 from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics, ridge_dynamics
-from rbmtransfer.align.fallback import FALLBACKS, with_fallback
+from rbmtransfer.align.fallback import FALLBACKS, VERDICTS, with_fallback
 from rbmtransfer.mapping import Mapping
 
 Array = jax.Array
@@ -87,7 +87,7 @@ class SearchState(NamedTuple):
         informative: [] bool, `ratio < max_null_ratio`.
         ambiguous: [] bool, a rival (`runner_up`) scores within
           `SearchSettings.ambiguity_margin` of the choice: the data cannot tell them apart,
-          so the default fallback verdict (`fallback.trusted`) does not transfer.
+          so the `verdict="trusted"` fallback does not transfer it.
         runner_up: the best finalist that differs from the choice in slots, signs or
           actions and is not its mirror image (the choice itself when there is none).
         runner_up_score: [] its lexicographic score (inf when there is none).
@@ -141,6 +141,10 @@ class SearchSettings(NamedTuple):
           "terminated" (not terminated) or "reward" (reward above the data's midrange).
         ambiguity_margin: `state.ambiguous` when the runner-up's lexicographic score is
           within this fraction of the choice's (`is_ambiguous`).
+        verdict: when the fallback replaces the transfer (`fallback.VERDICTS`):
+          "informative" (the fit fails its null) or "trusted" (it fails its null or is
+          ambiguous). The default is "informative": on IP->CP the flag trips on fits whose
+          transfer works, so refusing them is the user's call.
         search: which (slots, signs) the scale fit starts from: "exhaustive" (the whole
           `candidate_family`), "beam" (`beam_search`: polynomial in the state widths; also
           maps a source with more state variables than the target, dropping the rest) or
@@ -163,6 +167,7 @@ class SearchSettings(NamedTuple):
     fallback: str = "model_episodes"
     target_outcome: str = "terminated"
     ambiguity_margin: float = 0.1
+    verdict: str = "informative"
     search: str = "auto"
     beam_width: int = 64
     max_exhaustive: int = 512
@@ -183,6 +188,7 @@ def check_settings(settings: SearchSettings) -> SearchSettings:
     check_choice("target_outcome", settings.target_outcome, ("terminated", "reward"))
     check_choice("fallback", settings.fallback, FALLBACKS)
     check_choice("search", settings.search, SEARCHES)
+    check_choice("verdict", settings.verdict, tuple(VERDICTS))
     return settings._replace(coarse_scales=tuple(float(s) for s in settings.coarse_scales))
 
 
@@ -762,7 +768,7 @@ def search_mapping(source, source_params, target, target_params,
     Returns:
         `Mapping` with `fit(key, source [m, 2ds+1], target [n, 2dt+1]) -> SearchState` and
         `apply(key, state, source [p, 2ds+1]) -> [p, 2dt+1]` (physical units), wrapped by
-        `with_fallback(..., settings.fallback)`.
+        `with_fallback(..., settings.fallback)` with `settings.verdict`.
 
     Raises:
         ValueError: (at once) more source than target state variables for an exhaustive
@@ -781,7 +787,8 @@ def search_mapping(source, source_params, target, target_params,
 
     inner = statemap_mapping(source, source_params, target, fit_core, settings.next_state,
                              model, name)
-    return with_fallback(inner, target, target_params, settings.fallback, model=model)
+    return with_fallback(inner, target, target_params, settings.fallback, model=model,
+                         decide=VERDICTS[settings.verdict])
 
 
 def master_mapping(source, source_params, target, target_params,
