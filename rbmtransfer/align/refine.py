@@ -38,7 +38,7 @@ from rbmtransfer.align import search as _search
 from rbmtransfer.align import statemap as sm
 from rbmtransfer.align.adapter import check_fields, is_count, is_number, statemap_mapping
 from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics, ridge_dynamics
-from rbmtransfer.align.fallback import with_fallback
+from rbmtransfer.align.fallback import VERDICTS, with_fallback
 from rbmtransfer.mapping import Mapping
 
 Array = jax.Array
@@ -54,6 +54,7 @@ class RefinedState(NamedTuple):
         winner: [] int32 index of the winning restart.
         search: the `SearchState` the restarts started from.
         informative: [] bool, the search's verdict against its null.
+        ambiguous: [] bool, the search could not tell its choice from a rival.
         model: the target `RidgeDynamics` (the search's).
         target_data: [n, 2dt+1] the real target triplets.
     """
@@ -63,6 +64,7 @@ class RefinedState(NamedTuple):
     winner: Array
     search: _search.SearchState
     informative: Array
+    ambiguous: Array
     model: RidgeDynamics
     target_data: Array
 
@@ -260,6 +262,7 @@ def refine_from_search(key, st: _search.SearchState, source, target_data, source
     smap = sm.StateMap(p.matrix * r.pattern, p.offset * r.offset_mask, r.mapped, hard)
     return RefinedState(statemap=smap, choice=jax.tree.map(lambda x: x[w], starts),
                         losses=losses, winner=w, search=st, informative=st.informative,
+                        ambiguous=st.ambiguous,
                         model=st.model, target_data=target_data)
 
 
@@ -291,4 +294,5 @@ def refined_mapping(source, source_params, target, target_params,
 
     inner = statemap_mapping(source, source_params, target, fit_core,
                              search_settings.next_state, model, name)
-    return with_fallback(inner, target, target_params, search_settings.fallback, model=model)
+    return with_fallback(inner, target, target_params, search_settings.fallback, model=model,
+                         decide=VERDICTS[search_settings.verdict])
