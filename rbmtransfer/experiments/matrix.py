@@ -226,10 +226,9 @@ def make_pair_setup(pair: str, p: Preset = Preset()) -> PairSetup:
     search = search_mapping(source, sp, target, tp, SearchSettings())
     unguarded = search_mapping(source, sp, target, tp, SearchSettings(fallback="off"),
                                name="unguarded")
-    n = scaled(tspec.n_samples, p)
-    guarded = _guard.guarded_mapping(
-        search, target, tp, _guard.GuardLearner(basis, config),
-        _guard.GuardSettings(n_solve=min(_guard.GuardSettings().n_solve, n)))
+    # The guard solves on at most n_solve rows of a set (fewer when the set is smaller).
+    guarded = _guard.guarded_mapping(search, target, tp, _guard.GuardLearner(basis, config),
+                                     _guard.GuardSettings())
     hand = None if sign is None else hand_coded_mapping(action_sign=sign)
     rows = tuple(r for r in ROWS if r != "hand_coded" or hand is not None)
     return PairSetup(pair, p, sspec, tspec, source, sp, target, tp, basis, config, guarded,
@@ -372,12 +371,6 @@ def run_pair(setup: PairSetup, seeds, *, chunk: int, bar, on_chunk=None, label: 
     return {"result": jax.tree.map(np.asarray, result), "wall_s": wall}
 
 
-def _interval(d: np.ndarray) -> tuple[float, float, float]:
-    s = stat(d)
-    mean, ci = s["mean"], s["ci95"] or 0.0
-    return mean, mean - ci, mean + ci
-
-
 def summarise_pair(setup: PairSetup, r: SeedResult) -> dict:
     """A pair's report: per-row statistics, paired differences against random, the guard."""
     steps = np.asarray(r.control_steps, np.float64)
@@ -387,8 +380,9 @@ def summarise_pair(setup: PairSetup, r: SeedResult) -> dict:
     for i, m in enumerate(rows):
         if m == "random":
             continue
-        mean, lo, hi = _interval(steps[:, i] - rand)
-        diff[m] = {**stat(steps[:, i] - rand), "low": lo, "high": hi,
+        d = stat(steps[:, i] - rand)
+        lo, hi = d["mean"] - (d["ci95"] or 0.0), d["mean"] + (d["ci95"] or 0.0)
+        diff[m] = {**d, "low": lo, "high": hi,
                    "significantly_below_random": bool(hi < 0),
                    "significantly_above_random": bool(lo > 0)}
     choices = np.asarray(r.guard.choice)
