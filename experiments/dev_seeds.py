@@ -2,9 +2,10 @@
 
     python experiments/dev_seeds.py [first_seed] [end_seed] [variant,variant,...]
 
-A variant is `default` or `+`-joined `name=int` overrides of `SearchSettings`, e.g.
-`sweeps=4` or `n_score_rows=1500+sweeps=4`. Per seed (default 300-309; the reported runs use
-0-19, the defaults were chosen on 100-103) and with the key schedule of `rbmtransfer run
+A variant is `default` or `+`-joined `name=value` overrides of `SearchSettings` (an
+integer, a float, True or False), e.g. `sweeps=4` or `spread_scales=False+polish_steps=0`.
+Per seed (default 300-309; the reported runs use 0-19, the defaults were chosen on 100-103)
+and with the key schedule of `rbmtransfer run
 ip-cp` (so the same kind of random triplets, SARSA policy and greedy source triplets): the
 search with each variant, its transferred greedy samples, the hand-coded mapping's and
 random Cart-Pole samples, LSPI on the first 2000, 5000 and 10000 of each, and the job's
@@ -26,13 +27,22 @@ from rbmtransfer.experiments import offline
 SIZES = (2000, 5000, 10000)
 
 
+def _value(text: str):
+    if text in ("True", "False"):
+        return text == "True"
+    try:
+        return int(text)
+    except ValueError:
+        return float(text)
+
+
 def parse(variant: str) -> dict:
     """`SearchSettings` overrides of a variant name (see the module docstring)."""
     out = {}
     for part in variant.split("+"):
         if part != "default":
             name, value = part.split("=")
-            out[name] = int(value)
+            out[name] = _value(value)
     return out
 
 

@@ -11,6 +11,7 @@ from rbmtransfer import align, tasks, transfer
 from rbmtransfer.align import statemap as sm
 from rbmtransfer.align.search import Correspondence, SearchSettings, to_statemap
 from rbmtransfer.tasks._base import make_task
+from rbmtransfer.tasks.transformed import Transform, transformed
 
 # Source variable i = SIGNS[i] * SCALES[i] * base variable PERM[i]; source action a is base
 # action ACTION_PERM[a]. The inverse (what the search must find): source variable i -> target
@@ -23,36 +24,9 @@ ACTION_PERM = np.array([1, 0])
 
 def transformed_copy(base, base_params, scales=SCALES, perm=PERM, signs=SIGNS,
                      action_perm=ACTION_PERM):
-    """`base` seen through the transform above (or another one given), built from the base
-    task's own functions."""
-    gain = jnp.asarray(np.asarray(signs, np.float32) * np.asarray(scales, np.float32))
-    inv = jnp.asarray(np.argsort(perm))
-    perm = jnp.asarray(perm)
-
-    def to_src(s):
-        return gain * s[perm]
-
-    def to_base(x):
-        return (x / gain)[inv]
-
-    params = base_params._replace(
-        action_values=jnp.asarray(base_params.action_values)[jnp.asarray(action_perm)])
-
-    def dynamics(key, s, a, p):
-        return to_src(base.dynamics(key, to_base(s), a, p))
-
-    def reward(s, a, s2, p):
-        return base.reward(to_base(s), a, to_base(s2), p)
-
-    def terminated(s2, p):
-        return base.terminated(to_base(s2), p)
-
-    def reset(key, p):
-        state, _ = base.reset(key, p)
-        s = to_src(state.s)
-        return state._replace(s=s), s
-
-    return make_task("transformed", base.state_dim, dynamics, reward, terminated, reset), params
+    """`base` seen through the transform above (or another one given)."""
+    return transformed(base, base_params, Transform(np.asarray(perm), np.asarray(signs),
+                                                    np.asarray(scales), np.asarray(action_perm)))
 
 
 def asymmetric_pendulum():
@@ -274,6 +248,13 @@ def test_bad_input_is_rejected_before_any_compile(pair):
                                                      r"number in \[0, 0\.5\)"),
                      (SearchSettings(reward_aware=1), r"SearchSettings\.reward_aware must be "
                                                       "True or False"),
+                     (SearchSettings(spread_scales=1), r"SearchSettings\.spread_scales must be "
+                                                       "True or False"),
+                     (SearchSettings(polish_steps=-1), r"SearchSettings\.polish_steps must be "
+                                                       "a non-negative integer"),
+                     (SearchSettings(polish_steps=True), r"SearchSettings\.polish_steps"),
+                     (SearchSettings(polish_lr=0.0), r"SearchSettings\.polish_lr must be a "
+                                                     "positive number"),
                      ({"n_top": 2}, "settings must be a SearchSettings, got dict")):
         with pytest.raises(ValueError, match=msg):
             align.search_mapping(st_task, sp, base, bp, bad)

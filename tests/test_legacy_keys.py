@@ -30,10 +30,11 @@ LP, LPP = tasks.make("lp_pendulum")
 MC, MCP = tasks.make("mountain_car")
 CFG = rbm.TrainConfig(batch_size=10, max_epochs=2)
 LP_START = TaskState(s=jnp.array([0.05, -0.02], jnp.float32), t=jnp.zeros((), jnp.int32))
-# A search small enough to compile in seconds: one scale, one sweep, two finalists (its
-# model-episodes fallback has a case of its own, `model_task.episode_triplets`).
+# A search small enough to compile in seconds: one scale, one sweep, two finalists, no
+# polish (its model-episodes fallback has a case of its own, `model_task.episode_triplets`).
 SEARCH = align.SearchSettings(coarse_scales=(1.0,), fine_octaves=0.0, sweeps=1, n_top=2,
-                              n_score_rows=40, fallback="real")
+                              n_score_rows=40, fallback="real", spread_scales=False,
+                              polish_steps=0)
 # A one-feature basis and one LSPI iteration: the solver's compile is what costs.
 TINY_BASIS = rl.rbf_basis(np.zeros((1, 4), np.float32))
 LSPI = rl.LSPIConfig(gamma=0.9, max_iterations=1)

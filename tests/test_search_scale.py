@@ -12,7 +12,9 @@ import pytest
 
 from rbmtransfer import align, tasks, transfer
 from rbmtransfer.align import search as search_module
+from rbmtransfer.align import statemap as sm
 from rbmtransfer.align.search import Correspondence, SearchSettings
+from rbmtransfer.tasks import transformed as tf
 from rbmtransfer.tasks._base import make_task
 
 
@@ -26,33 +28,6 @@ def _test_align():
     return module
 
 
-transformed_copy = _test_align().transformed_copy
-
-# Forces that break Cart-Pole's mirror symmetry, so exactly one correspondence is right.
-ASYMMETRIC_FORCES = jnp.array([-10.0, 0.0, 5.0], jnp.float32)
-
-
-class SecretTransform(NamedTuple):
-    """Source variable i = signs[i] * scales[i] * base variable perm[i]; source action a is
-    base action action_perm[a] (the search must find slots perm, signs, 1 / scales)."""
-    perm: np.ndarray
-    signs: np.ndarray
-    scales: np.ndarray
-    action_perm: np.ndarray
-
-
-def secret_transform(seed: int, d: int, n_actions: int) -> SecretTransform:
-    rng = np.random.default_rng(seed)
-    return SecretTransform(rng.permutation(d), rng.choice([-1.0, 1.0], d).astype(np.float32),
-                           rng.uniform(0.3, 3.0, d).astype(np.float32),
-                           rng.permutation(n_actions))
-
-
-def asymmetric_cartpole():
-    cp, p = tasks.make("cartpole")
-    return cp, p._replace(action_values=ASYMMETRIC_FORCES)
-
-
 class TwinParams(NamedTuple):
     action_values: jax.Array
     max_steps: int
@@ -63,7 +38,7 @@ class TwinParams(NamedTuple):
 def twin_cartpole():
     """Two different Cart-Poles side by side (8 variables), both carts pushed by one force;
     the second pole is longer and heavier."""
-    cp, p = asymmetric_cartpole()
+    cp, p = tf.asymmetric_cartpole()
     q = p._replace(length=1.0, masspole=0.3)
 
     def dynamics(key, s, a, pp):
@@ -79,22 +54,14 @@ def twin_cartpole():
 
     box = jnp.full((8,), 0.05, jnp.float32)
     return (make_task("twin_cartpole", 8, dynamics, reward, terminated),
-            TwinParams(ASYMMETRIC_FORCES, 3000, -box, box))
+            TwinParams(p.action_values, 3000, -box, box))
 
 
-def synthetic_pair(base, bp, tr: SecretTransform, seed: int, n_src: int, n_tgt: int):
-    src_task, sp = transformed_copy(base, bp, tr.scales, tr.perm, tr.signs, tr.action_perm)
+def synthetic_pair(base, bp, tr: tf.Transform, seed: int, n_src: int, n_tgt: int):
+    src_task, sp = tf.transformed(base, bp, tr)
     k1, k2 = jax.random.split(jax.random.key(seed))
     return (src_task, sp, transfer.random_triplets(k1, src_task, sp, n_src),
             transfer.random_triplets(k2, base, bp, n_tgt))
-
-
-def recovered(c: Correspondence, tr: SecretTransform) -> tuple[bool, bool]:
-    """(slots, signs and actions exact; every scale within 10% of the truth)."""
-    c = jax.tree.map(np.asarray, c)
-    exact = (np.array_equal(c.slots, tr.perm) and np.array_equal(c.signs, tr.signs)
-             and np.array_equal(c.actions, tr.action_perm))
-    return exact, exact and bool(np.all(np.abs(c.scales * tr.scales - 1.0) < 0.1))
 
 
 # Small settings: the tests compare searches and check recovery, not the tuned defaults.
@@ -107,18 +74,23 @@ def _same_choice(a, b):
     np.testing.assert_allclose(float(a.score), float(b.score), rtol=1e-5)
 
 
-def test_beam_equals_the_enumeration_on_ip_to_cp():
-    ip, ipp = tasks.make("pendulum")
+@pytest.mark.parametrize("source", ["pendulum", "mountain_car"])
+def test_beam_equals_the_enumeration_on_the_jobs_pairs(source):
+    src_task, sp = tasks.make(source)
     cp, cpp = tasks.make("cartpole")
     k1, k2, k3 = jax.random.split(jax.random.key(0), 3)
-    src = transfer.random_triplets(k1, ip, ipp, 1500)
+    src = transfer.random_triplets(k1, src_task, sp, 1500)
     tgt = transfer.random_triplets(k2, cp, cpp, 2000)
-    fits = [align.search_mapping(ip, ipp, cp, cpp, SMALL._replace(search=s)).fit(k3, src, tgt)
-            for s in ("exhaustive", "beam")]
+    fits = [align.search_mapping(src_task, sp, cp, cpp, SMALL._replace(search=s)).fit(
+        k3, src, tgt) for s in ("exhaustive", "beam")]
     _same_choice(*fits)
-    # IP->CP's best rival (its mirror image aside) is far behind: not ambiguous.
-    assert bool(fits[0].informative) and not bool(fits[0].ambiguous)
-    assert "ambiguous" not in align.describe(fits[0])
+    if source == "pendulum":
+        # IP->CP's best rival (its mirror image aside) is far behind: not ambiguous.
+        assert bool(fits[0].informative) and not bool(fits[0].ambiguous)
+        assert "ambiguous" not in align.describe(fits[0])
+    else:
+        # MC->CP: no candidate beats its null, whichever way the family is searched.
+        assert not bool(fits[0].informative) and not bool(fits[1].informative)
 
 
 def test_auto_enumerates_small_families_and_beams_wide_ones():
@@ -223,9 +195,9 @@ def pendulum_with_a_passenger():
 
 def test_a_wider_source_maps_each_target_variable_from_one_source_variable():
     base3, p3, pend, pp = pendulum_with_a_passenger()
-    tr = SecretTransform(np.array([2, 0, 1]), np.array([1.0, -1.0, 1.0], np.float32),
+    tr = tf.Transform(np.array([2, 0, 1]), np.array([1.0, -1.0, 1.0], np.float32),
                          np.array([1.0, 2.0, 0.5], np.float32), np.array([1, 0]))
-    src_task, sp = transformed_copy(base3, p3, tr.scales, tr.perm, tr.signs, tr.action_perm)
+    src_task, sp = tf.transformed(base3, p3, tr)
     k1, k2 = jax.random.split(jax.random.key(4))
     src = transfer.random_triplets(k1, src_task, sp, 1500)
     tgt = transfer.random_triplets(k2, pend, pp, 1500)
@@ -247,34 +219,73 @@ def test_a_wider_source_maps_each_target_variable_from_one_source_variable():
 
 def test_beam_equals_the_enumeration_on_the_pendulum_pair():
     base, bp = _test_align().asymmetric_pendulum()
-    tr = SecretTransform(np.array([1, 0]), np.array([-1.0, 1.0], np.float32),
+    tr = tf.Transform(np.array([1, 0]), np.array([-1.0, 1.0], np.float32),
                          np.array([2.0, 0.5], np.float32), np.array([1, 0]))
     src_task, sp, src, tgt = synthetic_pair(base, bp, tr, 7, 1500, 1500)
     fits = [align.search_mapping(src_task, sp, base, bp, SMALL._replace(search=s))
             .fit(jax.random.key(0), src, tgt) for s in ("exhaustive", "beam")]
     _same_choice(*fits)
-    assert recovered(fits[1].choice, tr)[0]
+    assert tf.recovered(fits[1].choice, tr)[0]
 
 
-def confidently_wrong(st, tr: SecretTransform) -> bool:
+def confidently_wrong(st, tr: tf.Transform) -> bool:
     """The fit would be transferred (informative, not ambiguous) yet its slots, signs or
     actions are wrong: what the ambiguity flag exists to prevent."""
-    return bool(st.informative & ~st.ambiguous) and not recovered(st.choice, tr)[0]
+    return bool(st.informative & ~st.ambiguous) and not tf.recovered(st.choice, tr)[0]
 
 
 @pytest.mark.parametrize("search", ["exhaustive", "beam"])
 def test_cartpole_behind_a_secret_transform_is_recovered(search):
-    base, bp = asymmetric_cartpole()
-    tr = secret_transform(1, 4, 3)
+    base, bp = tf.asymmetric_cartpole()
+    tr = tf.random_transform(1, 4, 3)
     src_task, sp, src, tgt = synthetic_pair(base, bp, tr, 1, 3000, 2000)
     st = align.search_mapping(src_task, sp, base, bp, SearchSettings(search=search)).fit(
         jax.random.key(1), src, tgt)
-    assert recovered(st.choice, tr)[0] and bool(st.informative)
+    # Slots, signs and actions exact, every scale within 10% of the truth.
+    assert tf.recovered(st.choice, tr)[1] and bool(st.informative)
+
+
+def test_only_a_two_valued_source_reward_switches_the_agreement_on():
+    th = lambda r: sm.reward_thresholds(jnp.asarray(r, jnp.float32), jnp.zeros(3))
+    binary = [1.0] * 50 + [-1.0] * 50
+    assert bool(th(binary).source_varies) and float(th(binary).source_mid) == 0.0
+    # A third value (a continuous reward): its midrange is an arbitrary level, so no.
+    assert not bool(th(binary[:-1] + [0.5]).source_varies)
+    # Two values, but one on fewer than 1% of the rows.
+    assert not bool(th([1.0] * 200 + [-1.0]).source_varies)
+
+
+class _Rows(NamedTuple):
+    s_tm1: jax.Array
+
+
+class _Model(NamedTuple):
+    s_scale: jax.Array
+
+
+class _Spreads(NamedTuple):
+    """What `_coarse_grid` reads of a scorer."""
+    rows: _Rows
+    mstate: _Model
+
+
+def test_the_coarse_grid_by_hand():
+    # Source spreads (std) 2 and 0.5; target spreads 1, 4, 10.
+    scorer = _Spreads(_Rows(jnp.array([[-2.0, 0.5], [2.0, -0.5]], jnp.float32)),
+                      _Model(jnp.array([1.0, 4.0, 10.0], jnp.float32)))
+    slots = jnp.array([[0, 1], [2, 0]], jnp.int32)
+    grid = search_module._coarse_grid(scorer, slots, (0.5, 2.0), spread=True)
+    assert grid.shape == (2, 4, 2)
+    # Common scales, then times each variable's target/source spread ratio.
+    np.testing.assert_allclose(grid[0], [[0.5, 0.5], [2.0, 2.0], [0.25, 4.0], [1.0, 16.0]])
+    np.testing.assert_allclose(grid[1], [[0.5, 0.5], [2.0, 2.0], [2.5, 1.0], [10.0, 4.0]])
+    np.testing.assert_allclose(search_module._coarse_grid(scorer, slots, (0.5, 2.0), False),
+                               grid[:, :2])
 
 
 def test_twin_cartpoles_behind_a_secret_transform_are_never_confidently_wrong():
     base, bp = twin_cartpole()
-    tr = secret_transform(0, 8, 3)
+    tr = tf.random_transform(0, 8, 3)
     src_task, sp, src, tgt = synthetic_pair(base, bp, tr, 0, 2000, 1500)
     st = align.search_mapping(src_task, sp, base, bp, SMALL._replace(
         search="beam", beam_width=4, n_score_rows=200)).fit(jax.random.key(0), src, tgt)
@@ -284,7 +295,7 @@ def test_twin_cartpoles_behind_a_secret_transform_are_never_confidently_wrong():
 
 def test_the_beam_under_vmap_equals_a_loop():
     base, bp = _test_align().asymmetric_pendulum()
-    tr = SecretTransform(np.array([1, 0]), np.array([-1.0, 1.0], np.float32),
+    tr = tf.Transform(np.array([1, 0]), np.array([-1.0, 1.0], np.float32),
                          np.array([2.0, 0.5], np.float32), np.array([1, 0]))
     src_task, sp, src, tgt = synthetic_pair(base, bp, tr, 8, 800, 800)
     m = align.search_mapping(src_task, sp, base, bp, SMALL._replace(

@@ -8,12 +8,13 @@ the mapped source transitions. Here:
 - Candidates: every injective assignment of the source state variables to target variables,
   each with a sign, and every map of source actions to target actions; or, for wide
   states, the survivors of a beam search over partial assignments (`beam_search`,
-  `SearchSettings.search`). Each candidate's
-  per-variable scales are fitted for it: a coarse common scale first, then, for the `n_top`
-  best candidates, coordinate descent over each variable's scale (`SearchSettings`). One
-  source step may span 1 to `statemap.MAX_MODEL_STEPS` target-model steps (tasks with
-  different time steps); each candidate takes the number that scores best. MASTER itself
-  does not rescale (`master_mapping`).
+  `SearchSettings.search`). Each candidate's per-variable scales are fitted for it: a
+  coarse scale first (common to all variables, or that times each variable's spread
+  ratio), then, for the `n_top` best candidates, coordinate descent over each variable's
+  scale on a grid, then a gradient polish of the log-scales (`SearchSettings`). One source
+  step may span 1 to `statemap.MAX_MODEL_STEPS` target-model steps (tasks with different
+  time steps); each candidate takes the number that scores best. MASTER itself does not
+  rescale (`master_mapping`).
 - Score (`rbmtransfer.align.statemap`): the target model's normalised error on the mapped
   changes `s' - s`, with a collapse penalty. With `reward_aware` the choice is
   lexicographic: first the candidates whose reward agreement (source reward against the
@@ -38,6 +39,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 
 from rbmtransfer import transfer
 from rbmtransfer._checks import check_choice, check_key
@@ -154,6 +156,14 @@ class SearchSettings(NamedTuple):
         beam_width: partial assignments the beam keeps per step (narrower beams lose the
           right one: a partial map is judged with the other variables unknown).
         max_exhaustive: the most (slots, signs) state maps "auto" enumerates.
+        spread_scales: the coarse stage also scores every common scale times each
+          variable's spread ratio (target state spread over source state spread), so that
+          variables whose scales differ widely are within reach.
+        polish_steps: Adam steps on each finalist's log-scales of its dynamics error
+          after the grid sweeps (0: none). The grid's eighth-octave steps leave coupled
+          scales (a position and its velocity) some 10-20% off; a polished finalist is kept
+          only where its lexicographic score improves.
+        polish_lr: the polish's Adam learning rate (in log-scale units).
     """
     reward_aware: bool = True
     coarse_scales: tuple = (0.25, 0.5, 1.0, 2.0, 4.0)
@@ -171,13 +181,17 @@ class SearchSettings(NamedTuple):
     search: str = "auto"
     beam_width: int = 64
     max_exhaustive: int = 512
+    spread_scales: bool = True
+    polish_steps: int = 100
+    polish_lr: float = 0.03
 
 
 # How the discrete candidates are found (`SearchSettings.search`).
 SEARCHES = ("auto", "exhaustive", "beam")
 
 # MASTER's own form: scale 1, dynamics error alone (`master_mapping`).
-MASTER_SETTINGS = SearchSettings(reward_aware=False, coarse_scales=(1.0,), fine_octaves=0.0)
+MASTER_SETTINGS = SearchSettings(reward_aware=False, coarse_scales=(1.0,), fine_octaves=0.0,
+                                 spread_scales=False, polish_steps=0)
 
 
 def check_settings(settings: SearchSettings) -> SearchSettings:
@@ -199,6 +213,7 @@ def _scales(x) -> tuple:
 def _settings_rules(st: SearchSettings):
     return (
         ("reward_aware", isinstance(st.reward_aware, bool), "True or False"),
+        ("spread_scales", isinstance(st.spread_scales, bool), "True or False"),
         ("coarse_scales", bool(_scales(st.coarse_scales))
          and all(is_number(s) and s > 0 for s in _scales(st.coarse_scales)),
          "a non-empty tuple of positive numbers"),
@@ -214,6 +229,10 @@ def _settings_rules(st: SearchSettings):
          "a number >= 0"),
         ("beam_width", is_count(st.beam_width), "a positive integer"),
         ("max_exhaustive", is_count(st.max_exhaustive), "a positive integer"),
+        ("polish_steps", is_count(st.polish_steps + 1) and not isinstance(st.polish_steps, bool)
+         if isinstance(st.polish_steps, (int, np.integer)) else False,
+         "a non-negative integer"),
+        ("polish_lr", is_number(st.polish_lr) and st.polish_lr > 0, "a positive number"),
     )
 
 
@@ -421,20 +440,22 @@ class Beam(NamedTuple):
 
 
 def _partial_scores(scorer: _SharedRolloutScorer, slots: Array, signs: Array, amaps: Array,
-                    coarse: tuple, tolerance: float) -> Array:
+                    settings: SearchSettings) -> Array:
     """[c] lexicographic score of partial maps `slots`, `signs` [c, ds]: the coarse stage's
-    score (best common coarse scale and action map) on the mapped variables only."""
+    score (best coarse scale of `_coarse_grid` and action map) on the mapped variables
+    only."""
     c, ds = slots.shape
-    g = len(coarse)
-    sc = jnp.tile(jnp.asarray(coarse, jnp.float32), c)[:, None] * jnp.ones((1, ds))
+    grid = _coarse_grid(scorer, slots, settings.coarse_scales, settings.spread_scales)
+    g = grid.shape[1]
     dyn, _, ba = _chunked_map(lambda a, b, k: scorer(a, b, k, amaps),
-                              (jnp.repeat(slots, g, 0), jnp.repeat(signs, g, 0), sc), 16)
-    tot = _lexicographic(dyn, ba, jnp.max(ba), tolerance)           # [c * g, n_am]
+                              (jnp.repeat(slots, g, 0), jnp.repeat(signs, g, 0),
+                               grid.reshape(c * g, ds)), 16)
+    tot = _lexicographic(dyn, ba, jnp.max(ba), settings.tolerance)  # [c * g, n_am]
     return jnp.min(tot.reshape(c, g * amaps.shape[0]), axis=1)
 
 
 def _beam_step(scorer: _SharedRolloutScorer, beam: Beam, t: int, width: int, amaps: Array,
-               coarse: tuple, tolerance: float) -> Beam:
+               settings: SearchSettings) -> Beam:
     """Step `t`: every member takes every free option with either sign, the best `width`
     survive. With ds <= dt, source variable t takes a free target slot; else target
     variable t takes a free source variable (MASTER's direction)."""
@@ -450,8 +471,7 @@ def _beam_step(scorer: _SharedRolloutScorer, beam: Beam, t: int, width: int, ama
     valid = (old[rows, src] < 0) & ~jnp.any(old == tgt[:, None], axis=1)
     slots = old.at[rows, src].set(tgt)
     signs = beam.signs[member].at[rows, src].set(sign)
-    scores = jnp.where(valid, _partial_scores(scorer, slots, signs, amaps, coarse, tolerance),
-                       jnp.inf)
+    scores = jnp.where(valid, _partial_scores(scorer, slots, signs, amaps, settings), jnp.inf)
     _, keep = jax.lax.top_k(-scores, width)
     return Beam(slots[keep], signs[keep], scores[keep])
 
@@ -475,8 +495,7 @@ def beam_search(scorer: _SharedRolloutScorer, ds: int, n_sa: int,
     beam = Beam(-jnp.ones((1, ds), jnp.int32), jnp.ones((1, ds), jnp.float32),
                 jnp.zeros((1,), jnp.float32))
     for t, width in enumerate(_beam_widths(ds, scorer.dt, settings.beam_width)):
-        beam = _beam_step(scorer, beam, t, width, amaps, settings.coarse_scales,
-                          settings.tolerance)
+        beam = _beam_step(scorer, beam, t, width, amaps, settings)
     b, n_am = beam.slots.shape[0], amaps.shape[0]
     return Correspondence(jnp.repeat(beam.slots, n_am, 0), jnp.repeat(beam.signs, n_am, 0),
                           jnp.ones((b * n_am, ds), jnp.float32), jnp.tile(amaps, (b, 1)),
@@ -491,6 +510,7 @@ class CoarseStage(NamedTuple):
     best_agreement: Array     # [] the best agreement seen (the lexicographic band's top)
     best_scale: Array         # [n_disc] int32 index of each candidate's best coarse scale
     discrete_scores: Array    # [n_disc] each candidate's best lexicographic score
+    scales: Array             # [n_state, g, ds] the scales of each state map's coarse grid
 
 
 class Finalists(NamedTuple):
@@ -513,37 +533,60 @@ class SearchResult(NamedTuple):
     runner_up_score: Array    # [] lexicographic; inf when no finalist is a rival
 
 
+def _spread_ratios(scorer: _SharedRolloutScorer) -> Array:
+    """[ds, dt] each target variable's spread over each source variable's (the target
+    data's state standard deviation over the scored source rows'): the scale that matches
+    their ranges."""
+    src = jnp.std(scorer.rows.s_tm1, axis=0)
+    return scorer.mstate.s_scale[None, :] / jnp.where(src > 1e-8, src, 1.0)[:, None]
+
+
+def _coarse_grid(scorer: _SharedRolloutScorer, slots: Array, coarse: tuple,
+                 spread: bool) -> Array:
+    """[n_state, g, ds] the coarse stage's scales for state maps `slots` [n_state, ds]: every
+    common scale, and with `spread` also every common scale times each variable's spread
+    ratio to its slot (scales that differ widely between variables are out of reach of one
+    common scale)."""
+    common = jnp.asarray(coarse, jnp.float32)[None, :, None] * jnp.ones(slots.shape)[:, None]
+    if not spread:
+        return common
+    ratio = _spread_ratios(scorer)[jnp.arange(slots.shape[1])[None, :], slots]  # [n_state, ds]
+    return jnp.concatenate([common, common * ratio[:, None, :]], axis=1)
+
+
 def _coarse_stage(scorer: _SharedRolloutScorer, family: Correspondence, coarse: tuple,
-                  tolerance: float) -> CoarseStage:
-    """Every (slots, signs) at every common coarse scale, all action maps at once."""
+                  spread: bool, tolerance: float) -> CoarseStage:
+    """Every (slots, signs) at every coarse scale (`_coarse_grid`), all action maps at
+    once."""
     n_disc, ds = family.slots.shape
     n_am = scorer.n_ta ** family.actions.shape[1]
     st_slots, st_signs, amaps = _state_family(family, n_am)
-    n_state, g = st_slots.shape[0], len(coarse)
+    grid = _coarse_grid(scorer, jnp.asarray(st_slots), coarse, spread)
+    n_state, g = grid.shape[:2]
     amaps = jnp.asarray(amaps)
     sl = jnp.repeat(jnp.asarray(st_slots), g, 0)
     sg = jnp.repeat(jnp.asarray(st_signs), g, 0)
-    sc = jnp.tile(jnp.asarray(coarse, jnp.float32), n_state)[:, None] * jnp.ones((1, ds))
-    dyn, k, ba = _chunked_map(lambda a, b, c: scorer(a, b, c, amaps), (sl, sg, sc), 16)
+    dyn, k, ba = _chunked_map(lambda a, b, c: scorer(a, b, c, amaps),
+                              (sl, sg, grid.reshape(n_state * g, ds)), 16)
     # [n_state * g, n_am] -> [n_disc, g] in family order (state-major, action maps fastest).
     per = lambda x: x.reshape(n_state, g, n_am).transpose(0, 2, 1).reshape(n_disc, g)
     dyn, k, ba = per(dyn), per(k), per(ba)
     ba_ref = jnp.max(ba)
     tot = _lexicographic(dyn, ba, ba_ref, tolerance)
-    return CoarseStage(dyn, k, ba, ba_ref, jnp.argmin(tot, axis=1), jnp.min(tot, axis=1))
+    return CoarseStage(dyn, k, ba, ba_ref, jnp.argmin(tot, axis=1), jnp.min(tot, axis=1),
+                       grid)
 
 
-def _finalists(family: Correspondence, coarse: tuple, stage: CoarseStage,
-               n_top: int) -> Finalists:
+def _finalists(family: Correspondence, stage: CoarseStage, n_top: int) -> Finalists:
     """The `n_top` best discrete candidates, each at its best coarse scale."""
     k = min(n_top, family.slots.shape[0])
     _, top_idx = jax.lax.top_k(-stage.discrete_scores, k)
     pick = lambda x: jnp.asarray(x)[top_idx]
     gi = stage.best_scale[top_idx]
-    ds = family.slots.shape[1]
+    n_am = family.slots.shape[0] // stage.scales.shape[0]
     cur = Correspondence(pick(family.slots), pick(family.signs),
-                         jnp.asarray(coarse, jnp.float32)[gi][:, None] * jnp.ones((1, ds)),
-                         pick(family.actions), stage.model_steps[top_idx, gi])
+                         stage.scales[top_idx // n_am, gi], pick(family.actions),
+                         stage.model_steps[top_idx, gi])
     return Finalists(cur, stage.dyn[top_idx, gi], stage.agreement[top_idx, gi],
                      stage.best_agreement)
 
@@ -587,6 +630,37 @@ def _sweep_variable(scorer: _SharedRolloutScorer, fin: Finalists, i: Array, fact
     r = jnp.arange(k)
     cur = cur._replace(scales=scales[r, j], model_steps=st[r, j])
     return Finalists(cur, dyn[r, j], ba[r, j], ba_ref)
+
+
+def _polish(scorer: _SharedRolloutScorer, fin: Finalists, steps: int, lr: float,
+            tolerance: float) -> Finalists:
+    """Adam on every finalist's log-scales of its dynamics error (`statemap.dynamics_error`,
+    its model steps held), then each finalist keeps whichever of its grid and polished
+    scales scores better lexicographically (the polish sees no reward agreement)."""
+    opt = optax.adam(lr)
+
+    def loss(log_scales, c):
+        smap = to_statemap(c._replace(scales=jnp.exp(log_scales)), scorer.dt, scorer.n_ta)
+        return sm.dynamics_error(scorer.model, scorer.mstate, smap, scorer.rows, c.model_steps)
+
+    def descend(c):
+        def step(carry, _):
+            x, o = carry
+            u, o = opt.update(jax.grad(loss)(x, c), o)
+            return (x + u, o), None
+        x0 = jnp.log(c.scales)
+        return jnp.exp(jax.lax.scan(step, (x0, opt.init(x0)), None, length=steps)[0][0])
+
+    cur = fin.candidates
+    scales = jax.vmap(descend)(cur)
+    dyn, st, ba = jax.vmap(lambda c, k: jax.tree.map(
+        lambda x: x[0], scorer(c.slots, c.signs, k, c.actions[None], per_map=True)))(cur, scales)
+    ba_ref = jnp.maximum(fin.best_agreement, jnp.max(ba))
+    better = (_lexicographic(dyn, ba, ba_ref, tolerance)
+              < _lexicographic(fin.dyn, fin.agreement, ba_ref, tolerance))
+    pick = lambda new, old: jnp.where(better.reshape((-1,) + (1,) * (new.ndim - 1)), new, old)
+    cur = cur._replace(scales=pick(scales, cur.scales), model_steps=pick(st, cur.model_steps))
+    return Finalists(cur, pick(dyn, fin.dyn), pick(ba, fin.agreement), ba_ref)
 
 
 def _rivals(top: Correspondence) -> Array:
@@ -636,13 +710,17 @@ def _search(scorer: _SharedRolloutScorer, ds: int, n_sa: int,
     """The search on one set of rows: the candidates, the coarse stage, then the scale
     fit."""
     family = _candidates(scorer, ds, n_sa, settings)
-    coarse = _coarse_stage(scorer, family, settings.coarse_scales, settings.tolerance)
-    fin = _finalists(family, settings.coarse_scales, coarse, settings.n_top)
+    coarse = _coarse_stage(scorer, family, settings.coarse_scales, settings.spread_scales,
+                           settings.tolerance)
+    fin = _finalists(family, coarse, settings.n_top)
     plan = _sweep_plan(family.slots.shape[1], settings.fine_octaves, settings.sweeps)
     if plan is not None:
         fin, _ = jax.lax.scan(
             lambda f, inp: (_sweep_variable(scorer, f, *inp, settings.tolerance), None),
             fin, plan)
+    if settings.polish_steps > 0:
+        fin = _polish(scorer, fin, settings.polish_steps, settings.polish_lr,
+                      settings.tolerance)
     return _rank(fin, settings.tolerance, coarse.discrete_scores)
 
 
@@ -796,7 +874,9 @@ def master_mapping(source, source_params, target, target_params,
                    model: DynamicsModel | None = None, name: str = "master") -> Mapping:
     """MASTER's own form: variables copied with a sign and no rescaling (scale 1). `settings`
     give the rest (default `MASTER_SETTINGS`: dynamics error alone); its scale fields are
-    set to `coarse_scales=(1.0,)`, `fine_octaves=0`."""
-    settings = check_settings(settings)._replace(coarse_scales=(1.0,), fine_octaves=0.0)
+    set to `coarse_scales=(1.0,)`, `fine_octaves=0`, `spread_scales=False`,
+    `polish_steps=0`."""
+    settings = check_settings(settings)._replace(coarse_scales=(1.0,), fine_octaves=0.0,
+                                                 spread_scales=False, polish_steps=0)
     return search_mapping(source, source_params, target, target_params, settings,
                           model=model, name=name)

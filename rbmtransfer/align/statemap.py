@@ -23,6 +23,8 @@ Scores (lower is better), all over a batch of `ScoredTransitions`:
   the dynamics of a pendulum stay consistent under many scalings, but only one makes the
   source's "balanced" region land on the target's "not failed" one. The boundary comes
   from the target's `terminated`, not from the data, which need not hold a single failure.
+  Only a two-valued source reward counts (a success or failure signal); a continuous one
+  switches the agreement off (0.5), since its midrange is an arbitrary level.
 
 `dynamics_error` is the one definition of the dynamics score; the search's shared-rollout
 scorer is a faster evaluation of the same `normalised_error`, tested equal to it.
@@ -89,7 +91,8 @@ class RewardThresholds(NamedTuple):
 
     Attributes:
         source_mid: [] midpoint of the source rewards' range.
-        source_varies: [] bool, both sides of `source_mid` hold at least 1% of the rows.
+        source_varies: [] bool, the source reward takes two values, each on at least 1% of
+          the rows (else the agreement is switched off).
         target_mid: [] midpoint of the target data's reward range.
     """
     source_mid: Array
@@ -196,7 +199,12 @@ def reward_thresholds(source_rewards: Array, target_rewards: Array) -> RewardThr
     lo, hi = jnp.min(source_rewards), jnp.max(source_rewards)
     mid = 0.5 * (lo + hi)
     frac = jnp.mean(source_rewards > mid)
-    return RewardThresholds(source_mid=mid, source_varies=(frac >= 0.01) & (frac <= 0.99),
+    # A continuous reward has no natural "good" threshold, and its midrange pulls the scales
+    # towards putting that arbitrary level on the target's failure edge: only a two-valued
+    # reward (a success or failure signal) counts.
+    two_valued = jnp.all((source_rewards == lo) | (source_rewards == hi))
+    return RewardThresholds(source_mid=mid,
+                            source_varies=(frac >= 0.01) & (frac <= 0.99) & two_valued,
                             target_mid=0.5 * (jnp.min(target_rewards) + jnp.max(target_rewards)))
 
 
@@ -228,7 +236,7 @@ def balanced_accuracy(pred: Array, truth: Array) -> Array:
 
 def agreement(good_t: Array, rows: ScoredTransitions, thresholds: RewardThresholds) -> Array:
     """[] balanced accuracy of "good in the target" `good_t` [n] against the source rewards;
-    0.5 (no information) when the source reward barely varies."""
+    0.5 (no information) when the source reward barely varies or is not two-valued."""
     good_s = rows.r_t > thresholds.source_mid
     return jnp.where(thresholds.source_varies, balanced_accuracy(good_t, good_s), 0.5)
 

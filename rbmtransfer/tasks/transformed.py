@@ -1,0 +1,101 @@
+"""A task seen through a known change of coordinates: pairs whose true correspondence is known.
+
+`transformed(base, params, transform)` returns a copy of `base` whose state variable i is
+`signs[i] * scales[i] * base variable perm[i]` and whose action a is base action
+`action_perm[a]` (with that action's value). Mapping the copy back to `base` is the
+correspondence a learner must find: source variable i -> target variable `perm[i]`, sign
+`signs[i]`, scale `1 / scales[i]`, source action a -> `action_perm[a]` (`recovered` checks a
+`Correspondence`-like answer against it). The copy is built from the base task's own
+functions, so its reward and termination are the base task's in the base coordinates.
+
+>>> import jax, numpy as np
+>>> cp, p = asymmetric_cartpole()
+>>> tr = random_transform(0, 4, 3)
+>>> task, tp = transformed(cp, p, tr)
+>>> task.state_dim, tp.action_values.shape
+(4, (3,))
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+from rbmtransfer.tasks import cartpole
+from rbmtransfer.tasks._base import make_task
+
+# Forces that break Cart-Pole's mirror symmetry, so that exactly one correspondence (not
+# also its mirror image) reproduces the dynamics.
+ASYMMETRIC_FORCES = (-10.0, 0.0, 5.0)
+
+
+class Transform(NamedTuple):
+    """Source variable i = `signs[i] * scales[i] *` base variable `perm[i]`; source action a
+    is base action `action_perm[a]` (NumPy arrays, static)."""
+    perm: np.ndarray          # [d] int
+    signs: np.ndarray         # [d] float32 +-1
+    scales: np.ndarray        # [d] float32 > 0
+    action_perm: np.ndarray   # [n_actions] int
+
+
+def random_transform(seed: int, d: int, n_actions: int, low: float = 0.3,
+                     high: float = 3.0) -> Transform:
+    """A random permutation, signs, scales uniform in [low, high] and action order."""
+    rng = np.random.default_rng(seed)
+    return Transform(rng.permutation(d), rng.choice([-1.0, 1.0], d).astype(np.float32),
+                     rng.uniform(low, high, d).astype(np.float32), rng.permutation(n_actions))
+
+
+def transformed(base, base_params, transform: Transform):
+    """`(task, params)`: `base` seen through `transform` (module docstring)."""
+    perm = np.asarray(transform.perm)
+    if sorted(perm.tolist()) != list(range(base.state_dim)):
+        raise ValueError(f"transform.perm must be a permutation of range({base.state_dim}), "
+                         f"got {perm.tolist()}")
+    gain = jnp.asarray(np.asarray(transform.signs, np.float32)
+                       * np.asarray(transform.scales, np.float32))
+    inv = jnp.asarray(np.argsort(perm))
+    perm = jnp.asarray(perm)
+
+    def to_source(s):
+        return gain * s[perm]
+
+    def to_base(x):
+        return (x / gain)[inv]
+
+    params = base_params._replace(action_values=jnp.asarray(base_params.action_values)[
+        jnp.asarray(transform.action_perm)])
+
+    def dynamics(key, s, a, p):
+        return to_source(base.dynamics(key, to_base(s), a, p))
+
+    def reward(s, a, s2, p):
+        return base.reward(to_base(s), a, to_base(s2), p)
+
+    def terminated(s2, p):
+        return base.terminated(to_base(s2), p)
+
+    def reset(key, p):
+        state, _ = base.reset(key, p)
+        s = to_source(state.s)
+        return state._replace(s=s), s
+
+    return make_task(f"transformed_{base.name}", base.state_dim, dynamics, reward, terminated,
+                     reset), params
+
+
+def asymmetric_cartpole(preset: str = "paper"):
+    """`(task, params)`: Cart-Pole with forces `ASYMMETRIC_FORCES`."""
+    return cartpole.TASK, cartpole.params(preset)._replace(
+        action_values=jnp.asarray(ASYMMETRIC_FORCES, jnp.float32))
+
+
+def recovered(choice, transform: Transform, tolerance: float = 0.1) -> tuple[bool, bool]:
+    """(slots, signs and actions exact; also every scale within `tolerance` of the truth)
+    of one `Correspondence`-like `choice` (fields slots, signs, scales, actions)."""
+    slots, signs, scales, actions = (np.asarray(x) for x in
+                                     (choice.slots, choice.signs, choice.scales, choice.actions))
+    exact = (np.array_equal(slots, transform.perm) and np.array_equal(signs, transform.signs)
+             and np.array_equal(actions, transform.action_perm))
+    return exact, exact and bool(np.all(np.abs(scales * transform.scales - 1.0) < tolerance))
