@@ -10,7 +10,6 @@ import pytest
 from rbmtransfer import align, tasks, transfer
 from rbmtransfer.align import statemap as sm
 from rbmtransfer.align.search import Correspondence, SearchSettings, to_statemap
-from rbmtransfer.tasks._base import make_task
 from rbmtransfer.tasks.transformed import Transform, transformed
 
 # Source variable i = SIGNS[i] * SCALES[i] * base variable PERM[i]; source action a is base
@@ -27,6 +26,14 @@ def transformed_copy(base, base_params, scales=SCALES, perm=PERM, signs=SIGNS,
     """`base` seen through the transform above (or another one given)."""
     return transformed(base, base_params, Transform(np.asarray(perm), np.asarray(signs),
                                                     np.asarray(scales), np.asarray(action_perm)))
+
+
+def assert_same_choice(x, y, rtol: float = 1e-5):
+    """Two `Correspondence`s: the discrete parts exactly, the scales to float rounding (the
+    scale polish's arithmetic is fused differently eagerly, under jit and under vmap)."""
+    for field in ("slots", "signs", "actions", "model_steps"):
+        np.testing.assert_array_equal(getattr(x, field), getattr(y, field))
+    np.testing.assert_allclose(x.scales, y.scales, rtol=rtol)
 
 
 def asymmetric_pendulum():
@@ -48,12 +55,16 @@ def pair():
 
 def test_search_recovers_the_inverse_transform_exactly(pair):
     base, bp, st_task, sp, src, tgt = pair
-    m = align.search_mapping(st_task, sp, base, bp, SearchSettings(reward_aware=False))
+    # The common-scale grid alone (no spread ratios, no polish) holds the true scales; the
+    # cubic model's own minimum of the dynamics error lies about 2% from them, where the
+    # polish goes.
+    m = align.search_mapping(st_task, sp, base, bp, SearchSettings(
+        reward_aware=False, spread_scales=False, polish_steps=0))
     st = m.fit(jax.random.key(0), src, tgt)
     c = jax.tree.map(np.asarray, st.choice)
     np.testing.assert_array_equal(c.slots, PERM)
     np.testing.assert_array_equal(c.signs, SIGNS)
-    # The grid holds the true scales: equal up to float32 rounding of the grid's factors.
+    # Equal up to float32 rounding of the grid's factors.
     np.testing.assert_allclose(c.scales, 1.0 / SCALES, rtol=1e-6)
     np.testing.assert_array_equal(c.actions, ACTION_PERM)
     assert int(c.model_steps) == 1
@@ -167,15 +178,14 @@ def test_same_key_same_result_jit_equals_eager_vmap_equals_loop(pair):
     b = m.fit(keys[0], src, tgt)
     c = jax.jit(m.fit)(keys[0], src, tgt)
     for x, y in ((a, b), (a, c)):
-        jax.tree.map(np.testing.assert_array_equal, x.choice, y.choice)
+        assert_same_choice(x.choice, y.choice)
         np.testing.assert_allclose(float(x.score), float(y.score), rtol=1e-5)
     srcs = jnp.stack([src, src[::-1]])
     tgts = jnp.stack([tgt, tgt[::-1]])
     batched = jax.vmap(m.fit)(keys, srcs, tgts)
     for i in range(2):
         one = m.fit(keys[i], srcs[i], tgts[i])
-        jax.tree.map(np.testing.assert_array_equal, one.choice,
-                     jax.tree.map(lambda x: x[i], batched.choice))
+        assert_same_choice(one.choice, jax.tree.map(lambda x: x[i], batched.choice))
         np.testing.assert_allclose(float(one.score), float(batched.score[i]), rtol=1e-4)
     out = jax.jit(m.apply)(keys[1], a, src[:20])
     np.testing.assert_array_equal(out, m.apply(keys[1], a, src[:20]))
@@ -298,7 +308,7 @@ def test_switching_the_reward_off_gives_the_dynamics_only_search(pair):
     b = jax.jit(lambda k: search_module.search_core(
         k, src, tgt, st_task, sp, base, bp, settings, align.ridge_dynamics(),
         jnp.array(False)))(jax.random.key(2))
-    jax.tree.map(np.testing.assert_array_equal, a.choice, b.choice)
+    assert_same_choice(a.choice, b.choice)
     np.testing.assert_allclose(float(a.score), float(b.score), rtol=1e-5)
 
 
@@ -392,10 +402,13 @@ def test_box_weights_by_hand():
 
 
 def test_reward_thresholds_and_agreement_by_hand():
-    th = sm.reward_thresholds(jnp.array([0.0, 0.0, 1.0, 3.0]), jnp.array([-1.0, 1.0, 5.0]))
-    # Source range [0, 3]: midpoint 1.5, 1 row in 4 above it; target range [-1, 5]: 2.
+    th = sm.reward_thresholds(jnp.array([0.0, 0.0, 3.0, 0.0]), jnp.array([-1.0, 1.0, 5.0]))
+    # Source rewards {0, 3}: midpoint 1.5, 1 row in 4 above it; target range [-1, 5]: 2.
     assert float(th.source_mid) == 1.5 and bool(th.source_varies)
     assert float(th.target_mid) == 2.0
+    # A third value: a continuous reward, no natural threshold, so the agreement is off.
+    assert not bool(sm.reward_thresholds(jnp.array([0.0, 0.0, 1.0, 3.0]),
+                                         jnp.zeros(3)).source_varies)
     # 1 row in 200 above the midpoint (under 1%): the source reward does not vary.
     assert not bool(sm.reward_thresholds((jnp.arange(200) == 199).astype(jnp.float32),
                                         jnp.zeros(3)).source_varies)
@@ -404,7 +417,7 @@ def test_reward_thresholds_and_agreement_by_hand():
     np.testing.assert_array_equal(
         sm.target_good(th, jnp.zeros(4), jnp.array([True, False, True, False]), "terminated"),
         [False, True, False, True])
-    rows = sm.ScoredTransitions(*(jnp.zeros((4, 1)),) * 3, jnp.array([0.0, 0.0, 1.0, 3.0]),
+    rows = sm.ScoredTransitions(*(jnp.zeros((4, 1)),) * 3, jnp.array([0.0, 0.0, 0.0, 3.0]),
                                 *(jnp.zeros((4, 1)),) * 2)
     # Source good (reward above 1.5): row 3 only, good in the target too -> TPR 1; of rows
     # 0, 1, 2 only row 0 is not good in the target -> TNR 1/3.
@@ -488,7 +501,7 @@ def test_the_experiments_fit_and_apply_with_one_settings_object(pair):
         k, src, tgt, st_task, sp, base, bp, aset.search_settings, aset.model,
         jnp.array(True)))(key)
     fit = aset.search.fit(key, src, tgt)
-    jax.tree.map(np.testing.assert_array_equal, core.choice, fit.choice)
+    assert_same_choice(core.choice, fit.choice)
     np.testing.assert_allclose(float(core.score), float(fit.score), rtol=1e-5)
     # An informative fit transfers the same rows with and without the fallback.
     assert bool(fit.informative)

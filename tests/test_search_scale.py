@@ -70,7 +70,7 @@ SMALL = SearchSettings(n_score_rows=300, n_top=4, sweeps=1, coarse_scales=(0.5, 
 
 
 def _same_choice(a, b):
-    jax.tree.map(np.testing.assert_array_equal, a.choice, b.choice)
+    _test_align().assert_same_choice(a.choice, b.choice)
     np.testing.assert_allclose(float(a.score), float(b.score), rtol=1e-5)
 
 
@@ -304,6 +304,6 @@ def test_the_beam_under_vmap_equals_a_loop():
     batched = jax.vmap(m.fit, (0, None, None))(keys, src, tgt)
     for i in range(2):
         one = m.fit(keys[i], src, tgt)
-        jax.tree.map(np.testing.assert_array_equal, one.choice,
-                     jax.tree.map(lambda x: x[i], batched.choice))
+        _test_align().assert_same_choice(one.choice,
+                                         jax.tree.map(lambda x: x[i], batched.choice))
         np.testing.assert_array_equal(one.ambiguous, batched.ambiguous[i])

@@ -33,6 +33,11 @@ def is_count(x) -> bool:
     return isinstance(x, (int, np.integer)) and not isinstance(x, bool) and x >= 1
 
 
+def is_count_or_zero(x) -> bool:
+    """A non-negative Python or NumPy integer, not a bool."""
+    return isinstance(x, (int, np.integer)) and not isinstance(x, bool) and x >= 0
+
+
 def check_fields(settings, kind: type, rules) -> None:
     """Raises a ValueError unless `settings` is a `kind` whose every `(field, ok, expected)`
     of `rules` is `ok`; the error names the first bad field and what it expects."""

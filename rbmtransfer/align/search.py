@@ -44,7 +44,13 @@ import optax
 from rbmtransfer import transfer
 from rbmtransfer._checks import check_choice, check_key
 from rbmtransfer.align import statemap as sm
-from rbmtransfer.align.adapter import check_fields, is_count, is_number, statemap_mapping
+from rbmtransfer.align.adapter import (
+    check_fields,
+    is_count,
+    is_count_or_zero,
+    is_number,
+    statemap_mapping,
+)
 from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics, ridge_dynamics
 from rbmtransfer.align.fallback import FALLBACKS, VERDICTS, with_fallback
 from rbmtransfer.mapping import Mapping
@@ -159,10 +165,10 @@ class SearchSettings(NamedTuple):
         spread_scales: the coarse stage also scores every common scale times each
           variable's spread ratio (target state spread over source state spread), so that
           variables whose scales differ widely are within reach.
-        polish_steps: Adam steps on each finalist's log-scales of its dynamics error
-          after the grid sweeps (0: none). The grid's eighth-octave steps leave coupled
-          scales (a position and its velocity) some 10-20% off; a polished finalist is kept
-          only where its lexicographic score improves.
+        polish_steps: Adam steps on the log-scales of the best finalist and its runner-up
+          of their dynamics error after the grid sweeps (0: none). The grid's
+          eighth-octave steps leave coupled scales (a position and its velocity) up to 20%
+          off; a polished scale is kept only where the lexicographic score improves.
         polish_lr: the polish's Adam learning rate (in log-scale units).
     """
     reward_aware: bool = True
@@ -182,8 +188,8 @@ class SearchSettings(NamedTuple):
     beam_width: int = 64
     max_exhaustive: int = 512
     spread_scales: bool = True
-    polish_steps: int = 100
-    polish_lr: float = 0.03
+    polish_steps: int = 30
+    polish_lr: float = 0.05
 
 
 # How the discrete candidates are found (`SearchSettings.search`).
@@ -229,9 +235,7 @@ def _settings_rules(st: SearchSettings):
          "a number >= 0"),
         ("beam_width", is_count(st.beam_width), "a positive integer"),
         ("max_exhaustive", is_count(st.max_exhaustive), "a positive integer"),
-        ("polish_steps", is_count(st.polish_steps + 1) and not isinstance(st.polish_steps, bool)
-         if isinstance(st.polish_steps, (int, np.integer)) else False,
-         "a non-negative integer"),
+        ("polish_steps", is_count_or_zero(st.polish_steps), "a non-negative integer"),
         ("polish_lr", is_number(st.polish_lr) and st.polish_lr > 0, "a positive number"),
     )
 
@@ -634,9 +638,10 @@ def _sweep_variable(scorer: _SharedRolloutScorer, fin: Finalists, i: Array, fact
 
 def _polish(scorer: _SharedRolloutScorer, fin: Finalists, steps: int, lr: float,
             tolerance: float) -> Finalists:
-    """Adam on every finalist's log-scales of its dynamics error (`statemap.dynamics_error`,
-    its model steps held), then each finalist keeps whichever of its grid and polished
-    scales scores better lexicographically (the polish sees no reward agreement)."""
+    """Adam on the log-scales of the best finalist and its runner-up (what the choice and
+    the ambiguity flag rest on) of their dynamics error (`statemap.dynamics_error`, model
+    steps held); each keeps whichever of its grid and polished scales scores better
+    lexicographically (the polish sees no reward agreement)."""
     opt = optax.adam(lr)
 
     def loss(log_scales, c):
@@ -651,16 +656,20 @@ def _polish(scorer: _SharedRolloutScorer, fin: Finalists, steps: int, lr: float,
         x0 = jnp.log(c.scales)
         return jnp.exp(jax.lax.scan(step, (x0, opt.init(x0)), None, length=steps)[0][0])
 
-    cur = fin.candidates
+    ranked = _ranked(fin, tolerance)
+    idx = ranked.order[jnp.stack([0, ranked.runner_up])]
+    cur = jax.tree.map(lambda x: x[idx], fin.candidates)
     scales = jax.vmap(descend)(cur)
     dyn, st, ba = jax.vmap(lambda c, k: jax.tree.map(
         lambda x: x[0], scorer(c.slots, c.signs, k, c.actions[None], per_map=True)))(cur, scales)
     ba_ref = jnp.maximum(fin.best_agreement, jnp.max(ba))
     better = (_lexicographic(dyn, ba, ba_ref, tolerance)
-              < _lexicographic(fin.dyn, fin.agreement, ba_ref, tolerance))
-    pick = lambda new, old: jnp.where(better.reshape((-1,) + (1,) * (new.ndim - 1)), new, old)
-    cur = cur._replace(scales=pick(scales, cur.scales), model_steps=pick(st, cur.model_steps))
-    return Finalists(cur, pick(dyn, fin.dyn), pick(ba, fin.agreement), ba_ref)
+              < _lexicographic(fin.dyn[idx], fin.agreement[idx], ba_ref, tolerance))
+    put = lambda old, new: old.at[idx].set(
+        jnp.where(better.reshape((-1,) + (1,) * (new.ndim - 1)), new, old[idx]))
+    cand = fin.candidates._replace(scales=put(fin.candidates.scales, scales),
+                                   model_steps=put(fin.candidates.model_steps, st))
+    return Finalists(cand, put(fin.dyn, dyn), put(fin.agreement, ba), ba_ref)
 
 
 def _rivals(top: Correspondence) -> Array:
@@ -675,19 +684,34 @@ def _rivals(top: Correspondence) -> Array:
             | differs(top.actions, best.actions)) & ~mirror
 
 
-def _rank(fin: Finalists, tolerance: float, discrete_scores: Array) -> SearchResult:
-    """The finalists best first, the best of them, and its runner-up."""
+class _Ranking(NamedTuple):
+    scores: Array             # [k] lexicographic, in finalist order
+    order: Array              # [k] finalist indices, best first
+    runner_up: Array          # [] position in `order` of the best rival (0 when none)
+    runner_up_score: Array    # [] its score (inf when none)
+
+
+def _ranked(fin: Finalists, tolerance: float) -> _Ranking:
+    """The finalists' order and the best one's runner-up (`_rivals`)."""
     tot = _lexicographic(fin.dyn, fin.agreement, fin.best_agreement, tolerance)
     order = jnp.argsort(tot)
-    best = order[0]
-    top, top_scores = jax.tree.map(lambda x: x[order], fin.candidates), tot[order]
-    rival_scores = jnp.where(_rivals(top), top_scores, jnp.inf)
+    top = jax.tree.map(lambda x: x[order], fin.candidates)
+    rival_scores = jnp.where(_rivals(top), tot[order], jnp.inf)
     ru = jnp.argmin(rival_scores)
-    ru_score = rival_scores[ru]
+    return _Ranking(tot, order, ru, rival_scores[ru])
+
+
+def _rank(fin: Finalists, tolerance: float, discrete_scores: Array) -> SearchResult:
+    """The finalists best first, the best of them, and its runner-up."""
+    r = _ranked(fin, tolerance)
+    best = r.order[0]
+    top = jax.tree.map(lambda x: x[r.order], fin.candidates)
     return SearchResult(choice=jax.tree.map(lambda x: x[best], fin.candidates),
                         score=fin.dyn[best], agreement=fin.agreement[best],
-                        top=top, top_scores=top_scores, discrete_scores=discrete_scores,
-                        runner_up=jax.tree.map(lambda x: x[ru], top), runner_up_score=ru_score)
+                        top=top, top_scores=r.scores[r.order],
+                        discrete_scores=discrete_scores,
+                        runner_up=jax.tree.map(lambda x: x[r.runner_up], top),
+                        runner_up_score=r.runner_up_score)
 
 
 def is_ambiguous(best: Array, runner_up: Array, null: Array, margin: float) -> Array:
