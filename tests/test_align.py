@@ -19,6 +19,9 @@ PERM = np.array([1, 0])
 SIGNS = np.array([-1.0, 1.0], np.float32)
 SCALES = np.array([2.0, 0.5], np.float32)
 ACTION_PERM = np.array([1, 0])
+# Tests of the fallback, the pairing and the wrappers switch the scale polish off
+# (`polish_steps=0`, about half of a search's compile); those that check scales, the
+# scoring paths and jit/eager/vmap keep it.
 
 
 def transformed_copy(base, base_params, scales=SCALES, perm=PERM, signs=SIGNS,
@@ -194,7 +197,7 @@ def test_same_key_same_result_jit_equals_eager_vmap_equals_loop(pair):
 def test_fallback_returns_the_real_target_samples(pair):
     base, bp, st_task, sp, src, tgt = pair
     m = align.search_mapping(st_task, sp, base, bp, SearchSettings(
-        reward_aware=False, n_top=2, sweeps=1,
+        reward_aware=False, n_top=2, sweeps=1, polish_steps=0,
         max_null_ratio=1e-9,     # nothing can pass: forced fallback
         fallback="real"))
     st = m.fit(jax.random.key(0), src, tgt)
@@ -210,7 +213,8 @@ def test_fallback_runs_random_episodes_in_the_target_model():
     src = transfer.random_triplets(jax.random.key(0), ip, ipp, 600)
     tgt = transfer.random_triplets(jax.random.key(1), cp, cpp, 1000)   # 4 steps from upright
     m = align.search_mapping(ip, ipp, cp, cpp,
-                             SearchSettings(n_top=2, sweeps=1, max_null_ratio=1e-9))
+                             SearchSettings(n_top=2, sweeps=1, polish_steps=0,
+                                            max_null_ratio=1e-9))
     st = m.fit(jax.random.key(2), src, tgt)
     assert not bool(st.informative)
     out = m.apply(jax.random.key(3), st, jnp.concatenate([src] * 9))          # 5400 rows
@@ -284,7 +288,8 @@ def test_paired_rbm_trains_on_nearest_target_rows(pair):
 
     base, bp, st_task, sp, src, tgt = pair
     aligner = align.search_mapping(st_task, sp, base, bp,
-                                   SearchSettings(reward_aware=False, n_top=2, sweeps=1))
+                                   SearchSettings(reward_aware=False, n_top=2, sweeps=1,
+                                                  polish_steps=0))
     m = align.paired_rbm_mapping(ftrrbm, 8, 4, aligner, TrainConfig(max_epochs=3))
     st = m.fit(jax.random.key(0), src[:400], tgt[:400])
     # The proposed partner of a source row is the real target row nearest its image.
@@ -302,7 +307,7 @@ def test_switching_the_reward_off_gives_the_dynamics_only_search(pair):
 
     base, bp, st_task, sp, src, tgt = pair
     settings = search_module.check_settings(SearchSettings(n_score_rows=300, n_top=2,
-                                                           sweeps=1))
+                                                           sweeps=1, polish_steps=0))
     blind = align.search_mapping(st_task, sp, base, bp, settings._replace(reward_aware=False))
     a = blind.fit(jax.random.key(2), src, tgt)
     b = jax.jit(lambda k: search_module.search_core(
@@ -451,7 +456,7 @@ def test_the_shared_rollout_scorer_equals_the_plain_scores(pair):
 def test_the_state_carries_its_statemap_and_fallback_is_a_wrapper(pair):
     base, bp, st_task, sp, src, tgt = pair
     settings = SearchSettings(reward_aware=False, n_score_rows=300, n_top=2, sweeps=1,
-                              fallback="off")
+                              polish_steps=0, fallback="off")
     inner = align.search_mapping(st_task, sp, base, bp, settings)
     st = inner.fit(jax.random.key(0), src, tgt)
     jax.tree.map(np.testing.assert_array_equal, st.statemap, to_statemap(st.choice, 2, 2))

@@ -65,8 +65,9 @@ def synthetic_pair(base, bp, tr: tf.Transform, seed: int, n_src: int, n_tgt: int
 
 
 # Small settings: the tests compare searches and check recovery, not the tuned defaults.
+# No scale polish (about half of a search's compile): the tests that check scales keep it.
 SMALL = SearchSettings(n_score_rows=300, n_top=4, sweeps=1, coarse_scales=(0.5, 1.0, 2.0),
-                       fine_octaves=1.0)
+                       fine_octaves=1.0, polish_steps=0)
 
 
 def _same_choice(a, b):

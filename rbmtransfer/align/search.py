@@ -409,6 +409,12 @@ class _SharedRolloutScorer(NamedTuple):
         ba = jax.vmap(sm.agreement, (0, None, None))(good_t, self.rows, self.thresholds)
         return dyn, model_steps, ba
 
+    def one(self, slots, signs, scales, actions):
+        """([] dynamics error, [] model steps, [] reward agreement) of one candidate under
+        its own action map `actions` [n_sa]."""
+        return jax.tree.map(lambda x: x[0],
+                            self(slots, signs, scales, actions[None], per_map=True))
+
 
 def _chunked_map(fn, xs, chunk: int):
     """`vmap(fn)(*xs)` over the leading axis of the tuple `xs`, in chunks of `chunk`
@@ -626,8 +632,8 @@ def _sweep_variable(scorer: _SharedRolloutScorer, fin: Finalists, i: Array, fact
     # One chunk for the default n_top * nf = 72 candidates: padding to two chunks of 64
     # cost almost half of each sweep.
     dyn, st, ba = _chunked_map(
-        lambda a, b, c, d: jax.tree.map(lambda x: x[0], scorer(a, b, c, d[None], per_map=True)),
-        (rep(cur.slots), rep(cur.signs), scales.reshape(k * nf, ds), rep(cur.actions)), 128)
+        scorer.one, (rep(cur.slots), rep(cur.signs), scales.reshape(k * nf, ds),
+                     rep(cur.actions)), 128)
     dyn, st, ba = dyn.reshape(k, nf), st.reshape(k, nf), ba.reshape(k, nf)
     ba_ref = jnp.maximum(fin.best_agreement, jnp.max(ba))
     j = jnp.argmin(_lexicographic(dyn, ba, ba_ref, tolerance), axis=1)
@@ -660,8 +666,7 @@ def _polish(scorer: _SharedRolloutScorer, fin: Finalists, steps: int, lr: float,
     idx = ranked.order[jnp.stack([0, ranked.runner_up])]
     cur = jax.tree.map(lambda x: x[idx], fin.candidates)
     scales = jax.vmap(descend)(cur)
-    dyn, st, ba = jax.vmap(lambda c, k: jax.tree.map(
-        lambda x: x[0], scorer(c.slots, c.signs, k, c.actions[None], per_map=True)))(cur, scales)
+    dyn, st, ba = jax.vmap(scorer.one)(cur.slots, cur.signs, scales, cur.actions)
     ba_ref = jnp.maximum(fin.best_agreement, jnp.max(ba))
     better = (_lexicographic(dyn, ba, ba_ref, tolerance)
               < _lexicographic(fin.dyn[idx], fin.agreement[idx], ba_ref, tolerance))
