@@ -19,9 +19,9 @@ PERM = np.array([1, 0])
 SIGNS = np.array([-1.0, 1.0], np.float32)
 SCALES = np.array([2.0, 0.5], np.float32)
 ACTION_PERM = np.array([1, 0])
-# Tests of the fallback, the pairing and the wrappers switch the scale polish off
-# (`polish_steps=0`, about half of a search's compile); those that check scales, the
-# scoring paths and jit/eager/vmap keep it.
+# Tests of the fallback, the pairing, the reward switch and the wrappers switch the scale
+# polish off (`polish_steps=0`, about half of a search's compile); those that check scales,
+# the scoring paths and jit/eager/vmap keep it.
 
 
 def transformed_copy(base, base_params, scales=SCALES, perm=PERM, signs=SIGNS,
