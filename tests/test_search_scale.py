@@ -1,6 +1,7 @@
 """The scalable search: the beam equals the enumeration where both run, synthetic 4- and
 8-variable pairs behind a secret transform are recovered (or flagged ambiguous), a source
 wider than the target is mapped, and a tie between rivals is flagged."""
+import functools
 import importlib.util
 import pathlib
 from typing import NamedTuple
@@ -18,6 +19,7 @@ from rbmtransfer.tasks import transformed as tf
 from rbmtransfer.tasks._base import make_task
 
 
+@functools.cache
 def _test_align():
     # The suite imports test files by path (--import-mode=importlib), so load the sibling
     # module that holds the transform the same way.

@@ -28,14 +28,14 @@ def is_number(x) -> bool:
     return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, bool)
 
 
-def is_count(x) -> bool:
-    """A positive Python or NumPy integer, not a bool."""
-    return isinstance(x, (int, np.integer)) and not isinstance(x, bool) and x >= 1
-
-
 def is_count_or_zero(x) -> bool:
     """A non-negative Python or NumPy integer, not a bool."""
     return isinstance(x, (int, np.integer)) and not isinstance(x, bool) and x >= 0
+
+
+def is_count(x) -> bool:
+    """A positive Python or NumPy integer, not a bool."""
+    return is_count_or_zero(x) and x >= 1
 
 
 def check_fields(settings, kind: type, rules) -> None:

@@ -692,6 +692,7 @@ def _rivals(top: Correspondence) -> Array:
 class _Ranking(NamedTuple):
     scores: Array             # [k] lexicographic, in finalist order
     order: Array              # [k] finalist indices, best first
+    top: Correspondence       # leaves [k, ...], the finalists in `order`
     runner_up: Array          # [] position in `order` of the best rival (0 when none)
     runner_up_score: Array    # [] its score (inf when none)
 
@@ -703,19 +704,18 @@ def _ranked(fin: Finalists, tolerance: float) -> _Ranking:
     top = jax.tree.map(lambda x: x[order], fin.candidates)
     rival_scores = jnp.where(_rivals(top), tot[order], jnp.inf)
     ru = jnp.argmin(rival_scores)
-    return _Ranking(tot, order, ru, rival_scores[ru])
+    return _Ranking(tot, order, top, ru, rival_scores[ru])
 
 
 def _rank(fin: Finalists, tolerance: float, discrete_scores: Array) -> SearchResult:
     """The finalists best first, the best of them, and its runner-up."""
     r = _ranked(fin, tolerance)
     best = r.order[0]
-    top = jax.tree.map(lambda x: x[r.order], fin.candidates)
     return SearchResult(choice=jax.tree.map(lambda x: x[best], fin.candidates),
                         score=fin.dyn[best], agreement=fin.agreement[best],
-                        top=top, top_scores=r.scores[r.order],
+                        top=r.top, top_scores=r.scores[r.order],
                         discrete_scores=discrete_scores,
-                        runner_up=jax.tree.map(lambda x: x[r.runner_up], top),
+                        runner_up=jax.tree.map(lambda x: x[r.runner_up], r.top),
                         runner_up_score=r.runner_up_score)
 
 
