@@ -70,7 +70,9 @@ def model_task(target: Task, model: DynamicsModel) -> Task:
         n = p.starts.shape[0]
         i = jnp.minimum(jnp.floor(_prng.uniform(key, (), 0.0, 1.0) * n).astype(jnp.int32),
                         n - 1)
-        s = p.starts[i]
+        # One scalar pick per variable: the sampler batches resets feature-first, and a row
+        # gather there compiles about 3x more slowly (LLVM's loop passes) than d column picks.
+        s = jnp.stack([p.starts[:, j][i] for j in range(p.starts.shape[1])])
         return TaskState(s=s, t=jnp.zeros((), jnp.int32)), s
 
     return make_task(f"{target.name}_model", target.state_dim, dynamics, reward, terminated,
