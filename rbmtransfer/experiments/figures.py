@@ -43,8 +43,8 @@ from rbmtransfer.experiments.preset import (
     make_setup,
     preset,
 )
+from rbmtransfer.experiments.progress import ChunkClock, heartbeat
 from rbmtransfer.experiments.progress import bar as progress_bar
-from rbmtransfer.experiments.progress import heartbeat
 from rbmtransfer.experiments.report import clean, fmt, stat, write_results
 from rbmtransfer.rl.online import OnlineLSPIResult
 
@@ -130,21 +130,19 @@ def run(p: Preset, seeds, *, progress: bool = True, maps: Mappings | None = None
     own_bar = bar is None
     if own_bar:
         bar = progress_bar(p.experiment, len(seeds), progress)
-    n_chunks = -(-len(seeds) // chunk)
-    stage = [_sweep_stage(1, n_chunks)]  # what the heartbeat shows while a chunk runs
+    clock = ChunkClock(-(-len(seeds) // chunk), "offline sweep")
     wall = dict.fromkeys(("offline_sweep", "online_compile", "online_transfer",
                           "online_nothing"), 0.0)
-    parts, chunk_wall = [], []
-    t_all = time.perf_counter()
-    mark = [t_all]  # start of the current chunk
+    parts = []
+    online = [False]  # whether the running chunk is past its offline sweep
 
     def finish_chunk(block, off):
         # Wait for the chunk's results: JAX dispatches asynchronously, and the offline time
         # would otherwise be counted as the online calls' compile time.
         out, _, batch, diag = jax.block_until_ready(off)
         k = len(block)
-        wall["offline_sweep"] += time.perf_counter() - mark[0]
-        stage[0] = f"chunk {len(parts) + 1}/{n_chunks}: online curves"
+        wall["offline_sweep"] += time.perf_counter() - clock.mark
+        online[0] = True
         t = time.perf_counter()
         # The online calls take the chunk's shape too (one compile): pad, then drop.
         keys = jax.vmap(lambda s: jax.random.fold_in(jax.random.key(s), 1))(
@@ -161,16 +159,18 @@ def run(p: Preset, seeds, *, progress: bool = True, maps: Mappings | None = None
             wall[name] += time.perf_counter() - t
             res[name] = jax.tree.map(lambda x: np.asarray(x)[:k], on._replace(weights=None))
         parts.append(res)
-        now = time.perf_counter()
-        chunk_wall.append(now - mark[0])
-        wall["total"] = now - t_all
+        clock.lap()
+        online[0] = False
         if on_chunk is not None:
-            on_chunk(block, res, dict(wall))
+            on_chunk(block, res, {**wall, "total": clock.wall["total"]})
         bar.update(k)
-        stage[0] = _sweep_stage(len(parts) + 1, n_chunks)
-        mark[0] = time.perf_counter()
+        clock.restart()
 
-    with heartbeat(bar, lambda: stage[0]):
+    def stage():  # what the heartbeat shows while a chunk runs
+        return (f"chunk {len(parts) + 1}/{clock.n_chunks}: online curves" if online[0]
+                else clock.stage())
+
+    with heartbeat(bar, stage):
         if maps is None:
             maps_out = sweep.run(_offline_fn(setup), seeds, chunk=chunk,
                                  callback=finish_chunk)[1]
@@ -185,18 +185,12 @@ def run(p: Preset, seeds, *, progress: bool = True, maps: Mappings | None = None
                 maps_parts.append(off[1])
                 finish_chunk(block, off)
             maps_out = jax.tree.map(lambda *xs: jnp.concatenate(xs), *maps_parts)
-    wall["total"] = time.perf_counter() - t_all
+    wall["total"] = clock.stop()["total"]
     if own_bar:
         bar.close()
     raw = jax.tree.map(lambda *xs: np.concatenate(xs), *parts)
-    return {**raw, "maps": maps_out, "wall_s": wall, "chunk_wall_s": chunk_wall,
+    return {**raw, "maps": maps_out, "wall_s": wall, "chunk_wall_s": clock.chunk_wall,
             "chunk": chunk, "seeds": seeds}
-
-
-def _sweep_stage(i: int, n_chunks: int) -> str:
-    """The heartbeat's text while chunk `i` of `n_chunks` runs its offline sweep."""
-    first = " (compiles first)" if i == 1 else ""
-    return f"chunk {i}/{n_chunks}: offline sweep{first}"
 
 
 _OFFLINE_FNS: dict = {}

@@ -43,7 +43,7 @@ from rbmtransfer.align import guard as _guard
 from rbmtransfer.align.search import SearchSettings, search_mapping
 from rbmtransfer.baselines.hand_coded import hand_coded_mapping
 from rbmtransfer.experiments import checkpoint
-from rbmtransfer.experiments.progress import heartbeat
+from rbmtransfer.experiments.progress import ChunkClock, heartbeat
 from rbmtransfer.experiments.report import fmt, stat, write_results
 from rbmtransfer.experiments.validate import LP_CONFIG, LP_MAX_LEN
 from rbmtransfer.rl import sarsa
@@ -346,29 +346,20 @@ def run_pair(setup: PairSetup, seeds, *, chunk: int, bar, on_chunk=None, label: 
     """
     seeds = np.asarray(seeds)
     fn = _seed_fn(setup)
-    t_all = time.perf_counter()
-    wall, mark, n_done = {}, [t_all], [0]
-    n_chunks = -(-len(seeds) // chunk)
-    stage = [f"{label}chunk 1/{n_chunks} (compiles first)"]
+    clock = ChunkClock(-(-len(seeds) // chunk), "sweep", label)
 
     def finish_chunk(block, out):
-        now = time.perf_counter()
-        wall.setdefault("first_chunk_incl_compile", now - mark[0])
-        wall["total"] = now - t_all
+        took = clock.lap()
         if on_chunk is not None:
-            on_chunk(block, jax.tree.map(np.asarray, out), dict(wall))
+            on_chunk(block, jax.tree.map(np.asarray, out), dict(clock.wall))
         bar.update(len(block))
         if not getattr(bar, "disable", False):  # --quiet and --json print nothing
-            bar.write(f"{label}{len(block)} seeds in {now - mark[0]:.0f} s", file=sys.stderr)
-        n_done[0] += 1
-        stage[0] = (f"{label}chunk {n_done[0] + 1}/{n_chunks}" if n_done[0] < n_chunks
-                    else f"{label}done")
-        mark[0] = time.perf_counter()
+            bar.write(f"{label}{len(block)} seeds in {took:.0f} s", file=sys.stderr)
+        clock.restart()
 
-    with heartbeat(bar, lambda: stage[0]):
+    with heartbeat(bar, clock.stage):
         result = sweep.run(fn, seeds, chunk=chunk, callback=finish_chunk)
-    wall["total"] = time.perf_counter() - t_all
-    return {"result": jax.tree.map(np.asarray, result), "wall_s": wall}
+    return {"result": jax.tree.map(np.asarray, result), "wall_s": clock.stop()}
 
 
 def summarise_pair(setup: PairSetup, r: SeedResult) -> dict:

@@ -81,3 +81,55 @@ def heartbeat(bar, stage, every: float | None = None):
         done.set()
         thread.join()
         show(f"{name()} took {_clock(time.perf_counter() - t0)}")
+
+
+class ChunkClock:
+    """The wall times and the heartbeat text of a sweep run chunk by chunk (one
+    `rbmtransfer.sweep.run` call with a per-chunk callback).
+
+    `lap()` ends the running chunk: its time goes to `chunk_wall` (the first one, which
+    includes the compile, also to `wall["first_chunk_incl_compile"]`) and `wall["total"]`
+    is the time since the start. `restart()` starts the next chunk's clock, so that what a
+    caller does between chunks (saving partial results) is counted in no chunk.
+
+    >>> clock = ChunkClock(2, "sweep")
+    >>> clock.stage()
+    'chunk 1/2: sweep (compiles first)'
+    >>> _ = clock.lap(); clock.restart(); clock.stage()
+    'chunk 2/2: sweep'
+    >>> _ = clock.lap(); clock.stage(), len(clock.chunk_wall), sorted(clock.wall)
+    ('done', 2, ['first_chunk_incl_compile', 'total'])
+    """
+
+    def __init__(self, n_chunks: int, what: str, label: str = ""):
+        self.n_chunks, self.what, self.label = n_chunks, what, label
+        self.start = self.mark = time.perf_counter()
+        self.wall: dict = {}
+        self.chunk_wall: list = []
+
+    def stage(self) -> str:
+        """What runs now: "<label>chunk i/n: <what>" (the first chunk compiles), or "done"."""
+        i = len(self.chunk_wall) + 1
+        if i > self.n_chunks:
+            return f"{self.label}done"
+        first = " (compiles first)" if i == 1 else ""
+        return f"{self.label}chunk {i}/{self.n_chunks}: {self.what}{first}"
+
+    def lap(self) -> float:
+        """Ends the running chunk; returns its seconds."""
+        now = time.perf_counter()
+        took = now - self.mark
+        self.chunk_wall.append(took)
+        self.wall.setdefault("first_chunk_incl_compile", took)
+        self.wall["total"] = now - self.start
+        return took
+
+    def restart(self) -> None:
+        """Starts the next chunk's clock."""
+        self.mark = time.perf_counter()
+
+    def stop(self) -> dict:
+        """The wall times at the end of the sweep (`total` up to now)."""
+        self.wall["total"] = time.perf_counter() - self.start
+        return self.wall
+

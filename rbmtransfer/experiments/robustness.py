@@ -54,8 +54,8 @@ from rbmtransfer.baselines.sparse_mapping import sparse_coded_mapping
 from rbmtransfer.experiments import checkpoint
 from rbmtransfer.experiments import preset as figures_preset
 from rbmtransfer.experiments.offline import solve_sets
+from rbmtransfer.experiments.progress import ChunkClock, heartbeat
 from rbmtransfer.experiments.progress import bar as progress_bar
-from rbmtransfer.experiments.progress import heartbeat
 from rbmtransfer.experiments.report import clean, fmt, stat, write_results
 from rbmtransfer.rl import sarsa
 
@@ -300,31 +300,23 @@ def run(p: Preset, seeds, *, chunk: int | None = None, progress: bool = True,
     seeds = np.arange(seeds) if isinstance(seeds, (int, np.integer)) else np.asarray(seeds)
     chunk = len(seeds) if chunk is None else sweep.check_chunk(chunk)
     fn = _seed_fn(make_setup(p))
-    wall, chunk_wall = {}, []
-    t_all = time.perf_counter()
-    mark = [t_all]
     own_bar = bar is None
     if own_bar:
         bar = progress_bar(f"robustness {p.source}->cp", len(seeds), progress)
-    n_chunks = -(-len(seeds) // chunk)
-    stage = [f"chunk 1/{n_chunks}: sweep (compiles first)"]
+    clock = ChunkClock(-(-len(seeds) // chunk), "sweep")
 
     def finish_chunk(block, out):
-        now = time.perf_counter()
-        chunk_wall.append(now - mark[0])
-        wall.setdefault("first_chunk_incl_compile", now - mark[0])
-        wall["total"] = now - t_all
+        clock.lap()
         if on_chunk is not None:
-            on_chunk(block, jax.tree.map(np.asarray, out), dict(wall))
+            on_chunk(block, jax.tree.map(np.asarray, out), dict(clock.wall))
         bar.update(len(block))
-        stage[0] = f"chunk {len(chunk_wall) + 1}/{n_chunks}: sweep"
-        mark[0] = time.perf_counter()
+        clock.restart()
 
-    with heartbeat(bar, lambda: stage[0]):
+    with heartbeat(bar, clock.stage):
         result = sweep.run(fn, seeds, chunk=chunk, callback=finish_chunk)
     if own_bar:
         bar.close()
-    wall["total"] = time.perf_counter() - t_all
+    wall, chunk_wall = clock.stop(), clock.chunk_wall
     return {"result": jax.tree.map(np.asarray, result), "seeds": seeds, "wall_s": wall,
             "chunk_wall_s": chunk_wall, "chunk": chunk}
 
