@@ -15,7 +15,7 @@ import chex
 import jax
 import numpy as np
 
-from rbmtransfer._checks import check_array, check_key, is_traced
+from rbmtransfer._checks import check_array, check_key
 from rbmtransfer.align import statemap as sm
 from rbmtransfer.align.dynamics import DynamicsModel
 from rbmtransfer.mapping import Mapping
@@ -76,8 +76,8 @@ def statemap_mapping(source, source_params, target, fit_core: Callable, next_sta
     def fit(key, src, tgt):
         key = check_key("key", key)  # before the jit: one compile for both key kinds
         src, tgt = check_triplets(src, tgt, ds, dt, 2, min_t)
-        if is_traced(key, src, tgt):
-            return fit_core(key, src, tgt)
+        # Jitted under an outer transform too: a plain `vmap(fit)` is then one compiled
+        # batched program, not the search op by op (inside a `jit`, XLA inlines it).
         return fit_jit(key, src, tgt)
 
     def apply(key, state, src):
