@@ -44,7 +44,6 @@ from rbmtransfer._checks import (
     check_params,
     check_positive,
     check_task,
-    is_traced,
 )
 from rbmtransfer.align import statemap as sm
 from rbmtransfer.align.adapter import min_target_rows
@@ -354,7 +353,7 @@ def _check_state(state) -> None:
 
 def _checked(g: _Guard, core: Callable) -> Callable:
     """`run(key, state, source)`: host checks, the inner mapping's apply, then `core(g,
-    guard_key, state, transferred)` (jitted unless traced)."""
+    guard_key, state, transferred)`, jitted (under an outer `vmap` too: one batched program)."""
     core_jit = jax.jit(lambda *a: core(g, *a))
     min_rows = min_target_rows(g.target.state_dim)
 
@@ -371,8 +370,6 @@ def _checked(g: _Guard, core: Callable) -> Callable:
             raise ValueError(f"mapping {g.name!r}: the inner mapping's apply returned shape "
                              f"{tuple(out.shape)}, expected ({src.shape[0]}, {g.width}) "
                              "target triplets")
-        if is_traced(guard_key, state, out):
-            return core(g, guard_key, state, out)
         return core_jit(guard_key, state, out)
     return run
 
@@ -380,8 +377,7 @@ def _checked(g: _Guard, core: Callable) -> Callable:
 def _fit(g: _Guard) -> Callable:
     """`fit(key, source, target) -> GuardState`: the inner fit and the target model."""
     values = jnp.asarray(g.target_params.action_values, jnp.float32)
-    fit_model = lambda tgt: g.model.fit(tgt, values)
-    fit_model_jit = jax.jit(fit_model)
+    fit_model_jit = jax.jit(lambda tgt: g.model.fit(tgt, values))
     min_rows = min_target_rows(g.target.state_dim)
 
     def fit(key, src, tgt):
@@ -389,7 +385,7 @@ def _fit(g: _Guard) -> Callable:
         src = check_array("source", src, ndim=2)
         # The inner mapping fits as it would alone (its own checks and compile).
         inner = g.mapping.fit(key, src, tgt)
-        mstate = fit_model(tgt) if is_traced(tgt) else fit_model_jit(tgt)
+        mstate = fit_model_jit(tgt)
         return GuardState(inner, mstate, tgt)
     return fit
 
