@@ -90,7 +90,8 @@ class ChunkClock:
     `lap()` ends the running chunk: its time goes to `chunk_wall` (the first one, which
     includes the compile, also to `wall["first_chunk_incl_compile"]`) and `wall["total"]`
     is the time since the start. `restart()` starts the next chunk's clock, so that what a
-    caller does between chunks (saving partial results) is counted in no chunk.
+    caller does between chunks (saving partial results) is counted in no chunk; `mark` is
+    when the running chunk's clock started.
 
     >>> clock = ChunkClock(2, "sweep")
     >>> clock.stage()
