@@ -130,7 +130,7 @@ def run(p: Preset, seeds, *, progress: bool = True, maps: Mappings | None = None
     own_bar = bar is None
     if own_bar:
         bar = progress_bar(p.experiment, len(seeds), progress)
-    clock = ChunkClock(-(-len(seeds) // chunk), "offline sweep")
+    clock = ChunkClock(len(seeds), chunk, "offline sweep")
     wall = dict.fromkeys(("offline_sweep", "online_compile", "online_transfer",
                           "online_nothing"), 0.0)
     parts = []

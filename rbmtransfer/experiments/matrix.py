@@ -346,7 +346,7 @@ def run_pair(setup: PairSetup, seeds, *, chunk: int, bar, on_chunk=None, label: 
     """
     seeds = np.asarray(seeds)
     fn = _seed_fn(setup)
-    clock = ChunkClock(-(-len(seeds) // chunk), "sweep", label)
+    clock = ChunkClock(len(seeds), chunk, "sweep", label)
 
     def finish_chunk(block, out):
         took = clock.lap()

@@ -93,7 +93,7 @@ class ChunkClock:
     caller does between chunks (saving partial results) is counted in no chunk; `mark` is
     when the running chunk's clock started.
 
-    >>> clock = ChunkClock(2, "sweep")
+    >>> clock = ChunkClock(3, 2, "sweep")     # 3 seeds in chunks of 2
     >>> clock.stage()
     'chunk 1/2: sweep (compiles first)'
     >>> _ = clock.lap(); clock.restart(); clock.stage()
@@ -102,8 +102,8 @@ class ChunkClock:
     ('done', 2, ['first_chunk_incl_compile', 'total'])
     """
 
-    def __init__(self, n_chunks: int, what: str, label: str = ""):
-        self.n_chunks, self.what, self.label = n_chunks, what, label
+    def __init__(self, n_seeds: int, chunk: int, what: str, label: str = ""):
+        self.n_chunks, self.what, self.label = -(-n_seeds // chunk), what, label
         self.start = self.mark = time.perf_counter()
         self.wall: dict = {}
         self.chunk_wall: list = []

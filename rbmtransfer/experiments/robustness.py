@@ -303,7 +303,7 @@ def run(p: Preset, seeds, *, chunk: int | None = None, progress: bool = True,
     own_bar = bar is None
     if own_bar:
         bar = progress_bar(f"robustness {p.source}->cp", len(seeds), progress)
-    clock = ChunkClock(-(-len(seeds) // chunk), "sweep")
+    clock = ChunkClock(len(seeds), chunk, "sweep")
 
     def finish_chunk(block, out):
         clock.lap()
