@@ -30,35 +30,6 @@ def _test_align():
     return module
 
 
-class TwinParams(NamedTuple):
-    action_values: jax.Array
-    max_steps: int
-    reset_low: jax.Array
-    reset_high: jax.Array
-
-
-def twin_cartpole():
-    """Two different Cart-Poles side by side (8 variables), both carts pushed by one force;
-    the second pole is longer and heavier."""
-    cp, p = tf.asymmetric_cartpole()
-    q = p._replace(length=1.0, masspole=0.3)
-
-    def dynamics(key, s, a, pp):
-        # The forces come from `pp`: a transformed copy reorders them.
-        f = lambda x, par: cp.dynamics(key, x, a, par._replace(action_values=pp.action_values))
-        return jnp.concatenate([f(s[:4], p), f(s[4:], q)])
-
-    def reward(s, a, s2, pp):
-        return cp.reward(s[:4], a, s2[:4], p) + cp.reward(s[4:], a, s2[4:], q)
-
-    def terminated(s2, pp):
-        return cp.terminated(s2[:4], p) | cp.terminated(s2[4:], q)
-
-    box = jnp.full((8,), 0.05, jnp.float32)
-    return (make_task("twin_cartpole", 8, dynamics, reward, terminated),
-            TwinParams(p.action_values, 3000, -box, box))
-
-
 def synthetic_pair(base, bp, tr: tf.Transform, seed: int, n_src: int, n_tgt: int):
     src_task, sp = tf.transformed(base, bp, tr)
     k1, k2 = jax.random.split(jax.random.key(seed))
@@ -287,7 +258,7 @@ def test_the_coarse_grid_by_hand():
 
 
 def test_twin_cartpoles_behind_a_secret_transform_are_never_confidently_wrong():
-    base, bp = twin_cartpole()
+    base, bp = tf.twin_cartpole()
     tr = tf.random_transform(0, 8, 3)
     src_task, sp, src, tgt = synthetic_pair(base, bp, tr, 0, 2000, 1500)
     st = align.search_mapping(src_task, sp, base, bp, SMALL._replace(

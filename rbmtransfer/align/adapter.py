@@ -62,9 +62,10 @@ def check_triplets(source, target, ds: int, dt: int, min_source: int, min_target
 
 
 def statemap_mapping(source, source_params, target, fit_core: Callable, next_state: str,
-                     model: DynamicsModel, name: str) -> Mapping:
-    """A `Mapping` whose `fit` is `fit_core(key, source [m, 2ds+1], target [n, 2dt+1])` and
-    whose `apply` maps source triplets [p, 2ds+1] with the fitted state's `statemap`.
+                     model: DynamicsModel, name: str, min_source: int = 2) -> Mapping:
+    """A `Mapping` whose `fit` is `fit_core(key, source [m, 2ds+1], target [n, 2dt+1])` (at
+    least `min_source` source rows) and whose `apply` maps source triplets [p, 2ds+1] with
+    the fitted state's `statemap`.
 
     The state must carry `statemap` (`StateMap`), `choice.model_steps` ([] int), `model`
     (the fitted `RidgeDynamics` of `model`) and `target_data` ([n, 2dt+1]).
@@ -75,7 +76,7 @@ def statemap_mapping(source, source_params, target, fit_core: Callable, next_sta
 
     def fit(key, src, tgt):
         key = check_key("key", key)  # before the jit: one compile for both key kinds
-        src, tgt = check_triplets(src, tgt, ds, dt, 2, min_t)
+        src, tgt = check_triplets(src, tgt, ds, dt, min_source, min_t)
         # Jitted under an outer transform too: a plain `vmap(fit)` is then one compiled
         # batched program, not the search op by op (inside a `jit`, XLA inlines it).
         return fit_jit(key, src, tgt)

@@ -7,8 +7,9 @@ the mapped source transitions. Here:
 
 - Candidates: every injective assignment of the source state variables to target variables,
   each with a sign, and every map of source actions to target actions; or, for wide
-  states, the survivors of a beam search over partial assignments (`beam_search`,
-  `SearchSettings.search`). Each candidate's per-variable scales are fitted for it: a
+  states, the assignments whose scale-free coupling invariants match best
+  (`rbmtransfer.align.couplings`, `matched_family`), or the survivors of a beam search
+  over partial assignments scored by the dynamics (`beam_search`; `SearchSettings.search`). Each candidate's per-variable scales are fitted for it: a
   coarse scale first (common to all variables, or that times each variable's spread
   ratio), then, for the `n_top` best candidates, coordinate descent over each variable's
   scale on a grid, then a gradient polish of the log-scales (`SearchSettings`). One source
@@ -41,8 +42,9 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from rbmtransfer import transfer
+from rbmtransfer import tasks, transfer
 from rbmtransfer._checks import check_choice, check_key
+from rbmtransfer.align import couplings as cp
 from rbmtransfer.align import statemap as sm
 from rbmtransfer.align.adapter import (
     check_fields,
@@ -154,13 +156,16 @@ class SearchSettings(NamedTuple):
           ambiguous). The default is "informative": on IP->CP the flag trips on fits whose
           transfer works, so refusing them is the user's call.
         search: which (slots, signs) the scale fit starts from: "exhaustive" (the whole
-          `candidate_family`), "beam" (`beam_search`: polynomial in the state widths; also
-          maps a source with more state variables than the target, dropping the rest) or
-          "auto" (exhaustive up to `max_exhaustive` (slots, signs) state maps, which covers
-          every pair of up to 4 variables, else beam; a wider source is refused, since
-          dropping variables is the user's call).
-        beam_width: partial assignments the beam keeps per step (narrower beams lose the
-          right one: a partial map is judged with the other variables unknown).
+          `candidate_family`), "matched" (`matched_family`: the `n_top` assignments whose
+          coupling invariants match best, with their signs; polynomial in the state
+          widths), "beam" (`beam_search`: partial assignments scored by the dynamics,
+          polynomial too; also maps a source with more state variables than the target,
+          dropping the rest) or "auto" (exhaustive up to `max_exhaustive` (slots, signs)
+          state maps, which covers every pair of up to 4 variables, else matched; a wider
+          source is refused, since dropping variables is the user's call).
+        beam_width: partial assignments the beam (or the matching's beam) keeps per step
+          (narrower beams lose the right one: a partial map is judged with the other
+          variables unknown).
         max_exhaustive: the most (slots, signs) state maps "auto" enumerates.
         spread_scales: the coarse stage also scores every common scale times each
           variable's spread ratio (target state spread over source state spread), so that
@@ -193,7 +198,7 @@ class SearchSettings(NamedTuple):
 
 
 # How the discrete candidates are found (`SearchSettings.search`).
-SEARCHES = ("auto", "exhaustive", "beam")
+SEARCHES = ("auto", "exhaustive", "matched", "beam")
 
 # MASTER's own form: scale 1, dynamics error alone (`master_mapping`).
 MASTER_SETTINGS = SearchSettings(reward_aware=False, coarse_scales=(1.0,), fine_octaves=0.0,
@@ -263,11 +268,11 @@ def state_maps(ds: int, dt: int) -> int:
 
 
 def resolve_search(settings: SearchSettings, ds: int, dt: int) -> str:
-    """"exhaustive" or "beam": what `settings.search` means for these widths."""
+    """"exhaustive", "matched" or "beam": what `settings.search` means for these widths."""
     if settings.search != "auto":
         return settings.search
     small = state_maps(ds, dt) <= settings.max_exhaustive
-    return "exhaustive" if small or ds > dt else "beam"
+    return "exhaustive" if small or ds > dt else "matched"
 
 
 def candidate_family(ds: int, dt: int, n_sa: int, n_ta: int) -> Correspondence:
@@ -506,10 +511,33 @@ def beam_search(scorer: _SharedRolloutScorer, ds: int, n_sa: int,
                 jnp.zeros((1,), jnp.float32))
     for t, width in enumerate(_beam_widths(ds, scorer.dt, settings.beam_width)):
         beam = _beam_step(scorer, beam, t, width, amaps, settings)
-    b, n_am = beam.slots.shape[0], amaps.shape[0]
-    return Correspondence(jnp.repeat(beam.slots, n_am, 0), jnp.repeat(beam.signs, n_am, 0),
+    return with_every_action_map(beam.slots, beam.signs, amaps)
+
+
+def with_every_action_map(slots: Array, signs: Array, amaps: Array) -> Correspondence:
+    """The family of state maps `slots`, `signs` [b, ds], each with every action map of
+    `amaps` [n_am, n_sa] (leaves [b * n_am, ...], action maps fastest), scales 1."""
+    (b, ds), n_am = slots.shape, amaps.shape[0]
+    return Correspondence(jnp.repeat(slots, n_am, 0), jnp.repeat(signs, n_am, 0),
                           jnp.ones((b * n_am, ds), jnp.float32), jnp.tile(amaps, (b, 1)),
                           jnp.ones((b * n_am,), jnp.int32))
+
+
+def matched_family(source: Array, target_data: Array, source_params, target_params,
+                   settings: SearchSettings) -> Correspondence:
+    """The `n_top` slot assignments whose coupling invariants agree best
+    (`couplings.match`, a beam of `beam_width`), each with the signs the signed invariants
+    vote for, and every action map: a family for the coarse stage, found from all source
+    triplets [m, 2ds+1] and target triplets [n, 2dt+1]. The dynamics score then decides
+    among them; the null search scores the same family."""
+    n_sa, n_ta = _num_actions(source_params), _num_actions(target_params)
+    src = cp.couplings(*tasks.from_triplets(source, source_params), n_sa)
+    tgt = cp.couplings(*tasks.from_triplets(target_data, target_params), n_ta)
+    amaps = jnp.asarray(action_maps(n_sa, n_ta))
+    found = cp.match(src, tgt, amaps, settings.beam_width, settings.n_top)
+    signs = jax.vmap(cp.match_signs, (None, None, 0, 0))(src, tgt, found.slots,
+                                                           amaps[found.actions])
+    return with_every_action_map(found.slots, signs, amaps)
 
 
 class CoarseStage(NamedTuple):
@@ -734,11 +762,11 @@ def _candidates(scorer: _SharedRolloutScorer, ds: int, n_sa: int,
     return beam_search(scorer, ds, n_sa, settings)
 
 
-def _search(scorer: _SharedRolloutScorer, ds: int, n_sa: int,
-            settings: SearchSettings) -> SearchResult:
-    """The search on one set of rows: the candidates, the coarse stage, then the scale
-    fit."""
-    family = _candidates(scorer, ds, n_sa, settings)
+def _search(scorer: _SharedRolloutScorer, ds: int, n_sa: int, settings: SearchSettings,
+            family: Correspondence | None = None) -> SearchResult:
+    """The search on one set of rows: the candidates (`family`, else `_candidates`), the
+    coarse stage, then the scale fit."""
+    family = _candidates(scorer, ds, n_sa, settings) if family is None else family
     coarse = _coarse_stage(scorer, family, settings.coarse_scales, settings.spread_scales,
                            settings.tolerance)
     fin = _finalists(family, coarse, settings.n_top)
@@ -837,12 +865,15 @@ def search_core(key: Array, source: Array, target_data: Array, source_task, sour
     setup = _scoring_setup(k_rows, source, target_data, source_task, source_params, target,
                            target_params, settings, model, use_reward)
     scorer = setup.scorer
+    family = None
+    if resolve_search(settings, source_task.state_dim, target.state_dim) == "matched":
+        family = matched_family(source, target_data, source_params, target_params, settings)
     # The real rows and the null's, searched in one vmapped call.
     both = jax.tree.map(lambda a, b: jnp.stack([a, b]), (scorer.rows, scorer.thresholds),
                         _null_rows(k_null, setup, use_reward))
     out = jax.vmap(lambda r, t: _search(scorer._replace(rows=r, thresholds=t),
                                         source_task.state_dim, _num_actions(source_params),
-                                        settings))(*both)
+                                        settings, family))(*both)
     res, null = (jax.tree.map(lambda x: x[i], out) for i in range(2))
     ratio = res.score / jnp.maximum(null.score, 1e-12)
     return SearchState(choice=res.choice, statemap=to_statemap(res.choice, target.state_dim,
@@ -879,13 +910,16 @@ def search_mapping(source, source_params, target, target_params,
 
     Raises:
         ValueError: (at once) more source than target state variables for an exhaustive
-          search, bad settings; (in
-          `fit`, before any compile) triplets of the wrong width, fewer than 2 source rows or
-          too few target rows for the model, non-finite values.
+          or matched search, bad settings; (in `fit`, before any compile) triplets of the
+          wrong width, fewer than 2 source rows (matched: `couplings.min_rows`) or too few
+          target rows for the model, non-finite values.
     """
     settings = check_settings(settings)
-    if resolve_search(settings, source.state_dim, target.state_dim) == "exhaustive":
+    how = resolve_search(settings, source.state_dim, target.state_dim)
+    if how != "beam":
         check_widths(source.state_dim, target.state_dim)
+    min_source = cp.min_rows(source.state_dim, _num_actions(source_params)) if (
+        how == "matched") else 2
     model = ridge_dynamics() if model is None else model
 
     def fit_core(key, src, tgt):
@@ -893,7 +927,7 @@ def search_mapping(source, source_params, target, target_params,
                            settings, model)
 
     inner = statemap_mapping(source, source_params, target, fit_core, settings.next_state,
-                             model, name)
+                             model, name, min_source)
     return with_fallback(inner, target, target_params, settings.fallback, model=model,
                          decide=VERDICTS[settings.verdict])
 

@@ -91,6 +91,38 @@ def asymmetric_cartpole(preset: str = "paper"):
         action_values=jnp.asarray(ASYMMETRIC_FORCES, jnp.float32))
 
 
+class TwinParams(NamedTuple):
+    """Params of `twin_cartpole` (the fields the samplers read)."""
+    action_values: jnp.ndarray    # [3] the force on both carts
+    max_steps: int
+    reset_low: jnp.ndarray        # [8]
+    reset_high: jnp.ndarray       # [8]
+
+
+def twin_cartpole():
+    """`(task, params)`: two different Cart-Poles side by side (8 variables: each pole's
+    x, x_dot, theta, theta_dot), both carts pushed by one force of `ASYMMETRIC_FORCES`; the
+    second pole is longer and heavier (1 m, 0.3 kg), so no swap of the two is a symmetry.
+    An episode ends when either pole fails; the reward is the sum of both poles'."""
+    cp, p = asymmetric_cartpole()
+    q = p._replace(length=1.0, masspole=0.3)
+
+    def dynamics(key, s, a, pp):
+        # The forces come from `pp`: a transformed copy reorders them.
+        f = lambda x, par: cp.dynamics(key, x, a, par._replace(action_values=pp.action_values))
+        return jnp.concatenate([f(s[:4], p), f(s[4:], q)])
+
+    def reward(s, a, s2, pp):
+        return cp.reward(s[:4], a, s2[:4], p) + cp.reward(s[4:], a, s2[4:], q)
+
+    def terminated(s2, pp):
+        return cp.terminated(s2[:4], p) | cp.terminated(s2[4:], q)
+
+    box = jnp.full((8,), 0.05, jnp.float32)
+    return (make_task("twin_cartpole", 8, dynamics, reward, terminated),
+            TwinParams(p.action_values, 3000, -box, box))
+
+
 def recovered(choice, transform: Transform, tolerance: float = 0.1) -> tuple[bool, bool]:
     """(slots, signs and actions exact; also every scale within `tolerance` of the truth)
     of one `Correspondence`-like `choice` (fields slots, signs, scales, actions)."""

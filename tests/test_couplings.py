@@ -1,0 +1,109 @@
+"""Coupling invariants: a partial correlation worked out by hand, exact invariance under a
+change of coordinates, the matching's beam and signs on exactly transformed data, and the
+matched search under jit and vmap."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rbmtransfer import align, tasks, transfer
+from rbmtransfer.align import couplings as cp
+from rbmtransfer.align import search as search_module
+from rbmtransfer.tasks import transformed as tf
+
+
+def test_partial_correlation_by_hand():
+    # y = x1 + e with x1, x2, e independent and unit variance: given x2, the partial
+    # correlation of y with x1 is cov / sqrt(var(x1) var(y)) = 1 / sqrt(2), with x2 it is 0.
+    rng = np.random.default_rng(0)
+    x1, x2, e = rng.standard_normal((3, 200_000)).astype(np.float32)
+    x = jnp.stack([x1, x2, np.ones_like(x1)], axis=1)
+    r = cp._partial_correlations(x, jnp.asarray(x1 + e)[:, None])
+    np.testing.assert_allclose(r[:2, 0], [1 / np.sqrt(2), 0.0], atol=5e-3)
+    # Three regressors plus the intercept: 4 coefficients, so 2 * (2 + 1 + 1) rows at least.
+    assert cp.min_rows(2, 1) == 8
+
+
+def _invariants(triplets, params):
+    s, a, s2 = tasks.from_triplets(triplets, params)
+    return cp.couplings(s, a, s2, params.action_values.shape[0])
+
+
+def _seen_through(triplets, tr: tf.Transform, base_params, params):
+    """The same transitions in the transformed task's coordinates and action values."""
+    s, a, s2 = tasks.from_triplets(triplets, base_params)
+    gain = jnp.asarray(tr.signs * tr.scales)[None]
+    to_src = lambda x: gain * x[:, tr.perm]
+    source_action = jnp.asarray(np.argsort(tr.action_perm))[a]
+    none = jnp.zeros(a.shape, bool)
+    return tasks.to_triplets(tasks.Transitions(s_tm1=to_src(s), a_tm1=source_action,
+                                               r_t=jnp.zeros(a.shape), s_t=to_src(s2),
+                                               terminated_t=none, truncated_t=none), params)
+
+
+@pytest.fixture(scope="module")
+def twin():
+    base, bp = tf.twin_cartpole()
+    tr = tf.random_transform(3, 8, 3)
+    src_task, sp = tf.transformed(base, bp, tr)
+    data = transfer.random_triplets(jax.random.key(3), base, bp, 1500)
+    return tr, _invariants(_seen_through(data, tr, bp, sp), sp), _invariants(data, bp)
+
+
+def test_invariants_are_the_base_tasks_permuted_and_signed(twin):
+    tr, src, base = twin
+    sg = tr.signs
+    np.testing.assert_allclose(src.state, sg[:, None] * sg[None] * base.state[tr.perm][:, tr.perm],
+                               atol=1e-3)
+    np.testing.assert_allclose(src.action, sg[None] * base.action[tr.action_perm][:, tr.perm],
+                               atol=1e-3)
+    assert np.all(np.abs(base.state) <= 1.0) and np.all(np.abs(base.action) <= 1.0)
+
+
+def test_the_matching_finds_the_transform_first_with_its_signs(twin):
+    tr, src, base = twin
+    amaps = jnp.asarray(search_module.action_maps(3, 3))
+    found = jax.jit(cp.match, static_argnums=(3, 4))(src, base, amaps, 16, 4)
+    np.testing.assert_array_equal(found.slots[0], tr.perm)
+    np.testing.assert_array_equal(amaps[found.actions[0]], tr.action_perm)
+    assert float(found.costs[0]) < 1e-4 < float(found.costs[1])
+    assert len({tuple(s) for s in np.asarray(found.slots)}) == 4     # distinct proposals
+    signs = cp.match_signs(src, base, found.slots[0], amaps[found.actions[0]])
+    np.testing.assert_array_equal(signs, tr.signs)
+
+
+def test_a_beam_too_narrow_still_returns_valid_distinct_assignments(twin):
+    _, src, base = twin
+    amaps = jnp.asarray(search_module.action_maps(3, 3))
+    found = cp.match(src, base, amaps, 2, 2)
+    for s in np.asarray(found.slots):
+        assert sorted(s.tolist()) == list(range(8))
+    assert not np.array_equal(found.slots[0], found.slots[1])
+
+
+def test_matched_family_jit_equals_eager_and_vmap_equals_a_loop():
+    base, bp = tf.asymmetric_cartpole()
+    tr = tf.random_transform(5, 4, 3)
+    src_task, sp = tf.transformed(base, bp, tr)
+    keys = jax.random.split(jax.random.key(5), 2)
+    src = jax.vmap(lambda k: transfer.random_triplets(k, src_task, sp, 400))(keys)
+    tgt = jax.vmap(lambda k: transfer.random_triplets(k, base, bp, 400))(keys)
+    st = search_module.SearchSettings(n_top=3, beam_width=8)
+    fam = lambda s, t: search_module.matched_family(s, t, sp, bp, st)
+    batched = jax.jit(jax.vmap(fam))(src, tgt)
+    assert batched.slots.shape == (2, 3 * 27, 4)
+    for i in range(2):
+        one = fam(src[i], tgt[i])
+        for a, b in zip(one, jax.tree.map(lambda x: x[i], batched)):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_a_matched_search_needs_enough_source_rows_and_no_wider_source():
+    base, bp = tf.asymmetric_cartpole()
+    m = align.search_mapping(base, bp, base, bp, align.SearchSettings(search="matched"))
+    tgt = transfer.random_triplets(jax.random.key(0), base, bp, 100)
+    with pytest.raises(ValueError, match="source.*at least 16"):
+        m.fit(jax.random.key(0), tgt[:10], tgt)
+    three, p3 = tf.twin_cartpole()
+    with pytest.raises(ValueError, match="cannot map 8 source state variables"):
+        align.search_mapping(three, p3, base, bp, align.SearchSettings(search="matched"))
