@@ -67,6 +67,10 @@ def test_the_matching_finds_the_transform_first_with_its_signs(twin):
     np.testing.assert_array_equal(found.slots[0], tr.perm)
     np.testing.assert_array_equal(amaps[found.actions[0]], tr.action_perm)
     assert float(found.costs[0]) < 1e-4 < float(found.costs[1])
+    # The beam's incremental costs are the whole assignment's mismatch.
+    whole = jax.vmap(cp.mismatch, (None, None, 0, 0))(src, base, found.slots,
+                                                       amaps[found.actions])
+    np.testing.assert_allclose(found.costs, whole, rtol=1e-4, atol=1e-6)
     assert len({tuple(s) for s in np.asarray(found.slots)}) == 4     # distinct proposals
     signs = cp.match_signs(src, base, found.slots[0], amaps[found.actions[0]])
     np.testing.assert_array_equal(signs, tr.signs)
@@ -91,11 +95,29 @@ def test_matched_family_jit_equals_eager_and_vmap_equals_a_loop():
     st = search_module.SearchSettings(n_top=3, beam_width=8)
     fam = lambda s, t: search_module.matched_family(s, t, sp, bp, st)
     batched = jax.jit(jax.vmap(fam))(src, tgt)
-    assert batched.slots.shape == (2, 3 * 27, 4)
+    assert batched.family.slots.shape == (2, 3 * 27, 4)
     for i in range(2):
-        one = fam(src[i], tgt[i])
-        for a, b in zip(one, jax.tree.map(lambda x: x[i], batched)):
+        one, row = fam(src[i], tgt[i]), jax.tree.map(lambda x: x[i], batched)
+        for a, b in zip(one.family, row.family):
             np.testing.assert_array_equal(a, b)
+        for a, b in zip(jax.tree.leaves(one[1:]), jax.tree.leaves(row[1:])):
+            np.testing.assert_allclose(a, b, atol=1e-5)     # rounding, batched or not
+
+
+def test_the_invariants_break_ties_the_dynamics_cannot():
+    c = lambda *x: jnp.asarray(x)
+    fin = search_module.Finalists(
+        candidates=search_module.Correspondence(c([0], [1], [2]), c([1.0], [1.0], [1.0]),
+                                                c([1.0], [1.0], [1.0]), c([0], [0], [0]),
+                                                c(1, 1, 1)),
+        dyn=c(1.0, 1.05, 2.0), agreement=c(0.5, 0.5, 0.5), best_agreement=jnp.float32(0.5))
+    plain = search_module._ranked(fin, 0.0)
+    np.testing.assert_array_equal(plain.order, [0, 1, 2])
+    # Within 10% of the best, the lower mismatch first; the rest by their score.
+    ties = search_module._ranked(fin, 0.0, c(5.0, 1.0, 0.0), 0.1)
+    np.testing.assert_array_equal(ties.order, [1, 0, 2])
+    np.testing.assert_array_equal(search_module._ranked(fin, 0.0, c(5.0, 1.0, 0.0),
+                                                        0.01).order, [0, 1, 2])
 
 
 def test_a_matched_search_needs_enough_source_rows_and_no_wider_source():

@@ -67,14 +67,14 @@ def test_beam_equals_the_enumeration_on_the_jobs_pairs(source):
         assert not bool(fits[0].informative) and not bool(fits[1].informative)
 
 
-def test_auto_enumerates_small_families_and_beams_wide_ones():
+def test_auto_enumerates_small_families_and_matches_wide_ones():
     st = search_module.check_settings(SearchSettings())
     assert search_module.state_maps(2, 4) == 48                                # IP->CP
     assert search_module.state_maps(4, 4) == 384
     assert search_module.resolve_search(st, 2, 4) == "exhaustive"
     assert search_module.resolve_search(st, 4, 4) == "exhaustive"
-    assert search_module.resolve_search(st, 5, 5) == "beam"                    # 3840
-    assert search_module.resolve_search(st, 8, 8) == "beam"
+    assert search_module.resolve_search(st, 5, 5) == "matched"                 # 3840
+    assert search_module.resolve_search(st, 8, 8) == "matched"
     # A wider source is the user's call: refused unless the beam is asked for.
     assert search_module.resolve_search(st, 4, 2) == "exhaustive"
     assert search_module.resolve_search(st._replace(search="beam"), 4, 2) == "beam"
@@ -95,7 +95,7 @@ def twin_decays():
     box = jnp.ones((2,), jnp.float32)
     return (make_task("twin_decays", 2, dynamics, lambda s, a, s2, p: jnp.float32(0.0),
                       lambda s2, p: jnp.bool_(False)),
-            TwinParams(jnp.array([-1.0, 0.0, 0.5], jnp.float32), 50, -box, box))
+            tf.TwinParams(jnp.array([-1.0, 0.0, 0.5], jnp.float32), 50, -box, box))
 
 
 def test_a_tie_between_rivals_is_flagged_and_not_trusted():
@@ -164,7 +164,7 @@ def pendulum_with_a_passenger():
     task = make_task("pendulum_passenger", 3, dynamics,
                      lambda s, a, s2, pp: pend.reward(s[:2], a, s2[:2], p),
                      lambda s2, pp: pend.terminated(s2[:2], p))
-    return task, TwinParams(p.action_values, p.max_steps, -box, box), pend, p
+    return task, tf.TwinParams(p.action_values, p.max_steps, -box, box), pend, p
 
 
 def test_a_wider_source_maps_each_target_variable_from_one_source_variable():
@@ -191,14 +191,15 @@ def test_a_wider_source_maps_each_target_variable_from_one_source_variable():
     assert m.apply(jax.random.key(6), st, src[:7]).shape == (7, 5)
 
 
-def test_beam_equals_the_enumeration_on_the_pendulum_pair():
+def test_beam_and_matching_equal_the_enumeration_on_the_pendulum_pair():
     base, bp = _test_align().asymmetric_pendulum()
     tr = tf.Transform(np.array([1, 0]), np.array([-1.0, 1.0], np.float32),
                          np.array([2.0, 0.5], np.float32), np.array([1, 0]))
     src_task, sp, src, tgt = synthetic_pair(base, bp, tr, 7, 1500, 1500)
     fits = [align.search_mapping(src_task, sp, base, bp, SMALL._replace(search=s))
-            .fit(jax.random.key(0), src, tgt) for s in ("exhaustive", "beam")]
-    _same_choice(*fits)
+            .fit(jax.random.key(0), src, tgt) for s in ("exhaustive", "beam", "matched")]
+    _same_choice(fits[0], fits[1])
+    _same_choice(fits[0], fits[2])
     assert tf.recovered(fits[1].choice, tr)[0]
 
 
@@ -208,7 +209,7 @@ def confidently_wrong(st, tr: tf.Transform) -> bool:
     return bool(st.informative & ~st.ambiguous) and not tf.recovered(st.choice, tr)[0]
 
 
-@pytest.mark.parametrize("search", ["exhaustive", "beam"])
+@pytest.mark.parametrize("search", ["exhaustive", "matched", "beam"])
 def test_cartpole_behind_a_secret_transform_is_recovered(search):
     base, bp = tf.asymmetric_cartpole()
     tr = tf.random_transform(1, 4, 3)
@@ -257,14 +258,13 @@ def test_the_coarse_grid_by_hand():
                                grid[:, :2])
 
 
-def test_twin_cartpoles_behind_a_secret_transform_are_never_confidently_wrong():
+def test_twin_cartpoles_behind_a_secret_transform_are_recovered():
+    # 8 variables: 8! x 2^8 x 27 candidates; auto proposes from the coupling invariants.
     base, bp = tf.twin_cartpole()
     tr = tf.random_transform(0, 8, 3)
-    src_task, sp, src, tgt = synthetic_pair(base, bp, tr, 0, 2000, 1500)
-    st = align.search_mapping(src_task, sp, base, bp, SMALL._replace(
-        search="beam", beam_width=4, n_score_rows=200)).fit(jax.random.key(0), src, tgt)
-    assert st.choice.slots.shape == (8,)
-    assert not confidently_wrong(st, tr)
+    src_task, sp, src, tgt = synthetic_pair(base, bp, tr, 0, 3000, 2000)
+    st = align.search_mapping(src_task, sp, base, bp, SMALL).fit(jax.random.key(0), src, tgt)
+    assert tf.recovered(st.choice, tr)[1] and bool(st.informative)
 
 
 def test_the_beam_under_vmap_equals_a_loop():

@@ -8,7 +8,9 @@ transitions. Each learner is an `rbmtransfer.mapping.Mapping` (`fit(key, source,
 `apply(key, state, source)`), pure, jittable and vmappable like the RBM mappings.
 
 - `ridge_dynamics`: the target dynamics model (`dynamics`).
-- `search_mapping`, `master_mapping`: the discrete MASTER-style search (`search`).
+- `search_mapping`, `master_mapping`: the discrete MASTER-style search (`search`); for wide
+  states it starts from the assignments whose scale-free coupling invariants match
+  (`couplings`).
 - `refined_mapping`: a continuous affine map refined from the search's best candidates
   (`refine`).
 - `paired_rbm_mapping`: the paper's FTrRBM trained on pairs proposed by a learned mapping
@@ -21,6 +23,7 @@ transitions. Each learner is an `rbmtransfer.mapping.Mapping` (`fit(key, source,
 """
 from rbmtransfer.align import (
     adapter,
+    couplings,
     dynamics,
     fallback,
     guard,
@@ -59,8 +62,8 @@ __all__ = [
     "FALLBACKS", "MASTER_SETTINGS", "Correspondence", "DynamicsModel", "GuardDecision",
     "GuardLearner", "GuardSettings", "GuardState", "ModelTaskParams", "PairedState",
     "RefineSettings", "RefinedState", "RidgeDynamics", "SearchSettings", "SearchState",
-    "StateMap", "adapter", "candidate_family", "describe", "describe_guard", "dynamics",
-    "fallback", "guard", "guarded_mapping", "master_mapping", "model_task", "nearest_rows",
-    "paired", "paired_rbm_mapping", "refine", "refined_mapping", "ridge_dynamics", "search",
-    "search_mapping", "statemap", "with_fallback",
+    "StateMap", "adapter", "candidate_family", "couplings", "describe", "describe_guard",
+    "dynamics", "fallback", "guard", "guarded_mapping", "master_mapping", "model_task",
+    "nearest_rows", "paired", "paired_rbm_mapping", "refine", "refined_mapping",
+    "ridge_dynamics", "search", "search_mapping", "statemap", "with_fallback",
 ]

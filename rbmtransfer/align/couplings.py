@@ -9,10 +9,11 @@ seen through a permutation, signs and scales have the same magnitudes in matchin
     |state[j, i]|  of the source == |state[slots[j], slots[i]]|  of the target,
     |action[a, i]| of the source == |action[actions[a], slots[i]]| of the target,
 
-and the signs agree up to the variables' own signs (`match_signs`). `match` finds the (slots, action map) pairs whose invariants
-agree best with a beam over partial assignments: its cost grows polynomially in the state
-widths, where the candidate family grows factorially. It proposes; the search's dynamics
-score decides (`rbmtransfer.align.search`, `SearchSettings(search="matched")`).
+and the signs agree up to the variables' own signs (`match_signs`). `match` finds the
+(slots, action map) pairs whose invariants agree best with a beam over partial assignments:
+its cost grows polynomially in the state widths, where the candidate family grows
+factorially. It proposes; the search's dynamics score decides (`rbmtransfer.align.search`,
+`SearchSettings(search="matched")`).
 """
 from __future__ import annotations
 
@@ -158,6 +159,13 @@ def match(src: Couplings, tgt: Couplings, amaps: Array, width: int, k: int) -> M
     k = min(k, cost.shape[0])
     _, top = jax.lax.top_k(-cost, k)
     return Matches(slots[top], maps[top], cost[top])
+
+
+def mismatch(src: Couplings, tgt: Couplings, slots: Array, amap: Array) -> Array:
+    """[] `match`'s cost of one assignment: `slots` [ds], action map `amap` [n_sa]."""
+    chex.assert_rank([slots, amap], 1)
+    state = jnp.sum((jnp.abs(src.state) - jnp.abs(tgt.state[slots][:, slots])) ** 2)
+    return state + jnp.sum((jnp.abs(src.action) - jnp.abs(tgt.action[amap][:, slots])) ** 2)
 
 
 def match_signs(src: Couplings, tgt: Couplings, slots: Array, amap: Array,

@@ -6,16 +6,17 @@ mappings of state variables and actions, and keep the one under which the model 
 the mapped source transitions. Here:
 
 - Candidates: every injective assignment of the source state variables to target variables,
-  each with a sign, and every map of source actions to target actions; or, for wide
-  states, the assignments whose scale-free coupling invariants match best
-  (`rbmtransfer.align.couplings`, `matched_family`), or the survivors of a beam search
-  over partial assignments scored by the dynamics (`beam_search`; `SearchSettings.search`). Each candidate's per-variable scales are fitted for it: a
-  coarse scale first (common to all variables, or that times each variable's spread
-  ratio), then, for the `n_top` best candidates, coordinate descent over each variable's
-  scale on a grid, then a gradient polish of the log-scales (`SearchSettings`). One source
-  step may span 1 to `statemap.MAX_MODEL_STEPS` target-model steps (tasks with different
-  time steps); each candidate takes the number that scores best. MASTER itself does not
-  rescale (`master_mapping`).
+  each with a sign, and every map of source actions to target actions; or, for wide states,
+  the assignments whose scale-free coupling invariants match best
+  (`rbmtransfer.align.couplings`, `matched_family`), or the survivors of a beam search over
+  partial assignments scored by the dynamics (`beam_search`; `SearchSettings.search`). Each
+  candidate's per-variable scales are fitted for it: a coarse scale first (common to all
+  variables, or that times each variable's spread ratio), then, for the `n_top` best
+  candidates, coordinate descent over each variable's scale on a grid, then a gradient
+  polish of the log-scales (`SearchSettings`). One source step may span 1 to
+  `statemap.MAX_MODEL_STEPS` target-model steps (tasks with different time steps); each
+  candidate takes the number that scores best. MASTER itself does not rescale
+  (`master_mapping`).
 - Score (`rbmtransfer.align.statemap`): the target model's normalised error on the mapped
   changes `s' - s`, with a collapse penalty. With `reward_aware` the choice is
   lexicographic: first the candidates whose reward agreement (source reward against the
@@ -523,13 +524,21 @@ def with_every_action_map(slots: Array, signs: Array, amaps: Array) -> Correspon
                           jnp.ones((b * n_am,), jnp.int32))
 
 
+class Matched(NamedTuple):
+    """A matched family and the invariants it was matched on."""
+    family: Correspondence
+    source: cp.Couplings
+    target: cp.Couplings
+
+
 def matched_family(source: Array, target_data: Array, source_params, target_params,
-                   settings: SearchSettings) -> Correspondence:
+                   settings: SearchSettings) -> Matched:
     """The `n_top` slot assignments whose coupling invariants agree best
     (`couplings.match`, a beam of `beam_width`), each with the signs the signed invariants
     vote for, and every action map: a family for the coarse stage, found from all source
     triplets [m, 2ds+1] and target triplets [n, 2dt+1]. The dynamics score then decides
-    among them; the null search scores the same family."""
+    among them (the invariants break its ties, `_ranked`); the null search scores the same
+    family."""
     n_sa, n_ta = _num_actions(source_params), _num_actions(target_params)
     src = cp.couplings(*tasks.from_triplets(source, source_params), n_sa)
     tgt = cp.couplings(*tasks.from_triplets(target_data, target_params), n_ta)
@@ -537,7 +546,7 @@ def matched_family(source: Array, target_data: Array, source_params, target_para
     found = cp.match(src, tgt, amaps, settings.beam_width, settings.n_top)
     signs = jax.vmap(cp.match_signs, (None, None, 0, 0))(src, tgt, found.slots,
                                                            amaps[found.actions])
-    return with_every_action_map(found.slots, signs, amaps)
+    return Matched(with_every_action_map(found.slots, signs, amaps), src, tgt)
 
 
 class CoarseStage(NamedTuple):
@@ -725,19 +734,26 @@ class _Ranking(NamedTuple):
     runner_up_score: Array    # [] its score (inf when none)
 
 
-def _ranked(fin: Finalists, tolerance: float) -> _Ranking:
-    """The finalists' order and the best one's runner-up (`_rivals`)."""
+def _ranked(fin: Finalists, tolerance: float, tie_break: Array | None = None,
+            margin: float = 0.0) -> _Ranking:
+    """The finalists' order and the best one's runner-up (`_rivals`). With `tie_break` [k]
+    (the matching's invariant mismatch), the finalists within `margin` of the best score,
+    which the dynamics cannot tell apart, come first in its order."""
     tot = _lexicographic(fin.dyn, fin.agreement, fin.best_agreement, tolerance)
     order = jnp.argsort(tot)
+    if tie_break is not None:
+        tied = tot <= jnp.min(tot) + margin * jnp.abs(jnp.min(tot))
+        order = jnp.lexsort((jnp.where(tied, tie_break, tot), ~tied))
     top = jax.tree.map(lambda x: x[order], fin.candidates)
     rival_scores = jnp.where(_rivals(top), tot[order], jnp.inf)
     ru = jnp.argmin(rival_scores)
     return _Ranking(tot, order, top, ru, rival_scores[ru])
 
 
-def _rank(fin: Finalists, tolerance: float, discrete_scores: Array) -> SearchResult:
-    """The finalists best first, the best of them, and its runner-up."""
-    r = _ranked(fin, tolerance)
+def _rank(fin: Finalists, tolerance: float, discrete_scores: Array,
+          tie_break: Array | None = None, margin: float = 0.0) -> SearchResult:
+    """The finalists best first, the best of them, and its runner-up (`_ranked`)."""
+    r = _ranked(fin, tolerance, tie_break, margin)
     best = r.order[0]
     return SearchResult(choice=jax.tree.map(lambda x: x[best], fin.candidates),
                         score=fin.dyn[best], agreement=fin.agreement[best],
@@ -763,10 +779,10 @@ def _candidates(scorer: _SharedRolloutScorer, ds: int, n_sa: int,
 
 
 def _search(scorer: _SharedRolloutScorer, ds: int, n_sa: int, settings: SearchSettings,
-            family: Correspondence | None = None) -> SearchResult:
-    """The search on one set of rows: the candidates (`family`, else `_candidates`), the
-    coarse stage, then the scale fit."""
-    family = _candidates(scorer, ds, n_sa, settings) if family is None else family
+            matched: Matched | None = None) -> SearchResult:
+    """The search on one set of rows: the candidates (`matched`'s family, else
+    `_candidates`), the coarse stage, then the scale fit."""
+    family = _candidates(scorer, ds, n_sa, settings) if matched is None else matched.family
     coarse = _coarse_stage(scorer, family, settings.coarse_scales, settings.spread_scales,
                            settings.tolerance)
     fin = _finalists(family, coarse, settings.n_top)
@@ -778,7 +794,10 @@ def _search(scorer: _SharedRolloutScorer, ds: int, n_sa: int, settings: SearchSe
     if settings.polish_steps > 0:
         fin = _polish(scorer, fin, settings.polish_steps, settings.polish_lr,
                       settings.tolerance)
-    return _rank(fin, settings.tolerance, coarse.discrete_scores)
+    tie_break = None if matched is None else jax.vmap(cp.mismatch, (None, None, 0, 0))(
+        matched.source, matched.target, fin.candidates.slots, fin.candidates.actions)
+    return _rank(fin, settings.tolerance, coarse.discrete_scores, tie_break,
+                 settings.ambiguity_margin)
 
 
 def _num_actions(params) -> int:
@@ -865,15 +884,15 @@ def search_core(key: Array, source: Array, target_data: Array, source_task, sour
     setup = _scoring_setup(k_rows, source, target_data, source_task, source_params, target,
                            target_params, settings, model, use_reward)
     scorer = setup.scorer
-    family = None
+    matched = None
     if resolve_search(settings, source_task.state_dim, target.state_dim) == "matched":
-        family = matched_family(source, target_data, source_params, target_params, settings)
+        matched = matched_family(source, target_data, source_params, target_params, settings)
     # The real rows and the null's, searched in one vmapped call.
     both = jax.tree.map(lambda a, b: jnp.stack([a, b]), (scorer.rows, scorer.thresholds),
                         _null_rows(k_null, setup, use_reward))
     out = jax.vmap(lambda r, t: _search(scorer._replace(rows=r, thresholds=t),
                                         source_task.state_dim, _num_actions(source_params),
-                                        settings, family))(*both)
+                                        settings, matched))(*both)
     res, null = (jax.tree.map(lambda x: x[i], out) for i in range(2))
     ratio = res.score / jnp.maximum(null.score, 1e-12)
     return SearchState(choice=res.choice, statemap=to_statemap(res.choice, target.state_dim,
