@@ -49,15 +49,20 @@ def _same_choice(a, b):
 
 
 @pytest.mark.parametrize("source", ["pendulum", "mountain_car"])
-def test_beam_equals_the_enumeration_on_the_jobs_pairs(source):
+def test_beam_and_matching_equal_the_enumeration_on_the_jobs_pairs(source):
     src_task, sp = tasks.make(source)
     cp, cpp = tasks.make("cartpole")
     k1, k2, k3 = jax.random.split(jax.random.key(0), 3)
     src = transfer.random_triplets(k1, src_task, sp, 1500)
     tgt = transfer.random_triplets(k2, cp, cpp, 2000)
     fits = [align.search_mapping(src_task, sp, cp, cpp, SMALL._replace(search=s)).fit(
-        k3, src, tgt) for s in ("exhaustive", "beam")]
-    _same_choice(*fits)
+        k3, src, tgt) for s in ("exhaustive", "beam", "matched")]
+    _same_choice(fits[0], fits[1])
+    if source == "pendulum":
+        _same_choice(fits[0], fits[2])
+    else:
+        # Both refused (below), the matching picks a different map no better than its null.
+        assert not bool(fits[2].informative)
     if source == "pendulum":
         # IP->CP's best rival (its mirror image aside) is far behind: not ambiguous.
         assert bool(fits[0].informative) and not bool(fits[0].ambiguous)
@@ -264,7 +269,9 @@ def test_twin_cartpoles_behind_a_secret_transform_are_recovered():
     tr = tf.random_transform(0, 8, 3)
     src_task, sp, src, tgt = synthetic_pair(base, bp, tr, 0, 3000, 2000)
     st = align.search_mapping(src_task, sp, base, bp, SMALL).fit(jax.random.key(0), src, tgt)
-    assert tf.recovered(st.choice, tr)[1] and bool(st.informative)
+    # Slots, signs and actions exact (SMALL has no scale polish: scales within 25%).
+    assert tf.recovered(st.choice, tr)[0] and bool(st.informative)
+    assert np.all(np.abs(np.asarray(st.choice.scales) * tr.scales - 1.0) < 0.25)
 
 
 def test_the_beam_under_vmap_equals_a_loop():

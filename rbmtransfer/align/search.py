@@ -680,11 +680,12 @@ def _sweep_variable(scorer: _SharedRolloutScorer, fin: Finalists, i: Array, fact
 
 
 def _polish(scorer: _SharedRolloutScorer, fin: Finalists, steps: int, lr: float,
-            tolerance: float) -> Finalists:
+            tolerance: float, tie_break: Array | None = None) -> Finalists:
     """Adam on the log-scales of the best finalist and its runner-up (what the choice and
-    the ambiguity flag rest on) of their dynamics error (`statemap.dynamics_error`, model
-    steps held); each keeps whichever of its grid and polished scales scores better
-    lexicographically (the polish sees no reward agreement)."""
+    the ambiguity flag rest on), and with `tie_break` [k] of the finalist it ranks first
+    too, of their dynamics error (`statemap.dynamics_error`, model steps held); each keeps
+    whichever of its grid and polished scales scores better lexicographically (the polish
+    sees no reward agreement)."""
     opt = optax.adam(lr)
 
     def loss(log_scales, c):
@@ -701,6 +702,9 @@ def _polish(scorer: _SharedRolloutScorer, fin: Finalists, steps: int, lr: float,
 
     ranked = _ranked(fin, tolerance)
     idx = ranked.order[jnp.stack([0, ranked.runner_up])]
+    if tie_break is not None:
+        # The grid leaves coupled scales off, which can bury the invariants' favourite.
+        idx = jnp.concatenate([idx, jnp.argmin(tie_break)[None]])
     cur = jax.tree.map(lambda x: x[idx], fin.candidates)
     scales = jax.vmap(descend)(cur)
     dyn, st, ba = jax.vmap(scorer.one)(cur.slots, cur.signs, scales, cur.actions)
@@ -791,11 +795,12 @@ def _search(scorer: _SharedRolloutScorer, ds: int, n_sa: int, settings: SearchSe
         fin, _ = jax.lax.scan(
             lambda f, inp: (_sweep_variable(scorer, f, *inp, settings.tolerance), None),
             fin, plan)
-    if settings.polish_steps > 0:
-        fin = _polish(scorer, fin, settings.polish_steps, settings.polish_lr,
-                      settings.tolerance)
+    # The matching's mismatch of each finalist (slots and actions: no scale changes it).
     tie_break = None if matched is None else jax.vmap(cp.mismatch, (None, None, 0, 0))(
         matched.source, matched.target, fin.candidates.slots, fin.candidates.actions)
+    if settings.polish_steps > 0:
+        fin = _polish(scorer, fin, settings.polish_steps, settings.polish_lr,
+                      settings.tolerance, tie_break)
     return _rank(fin, settings.tolerance, coarse.discrete_scores, tie_break,
                  settings.ambiguity_margin)
 
