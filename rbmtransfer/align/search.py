@@ -103,10 +103,11 @@ class SearchState(NamedTuple):
           actions and is not its mirror image (the choice itself when there is none).
         runner_up_score: [] its lexicographic score (inf when there is none).
         top: `Correspondence` [n_top, ...], the best candidates after the scale fit, best
-          first (where `refined_mapping` starts).
+          first (matched: the invariants order the dynamics' ties; where `refined_mapping`
+          starts).
         top_scores: [n_top] their lexicographic scores.
         discrete_scores: [n_discrete] best coarse-stage score per (slots, signs, actions)
-          candidate, in `candidate_family` order (beam: the survivors' family order; a
+          candidate, in `candidate_family` order (beam, matched: their family's order; a
           diagnostic).
         model: the fitted target `RidgeDynamics`.
         target_data: [n, 2dt+1] the real target triplets (fills and fallback).
