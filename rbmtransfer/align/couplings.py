@@ -122,16 +122,17 @@ def _beam_sizes(n_am: int, ds: int, dt: int, width: int) -> list:
 
 
 def match(src: Couplings, tgt: Couplings, amaps: Array, width: int, k: int) -> Matches:
-    """The `k` best distinct injective slot assignments (each with its best action map of
-    `amaps` [n_am, n_sa]) by the invariants' squared mismatch, found by a beam of `width`
-    partial assignments over the source variables, the most strongly coupled first."""
+    """The `k` best distinct injective slot assignments of the `ds <= dt` source variables
+    (each with its best action map of `amaps` [n_am, n_sa]) by the invariants' squared
+    mismatch (`mismatch`), found by a beam of `width` partial assignments over the source
+    variables, the most strongly coupled first."""
     ds, dt = src.state.shape[0], tgt.state.shape[0]
     n_am = amaps.shape[0]
     # The most strongly coupled source variables go first: a variable that barely couples
     # ties in every slot, and early ties fill the beam with arbitrary choices.
-    order = jnp.argsort(-(jnp.sum(jnp.abs(src.state), axis=0) + jnp.sum(jnp.abs(src.state),
-                                                                        axis=1)
-                          + jnp.sum(jnp.abs(src.action), axis=0)))
+    mass = (jnp.sum(jnp.abs(src.state), axis=0) + jnp.sum(jnp.abs(src.state), axis=1)
+            + jnp.sum(jnp.abs(src.action), axis=0))
+    order = jnp.argsort(-mass)
     src = Couplings(src.state[order][:, order], src.action[:, order])
     s_abs, t_abs = jnp.abs(src.state), jnp.abs(tgt.state)
     node = _node_costs(src, tgt, jnp.asarray(amaps))                  # [n_am, ds, dt]
