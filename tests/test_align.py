@@ -19,9 +19,11 @@ PERM = np.array([1, 0])
 SIGNS = np.array([-1.0, 1.0], np.float32)
 SCALES = np.array([2.0, 0.5], np.float32)
 ACTION_PERM = np.array([1, 0])
-# Tests of the fallback, the pairing, the reward switch and the wrappers switch the scale
-# polish off (`polish_steps=0`, about half of a search's compile); those that check scales,
-# the scoring paths and jit/eager/vmap keep it.
+# Tests of the fallback, the pairing, the reward switch, the scoring path and the wrappers
+# search the `pair` fixture's rows with these settings: one compiled search serves them all
+# (the session's compilation cache hands it on). No scale polish (about half of a search's
+# compile): the tests that check scales and jit/eager/vmap keep it.
+FAST = SearchSettings(reward_aware=False, n_score_rows=300, n_top=2, sweeps=1, polish_steps=0)
 
 
 def transformed_copy(base, base_params, scales=SCALES, perm=PERM, signs=SIGNS,
@@ -196,11 +198,11 @@ def test_same_key_same_result_jit_equals_eager_vmap_equals_loop(pair):
 
 def test_fallback_returns_the_real_target_samples(pair):
     base, bp, st_task, sp, src, tgt = pair
-    m = align.search_mapping(st_task, sp, base, bp, SearchSettings(
-        reward_aware=False, n_top=2, sweeps=1, polish_steps=0,
-        max_null_ratio=1e-9,     # nothing can pass: forced fallback
-        fallback="real"))
-    st = m.fit(jax.random.key(0), src, tgt)
+    m = align.search_mapping(st_task, sp, base, bp, FAST._replace(fallback="real"))
+    # Each source s' moved to another row: no dynamics left, so no map beats its null.
+    d = st_task.state_dim
+    perm = jax.random.permutation(jax.random.key(9), src.shape[0])
+    st = m.fit(jax.random.key(0), src.at[:, d + 1:].set(src[perm, d + 1:]), tgt)
     assert not bool(st.informative)
     assert "NO better than its null" in align.describe(st)
     out = m.apply(jax.random.key(1), st, jnp.concatenate([src, src])[:2000])
@@ -287,16 +289,15 @@ def test_paired_rbm_trains_on_nearest_target_rows(pair):
     from rbmtransfer.rbm import TrainConfig, ftrrbm
 
     base, bp, st_task, sp, src, tgt = pair
-    aligner = align.search_mapping(st_task, sp, base, bp,
-                                   SearchSettings(reward_aware=False, n_top=2, sweeps=1,
-                                                  polish_steps=0))
+    aligner = align.search_mapping(st_task, sp, base, bp, FAST)
     m = align.paired_rbm_mapping(ftrrbm, 8, 4, aligner, TrainConfig(max_epochs=3))
-    st = m.fit(jax.random.key(0), src[:400], tgt[:400])
+    st = m.fit(jax.random.key(0), src, tgt)
     # The proposed partner of a source row is the real target row nearest its image.
-    image = aligner.apply(jax.random.key(0), st.aligner, src[:400])
-    assert st.pair_index.shape == (400,)
+    image = aligner.apply(jax.random.key(0), st.aligner, src)
+    n = src.shape[0]
+    assert st.pair_index.shape == (n,)
     d_pair = jnp.sum((image[:, :2] - tgt[st.pair_index, :2]) ** 2, 1)
-    d_rand = jnp.sum((image[:, :2] - tgt[jnp.arange(400)[::-1], :2]) ** 2, 1)
+    d_rand = jnp.sum((image[:, :2] - tgt[jnp.arange(n)[::-1], :2]) ** 2, 1)
     assert float(jnp.mean(d_pair)) < 0.1 * float(jnp.mean(d_rand))
     assert m.apply(jax.random.key(1), st, src[:7]).shape == (7, 5)
     assert bool(st.rbm.history.finite)
@@ -306,9 +307,8 @@ def test_switching_the_reward_off_gives_the_dynamics_only_search(pair):
     from rbmtransfer.align import search as search_module
 
     base, bp, st_task, sp, src, tgt = pair
-    settings = search_module.check_settings(SearchSettings(n_score_rows=300, n_top=2,
-                                                           sweeps=1, polish_steps=0))
-    blind = align.search_mapping(st_task, sp, base, bp, settings._replace(reward_aware=False))
+    settings = search_module.check_settings(FAST._replace(reward_aware=True))
+    blind = align.search_mapping(st_task, sp, base, bp, FAST)
     a = blind.fit(jax.random.key(2), src, tgt)
     b = jax.jit(lambda k: search_module.search_core(
         k, src, tgt, st_task, sp, base, bp, settings, align.ridge_dynamics(),
@@ -321,8 +321,7 @@ def test_score_candidates_reproduces_the_search_scores(pair):
     from rbmtransfer.align import search as search_module
 
     base, bp, st_task, sp, src, tgt = pair
-    settings = search_module.check_settings(SearchSettings(reward_aware=False,
-                                                           n_score_rows=300, n_top=3, sweeps=1))
+    settings = search_module.check_settings(FAST)
     st = align.search_mapping(st_task, sp, base, bp, settings).fit(jax.random.key(4), src, tgt)
     dyn, ba = jax.jit(lambda k, c: search_module.score_candidates(
         k, src, tgt, c, st_task, sp, base, bp, settings))(jax.random.key(4), st.top)
@@ -455,8 +454,7 @@ def test_the_shared_rollout_scorer_equals_the_plain_scores(pair):
 
 def test_the_state_carries_its_statemap_and_fallback_is_a_wrapper(pair):
     base, bp, st_task, sp, src, tgt = pair
-    settings = SearchSettings(reward_aware=False, n_score_rows=300, n_top=2, sweeps=1,
-                              polish_steps=0, fallback="off")
+    settings = FAST._replace(fallback="off")
     inner = align.search_mapping(st_task, sp, base, bp, settings)
     st = inner.fit(jax.random.key(0), src, tgt)
     jax.tree.map(np.testing.assert_array_equal, st.statemap, to_statemap(st.choice, 2, 2))

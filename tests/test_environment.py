@@ -126,3 +126,17 @@ def test_info_is_a_one_word_command():
     assert cli.build_parser().parse_args(["info", "--json"]).json
     with pytest.raises(SystemExit):
         cli.build_parser().parse_args(["info", "lspi"])
+
+
+def test_validate_jobs_check_seeds_then_run_one_stage_into_the_output_folder(tmp_path):
+    args = lambda seeds: argparse.Namespace(out=str(tmp_path / "v"), json=True, quiet=True,
+                                            seeds=seeds)
+    calls = []
+    res, out = validate._run_stage(args(3), "x", 8, lambda seeds: calls.append(seeds) or {},
+                                   "{} seeds")
+    assert calls == [3] and res == {} and out == str(tmp_path / "v")
+    validate._run_stage(args(None), "x", 8, lambda seeds: calls.append(seeds) or {}, "{}")
+    assert calls == [3, 8]                                       # the job's default count
+    for job in (validate.lspi_job, validate.sarsa_job):          # before any computation
+        with pytest.raises(ValueError, match="--seeds must be at least 2"):
+            job(args(1))

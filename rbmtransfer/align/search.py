@@ -745,8 +745,9 @@ def _ranked(fin: Finalists, tolerance: float, tie_break: Array | None = None,
     (the matching's invariant mismatch), the finalists within `margin` of the best score,
     which the dynamics cannot tell apart, come first in its order."""
     tot = _lexicographic(fin.dyn, fin.agreement, fin.best_agreement, tolerance)
-    order = jnp.argsort(tot)
-    if tie_break is not None:
+    if tie_break is None:
+        order = jnp.argsort(tot)
+    else:
         tied = tot <= jnp.min(tot) + margin * jnp.abs(jnp.min(tot))
         order = jnp.lexsort((jnp.where(tied, tie_break, tot), ~tied))
     top = jax.tree.map(lambda x: x[order], fin.candidates)

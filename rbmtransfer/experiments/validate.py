@@ -144,17 +144,25 @@ def _plot_lspi(res: dict, path: str) -> None:
     plt.close(fig)
 
 
-def lspi_job(args) -> dict:
-    """CLI: `rbmtransfer validate lspi [--seeds N] [--out DIR] [--json]`."""
-    seeds = getattr(args, "seeds", None) or 20
+def _run_stage(args, name: str, default_seeds: int, run, stage: str) -> tuple[dict, str]:
+    """The shared start of a validate job: `--seeds` checked (default `default_seeds`), `run`
+    under a one-stage bar named by `stage` (formatted with the seed count); returns
+    `(result, output folder)`."""
+    seeds = getattr(args, "seeds", None) or default_seeds
     if seeds < 2:
         raise ValueError(f"--seeds must be at least 2 for a 95% interval, got {seeds}")
-    stages = progress.bar("validate lspi", 1, not (args.quiet or args.json), unit="stage")
-    with heartbeat(stages, f"L&P pendulum, {seeds} repetitions (compiles first)"):
-        res = run_lspi(seeds=seeds)
+    stages = progress.bar(f"validate {name}", 1, not (args.quiet or args.json), unit="stage")
+    with heartbeat(stages, stage.format(seeds)):
+        res = run(seeds=seeds)
     stages.update(1)
     stages.close()
-    out = _out_dir(args)
+    return res, _out_dir(args)
+
+
+def lspi_job(args) -> dict:
+    """CLI: `rbmtransfer validate lspi [--seeds N] [--out DIR] [--json]`."""
+    res, out = _run_stage(args, "lspi", 20, run_lspi,
+                          "L&P pendulum, {} repetitions (compiles first)")
     png = os.path.join(out, "validate_lspi.png")
     try:
         _plot_lspi(res, png)
@@ -223,15 +231,7 @@ def run_sarsa(seeds: int = 8, n_starts: int = 100, seed: int = 0) -> dict:
 
 def sarsa_job(args) -> dict:
     """CLI: `rbmtransfer validate sarsa [--seeds N] [--json]`."""
-    seeds = getattr(args, "seeds", None) or 8
-    if seeds < 2:
-        raise ValueError(f"--seeds must be at least 2 for a 95% interval, got {seeds}")
-    stages = progress.bar("validate sarsa", 1, not (args.quiet or args.json), unit="stage")
-    with heartbeat(stages, f"pendulum and mountain car, {seeds} seeds each"):
-        res = run_sarsa(seeds=seeds)
-    stages.update(1)
-    stages.close()
-    out = _out_dir(args)
+    res, out = _run_stage(args, "sarsa", 8, run_sarsa, "pendulum and mountain car, {} seeds each")
     _write(res, out, "validate_sarsa")
     if not (args.quiet or args.json):
         ep = res["episodes_trained"]
