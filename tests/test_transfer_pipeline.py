@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rbmtransfer import tasks
+from rbmtransfer import sweep, tasks
 from rbmtransfer.experiments import figures, offline, progress
 from rbmtransfer.experiments import preset as fig_preset
 from rbmtransfer.rl.lspi import lspi
@@ -56,25 +56,33 @@ def _check_layout(res, preset):
     json.dumps(res)  # JSON-able
 
 
-# On the xdist worker of the resume test's IP->CP runs: the same 2-seed compiled sweep.
+# On the xdist worker of the resume test's IP->CP runs: the same 2-seed compiled sweeps.
 @pytest.mark.xdist_group("ip_cp_small")
-def test_ip_cp_small_job_layout_files_and_same_seed_same_numbers(tmp_path, monkeypatch, capsys):
+def test_ip_cp_small_job_layout_files_and_loaded_mappings_give_the_same_numbers(
+        tmp_path, monkeypatch, capsys):
     preset = fig_preset.preset("ip_cp", small=True)
-    res = figures.ip_cp_job(_args(tmp_path))
+    maps = tmp_path / "maps.npz"
+    res = figures.ip_cp_job(_args(tmp_path, save=str(maps)))
     _check_layout(res, preset)
     assert (tmp_path / "ip_cp.json").exists() and (tmp_path / "ip_cp.png").exists()
     assert (tmp_path / "ip_cp_online.png").exists()
     saved = json.loads((tmp_path / "ip_cp.json").read_text())
-    assert saved["control_steps"] == res["control_steps"]
-    # Same seeds, same numbers (the compiled sweep is reused); the bar names each stage.
+    assert saved["control_steps"] == res["control_steps"] and res["saved"] == str(maps)
+    # The saved mappings, loaded: the same numbers (the sets and results stages are the
+    # compiled ones of the first run); the bar names each stage.
     monkeypatch.setattr(progress, "EVERY_S", 0.01)
-    again = figures.ip_cp_job(_args(tmp_path / "again", quiet=False, json=False))
+    again = figures.ip_cp_job(_args(tmp_path / "again", quiet=False, json=False,
+                                    load=str(maps)))
     shown = capsys.readouterr().err
-    for stage in ("chunk 1/1: offline sweep (compiles first)", "chunk 1/1: online curves"):
+    for stage in ("chunk 1/1: offline sweep (compiles first), drawing the random triplets",
+                  "SARSA and the sample sets", "LSPI solves", "chunk 1/1: online curves"):
         assert stage in shown
-    for key in ("lspi_iterations", "control_steps", "transition_fidelity"):
+    assert again["loaded"] == str(maps)
+    for key in ("lspi_iterations", "control_steps", "transition_fidelity", "mappings"):
         assert again[key] == res[key]
     assert again["online"]["from_transfer"] == res["online"]["from_transfer"]
+    with pytest.raises(ValueError, match="^--load .*does not match"):  # 2 seeds saved, not 3
+        figures.ip_cp_job(_args(tmp_path / "other", seeds=3, load=str(maps)))
 
 
 def test_mc_cp_small_job_marks_hand_coded_not_applicable(tmp_path):
@@ -85,31 +93,25 @@ def test_mc_cp_small_job_marks_hand_coded_not_applicable(tmp_path):
     assert "hand_coded" in res["not_applicable"]
 
 
-def test_transfer_sets_are_target_samples(key):
-    """Every method's set has Cart-Pole shapes, actions and rewards."""
-    import jax
-    import jax.numpy as jnp
-
-    from rbmtransfer import tasks
-
+@pytest.mark.xdist_group("ip_cp_small")
+def test_the_jobs_sample_sets_are_target_samples():
+    """Every method's set, as the job's stages make it (the 2-seed sweeps of the small
+    job), has Cart-Pole shapes, actions and rewards; the rows LSPI may use are marked."""
     p = fig_preset.preset("ip_cp", small=True)
-    setup = fig_preset.cached_setup(p)
-    policy = (lambda _, s: (s[0] + 0.3 * s[1] < 0).astype(jnp.int32), None)
-
-    @jax.jit
-    def sets_of(key):
-        maps, src, tgt = offline.fit_mappings(key, setup)
-        return offline.transfer_sets(key, setup, maps, policy, src, tgt)[0]
-
-    sets = sets_of(key)
-    n_m, n = len(p.methods), p.n_transfer
-    assert sets.s_tm1.shape == (n_m, n, 4) and sets.s_t.shape == (n_m, n, 4)
+    fns = figures.stage_fns(fig_preset.cached_setup(p))
+    seeds = np.arange(2)
+    maps, src, tgt = sweep.run(fns["fit"], seeds, chunk=2)
+    stage = sweep.run(fns["sets"], seeds, maps, src, tgt, chunk=2)
+    sets, n_m, n = stage.sets, len(p.methods), p.n_transfer
+    assert sets.s_tm1.shape == (2, n_m, n, 4) and sets.s_t.shape == (2, n_m, n, 4)
+    assert stage.valid.shape == (2, n_m, n) and stage.valid.dtype == bool
     a = np.asarray(sets.a_tm1)
     assert a.dtype == np.int32 and a.min() >= 0 and a.max() <= 2
     cp, cpp = tasks.make("cartpole")
+    flat = jax.tree.map(lambda x: jnp.reshape(x, (2 * n_m,) + x.shape[2:]), sets)
     r = jax.vmap(jax.vmap(cp.reward, in_axes=(0, 0, 0, None)), in_axes=(0, 0, 0, None))(
-        sets.s_tm1, sets.a_tm1, sets.s_t, cpp)
-    np.testing.assert_array_equal(np.asarray(sets.r_t), np.asarray(r))
+        flat.s_tm1, flat.a_tm1, flat.s_t, cpp)
+    np.testing.assert_array_equal(np.asarray(flat.r_t), np.asarray(r))
 
 
 def test_bad_arguments(tmp_path):

@@ -27,8 +27,12 @@ from rbmtransfer.experiments.offline import (
     Mappings,
     OfflineResult,
     control_steps,
+    data_stage,
     fit_mappings,
+    fit_stage,
     offline_seed,
+    results_stage,
+    sets_stage,
     solve_sets,
     source_policy,
     transfer_sets,
@@ -53,7 +57,7 @@ __all__ = [
     "FIXED_BYTES", "METHODS", "PAPER", "RESULT_LIKE", "SEED_BYTES", "Mappings", "OfflineResult",
     "Preset", "Setup", "cached_setup", "control_steps", "default_chunk", "fit_mappings",
     "ip_cp_job", "job", "make_setup", "mc_cp_job", "offline_seed", "online_seed", "plot",
-    "preset", "run", "solve_sets", "source_policy", "summarise", "transfer_sets",
+    "preset", "run", "solve_sets", "source_policy", "stage_fns", "summarise", "transfer_sets",
     "write_results",
 ]
 
@@ -100,12 +104,13 @@ def run(p: Preset, seeds, *, progress: bool = True, maps: Mappings | None = None
     """Runs the experiment for `seeds` in chunks and returns per-seed NumPy results and timings.
 
     Per chunk of `chunk` seeds: the offline experiment, one `rbmtransfer.sweep.run` call
-    (vmapped over seeds, sharded over devices; with `maps`, loaded, leaves `[n_seeds, ...]`,
-    one jitted vmap over `(keys, maps)` instead), then the online curves, two more jitted
-    vmapped calls (from the transferred batch, from nothing), compiled once ahead of time and
-    timed apart, so their wall time per round is a measurement, not an estimate. Every call
-    has the chunk's shape (the last chunk padded), so each program compiles once; a seed's
-    results do not depend on the chunk it ran in (bit for bit for the same `chunk`).
+    per stage (`stage_fns`: vmapped over seeds, sharded over devices; with `maps`, loaded,
+    leaves `[n_seeds, ...]`, the random triplets alone instead of the fits), then the
+    online curves, two more jitted vmapped calls (from the transferred batch, from
+    nothing), compiled once ahead of time and timed apart, so their wall time per round is
+    a measurement, not an estimate. Every call has the chunk's shape (the last chunk
+    padded), so each program compiles once; a seed's results do not depend on the chunk it
+    ran in (bit for bit for the same `chunk`).
 
     Args:
         p: the preset.
@@ -166,25 +171,26 @@ def run(p: Preset, seeds, *, progress: bool = True, maps: Mappings | None = None
         bar.update(k)
         clock.restart()
 
-    def stage():  # what the heartbeat shows while a chunk runs
-        return (f"chunk {len(parts) + 1}/{clock.n_chunks}: online curves" if online[0]
-                else clock.stage())
+    part = [""]  # the offline stage now running
 
+    def stage():  # what the heartbeat shows while a chunk runs
+        if online[0]:
+            return f"chunk {len(parts) + 1}/{clock.n_chunks}: online curves"
+        return clock.stage() + part[0]
+
+    def show(name):
+        part[0] = f", {STAGE_NAMES[name]}"
+
+    maps_parts = []
     with heartbeat(bar, stage):
-        if maps is None:
-            maps_out = sweep.run(_offline_fn(setup), seeds, chunk=chunk,
-                                 callback=finish_chunk)[1]
-        else:
-            offline = _loaded_offline_fn(setup)
-            maps_parts = []
-            for start in range(0, len(seeds), chunk):
-                block = seeds[start:start + chunk]
-                keys = jax.vmap(jax.random.key)(jnp.asarray(_pad(block, chunk), jnp.uint32))
-                m = jax.tree.map(lambda x: _pad(x[start:start + chunk], chunk), maps)
-                off = jax.tree.map(lambda x: x[:len(block)], offline(keys, m))
-                maps_parts.append(off[1])
-                finish_chunk(block, off)
-            maps_out = jax.tree.map(lambda *xs: jnp.concatenate(xs), *maps_parts)
+        for start in range(0, len(seeds), chunk):
+            block = seeds[start:start + chunk]
+            block_maps = None if maps is None else jax.tree.map(
+                lambda x: x[start:start + chunk], maps)
+            off = _offline_chunk(setup, block, chunk, block_maps, show)
+            maps_parts.append(jax.tree.map(np.asarray, off[1]))
+            finish_chunk(block, off)
+    maps_out = jax.tree.map(lambda *xs: np.concatenate(xs), *maps_parts)
     wall["total"] = clock.stop()["total"]
     if own_bar:
         bar.close()
@@ -193,16 +199,12 @@ def run(p: Preset, seeds, *, progress: bool = True, maps: Mappings | None = None
             "chunk": chunk, "seeds": seeds}
 
 
-_OFFLINE_FNS: dict = {}
-_LOADED_FNS: dict = {}
 _ONLINE_COMPILED: dict = {}
-
-
-def _loaded_offline_fn(setup: Setup):
-    # The --load path: offline_seed with given mappings, jitted once per preset.
-    if setup.preset not in _LOADED_FNS:
-        _LOADED_FNS[setup.preset] = jax.jit(jax.vmap(lambda k, m: offline_seed(k, setup, m)))
-    return _LOADED_FNS[setup.preset]
+# What the progress bar calls each offline stage.
+STAGE_NAMES = {"fit": "fitting the mappings", "data": "drawing the random triplets",
+               "sets": "SARSA and the sample sets", "results": "LSPI solves"}
+# One function object per preset and stage, so that `sweep.run` reuses its compiled sweeps.
+_STAGE_FNS: dict = {}
 
 
 def _online_compiled(setup: Setup, keys, batch, mask):
@@ -215,11 +217,45 @@ def _online_compiled(setup: Setup, keys, batch, mask):
     return _ONLINE_COMPILED[cache_key]
 
 
-def _offline_fn(setup: Setup):
-    # One function object per preset, so sweep.run's compile cache is reused across calls.
-    if setup.preset not in _OFFLINE_FNS:
-        _OFFLINE_FNS[setup.preset] = lambda key: offline_seed(key, setup)
-    return _OFFLINE_FNS[setup.preset]
+def stage_fns(setup: Setup) -> dict:
+    """The offline stages of `setup` as per-seed functions of `(key, *per_seed_args)` for
+    `sweep.run` (`offline.fit_stage`, `data_stage`, `sets_stage`, `results_stage`), one
+    object each per preset: every caller with the same preset and seed count shares their
+    compiled sweeps."""
+    if setup.preset not in _STAGE_FNS:
+        _STAGE_FNS[setup.preset] = {
+            "fit": lambda key: fit_stage(key, setup),
+            "data": lambda key: data_stage(key, setup),
+            "sets": lambda key, maps, src, tgt: sets_stage(key, setup, maps, src, tgt),
+            "results": lambda key, hist, st: results_stage(key, setup, hist, st)}
+    return _STAGE_FNS[setup.preset]
+
+
+def _histories(maps: Mappings) -> tuple:
+    return maps.ftrrbm.history, maps.trrbm.history
+
+
+def _offline_chunk(setup: Setup, block: np.ndarray, chunk: int, maps: Mappings | None,
+                   show: Callable[[str], None]) -> tuple:
+    """`offline_seed` for the seeds `block` (at most `chunk`), one jitted sweep per stage
+    (`stage_fns`), each padded to `chunk` seeds; `show(name)` names the stage that runs.
+
+    Each stage compiles on its own: what a test or a `--load` run shares with the job is
+    compiled once, and a stage's results do not depend on the split (the README gives
+    the check)."""
+    fns = stage_fns(setup)
+
+    def run(name, *args):
+        show(name)
+        return sweep.run(fns[name], block, *args, chunk=chunk)
+
+    if maps is None:
+        maps, src, tgt = run("fit")
+    else:
+        src, tgt = run("data")
+    sets = run("sets", maps, src, tgt)
+    out, batch = run("results", _histories(maps), sets)
+    return out, maps, batch, sets.diagnostics
 
 
 def _matches_hand_coded(slots, signs, actions) -> np.ndarray:
@@ -491,7 +527,10 @@ def job(experiment: str, args: argparse.Namespace) -> dict:
         shapes = jax.eval_shape(lambda: jax.vmap(lambda k: fit_mappings(k, setup)[0])(
             jax.vmap(jax.random.key)(jnp.arange(seeds, dtype=jnp.uint32))))
         template = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), shapes)
-        maps, meta = io.load(args.load, kind="transfer_mappings", like=template)
+        try:
+            maps, meta = io.load(args.load, kind="transfer_mappings", like=template)
+        except ValueError as err:  # name the option: the file may hold another seed count
+            raise ValueError(f"--load {args.load!r}: {err}") from None
         got = {k: meta["config"].get(k) for k in config}
         if got != config:
             raise ValueError(f"--load {args.load!r} was saved for {got}, not {config}")

@@ -35,6 +35,11 @@ For every seed (one jittable function of the key, `offline_seed`, vmapped over s
 
 `offline_seed` also returns the first `online_init` FTrRBM-transferred samples: the start of
 the online learner (`rbmtransfer.experiments.online`).
+
+`offline_seed` is three stages: `fit_stage` (steps 1-2; `data_stage` with loaded mappings),
+`sets_stage` (3-4) and `results_stage` (5-6). The jobs jit each stage on its own, so that a
+`--load` run, a resumed run and the tests reuse the compiled stages they share with the
+job; the results are the same as under one jit (the README gives the check).
 """
 from __future__ import annotations
 
@@ -144,6 +149,11 @@ def transfer_sets(key: Array, setup: Setup, maps: Mappings, policy, src_random: 
     return jax.tree.map(lambda *xs: jnp.stack(xs), *sets), valid, greedy, diag
 
 
+def _seed_keys(key: Array) -> Array:
+    """The seed key's six slots: mappings, policy, sets, solves, fidelity, reference."""
+    return jax.random.split(key, 6)
+
+
 class SeedInputs(NamedTuple):
     """What `offline_seed` draws for one seed before its mappings transfer anything, with
     its key schedule (for diagnostics that must see the job's own data)."""
@@ -158,7 +168,7 @@ class SeedInputs(NamedTuple):
 def seed_inputs(key: Array, setup: Setup) -> SeedInputs:
     """The seed's random triplets, SARSA policy samples and keys, as `offline_seed` draws
     them (its fitted mappings aside)."""
-    k_map, k_pol, k_sets, k_solve, _, _ = jax.random.split(key, 6)
+    k_map, k_pol, k_sets, k_solve, _, _ = _seed_keys(key)
     src, tgt = random_data(k_map, setup)
     policy = source_policy(k_pol, setup)
     set_keys = jax.random.split(k_sets, 12)
@@ -265,8 +275,64 @@ def source_policy(key: Array, setup: Setup):
     return policy, weights
 
 
+class SetsStage(NamedTuple):
+    """What `sets_stage` hands to `results_stage` (leading seed axis when swept)."""
+    sets: Any                 # Transitions, leaves [n_methods, n_transfer, ...]
+    valid: Array              # [n_methods, n_transfer] bool, the rows LSPI may use
+    source_reward: Array      # [] mean source reward of the greedy source samples
+    diagnostics: Any          # aligned.AlignDiagnostics
+
+
+def fit_stage(key: Array, setup: Setup) -> tuple[Mappings, Array, Array]:
+    """Stage 1 of `offline_seed`: `fit_mappings` on the seed's mapping key."""
+    return fit_mappings(_seed_keys(key)[0], setup)
+
+
+def data_stage(key: Array, setup: Setup) -> tuple[Array, Array]:
+    """Stage 1 with mappings given (`--load`): the seed's random triplets alone."""
+    return random_data(_seed_keys(key)[0], setup)
+
+
+def sets_stage(key: Array, setup: Setup, maps: Mappings, src_random: Array,
+               tgt_random: Array) -> SetsStage:
+    """Stage 2 of `offline_seed`: the SARSA source policy and every method's sample set."""
+    _, k_pol, k_sets, _, _, _ = _seed_keys(key)
+    policy = source_policy(k_pol, setup)
+    sets, valid, greedy, diag = transfer_sets(k_sets, setup, maps, policy, src_random,
+                                              tgt_random)
+    return SetsStage(sets, valid, jnp.mean(greedy.r_t), diag)
+
+
+def results_stage(key: Array, setup: Setup, histories: tuple, stage: SetsStage
+                  ) -> tuple[OfflineResult, Any]:
+    """Stage 3 of `offline_seed`: LSPI on every set, fidelity, and the online batch.
+
+    `histories` are the FTrRBM's and the TrRBM's training histories (`maps.*.history`).
+    Returns `(OfflineResult, online_batch)`."""
+    p = setup.preset
+    _, _, _, k_solve, k_fid, k_ref = _seed_keys(key)
+    sets = stage.sets
+    res, steps = solve_sets(k_solve, setup, sets, stage.valid)
+    reference = tasks.random_transitions(k_ref, setup.target, setup.target_params, 2000)
+    fid = jax.vmap(lambda tr: transfer.transition_fidelity(
+        k_fid, tr, setup.target, setup.target_params, reference))(sets)
+    best = lambda h: h.recon_error[jnp.maximum(h.best_epoch, 0)]
+    out = OfflineResult(
+        iterations=res.iterations, converged=res.converged, control_steps=steps,
+        fidelity=fid.normalised, fidelity_rmse=fid.rmse, source_reward=stage.source_reward,
+        recon_error=jnp.stack([best(h) for h in histories]),
+        epochs=jnp.stack([h.epochs_run for h in histories]),
+        finite=jnp.stack([h.finite for h in histories]))
+    ftr = p.methods.index("ftrrbm")
+    return out, jax.tree.map(lambda x: x[ftr, :p.online_init], sets)
+
+
 def offline_seed(key: Array, setup: Setup, maps: Mappings | None = None) -> tuple:
     """The offline experiment for one seed (Figures 3/4 and the controls); jittable.
+
+    The three stages (`fit_stage` or `data_stage`, `sets_stage`, `results_stage`) in one
+    function; the jobs jit each stage on its own (`rbmtransfer.experiments.figures.run`),
+    with the same results.
 
     Args:
         key: the seed's key.
@@ -279,28 +345,11 @@ def offline_seed(key: Array, setup: Setup, maps: Mappings | None = None) -> tupl
         `diagnostics` what the learned-correspondence mappings chose
         (`aligned.AlignDiagnostics`).
     """
-    p = setup.preset
-    k_map, k_pol, k_sets, k_solve, k_fid, k_ref = jax.random.split(key, 6)
     if maps is None:
-        maps, src, tgt = fit_mappings(k_map, setup)
+        maps, src, tgt = fit_stage(key, setup)
     else:
-        src, tgt = random_data(k_map, setup)
-    policy = source_policy(k_pol, setup)
-    sets, valid, greedy, diag = transfer_sets(k_sets, setup, maps, policy, src, tgt)
-    res, steps = solve_sets(k_solve, setup, sets, valid)
-    reference = tasks.random_transitions(k_ref, setup.target, setup.target_params, 2000)
-    fid = jax.vmap(lambda tr: transfer.transition_fidelity(
-        k_fid, tr, setup.target, setup.target_params, reference))(sets)
-    hist = (maps.ftrrbm.history, maps.trrbm.history)
-    best = lambda h: h.recon_error[jnp.maximum(h.best_epoch, 0)]
-    out = OfflineResult(
-        iterations=res.iterations, converged=res.converged, control_steps=steps,
-        fidelity=fid.normalised, fidelity_rmse=fid.rmse,
-        source_reward=jnp.mean(greedy.r_t),
-        recon_error=jnp.stack([best(h) for h in hist]),
-        epochs=jnp.stack([h.epochs_run for h in hist]),
-        finite=jnp.stack([h.finite for h in hist]))
-    ftr = p.methods.index("ftrrbm")
-    online_batch = jax.tree.map(lambda x: x[ftr, :p.online_init], sets)
-    return out, maps, online_batch, diag
-
+        src, tgt = data_stage(key, setup)
+    stage = sets_stage(key, setup, maps, src, tgt)
+    out, online_batch = results_stage(key, setup, (maps.ftrrbm.history, maps.trrbm.history),
+                                      stage)
+    return out, maps, online_batch, stage.diagnostics
