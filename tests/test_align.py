@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from rbmtransfer import align, tasks, transfer
+from rbmtransfer.align import dynamics
 from rbmtransfer.align import statemap as sm
 from rbmtransfer.align.search import Correspondence, SearchSettings, to_statemap
 from rbmtransfer.tasks.transformed import Transform, transformed
@@ -139,6 +140,27 @@ def test_dynamics_model_explains_cartpole_inside_its_data():
     pred = jax.vmap(model.predict, (None, 0, 0))(st, test[:, :4], jax.nn.one_hot(a, 3))
     err = (pred - (test[:, 5:] - test[:, :4])) / st.delta_std[None, :]
     assert float(jnp.sqrt(jnp.mean(err ** 2))) < 0.05
+
+
+def test_dynamics_features_are_the_monomials_in_their_order():
+    z = jnp.asarray([2.0, 3.0])
+    # monomials(2, 2): 1, z0, z1, z0^2, z0 z1, z1^2
+    np.testing.assert_array_equal(dynamics._features(z, 2), [1.0, 2.0, 3.0, 4.0, 6.0, 9.0])
+    z3 = jnp.asarray([0.5, -2.0, 3.0])
+    for degree in (1, 3, 4):
+        want = np.prod(np.asarray(z3)[None, :] ** dynamics.monomials(3, degree), axis=1)
+        np.testing.assert_allclose(dynamics._features(z3, degree), want, rtol=1e-6)
+
+
+def test_dynamics_prediction_under_mixed_actions_is_the_mix_of_the_hard_ones():
+    cp, cpp = tasks.make("cartpole")
+    data = transfer.random_triplets(jax.random.key(0), cp, cpp, 500)
+    model = align.ridge_dynamics()
+    st = model.fit(data, cpp.action_values)
+    s, probs = data[0, :4], jnp.asarray([0.2, 0.5, 0.3])
+    hard = jnp.stack([model.predict(st, s, jax.nn.one_hot(a, 3)) for a in range(3)])
+    np.testing.assert_allclose(model.predict(st, s, probs), probs @ hard, rtol=1e-5,
+                               atol=1e-7)
 
 
 @pytest.mark.parametrize("next_state", ["mapped", "model"])

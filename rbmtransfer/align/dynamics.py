@@ -18,6 +18,7 @@ training states lie in (outside it the polynomial extrapolates and is not truste
 """
 from __future__ import annotations
 
+import functools
 import itertools
 from typing import Callable, NamedTuple
 
@@ -73,16 +74,34 @@ def monomials(d: int, degree: int) -> np.ndarray:
     return np.asarray(rows, np.int32).reshape(-1, d)
 
 
-def _features(z: Array, exponents: np.ndarray) -> Array:
-    """[n_features] monomials of one standardised state `z` [d] (products of integer powers
-    gathered at static indices: much cheaper on CPU than `z ** exponents`)."""
-    degree = int(exponents.max(initial=0))
-    powers = [jnp.ones_like(z)]
-    for _ in range(degree):
-        powers.append(powers[-1] * z)
-    table = jnp.stack(powers)                                   # [degree + 1, d]
-    cols = np.broadcast_to(np.arange(z.shape[0]), exponents.shape)
-    return jnp.prod(table[exponents, cols], axis=1)
+@functools.lru_cache(maxsize=None)
+def _monomial_plan(d: int, degree: int) -> tuple:
+    """Per degree k >= 2, (parents [n_k], variables [n_k]): each monomial of degree k in
+    `monomials(d, degree)` order is monomial `parents[i]` (an index into that order) times
+    variable `variables[i]` (itself with its last variable's power lowered by one)."""
+    exps = monomials(d, degree)
+    index = {tuple(e): f for f, e in enumerate(exps)}
+    plan = []
+    for k in range(2, degree + 1):
+        parents, variables = [], []
+        for e in exps[exps.sum(axis=1) == k]:
+            v = int(np.flatnonzero(e)[-1])
+            lower = e.copy()
+            lower[v] -= 1
+            parents.append(index[tuple(lower)])
+            variables.append(v)
+        plan.append((np.asarray(parents, np.int32), np.asarray(variables, np.int32)))
+    return tuple(plan)
+
+
+def _features(z: Array, degree: int) -> Array:
+    """[n_features] monomials of one standardised state `z` [d], in `monomials` order, built
+    a degree at a time from the degree below (one multiply per feature: gathering every
+    variable's power for every feature made the model's rollouts several times slower)."""
+    feats = jnp.concatenate([jnp.ones((1,), z.dtype), z])
+    for parents, variables in _monomial_plan(z.shape[0], degree):
+        feats = jnp.concatenate([feats, feats[parents] * z[variables]])
+    return feats
 
 
 class _ActionValues(NamedTuple):
@@ -92,7 +111,6 @@ class _ActionValues(NamedTuple):
 def _fit(triplets: Array, action_values: Array, degree: int, ridge: float) -> RidgeDynamics:
     """Per-action ridge fit of `s' - s` on the monomials of the standardised `s`."""
     chex.assert_rank(triplets, 2)
-    d = (triplets.shape[1] - 1) // 2
     values = jnp.asarray(action_values, jnp.float32)
     num_actions = values.shape[0]
     s, a, s_next = tasks.from_triplets(triplets, _ActionValues(values))
@@ -100,8 +118,7 @@ def _fit(triplets: Array, action_values: Array, degree: int, ridge: float) -> Ri
     s_mean = jnp.mean(s, axis=0)
     s_std = jnp.std(s, axis=0)
     s_scale = jnp.where(s_std > 1e-8, s_std, 1.0)
-    exps = monomials(d, degree)
-    phi = jax.vmap(lambda x: _features((x - s_mean) / s_scale, exps))(s)
+    phi = jax.vmap(lambda x: _features((x - s_mean) / s_scale, degree))(s)
     onehot = jax.nn.one_hot(a, num_actions, dtype=phi.dtype)          # [n, A]
     count = jnp.sum(onehot, axis=0)                                    # [A]
     gram = jnp.einsum("na,nf,ng->afg", onehot, phi, phi)
@@ -141,8 +158,9 @@ def ridge_dynamics(degree: int = 3, ridge: float = 1e-3) -> DynamicsModel:
         d = state.s_mean.shape[0]
         chex.assert_shape(s, (d,))
         chex.assert_shape(action_probs, (state.weights.shape[0],))
-        phi = _features((s - state.s_mean) / state.s_scale, monomials(d, degree))
-        w = jnp.tensordot(action_probs, state.weights, axes=1)             # [F, d]
-        return phi @ w
+        phi = _features((s - state.s_mean) / state.s_scale, degree)
+        # Every action's prediction, then their mix: under vmap the first is one matrix
+        # product, where mixing the weights first builds [n, F, d] per batch.
+        return action_probs @ jnp.einsum("f,afd->ad", phi, state.weights)
 
     return DynamicsModel(fit=fit, predict=predict)
