@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from rbmtransfer import align, tasks, transfer
-from rbmtransfer.align import dynamics
+from rbmtransfer.align import dynamics, model_task
 from rbmtransfer.align import statemap as sm
 from rbmtransfer.align.search import Correspondence, SearchSettings, to_statemap
 from rbmtransfer.tasks.transformed import Transform, transformed
@@ -253,6 +253,14 @@ def test_fallback_runs_random_episodes_in_the_target_model():
     assert not np.any(np.asarray(transfer.label(tgt, cp, cpp).terminated_t))
     assert 0.005 < float(jnp.mean(transfer.label(out, cp, cpp).terminated_t)) < 0.2
     assert set(np.asarray(a).tolist()) == set(np.asarray(cpp.action_values).tolist())
+
+
+def test_fallbacks_on_one_model_share_one_model_task():
+    cp, _ = tasks.make("cartpole")
+    model = align.ridge_dynamics()
+    assert model_task.model_task(cp, model) is model_task.model_task(cp, model)
+    assert model_task.model_task(cp, model) is not model_task.model_task(
+        cp, align.ridge_dynamics())
 
 
 def test_bad_input_is_rejected_before_any_compile(pair):

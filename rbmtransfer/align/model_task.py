@@ -10,6 +10,7 @@ the real ones never saw. Nothing from the source enters them
 """
 from __future__ import annotations
 
+import functools
 from typing import Any, NamedTuple
 
 import jax
@@ -50,10 +51,14 @@ def model_params(target_params, mstate: RidgeDynamics, target_data: Array) -> Mo
                            target_data[:, :dt])
 
 
+@functools.lru_cache(maxsize=None)
 def model_task(target: Task, model: DynamicsModel) -> Task:
     """The target `model` as a `Task` with the target's reward and termination (params:
     `ModelTaskParams`). Its dynamics is one model step from the clipped state, as the
-    search's rollouts take it (`statemap.rollout_changes`)."""
+    search's rollouts take it (`statemap.rollout_changes`).
+
+    The same `(target, model)` gives the same `Task` object: the samplers compile per task,
+    so every fallback built on one model shares their traced programs."""
     def dynamics(key, s, a, p: ModelTaskParams):
         del key
         onehot = jax.nn.one_hot(a, p.action_values.shape[0], dtype=jnp.float32)
