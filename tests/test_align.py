@@ -261,6 +261,10 @@ def test_fallbacks_on_one_model_share_one_model_task():
     assert model_task.model_task(cp, model) is model_task.model_task(cp, model)
     assert model_task.model_task(cp, model) is not model_task.model_task(
         cp, align.ridge_dynamics())
+    # An unhashable task still gets its model task, built anew each time.
+    unhashable = cp._replace(name=["cartpole"])
+    assert model_task.model_task(unhashable, model) is not model_task.model_task(unhashable,
+                                                                                 model)
 
 
 def test_bad_input_is_rejected_before_any_compile(pair):

@@ -51,14 +51,22 @@ def model_params(target_params, mstate: RidgeDynamics, target_data: Array) -> Mo
                            target_data[:, :dt])
 
 
-@functools.lru_cache(maxsize=None)
 def model_task(target: Task, model: DynamicsModel) -> Task:
     """The target `model` as a `Task` with the target's reward and termination (params:
     `ModelTaskParams`). Its dynamics is one model step from the clipped state, as the
     search's rollouts take it (`statemap.rollout_changes`).
 
-    The same `(target, model)` gives the same `Task` object: the samplers compile per task,
-    so every fallback built on one model shares their traced programs."""
+    The same `(target, model)` gives the same `Task` object (when both are hashable, as the
+    library's are): the samplers compile per task, so every fallback built on one model
+    shares their traced programs."""
+    try:
+        hash((target, model))
+    except TypeError:
+        return _model_task(target, model)
+    return _shared_model_task(target, model)
+
+
+def _model_task(target: Task, model: DynamicsModel) -> Task:
     def dynamics(key, s, a, p: ModelTaskParams):
         del key
         onehot = jax.nn.one_hot(a, p.action_values.shape[0], dtype=jnp.float32)
@@ -82,6 +90,9 @@ def model_task(target: Task, model: DynamicsModel) -> Task:
 
     return make_task(f"{target.name}_model", target.state_dim, dynamics, reward, terminated,
                      reset)
+
+
+_shared_model_task = functools.lru_cache(maxsize=None)(_model_task)
 
 
 def episode_triplets(key: Array, task: Task, target_params, mstate: RidgeDynamics,
