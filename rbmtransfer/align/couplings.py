@@ -121,6 +121,35 @@ def _beam_sizes(n_am: int, ds: int, dt: int, width: int) -> list:
     return sizes
 
 
+class _Beam(NamedTuple):
+    """`match`'s partial assignments, a fixed number of rows (cost inf: no member)."""
+    slots: Array      # [c, ds] int32 target slot of each source variable (-1: not yet)
+    maps: Array       # [c] int32 action map
+    cost: Array       # [c] mismatch so far
+
+
+def _extend(s_abs: Array, t_abs: Array, node: Array, beam: _Beam, t: Array,
+            size: Array) -> _Beam:
+    """Step `t`: source variable `t` takes every free target slot in every member; the best
+    `size` survive (the rest of the rows stay, cost inf)."""
+    c, ds = beam.slots.shape
+    dt = t_abs.shape[0]
+    done = jnp.arange(ds) < t                                         # [ds] assigned
+    safe = jnp.maximum(beam.slots, 0)
+    # Couplings between variable t (slot p) and each assigned j (slot safe_j), both ways:
+    # [c, ds, dt], zero where j is not assigned yet.
+    pair = ((s_abs[:, t][None, :, None] - t_abs[safe, :]) ** 2
+            + (s_abs[t, :][None, :, None] - t_abs[:, safe].transpose(1, 2, 0)) ** 2)
+    step = node[beam.maps, t] + jnp.sum(jnp.where(done[None, :, None], pair, 0.0), axis=1)
+    used = jnp.any(done[None, :, None]
+                   & (beam.slots[:, :, None] == jnp.arange(dt)[None, None, :]), axis=1)
+    total = jnp.where(used, jnp.inf, beam.cost[:, None] + step).reshape(-1)
+    _, keep = jax.lax.top_k(-total, c)
+    member, slot = keep // dt, (keep % dt).astype(jnp.int32)
+    cost = jnp.where(jnp.arange(c) < size, total[keep], jnp.inf)
+    return _Beam(beam.slots[member].at[:, t].set(slot), beam.maps[member], cost)
+
+
 def match(src: Couplings, tgt: Couplings, amaps: Array, width: int, k: int) -> Matches:
     """The `k` best distinct injective slot assignments of the `ds <= dt` source variables
     (each with its best action map of `amaps` [n_am, n_sa]) by the invariants' squared
@@ -136,23 +165,18 @@ def match(src: Couplings, tgt: Couplings, amaps: Array, width: int, k: int) -> M
     src = Couplings(src.state[order][:, order], src.action[:, order])
     s_abs, t_abs = jnp.abs(src.state), jnp.abs(tgt.state)
     node = _node_costs(src, tgt, jnp.asarray(amaps))                  # [n_am, ds, dt]
-    slots = -jnp.ones((n_am, ds), jnp.int32)
-    maps = jnp.arange(n_am, dtype=jnp.int32)
-    cost = jnp.zeros((n_am,), jnp.float32)
-    for t, size in enumerate(_beam_sizes(n_am, ds, dt, width)):
-        done = slots[:, :t]                                           # [b, t]
-        # Couplings between the new variable t (slot p) and each assigned j (slot done_j),
-        # both ways: [b, t, dt].
-        pair = ((s_abs[:t, t][None, :, None] - t_abs[done, :]) ** 2
-                + (s_abs[t, :t][None, :, None] - t_abs[:, done].transpose(1, 2, 0)) ** 2)
-        step = node[maps, t] + jnp.sum(pair, axis=1)                  # [b, dt]
-        used = jnp.any(done[:, :, None] == jnp.arange(dt)[None, None, :], axis=1)
-        total = jnp.where(used, jnp.inf, cost[:, None] + step).reshape(-1)
-        _, keep = jax.lax.top_k(-total, size)
-        member, slot = keep // dt, (keep % dt).astype(jnp.int32)
-        slots = slots[member].at[:, t].set(slot)
-        maps, cost = maps[member], total[keep]
-    slots = slots[:, jnp.argsort(order)]                              # source order again
+    # One scanned step for every variable (one copy in the program): the beam has a fixed
+    # number of rows, and each step's size (never more than the partial assignments there
+    # are, so every survivor is valid) marks the rest as empty.
+    sizes = _beam_sizes(n_am, ds, dt, width)
+    c = max(n_am, sizes[-1])
+    beam = _Beam(-jnp.ones((c, ds), jnp.int32), jnp.minimum(jnp.arange(c), n_am - 1),
+                 jnp.where(jnp.arange(c) < n_am, 0.0, jnp.inf))
+    beam, _ = jax.lax.scan(
+        lambda b, ts: (_extend(s_abs, t_abs, node, b, *ts), None), beam,
+        (jnp.arange(ds), jnp.asarray(sizes, jnp.int32)))
+    slots = beam.slots[:sizes[-1], jnp.argsort(order)]                # source order again
+    maps, cost = beam.maps[:sizes[-1]], beam.cost[:sizes[-1]]
     # One proposal per slot assignment: its best action map (the beam is sorted).
     same = jnp.all(slots[:, None, :] == slots[None, :, :], axis=2)
     earlier = jnp.tril(same, k=-1).any(axis=1)
