@@ -18,6 +18,15 @@ import it appends `--xla_cpu_experimental_ynn_fusion_type=` (no YNN fusion types
 `status()` says which of these happened in this process (for `rbmtransfer info` and the
 `environment` block of every result).
 
+`fit_compiler_options()` are the compiler options of the alignment fits' own jit
+(`rbmtransfer.align.adapter`): XLA:CPU's classic loop emitters
+(`xla_cpu_use_fusion_emitters=False`). The search's program is many small fusions, which
+they compile in about 30% less time than the newer fusion emitters and run as fast or
+faster. They are not the process's setting: the RBM's training loops run about 40% slower
+with them. `jit_with_own_options` gives the fit's jit those options where it compiles as a
+program of its own (called or vmapped directly); traced into a caller's `jit` (or scan),
+where JAX refuses them, it compiles as part of the caller's program, with its options.
+
 `enable_compilation_cache()` turns on JAX's persistent compilation cache, so that a second
 run of the same job loads its compiled programs instead of compiling them again. The
 `rbmtransfer` command calls it (`--no-compile-cache` or `RBMTRANSFER_COMPILATION_CACHE=off`
@@ -39,6 +48,11 @@ CACHE_VARIABLE = "RBMTRANSFER_COMPILATION_CACHE"
 CACHE_MIN_COMPILE_SECONDS = 0.1
 # The oldest jaxlib whose XLA knows the flag (read from the release wheels' libraries).
 FIRST_JAXLIB_WITH_FLAG = (0, 8, 1)
+
+FUSION_EMITTERS = "xla_cpu_use_fusion_emitters"
+# The newest jaxlib whose XLA was checked to know it (the 0.8.0 to 0.10.2 wheels' libraries
+# all do); XLA refuses a compile option it does not know, so a newer jaxlib keeps its default.
+LAST_JAXLIB_CHECKED_FOR_OPTION = (0, 10, 2)
 
 # XLA_FLAGS as the process had it before the package touched it (None: unset).
 USER_XLA_FLAGS: str | None = os.environ.get("XLA_FLAGS")
@@ -105,6 +119,39 @@ def apply_ynn_workaround() -> dict[str, str]:
 def status() -> dict[str, str]:
     """{'workaround': 'flag set' | 'user' | 'off' | 'not needed' | 'too late', 'reason': ...}."""
     return dict(_state)
+
+
+def fit_compiler_options() -> dict:
+    """{"xla_cpu_use_fusion_emitters": False} for the alignment fits' jit (module
+    docstring); {} on a jaxlib newer than the checked ones, or where the user's `XLA_FLAGS`
+    sets that flag (theirs then applies)."""
+    if FUSION_EMITTERS in (USER_XLA_FLAGS or ""):
+        return {}
+    if _version_tuple(jaxlib_version()) > LAST_JAXLIB_CHECKED_FOR_OPTION:
+        return {}
+    return {FUSION_EMITTERS: False}
+
+
+def compiled_on_its_own() -> bool:
+    """Whether a jit called now compiles as a program of its own: not traced into a
+    caller's jit, scan or other staged function (JAX refuses compiler options there)."""
+    try:
+        from jax._src.core import unsafe_am_i_under_a_jit
+    except ImportError:  # pragma: no cover - the private function moved: play safe
+        return False
+    return not unsafe_am_i_under_a_jit()
+
+
+def jit_with_own_options(fn, options: dict):
+    """`jax.jit(fn)`, compiled with the compiler `options` where it is its own program
+    (`compiled_on_its_own`) and without them where a caller's jit traces it in."""
+    import jax
+
+    plain = jax.jit(fn)
+    if not options:
+        return plain
+    own = jax.jit(fn, compiler_options=options)
+    return lambda *args: (own if compiled_on_its_own() else plain)(*args)
 
 
 def default_cache_dir() -> str:

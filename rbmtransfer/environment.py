@@ -114,12 +114,14 @@ def environment_info(*, start_backend: bool = False) -> dict[str, Any]:
         `xla_flags`: `XLA_FLAGS` now, `user_xla_flags`: as the user set it (None: unset);
         `xla_workaround`: `rbmtransfer._runtime.status()`, the XLA:CPU crash workaround in
             this process (`workaround` and `reason`);
+        `fit_compiler_options`: `rbmtransfer._runtime.fit_compiler_options()`, the options
+            of the alignment fits' own jit;
         `compilation_cache`: JAX's persistent compilation cache folder (None: off).
 
     >>> info = environment_info()
     >>> sorted(info)  # doctest: +NORMALIZE_WHITESPACE
-    ['compilation_cache', 'cpu', 'jax_backend', 'machine', 'platform', 'user_xla_flags',
-     'versions', 'xla_flags', 'xla_workaround']
+    ['compilation_cache', 'cpu', 'fit_compiler_options', 'jax_backend', 'machine',
+     'platform', 'user_xla_flags', 'versions', 'xla_flags', 'xla_workaround']
     >>> sorted(info["cpu"]), sorted(info["xla_workaround"])
     (['cores', 'model', 'simd_flags', 'usable_cores'], ['reason', 'workaround'])
     """
@@ -133,6 +135,7 @@ def environment_info(*, start_backend: bool = False) -> dict[str, Any]:
         "xla_flags": os.environ.get("XLA_FLAGS"),
         "user_xla_flags": _runtime.USER_XLA_FLAGS,
         "xla_workaround": _runtime.status(),
+        "fit_compiler_options": _runtime.fit_compiler_options(),
         "compilation_cache": _compilation_cache(),
     }
 
@@ -188,8 +191,15 @@ def format_environment(info: dict[str, Any]) -> str:
         f"  as given  {info['user_xla_flags'] if info['user_xla_flags'] is not None else unset}",
         f"workaround  {_WORKAROUND.get(kind, kind)}: {status.get('reason', 'not decided')}",
         "            (XLA:CPU's YNN fusions crash jaxlib 0.10-0.11 on some x86-64 CPUs)",
+        f"fit jit     {_options(info.get('fit_compiler_options'))}",
         f"jit cache   {info['compilation_cache'] or 'off'}",
     ])
+
+
+def _options(options: dict | None) -> str:
+    if options is None:  # a result saved before the field existed
+        return "not recorded"
+    return ", ".join(f"{k}={v}" for k, v in options.items()) or "XLA's defaults"
 
 
 def info_job(args) -> dict[str, Any]:

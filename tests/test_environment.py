@@ -1,12 +1,15 @@
 """`rbmtransfer.environment_info`, `rbmtransfer info`, and the `environment` of the jobs' JSON."""
 import argparse
 import json
+import math
 import os
 import pathlib
 import subprocess
 import sys
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 import pytest
 
 import rbmtransfer
@@ -35,6 +38,7 @@ def test_keys_types_and_json_round_trip():
     assert info["user_xla_flags"] == _runtime.USER_XLA_FLAGS
     assert info["xla_workaround"] == _runtime.status()
     assert info["xla_workaround"]["workaround"] in STATES
+    assert info["fit_compiler_options"] == _runtime.fit_compiler_options()
     assert json.loads(json.dumps(info)) == info  # plain JSON types only (no tuples)
 
     jax.devices()  # once the backend runs, it is reported without being asked for
@@ -86,6 +90,41 @@ def test_readable_info_names_the_workaround(capsys):
                 "xla_workaround": {"workaround": state, "reason": reason}}
         lines = environment.format_environment(info).splitlines()
         assert f"workaround  {environment._WORKAROUND[state]}: {reason}" in lines
+
+
+def test_fit_compiler_options_compile_here_and_yield_to_a_newer_jaxlib_or_the_user(
+        monkeypatch):
+    options = _runtime.fit_compiler_options()
+    checked = (_runtime._version_tuple(_runtime.jaxlib_version())
+               <= _runtime.LAST_JAXLIB_CHECKED_FOR_OPTION)
+    assert options == ({_runtime.FUSION_EMITTERS: False} if checked else {})
+    # XLA refuses a compile option it does not know: this jaxlib compiles with them.
+    f = jax.jit(lambda x: jnp.sin(x) * 2.0, compiler_options=options)
+    assert float(f(jnp.float32(0.5))) == pytest.approx(2.0 * math.sin(0.5), rel=1e-6)
+    monkeypatch.setattr(_runtime, "jaxlib_version", lambda: "0.11.0")
+    assert _runtime.fit_compiler_options() == {}
+    monkeypatch.setattr(_runtime, "jaxlib_version", lambda: "0.8.0")
+    assert _runtime.fit_compiler_options() == {_runtime.FUSION_EMITTERS: False}
+    monkeypatch.setattr(_runtime, "USER_XLA_FLAGS", "--xla_cpu_use_fusion_emitters=true")
+    assert _runtime.fit_compiler_options() == {}
+
+
+def test_a_jit_with_its_own_options_runs_directly_vmapped_and_inside_a_callers_jit():
+    x = jnp.arange(4.0)
+    f = _runtime.jit_with_own_options(lambda v: jnp.sin(v) * 2.0,
+                                      _runtime.fit_compiler_options())
+    want = np.sin(np.arange(4.0)) * 2.0
+    assert _runtime.compiled_on_its_own()
+    np.testing.assert_allclose(f(x), want, rtol=1e-6)
+    np.testing.assert_allclose(jax.vmap(f)(x[:, None])[:, 0], want, rtol=1e-6)
+    # Traced in, where JAX refuses compiler options: with tracers, and with constants.
+    np.testing.assert_allclose(jax.jit(f)(x), want, rtol=1e-6)
+    np.testing.assert_allclose(jax.jit(lambda: f(x))(), want, rtol=1e-6)
+    out = jax.lax.scan(lambda c, v: (c, f(v)), 0.0, x)[1]
+    np.testing.assert_allclose(out, want, rtol=1e-6)
+    seen = []
+    jax.jit(lambda v: seen.append(_runtime.compiled_on_its_own()) or v)(x)
+    assert seen == [False]
 
 
 def test_info_json_in_a_fresh_process():

@@ -2,9 +2,9 @@
 and the host-side checks of its inputs and settings.
 
 The search and the refinement share it: host checks of the triplets before any compile, one
-jitted fit per factory, and an `apply` that maps with `state.statemap` over
-`state.choice.model_steps` target-model steps. It never falls back: wrap it with
-`rbmtransfer.align.fallback.with_fallback` for that.
+jitted fit per factory (with `rbmtransfer._runtime.fit_compiler_options`), and an `apply`
+that maps with `state.statemap` over `state.choice.model_steps` target-model steps. It
+never falls back: wrap it with `rbmtransfer.align.fallback.with_fallback` for that.
 """
 from __future__ import annotations
 
@@ -15,6 +15,7 @@ import chex
 import jax
 import numpy as np
 
+from rbmtransfer import _runtime
 from rbmtransfer._checks import check_array, check_key
 from rbmtransfer.align import statemap as sm
 from rbmtransfer.align.dynamics import DynamicsModel
@@ -72,7 +73,8 @@ def statemap_mapping(source, source_params, target, fit_core: Callable, next_sta
     """
     ds, dt = source.state_dim, target.state_dim
     min_t = min_target_rows(dt)
-    fit_jit = jax.jit(fit_core)
+    # XLA:CPU's classic emitters compile the fit faster (`_runtime.fit_compiler_options`).
+    fit_jit = _runtime.jit_with_own_options(fit_core, _runtime.fit_compiler_options())
 
     def fit(key, src, tgt):
         key = check_key("key", key)  # before the jit: one compile for both key kinds
