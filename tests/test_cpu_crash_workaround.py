@@ -99,6 +99,8 @@ def test_user_flags_are_kept_and_the_flag_is_added_after_them():
 
 
 def test_a_users_own_setting_of_the_flag_is_left_as_it_was():
+    if not _knows_flag():  # this jaxlib's XLA aborts on the flag, whoever sets it
+        pytest.skip(f"jaxlib {_runtime.jaxlib_version()} does not know {_runtime.YNN_FLAG}")
     mine = f"{_runtime.YNN_FLAG}= --xla_cpu_enable_fast_math=false"
     got = _probe(XLA_FLAGS=mine)
     assert got["flags"] == mine
