@@ -166,6 +166,20 @@ def default_cache_dir() -> str:
     return os.path.join(base, "rbmtransfer", "jax")
 
 
+def trim_cache(folder: str, keep_bytes: int) -> int:
+    """Removes the oldest files of a cache `folder` (by modification time) until at most
+    `keep_bytes` remain; returns the bytes left. Subfolders and links are left alone."""
+    files = sorted((e for e in os.scandir(folder) if e.is_file(follow_symlinks=False)),
+                   key=lambda e: e.stat().st_mtime)
+    total = sum(e.stat().st_size for e in files)
+    for entry in files:
+        if total <= keep_bytes:
+            break
+        total -= entry.stat().st_size
+        os.remove(entry.path)
+    return total
+
+
 def enable_compilation_cache(path: str | None = None) -> str | None:
     """Turns on JAX's persistent compilation cache; returns its folder, or None when off.
 

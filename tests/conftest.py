@@ -1,5 +1,6 @@
 """Test configuration: strict rank promotion (as equinox's tests), a PRNG key fixture, a
-compile counter, and one persistent compilation cache shared by the whole test session."""
+compile counter, and one persistent compilation cache shared by the test session and kept
+for the next one."""
 import os
 import shutil
 import tempfile
@@ -12,20 +13,36 @@ from rbmtransfer import _runtime
 jax.config.update("jax_numpy_rank_promotion", "raise")
 
 # Many tests compile the same programs (the `--small` jobs, each resume test's three runs,
-# the command in subprocesses), so the session shares one persistent compilation cache: a
-# fresh folder per session, never the user's, removed at the end. The xdist workers and the
-# subprocesses inherit the folder through the environment. `RBMTRANSFER_TEST_CACHE=off`
-# turns it off (every program compiled by the test that needs it).
+# the command in subprocesses), so the session shares one persistent compilation cache, and
+# keeps it for the next session: a developer's second `make test` loads the programs the
+# first one compiled (XLA's flags and the jax version are part of every entry's key). The
+# folder is `tests-jax` beside the jobs' own cache (`$XDG_CACHE_HOME/rbmtransfer/`), never
+# the jobs' folder itself, trimmed to `KEEP_BYTES` (oldest entries first) when a session
+# starts. The xdist workers and the subprocesses inherit the folder through the
+# environment. `RBMTRANSFER_TEST_CACHE=fresh` gives the session a fresh folder, removed at
+# the end (a cold run, as on a new machine); `=off` turns the cache off (every program
+# compiled by the test that needs it); `=DIR` names the folder.
 _SESSION_CACHE = "RBMTRANSFER_TEST_CACHE"
+KEEP_BYTES = 2 * 2**30
 _OWNED: list[str] = []
+
+
+def kept_cache_dir() -> str:
+    """The folder the test sessions share by default."""
+    return os.path.join(os.path.dirname(_runtime.default_cache_dir()), "tests-jax")
 
 
 def pytest_configure(config):
     folder = os.environ.get(_SESSION_CACHE)
-    if folder is None:  # the controller (or a run without xdist): make the folder
-        folder = tempfile.mkdtemp(prefix="rbmtransfer-test-cache-")
+    if folder is None or folder == "fresh":  # the controller (or a run without xdist)
+        if folder == "fresh":
+            folder = tempfile.mkdtemp(prefix="rbmtransfer-test-cache-")
+            _OWNED.append(folder)
+        else:
+            folder = kept_cache_dir()
+            os.makedirs(folder, exist_ok=True)
+            _runtime.trim_cache(folder, KEEP_BYTES)
         os.environ[_SESSION_CACHE] = folder
-        _OWNED.append(folder)
     os.environ[_runtime.CACHE_VARIABLE] = folder if folder != "off" else "off"
     if folder != "off":
         _runtime.enable_compilation_cache(folder)
@@ -52,18 +69,13 @@ _COMPILES: list[str] = []
 
 
 def _count_compiles(event: str, duration: float, *args, **kwargs) -> None:
+    # The event times XLA's compile or the persistent cache's lookup, so a program the cache
+    # hands back counts as a compile too (it was built all the same), once.
     if event == "/jax/core/compile/backend_compile_duration":
         _COMPILES.append(event)
 
 
-def _count_cache_hits(event: str, *args, **kwargs) -> None:
-    # A program the session cache hands back was built all the same: it counts as a compile.
-    if event == "/jax/compilation_cache/cache_hits":
-        _COMPILES.append(event)
-
-
 jax.monitoring.register_event_duration_secs_listener(_count_compiles)
-jax.monitoring.register_event_listener(_count_cache_hits)
 
 
 class _CompileCounter:

@@ -64,3 +64,17 @@ def test_every_job_enables_the_cache_unless_told_not_to(monkeypatch, extra, enab
     monkeypatch.setattr(cli, "_resolve", lambda group, name: lambda args: {})
     assert cli.main(["bench", "lspi", *extra]) == 0
     assert bool(calls) == enabled
+
+
+def test_trimming_removes_the_oldest_files_first(tmp_path):
+    for i, name in enumerate(("old", "mid", "new")):
+        path = tmp_path / name
+        path.write_bytes(b"x" * 100)
+        os.utime(path, (1000 + i, 1000 + i))
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "kept").write_bytes(b"y" * 500)
+    assert _runtime.trim_cache(str(tmp_path), 250) == 200
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["mid", "new", "sub"]
+    assert _runtime.trim_cache(str(tmp_path), 1000) == 200
+    assert _runtime.trim_cache(str(tmp_path), 0) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sub"]
