@@ -17,11 +17,12 @@ jax.config.update("jax_numpy_rank_promotion", "raise")
 # keeps it for the next session: a developer's second `make test` loads the programs the
 # first one compiled (XLA's flags and the jax version are part of every entry's key). The
 # folder is `tests-jax` beside the jobs' own cache (`$XDG_CACHE_HOME/rbmtransfer/`), never
-# the jobs' folder itself, trimmed to `KEEP_BYTES` (oldest entries first) when a session
-# starts. The xdist workers and the subprocesses inherit the folder through the
-# environment. `RBMTRANSFER_TEST_CACHE=fresh` gives the session a fresh folder, removed at
-# the end (a cold run, as on a new machine); `=off` turns the cache off (every program
-# compiled by the test that needs it); `=DIR` names the folder.
+# the jobs' folder itself, trimmed to `KEEP_BYTES` when a session starts (the entries
+# written longest ago first: JAX does not mark an entry it reads). The xdist workers and
+# the subprocesses inherit the folder through the environment. `RBMTRANSFER_TEST_CACHE=fresh`
+# gives the session a fresh folder, removed at the end (a cold run, as on a new machine);
+# `=off` turns the cache off (every program compiled by the test that needs it); `=DIR`
+# names the folder.
 _SESSION_CACHE = "RBMTRANSFER_TEST_CACHE"
 KEEP_BYTES = 2 * 2**30
 _OWNED: list[str] = []
