@@ -169,14 +169,14 @@ def default_cache_dir() -> str:
 def trim_cache(folder: str, keep_bytes: int) -> int:
     """Removes the oldest files of a cache `folder` (by modification time) until at most
     `keep_bytes` remain; returns the bytes left. Subfolders and links are left alone."""
-    files = sorted((e for e in os.scandir(folder) if e.is_file(follow_symlinks=False)),
-                   key=lambda e: e.stat().st_mtime)
-    total = sum(e.stat().st_size for e in files)
-    for entry in files:
+    files = sorted((e.stat().st_mtime, e.stat().st_size, e.path) for e in os.scandir(folder)
+                   if e.is_file(follow_symlinks=False))
+    total = sum(size for _, size, _ in files)
+    for _, size, path in files:
         if total <= keep_bytes:
             break
-        total -= entry.stat().st_size
-        os.remove(entry.path)
+        total -= size
+        os.remove(path)
     return total
 
 

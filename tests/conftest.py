@@ -34,16 +34,16 @@ def kept_cache_dir() -> str:
 
 
 def pytest_configure(config):
+    # The controller (or a run without xdist) resolves the folder; the workers get its path.
     folder = os.environ.get(_SESSION_CACHE)
-    if folder is None or folder == "fresh":  # the controller (or a run without xdist)
-        if folder == "fresh":
-            folder = tempfile.mkdtemp(prefix="rbmtransfer-test-cache-")
-            _OWNED.append(folder)
-        else:
-            folder = kept_cache_dir()
-            os.makedirs(folder, exist_ok=True)
-            _runtime.trim_cache(folder, KEEP_BYTES)
-        os.environ[_SESSION_CACHE] = folder
+    if folder == "fresh":
+        folder = tempfile.mkdtemp(prefix="rbmtransfer-test-cache-")
+        _OWNED.append(folder)
+    elif folder is None:
+        folder = kept_cache_dir()
+        os.makedirs(folder, exist_ok=True)
+        _runtime.trim_cache(folder, KEEP_BYTES)
+    os.environ[_SESSION_CACHE] = folder
     os.environ[_runtime.CACHE_VARIABLE] = folder if folder != "off" else "off"
     if folder != "off":
         _runtime.enable_compilation_cache(folder)
