@@ -91,6 +91,54 @@ def test_auto_enumerates_small_families_and_matches_wide_ones():
         search_module.check_settings(SearchSettings(beam_width=0))
 
 
+def _brute_force_beam_step(slots, signs, t, width, dt, score):
+    """Every option with either sign, the taken ones ruled out, the best `width` kept (ties
+    to the earlier candidate): what `_beam_step` must return."""
+    ds = slots.shape[1]
+    cands = []
+    for m in range(slots.shape[0]):
+        for o in range(max(ds, dt)):
+            for sg in (1.0, -1.0):
+                sl, si = slots[m].copy(), signs[m].copy()
+                src, tgt = (t, o) if ds <= dt else (o, t)
+                if sl[src] >= 0 or tgt in sl:
+                    continue
+                sl[src], si[src] = tgt, sg
+                cands.append((score(sl, si), len(cands), sl, si))
+    best = sorted(cands, key=lambda c: (c[0], c[1]))[:width]
+    return np.stack([c[2] for c in best]), np.stack([c[3] for c in best])
+
+
+@pytest.mark.parametrize("ds,dt", [(3, 4), (4, 4), (4, 2)])
+def test_a_beam_step_scores_only_the_free_options_and_keeps_the_best(monkeypatch, ds, dt):
+    # A stand-in score of the partial map with many ties, so that the test checks the
+    # enumeration and its order (ties go to the earlier candidate) alone.
+    score = lambda sl, si: float(np.sum(np.where(sl >= 0, (sl % 2) * si, 0.0)))
+    seen = []
+
+    def fake_scores(scorer, slots, signs, amaps, settings):
+        seen.append(slots.shape[0])
+        return jnp.sum(jnp.where(slots >= 0, (slots % 2) * signs, 0.0), axis=1)
+
+    monkeypatch.setattr(search_module, "_partial_scores", fake_scores)
+    scorer = _TargetWidth(dt)
+    beam = search_module.Beam(-jnp.ones((1, ds), jnp.int32), jnp.ones((1, ds), jnp.float32),
+                              jnp.zeros((1,), jnp.float32))
+    for t, width in enumerate(search_module._beam_widths(ds, dt, 5)):
+        want = _brute_force_beam_step(np.asarray(beam.slots), np.asarray(beam.signs), t,
+                                      width, dt, score)
+        n_before = beam.slots.shape[0]
+        beam = search_module._beam_step(scorer, beam, t, width, None, None)
+        assert seen[-1] == n_before * 2 * (max(ds, dt) - t)     # the free options only
+        np.testing.assert_array_equal(beam.slots, want[0])
+        np.testing.assert_array_equal(beam.signs, want[1])
+
+
+class _TargetWidth(NamedTuple):
+    """What `_beam_step` reads of a scorer."""
+    dt: int
+
+
 def twin_decays():
     """Two identical, independent decaying variables pushed by one force: swapping them
     explains the data exactly as well, so the search cannot tell the two apart."""

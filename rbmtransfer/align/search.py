@@ -478,17 +478,22 @@ def _beam_step(scorer: _SharedRolloutScorer, beam: Beam, t: int, width: int, ama
     variable t takes a free source variable (MASTER's direction)."""
     b, ds = beam.slots.shape
     dt = scorer.dt
-    n_opt = max(ds, dt)
-    opt = jnp.tile(jnp.repeat(jnp.arange(n_opt), 2), b)             # [b * 2 n_opt]
-    sign = jnp.tile(jnp.asarray([1.0, -1.0], jnp.float32), b * n_opt)
-    member = jnp.repeat(jnp.arange(b), 2 * n_opt)
+    n_free = max(ds, dt) - t                  # options still free, for every member alike
+    if ds <= dt:
+        taken = jnp.any(beam.slots[:, :, None] == jnp.arange(dt)[None, None], axis=1)
+    else:
+        taken = beam.slots >= 0                                             # [b, ds]
+    # Only the free options are scored, each member's in increasing order: the survivors
+    # of scoring every option with the taken ones ruled out, at a fraction of the cost.
+    free = jnp.argsort(taken, axis=1, stable=True)[:, :n_free]              # [b, n_free]
+    opt = jnp.repeat(free.reshape(-1), 2)                                   # [b * 2 n_free]
+    sign = jnp.tile(jnp.asarray([1.0, -1.0], jnp.float32), b * n_free)
+    member = jnp.repeat(jnp.arange(b), 2 * n_free)
     src, tgt = (jnp.full_like(opt, t), opt) if ds <= dt else (opt, jnp.full_like(opt, t))
-    old = beam.slots[member]
-    rows = jnp.arange(old.shape[0])
-    valid = (old[rows, src] < 0) & ~jnp.any(old == tgt[:, None], axis=1)
-    slots = old.at[rows, src].set(tgt)
+    rows = jnp.arange(opt.shape[0])
+    slots = beam.slots[member].at[rows, src].set(tgt)
     signs = beam.signs[member].at[rows, src].set(sign)
-    scores = jnp.where(valid, _partial_scores(scorer, slots, signs, amaps, settings), jnp.inf)
+    scores = _partial_scores(scorer, slots, signs, amaps, settings)
     _, keep = jax.lax.top_k(-scores, width)
     return Beam(slots[keep], signs[keep], scores[keep])
 
