@@ -24,10 +24,14 @@ _PROBE = textwrap.dedent("""
 """)
 
 # The search's fit under vmap over two seeds: it compiles rank-7 and rank-8 multiply-reduce
-# ops, the pattern that crashes jaxlib 0.10.2 with YNN fusions on.
+# ops, the pattern that crashes jaxlib 0.10.2 with YNN fusions on. It uses the test
+# session's compilation cache: XLA's flags are part of every entry's key, so a program
+# compiled without the workaround's flag is never handed back for one with it (and the
+# other way round): without the flag, this compiles afresh and crashes.
 _VMAPPED_SEARCH_FIT = textwrap.dedent("""
     import jax, jax.numpy as jnp
     import rbmtransfer as rt
+    rt._runtime.enable_compilation_cache()
     from rbmtransfer import align, transfer
     ip, ipp = rt.tasks.make("pendulum"); cp, cpp = rt.tasks.make("cartpole")
     k1, k2 = jax.random.split(jax.random.key(7))
