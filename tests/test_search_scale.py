@@ -124,11 +124,12 @@ def test_a_beam_step_scores_only_the_free_options_and_keeps_the_best(monkeypatch
     scorer = _TargetWidth(dt)
     beam = search_module.Beam(-jnp.ones((1, ds), jnp.int32), jnp.ones((1, ds), jnp.float32),
                               jnp.zeros((1,), jnp.float32))
+    step = jax.jit(search_module._beam_step, static_argnums=(0, 2, 3, 4, 5))
     for t, width in enumerate(search_module._beam_widths(ds, dt, 5)):
         want = _brute_force_beam_step(np.asarray(beam.slots), np.asarray(beam.signs), t,
                                       width, dt, score)
         n_before = beam.slots.shape[0]
-        beam = search_module._beam_step(scorer, beam, t, width, None, None)
+        beam = step(scorer, beam, t, width, None, None)
         assert seen[-1] == n_before * 2 * (max(ds, dt) - t)     # the free options only
         np.testing.assert_array_equal(beam.slots, want[0])
         np.testing.assert_array_equal(beam.signs, want[1])
