@@ -26,8 +26,8 @@ _PROBE = textwrap.dedent("""
 # The search's fit under vmap over two seeds: it compiles rank-7 and rank-8 multiply-reduce
 # ops, the pattern that crashes jaxlib 0.10.2 with YNN fusions on. It uses the test
 # session's compilation cache: XLA's flags are part of every entry's key, so a program
-# compiled without the workaround's flag is never handed back for one with it (and the
-# other way round): without the flag, this compiles afresh and crashes.
+# compiled with the workaround's flag is never loaded in place of one without it, and
+# without the flag this compiles afresh (and crashes on an affected CPU).
 _VMAPPED_SEARCH_FIT = textwrap.dedent("""
     import jax, jax.numpy as jnp
     import rbmtransfer as rt
