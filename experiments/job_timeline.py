@@ -59,11 +59,10 @@ def _timeline(command, out: str, min_s: float) -> None:
             events.append((time.perf_counter() - t0, EVENTS[event], duration))
 
     jax.monitoring.register_event_duration_secs_listener(listen)
-    cpu0 = os.times()
+    cpu0 = time.process_time()
     cli.main([*command, "--quiet", "--out", out])
     wall = time.perf_counter() - t0
-    cpu = os.times()
-    used = (cpu.user - cpu0.user) + (cpu.system - cpu0.system)
+    used = time.process_time() - cpu0
     for end, kind, d in events:
         if d >= min_s:
             print(f"ends at {end:7.1f} s  {kind:8s} {d:6.2f} s")
@@ -71,7 +70,7 @@ def _timeline(command, out: str, min_s: float) -> None:
     for _, kind, d in events:
         sums[kind] += d
     job = sorted(pathlib.Path(out).rglob("*.json"))
-    job_wall = json.loads(job[0].read_text())["wall_s"]["total"] if job else None
+    job_wall = json.loads(job[0].read_text()).get("wall_s", {}).get("total") if job else None
     print("sums: " + ", ".join(f"{k} {sums[k]:.1f} s" for k in ("trace", "lower", "compile")))
     print(f"process wall {wall:.1f} s, CPU {used:.1f} s; the job's own clock {job_wall} s")
 
