@@ -11,8 +11,9 @@ variables; the default) or "twin" (`transformed.twin_cartpole`, 8 variables). Th
 (`SearchSettings` with each variant's overrides, `name=value` joined by `+`, as in
 `dev_seeds.py`) is fitted on them; the record says whether slots, signs and actions are
 exact, whether every scale is within 10% too, the verdict (informative, ambiguous), the
-ratio to the null and the fit's wall time (each seed's source task is a new function, so
-each fit compiles). Writes `experiments/results/identify/identify_<first>_<end>.json`
+ratio to the null and the fit's wall time (every seed's transform is data in the source
+task's params, so the first seed's fit compiles the program the others reuse; the summary
+gives the seeds' total and mean fit time, compile included). Writes `experiments/results/identify/identify_<first>_<end>.json`
 (`identify_twin_...` for the twin pair; with `_<variants>` appended unless the only variant
 is `default`).
 """
@@ -79,7 +80,9 @@ def main(argv) -> None:
                    "scales_within_10pct": sum(r["scales_within_10pct"] for r in rows),
                    "confidently_wrong": sum((not r["exact"]) and r["informative"]
                                             and not r["ambiguous"] for r in rows),
-                   "fit_s_median": float(np.median([r["fit_s"] for r in rows]))}
+                   "fit_s_median": float(np.median([r["fit_s"] for r in rows])),
+                   "fit_s_total": round(sum(r["fit_s"] for r in rows), 2),
+                   "fit_s_per_seed": round(sum(r["fit_s"] for r in rows) / len(rows), 2)}
         print(v, summary, flush=True)
         out["variants"][v] = {"summary": summary, "per_seed": rows}
     OUT.mkdir(parents=True, exist_ok=True)

@@ -255,12 +255,43 @@ def test_fallback_runs_random_episodes_in_the_target_model():
     assert set(np.asarray(a).tolist()) == set(np.asarray(cpp.action_values).tolist())
 
 
+def test_fits_of_other_transforms_and_factories_reuse_one_compiled_search(pair, compiles):
+    base, bp, st_task, sp, src, tgt = pair
+    align.search_mapping(st_task, sp, base, bp, FAST).fit(jax.random.key(0), src, tgt)
+    # Another secret transform of the same base: the same task object, other params.
+    perm, signs, scales, action_perm = [0, 1], [1.0, -1.0], [1.0, 2.0], [0, 1]
+    other_task, other_params = transformed_copy(base, bp, np.asarray(scales, np.float32), perm,
+                                                np.asarray(signs, np.float32), action_perm)
+    assert other_task is st_task
+    src2 = transfer.random_triplets(jax.random.key(8), other_task, other_params, 1500)
+    np.asarray(src2)
+    counter = compiles()
+    st = align.search_mapping(other_task, other_params, base, bp, FAST).fit(
+        jax.random.key(0), src2, tgt)
+    assert counter.count == 0
+    # The params are the program's inputs, not constants of the first fit's program.
+    c = jax.tree.map(np.asarray, st.choice)
+    np.testing.assert_array_equal(c.slots, perm)
+    np.testing.assert_array_equal(c.signs, signs)
+    np.testing.assert_array_equal(c.actions, action_perm)
+    # Reward-free random pendulum data hold the scales up to a common factor (the first
+    # transform's ratio is 0.25).
+    assert c.scales[0] / c.scales[1] == pytest.approx(2.0, rel=0.1)
+    # A params field that is a Python number is part of the program: a new one compiles.
+    counter = compiles()
+    align.search_mapping(other_task, other_params, base, bp._replace(m=1.1), FAST).fit(
+        jax.random.key(0), src2, tgt)
+    assert counter.count >= 1
+
+
 def test_fallbacks_on_one_model_share_one_model_task():
     cp, _ = tasks.make("cartpole")
     model = align.ridge_dynamics()
     assert model_task.model_task(cp, model) is model_task.model_task(cp, model)
+    # The same model for the same arguments (so fits built with it share their programs).
+    assert model_task.model_task(cp, model) is model_task.model_task(cp, align.ridge_dynamics())
     assert model_task.model_task(cp, model) is not model_task.model_task(
-        cp, align.ridge_dynamics())
+        cp, align.ridge_dynamics(ridge=1e-2))
     # An unhashable task still gets its model task, built anew each time.
     unhashable = cp._replace(name=["cartpole"])
     assert model_task.model_task(unhashable, model) is not model_task.model_task(unhashable,

@@ -264,3 +264,26 @@ def test_triplets_round_trip_and_snap(key):
         from_triplets(jnp.zeros((3, 8)), params)
     with pytest.raises(ValueError, match="2-d"):
         from_triplets(jnp.zeros(9), params)
+
+
+def test_a_transformed_task_is_its_base_in_new_coordinates_with_the_transform_as_data(key):
+    from rbmtransfer import _params
+    from rbmtransfer.tasks import transformed as tf
+    base, bp = tf.asymmetric_cartpole()
+    tr = tf.random_transform(3, 4, 3)
+    task, p = tf.transformed(base, bp, tr)
+    assert tf.transformed(base, bp, tf.random_transform(4, 4, 3))[0] is task
+    s = jnp.array([0.01, -0.02, 0.03, 0.04], jnp.float32)
+    a = jnp.int32(2)
+    gain = tr.signs * tr.scales
+    to_src = lambda x: gain * np.asarray(x)[tr.perm]
+    want = base.dynamics(key, s, tr.action_perm[2], bp)
+    got = jax.jit(task.dynamics)(key, jnp.asarray(to_src(s)), a, p)
+    np.testing.assert_allclose(got, to_src(want), rtol=1e-5, atol=1e-7)
+    assert float(p.action_values[2]) == float(bp.action_values[tr.action_perm[2]])
+    # The params' arrays are a program's inputs; its Python numbers stay static.
+    arrays, static = _params.split(p)
+    assert all(isinstance(x, jax.Array) for x in arrays)
+    assert 9.8 in static.leaves and hash(static) == hash(_params.split(p)[1])
+    assert _params.join(arrays, static).base.gravity == bp.gravity
+    np.testing.assert_array_equal(_params.join(arrays, static).perm, p.perm)

@@ -1,21 +1,27 @@
 """`statemap_mapping`: the `Mapping` around a fit whose state carries the `StateMap` it applies,
 and the host-side checks of its inputs and settings.
 
-The search and the refinement share it: host checks of the triplets before any compile, one
-jitted fit per factory (with `rbmtransfer._runtime.fit_compiler_options`), and an `apply`
-that maps with `state.statemap` over `state.choice.model_steps` target-model steps. It
-never falls back: wrap it with `rbmtransfer.align.fallback.with_fallback` for that.
+The search and the refinement share it: host checks of the triplets before any compile, a
+jitted fit (with `rbmtransfer._runtime.fit_compiler_options`), and an `apply` that maps
+with `state.statemap` over `state.choice.model_steps` target-model steps. It never falls
+back: wrap it with `rbmtransfer.align.fallback.with_fallback` for that.
+
+The fit's program takes the tasks' params arrays as inputs (`rbmtransfer._params`), so
+every factory call with the same fit, tasks, settings, model and params structure shares
+one compiled program: a sweep over transformed tasks or over array-valued params compiles
+once. Tasks, settings and models that cannot be hashed get a program of their own.
 """
 from __future__ import annotations
 
+import functools
 import itertools
-from typing import Callable
+from typing import Any, Callable, NamedTuple
 
 import chex
 import jax
 import numpy as np
 
-from rbmtransfer import _runtime
+from rbmtransfer import _params, _runtime
 from rbmtransfer._checks import check_array, check_key
 from rbmtransfer.align import statemap as sm
 from rbmtransfer.align.dynamics import DynamicsModel
@@ -62,26 +68,70 @@ def check_triplets(source, target, ds: int, dt: int, min_source: int, min_target
     return source, target
 
 
-def statemap_mapping(source, source_params, target, fit_core: Callable, next_state: str,
-                     model: DynamicsModel, name: str, min_source: int = 2) -> Mapping:
-    """A `Mapping` whose `fit` is `fit_core(key, source [m, 2ds+1], target [n, 2dt+1])` (at
-    least `min_source` source rows) and whose `apply` maps source triplets [p, 2ds+1] with
-    the fitted state's `statemap`.
+class FitStatic(NamedTuple):
+    """What a fit's program is compiled for, besides its inputs' shapes (hashable)."""
+    core: Callable
+    source: Any
+    source_params: _params.StaticParams
+    target: Any
+    target_params: _params.StaticParams
+    settings: tuple
+    model: DynamicsModel
+
+
+def _fit_on_params(key, src, tgt, source_arrays, target_arrays, static: FitStatic):
+    sp = _params.join(source_arrays, static.source_params)
+    tp = _params.join(target_arrays, static.target_params)
+    return static.core(key, src, tgt, static.source, sp, static.target, tp, *static.settings,
+                       static.model)
+
+
+@functools.cache
+def _shared_fit() -> Callable:
+    # One jitted function for every factory: its cache holds a program per `FitStatic`.
+    return _runtime.jit_with_own_options(_fit_on_params, _runtime.fit_compiler_options(),
+                                         static_argnums=5)
+
+
+def _hashable(x) -> bool:
+    try:
+        hash(x)
+    except TypeError:
+        return False
+    return True
+
+
+def statemap_mapping(source, source_params, target, target_params, core: Callable,
+                     settings: tuple, next_state: str, model: DynamicsModel, name: str,
+                     min_source: int = 2) -> Mapping:
+    """A `Mapping` whose `fit` is `core(key, source [m, 2ds+1], target [n, 2dt+1], source,
+    source_params, target, target_params, *settings, model)` (at least `min_source` source
+    rows) and whose `apply` maps source triplets [p, 2ds+1] with the fitted state's
+    `statemap`.
 
     The state must carry `statemap` (`StateMap`), `choice.model_steps` ([] int), `model`
     (the fitted `RidgeDynamics` of `model`) and `target_data` ([n, 2dt+1]).
     """
     ds, dt = source.state_dim, target.state_dim
     min_t = min_target_rows(dt)
+    source_arrays, source_static = _params.split(source_params)
+    target_arrays, target_static = _params.split(target_params)
+    static = FitStatic(core, source, source_static, target, target_static, tuple(settings),
+                       model)
     # XLA:CPU's classic emitters compile the fit faster (`_runtime.fit_compiler_options`).
-    fit_jit = _runtime.jit_with_own_options(fit_core, _runtime.fit_compiler_options())
+    if _hashable(static):
+        shared = _shared_fit()
+        run = lambda *args: shared(*args, static)
+    else:  # a program of its own, closed over what cannot be hashed
+        run = _runtime.jit_with_own_options(lambda *args: _fit_on_params(*args, static),
+                                            _runtime.fit_compiler_options())
 
     def fit(key, src, tgt):
         key = check_key("key", key)  # before the jit: one compile for both key kinds
         src, tgt = check_triplets(src, tgt, ds, dt, min_source, min_t)
         # Jitted under an outer transform too: a plain `vmap(fit)` is then one compiled
         # batched program, not the search op by op (inside a `jit`, XLA inlines it).
-        return fit_jit(key, src, tgt)
+        return run(key, src, tgt, source_arrays, target_arrays)
 
     def apply(key, state, src):
         key = check_key("key", key)

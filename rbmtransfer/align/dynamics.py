@@ -144,13 +144,18 @@ def ridge_dynamics(degree: int = 3, ridge: float = 1e-3) -> DynamicsModel:
         ridge: penalty on the coefficients, relative to the per-action sample count.
 
     Returns:
-        `DynamicsModel`.
+        `DynamicsModel`, the same object for the same arguments (so fits built with it
+        share their compiled programs).
     """
     if isinstance(degree, bool) or not isinstance(degree, int) or degree < 1:
         raise ValueError(f"degree must be a positive integer, got {degree!r}")
     if not (isinstance(ridge, (int, float)) and ridge > 0):
         raise ValueError(f"ridge must be a positive number, got {ridge!r}")
+    return _ridge_dynamics(degree, float(ridge))
 
+
+@functools.cache
+def _ridge_dynamics(degree: int, ridge: float) -> DynamicsModel:
     def fit(triplets: Array, action_values: Array) -> RidgeDynamics:
         return _fit(triplets, action_values, degree, ridge)
 

@@ -288,11 +288,8 @@ def refined_mapping(source, source_params, target, target_params,
     _search.check_widths(source.state_dim, target.state_dim)
     model = ridge_dynamics() if model is None else model
 
-    def fit_core(key, src, tgt):
-        return refine_core(key, src, tgt, source, source_params, target, target_params,
-                           settings, search_settings, model)
-
-    inner = statemap_mapping(source, source_params, target, fit_core,
-                             search_settings.next_state, model, name)
+    inner = statemap_mapping(source, source_params, target, target_params, refine_core,
+                             (settings, search_settings), search_settings.next_state, model,
+                             name)
     return with_fallback(inner, target, target_params, search_settings.fallback, model=model,
                          decide=VERDICTS[search_settings.verdict])

@@ -953,12 +953,8 @@ def search_mapping(source, source_params, target, target_params,
         how == "matched") else 2
     model = ridge_dynamics() if model is None else model
 
-    def fit_core(key, src, tgt):
-        return search_core(key, src, tgt, source, source_params, target, target_params,
-                           settings, model)
-
-    inner = statemap_mapping(source, source_params, target, fit_core, settings.next_state,
-                             model, name, min_source)
+    inner = statemap_mapping(source, source_params, target, target_params, search_core,
+                             (settings,), settings.next_state, model, name, min_source)
     return with_fallback(inner, target, target_params, settings.fallback, model=model,
                          decide=VERDICTS[settings.verdict])
 

@@ -17,7 +17,8 @@ functions, so its reward and termination are the base task's in the base coordin
 """
 from __future__ import annotations
 
-from typing import NamedTuple
+import functools
+from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
@@ -47,42 +48,74 @@ def random_transform(seed: int, d: int, n_actions: int, low: float = 0.3,
                      rng.uniform(low, high, d).astype(np.float32), rng.permutation(n_actions))
 
 
+class TransformedParams(NamedTuple):
+    """Params of a `transformed` task: the transform is data, so every transform of one base
+    task shares its functions (and a fit's compiled program: `rbmtransfer.align`).
+
+    Attributes:
+        action_values: [n_actions] the base's action values in the source's action order.
+        max_steps: the base's horizon.
+        base: the base task's own params (its own action order).
+        gain: [d] float32 `signs * scales`.
+        perm: [d] int32 base variable of each source variable.
+        inv: [d] int32 the inverse permutation.
+    """
+    action_values: Any
+    max_steps: Any
+    base: Any
+    gain: Any
+    perm: Any
+    inv: Any
+
+
+def _to_source(s, p: TransformedParams):
+    return p.gain * s[p.perm]
+
+
+def _to_base(x, p: TransformedParams):
+    return (x / p.gain)[p.inv]
+
+
+def _base_params(p: TransformedParams):
+    # The base's functions read the action values in the source's order.
+    return p.base._replace(action_values=p.action_values)
+
+
+@functools.cache
+def transformed_task(base):
+    """The task `base` seen through the transform in its params (one task object per base)."""
+    def dynamics(key, s, a, p):
+        return _to_source(base.dynamics(key, _to_base(s, p), a, _base_params(p)), p)
+
+    def reward(s, a, s2, p):
+        return base.reward(_to_base(s, p), a, _to_base(s2, p), _base_params(p))
+
+    def terminated(s2, p):
+        return base.terminated(_to_base(s2, p), _base_params(p))
+
+    def reset(key, p):
+        state, _ = base.reset(key, _base_params(p))
+        s = _to_source(state.s, p)
+        return state._replace(s=s), s
+
+    return make_task(f"transformed_{base.name}", base.state_dim, dynamics, reward, terminated,
+                     reset)
+
+
 def transformed(base, base_params, transform: Transform):
-    """`(task, params)`: `base` seen through `transform` (module docstring)."""
+    """`(task, params)`: `base` seen through `transform` (module docstring). The task is the
+    same object for every transform of `base` (`transformed_task`); the transform lives in
+    the `TransformedParams`."""
     perm = np.asarray(transform.perm)
     if sorted(perm.tolist()) != list(range(base.state_dim)):
         raise ValueError(f"transform.perm must be a permutation of range({base.state_dim}), "
                          f"got {perm.tolist()}")
-    gain = jnp.asarray(np.asarray(transform.signs, np.float32)
-                       * np.asarray(transform.scales, np.float32))
-    inv = jnp.asarray(np.argsort(perm))
-    perm = jnp.asarray(perm)
-
-    def to_source(s):
-        return gain * s[perm]
-
-    def to_base(x):
-        return (x / gain)[inv]
-
-    params = base_params._replace(action_values=jnp.asarray(base_params.action_values)[
-        jnp.asarray(transform.action_perm)])
-
-    def dynamics(key, s, a, p):
-        return to_source(base.dynamics(key, to_base(s), a, p))
-
-    def reward(s, a, s2, p):
-        return base.reward(to_base(s), a, to_base(s2), p)
-
-    def terminated(s2, p):
-        return base.terminated(to_base(s2), p)
-
-    def reset(key, p):
-        state, _ = base.reset(key, p)
-        s = to_source(state.s)
-        return state._replace(s=s), s
-
-    return make_task(f"transformed_{base.name}", base.state_dim, dynamics, reward, terminated,
-                     reset), params
+    gain = np.asarray(transform.signs, np.float32) * np.asarray(transform.scales, np.float32)
+    values = jnp.asarray(base_params.action_values)[jnp.asarray(transform.action_perm)]
+    params = TransformedParams(values, base_params.max_steps, base_params, jnp.asarray(gain),
+                               jnp.asarray(perm, jnp.int32),
+                               jnp.asarray(np.argsort(perm), jnp.int32))
+    return transformed_task(base), params
 
 
 def asymmetric_cartpole(preset: str = "paper"):
@@ -99,6 +132,7 @@ class TwinParams(NamedTuple):
     reset_high: jnp.ndarray       # [8]
 
 
+@functools.cache
 def twin_cartpole():
     """`(task, params)`: two different Cart-Poles side by side (8 variables: each pole's
     x, x_dot, theta, theta_dot), both carts pushed by one force of `ASYMMETRIC_FORCES`; the
