@@ -13,9 +13,9 @@ variables; the default) or "twin" (`transformed.twin_cartpole`, 8 variables). Th
 exact, whether every scale is within 10% too, the verdict (informative, ambiguous), the
 ratio to the null and the fit's wall time (every seed's transform is data in the source
 task's params, so the first seed's fit compiles the program the others reuse; the summary
-gives the seeds' total and mean fit time, compile included). Writes `experiments/results/identify/identify_<first>_<end>.json`
-(`identify_twin_...` for the twin pair; with `_<variants>` appended unless the only variant
-is `default`).
+gives the seeds' total and mean fit time, compile included). Writes
+`experiments/results/identify/identify_<first>_<end>.json` (`identify_twin_...` for the twin
+pair; with `_<variants>` appended unless the only variant is `default`).
 """
 import json
 import pathlib
