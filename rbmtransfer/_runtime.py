@@ -142,15 +142,15 @@ def compiled_on_its_own() -> bool:
     return not unsafe_am_i_under_a_jit()
 
 
-def jit_with_own_options(fn, options: dict, **jit_kwargs):
-    """`jax.jit(fn, **jit_kwargs)`, compiled with the compiler `options` where it is its own
-    program (`compiled_on_its_own`) and without them where a caller's jit traces it in."""
+def jit_with_own_options(fn, options: dict):
+    """`jax.jit(fn)`, compiled with the compiler `options` where it is its own program
+    (`compiled_on_its_own`) and without them where a caller's jit traces it in."""
     import jax
 
-    plain = jax.jit(fn, **jit_kwargs)
+    plain = jax.jit(fn)
     if not options:
         return plain
-    own = jax.jit(fn, compiler_options=options, **jit_kwargs)
+    own = jax.jit(fn, compiler_options=options)
     return lambda *args: (own if compiled_on_its_own() else plain)(*args)
 
 

@@ -288,10 +288,8 @@ def test_fallbacks_on_one_model_share_one_model_task():
     cp, _ = tasks.make("cartpole")
     model = align.ridge_dynamics()
     assert model_task.model_task(cp, model) is model_task.model_task(cp, model)
-    # The same model for the same arguments (so fits built with it share their programs).
-    assert model_task.model_task(cp, model) is model_task.model_task(cp, align.ridge_dynamics())
     assert model_task.model_task(cp, model) is not model_task.model_task(
-        cp, align.ridge_dynamics(ridge=1e-2))
+        cp, align.ridge_dynamics())
     # An unhashable task still gets its model task, built anew each time.
     unhashable = cp._replace(name=["cartpole"])
     assert model_task.model_task(unhashable, model) is not model_task.model_task(unhashable,

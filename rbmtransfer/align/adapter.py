@@ -7,9 +7,11 @@ with `state.statemap` over `state.choice.model_steps` target-model steps. It nev
 back: wrap it with `rbmtransfer.align.fallback.with_fallback` for that.
 
 The fit's program takes the tasks' params arrays as inputs (`rbmtransfer._params`), so
-every factory call with the same fit, tasks, settings, model and params structure shares
-one compiled program: a sweep over transformed tasks or over array-valued params compiles
-once. Tasks, settings and models that cannot be hashed get a program of their own.
+every factory call with the same fit, tasks, settings, model (`DynamicsModel.spec`) and
+params structure shares one compiled program where the fit is its own program: a loop over
+transformed tasks or over array-valued params compiles once. Traced into a caller's jit,
+each factory's fit is traced on its own, and tasks, settings and models that cannot be
+hashed always get a program of their own.
 """
 from __future__ import annotations
 
@@ -69,7 +71,8 @@ def check_triplets(source, target, ds: int, dt: int, min_source: int, min_target
 
 
 class FitStatic(NamedTuple):
-    """What a fit's program is compiled for, besides its inputs' shapes (hashable)."""
+    """What a fit's program is compiled for, besides its inputs' shapes (hashable; a model
+    is compared by its `spec` when it has one, so equal models share the program)."""
     core: Callable
     source: Any
     source_params: _params.StaticParams
@@ -77,6 +80,16 @@ class FitStatic(NamedTuple):
     target_params: _params.StaticParams
     settings: tuple
     model: DynamicsModel
+
+    def _key(self) -> tuple:
+        spec = getattr(self.model, "spec", None)
+        return tuple(self[:-1]) + ((self.model if spec is None else spec),)
+
+    def __hash__(self) -> int:
+        return hash(self._key())
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, FitStatic) and self._key() == other._key()
 
 
 def _fit_on_params(key, src, tgt, source_arrays, target_arrays, static: FitStatic):
@@ -88,9 +101,11 @@ def _fit_on_params(key, src, tgt, source_arrays, target_arrays, static: FitStati
 
 @functools.cache
 def _shared_fit() -> Callable:
-    # One jitted function for every factory: its cache holds a program per `FitStatic`.
-    return _runtime.jit_with_own_options(_fit_on_params, _runtime.fit_compiler_options(),
-                                         static_argnums=5)
+    # One jitted function for every factory's own program: its cache holds a compiled
+    # program per `FitStatic`.
+    options = _runtime.fit_compiler_options()
+    return jax.jit(_fit_on_params, static_argnums=5, **(
+        {"compiler_options": options} if options else {}))
 
 
 def _hashable(x) -> bool:
@@ -119,12 +134,17 @@ def statemap_mapping(source, source_params, target, target_params, core: Callabl
     static = FitStatic(core, source, source_static, target, target_static, tuple(settings),
                        model)
     # XLA:CPU's classic emitters compile the fit faster (`_runtime.fit_compiler_options`).
+    own_jit = _runtime.jit_with_own_options(lambda *args: _fit_on_params(*args, static),
+                                            _runtime.fit_compiler_options())
     if _hashable(static):
         shared = _shared_fit()
-        run = lambda *args: shared(*args, static)
-    else:  # a program of its own, closed over what cannot be hashed
-        run = _runtime.jit_with_own_options(lambda *args: _fit_on_params(*args, static),
-                                            _runtime.fit_compiler_options())
+        # Traced into a caller's program, the factory's own jit: a trace shared between
+        # callers' programs can lower to other text after other programs in the process,
+        # and the persistent compilation cache would then miss.
+        run = lambda *args: (shared(*args, static) if _runtime.compiled_on_its_own()
+                             else own_jit(*args))
+    else:  # closed over what cannot be hashed
+        run = own_jit
 
     def fit(key, src, tgt):
         key = check_key("key", key)  # before the jit: one compile for both key kinds

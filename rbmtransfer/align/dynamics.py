@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import functools
 import itertools
-from typing import Callable, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import chex
 import jax
@@ -56,9 +56,12 @@ class RidgeDynamics(NamedTuple):
 class DynamicsModel(NamedTuple):
     """`fit(triplets [n, 2d+1], action_values [A]) -> state`;
     `predict(state, s [d], action_probs [A]) -> [d]` expected change `s' - s` (unbatched; a
-    one-hot `action_probs` is a hard action)."""
+    one-hot `action_probs` is a hard action). `spec`: a hashable description of what the
+    two compute (None: unknown); models with one spec are interchangeable, so a fit
+    compiled for one serves the other (`rbmtransfer.align.adapter`)."""
     fit: Callable
     predict: Callable
+    spec: Any = None
 
 
 def monomials(d: int, degree: int) -> np.ndarray:
@@ -144,18 +147,13 @@ def ridge_dynamics(degree: int = 3, ridge: float = 1e-3) -> DynamicsModel:
         ridge: penalty on the coefficients, relative to the per-action sample count.
 
     Returns:
-        `DynamicsModel`, the same object for the same arguments (so fits built with it
-        share their compiled programs).
+        `DynamicsModel` with `spec` `("ridge_dynamics", degree, ridge)`.
     """
     if isinstance(degree, bool) or not isinstance(degree, int) or degree < 1:
         raise ValueError(f"degree must be a positive integer, got {degree!r}")
     if not (isinstance(ridge, (int, float)) and ridge > 0):
         raise ValueError(f"ridge must be a positive number, got {ridge!r}")
-    return _ridge_dynamics(degree, float(ridge))
 
-
-@functools.cache
-def _ridge_dynamics(degree: int, ridge: float) -> DynamicsModel:
     def fit(triplets: Array, action_values: Array) -> RidgeDynamics:
         return _fit(triplets, action_values, degree, ridge)
 
@@ -168,4 +166,5 @@ def _ridge_dynamics(degree: int, ridge: float) -> DynamicsModel:
         # product, where mixing the weights first builds [n, F, d] per batch.
         return action_probs @ jnp.einsum("f,afd->ad", phi, state.weights)
 
-    return DynamicsModel(fit=fit, predict=predict)
+    return DynamicsModel(fit=fit, predict=predict,
+                         spec=("ridge_dynamics", degree, float(ridge)))
