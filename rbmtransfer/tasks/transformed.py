@@ -6,7 +6,9 @@
 correspondence a learner must find: source variable i -> target variable `perm[i]`, sign
 `signs[i]`, scale `1 / scales[i]`, source action a -> `action_perm[a]` (`recovered` checks a
 `Correspondence`-like answer against it). The copy is built from the base task's own
-functions, so its reward and termination are the base task's in the base coordinates.
+functions, so its reward and termination are the base task's in the base coordinates. The
+transform lives in the copy's params (`TransformedParams`) and the copy's task is one object
+per base task, so programs compiled for one transform serve every other.
 
 >>> import jax, numpy as np
 >>> cp, p = asymmetric_cartpole()
