@@ -91,6 +91,9 @@ class FitStatic(NamedTuple):
     def __eq__(self, other) -> bool:
         return isinstance(other, FitStatic) and self._key() == other._key()
 
+    def __ne__(self, other) -> bool:  # tuple's own would compare the fields
+        return not self == other
+
 
 def _fit_on_params(key, src, tgt, source_arrays, target_arrays, static: FitStatic):
     sp = _params.join(source_arrays, static.source_params)
