@@ -36,6 +36,19 @@ def test_a_stage_function_is_read_at_every_refresh(monkeypatch):
     assert any(s.startswith("second ") for s in shown) and shown[-1].startswith("second took")
 
 
+def test_a_stage_shorter_than_a_beat_is_shown_when_the_block_refreshes(monkeypatch):
+    bar = _bar()
+    bar.fp = io.StringIO()
+    shown, stage = [], ["first"]
+    monkeypatch.setattr(bar, "set_postfix_str", lambda text, refresh=True: shown.append(text))
+    with progress.heartbeat(bar, lambda: stage[0], every=60.0) as refresh:
+        for name in ("second", "third"):
+            stage[0] = name
+            refresh()
+    assert [s.split()[0] for s in shown] == ["first", "second", "third", "third"]
+    assert shown[-1].startswith("third took")
+
+
 def test_the_default_refresh_is_well_under_a_minute():
     assert 0 < progress.EVERY_S <= 30
 

@@ -148,6 +148,7 @@ def run(p: Preset, seeds, *, progress: bool = True, maps: Mappings | None = None
         k = len(block)
         wall["offline_sweep"] += time.perf_counter() - clock.mark
         online[0] = True
+        refresh[0]()
         t = time.perf_counter()
         # The online calls take the chunk's shape too (one compile): pad, then drop.
         keys = jax.vmap(lambda s: jax.random.fold_in(jax.random.key(s), 1))(
@@ -178,11 +179,14 @@ def run(p: Preset, seeds, *, progress: bool = True, maps: Mappings | None = None
             return f"chunk {len(parts) + 1}/{clock.n_chunks}: online curves"
         return clock.stage() + part[0]
 
+    refresh = [lambda: None]  # the heartbeat's, once it runs
+
     def show(name):
         part[0] = f", {STAGE_NAMES[name]}"
+        refresh[0]()  # at once: a compiled stage may end before the next beat
 
     maps_parts = []
-    with heartbeat(bar, stage):
+    with heartbeat(bar, stage) as refresh[0]:
         for start in range(0, len(seeds), chunk):
             block = seeds[start:start + chunk]
             block_maps = None if maps is None else jax.tree.map(

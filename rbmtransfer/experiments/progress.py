@@ -50,6 +50,8 @@ def heartbeat(bar, stage, every: float | None = None):
 
     Refreshed every `every` seconds by a daemon thread; at the end the postfix says how
     long the stage took. A disabled bar (`--quiet`) gets nothing and starts no thread.
+    Yields `refresh()`, which shows the stage at once: a block whose `stage` moves on calls
+    it, so that a stage shorter than `every` is shown too.
 
     Args:
         bar: a tqdm bar.
@@ -58,7 +60,7 @@ def heartbeat(bar, stage, every: float | None = None):
         every: seconds between refreshes (default `EVERY_S`).
     """
     if getattr(bar, "disable", False):
-        yield
+        yield lambda: None
         return
     every = EVERY_S if every is None else every
     t0 = time.perf_counter()
@@ -68,15 +70,18 @@ def heartbeat(bar, stage, every: float | None = None):
     def show(text):
         bar.set_postfix_str(text, refresh=True)
 
+    def refresh():
+        show(f"{name()} {_clock(time.perf_counter() - t0)}")
+
     def beat():
         while not done.wait(every):
-            show(f"{name()} {_clock(time.perf_counter() - t0)}")
+            refresh()
 
     show(f"{name()} (started)")
     thread = threading.Thread(target=beat, daemon=True)
     thread.start()
     try:
-        yield
+        yield refresh
     finally:
         done.set()
         thread.join()
