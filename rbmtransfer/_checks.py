@@ -376,3 +376,12 @@ def check_features(name: str, features, state_dim: int) -> None:
     if len(getattr(out, "shape", ())) != 1:
         raise ValueError(f"{name} must return a 1-d feature vector, got shape "
                          f"{getattr(out, 'shape', None)}")
+
+
+def is_hashable(x) -> bool:
+    """Whether `x` can key a cache (a jit's static argument, an `lru_cache`)."""
+    try:
+        hash(x)
+    except TypeError:
+        return False
+    return True

@@ -24,7 +24,7 @@ import jax
 import numpy as np
 
 from rbmtransfer import _params, _runtime
-from rbmtransfer._checks import check_array, check_key
+from rbmtransfer._checks import check_array, check_key, is_hashable
 from rbmtransfer.align import statemap as sm
 from rbmtransfer.align.dynamics import DynamicsModel
 from rbmtransfer.mapping import Mapping
@@ -111,14 +111,6 @@ def _shared_fit() -> Callable:
         {"compiler_options": options} if options else {}))
 
 
-def _hashable(x) -> bool:
-    try:
-        hash(x)
-    except TypeError:
-        return False
-    return True
-
-
 def statemap_mapping(source, source_params, target, target_params, core: Callable,
                      settings: tuple, next_state: str, model: DynamicsModel, name: str,
                      min_source: int = 2) -> Mapping:
@@ -139,7 +131,7 @@ def statemap_mapping(source, source_params, target, target_params, core: Callabl
     # XLA:CPU's classic emitters compile the fit faster (`_runtime.fit_compiler_options`).
     own_jit = _runtime.jit_with_own_options(lambda *args: _fit_on_params(*args, static),
                                             _runtime.fit_compiler_options())
-    if _hashable(static):
+    if is_hashable(static):
         shared = _shared_fit()
         # Traced into a caller's program, the factory's own jit: a trace shared between
         # callers' programs can lower to other text after other programs in the process,

@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from rbmtransfer import _checks, _prng, tasks
+from rbmtransfer._checks import is_hashable
 from rbmtransfer._types import Task, TaskState
 from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics
 from rbmtransfer.align.statemap import rollout_change
@@ -59,9 +60,7 @@ def model_task(target: Task, model: DynamicsModel) -> Task:
     The same `(target, model)` gives the same `Task` object (when both are hashable, as the
     library's are): the samplers compile per task, so every fallback built on one model
     shares their traced programs."""
-    try:
-        hash((target, model))
-    except TypeError:
+    if not is_hashable((target, model)):
         return _model_task(target, model)
     return _shared_model_task(target, model)
 

@@ -60,14 +60,12 @@ class TransformedParams(NamedTuple):
         base: the base task's own params (its own action order).
         gain: [d] float32 `signs * scales`.
         perm: [d] int32 base variable of each source variable.
-        inv: [d] int32 the inverse permutation.
     """
     action_values: Any
     max_steps: Any
     base: Any
     gain: Any
     perm: Any
-    inv: Any
 
 
 def _to_source(s, p: TransformedParams):
@@ -75,7 +73,7 @@ def _to_source(s, p: TransformedParams):
 
 
 def _to_base(x, p: TransformedParams):
-    return (x / p.gain)[p.inv]
+    return jnp.zeros_like(x).at[p.perm].set(x / p.gain)
 
 
 def _base_params(p: TransformedParams):
@@ -115,8 +113,7 @@ def transformed(base, base_params, transform: Transform):
     gain = np.asarray(transform.signs, np.float32) * np.asarray(transform.scales, np.float32)
     values = jnp.asarray(base_params.action_values)[jnp.asarray(transform.action_perm)]
     params = TransformedParams(values, base_params.max_steps, base_params, jnp.asarray(gain),
-                               jnp.asarray(perm, jnp.int32),
-                               jnp.asarray(np.argsort(perm), jnp.int32))
+                               jnp.asarray(perm, jnp.int32))
     return transformed_task(base), params
 
 
