@@ -5,6 +5,7 @@ import itertools
 import os
 import random
 import shutil
+import sys
 import tempfile
 
 import jax
@@ -13,6 +14,9 @@ import pytest
 from rbmtransfer import _runtime
 
 jax.config.update("jax_numpy_rank_promotion", "raise")
+
+# The tests import their shared tolerance policy as `tolerance` (tests/tolerance.py).
+sys.path.insert(0, os.path.dirname(__file__))
 
 # Many tests compile the same programs (the `--small` jobs, each resume test's three runs,
 # the command in subprocesses), so the session shares one persistent compilation cache, and
