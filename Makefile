@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: run test test-min install-run install-test clean
+.PHONY: run test test-rounding test-min install-run install-test clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -22,6 +22,24 @@ run: install-run
 # PYTEST_ARGS: more pytest options, e.g. PYTEST_ARGS="--test-order reversed".
 test: install-test
 	$(BIN)/python -m pytest -n 2 --dist loadgroup rbmtransfer tests --junitxml=$(VENV)/junit.xml $(PYTEST_ARGS)
+
+# The numeric tests again with other float32 rounding, so that a tolerance that holds on one
+# CPU only fails here too (tests/tolerance.py). XLA:CPU's fast math, with NaNs and infinities
+# still honoured, reassociates sums and approximates exp/log/tanh: measured on jaxlib 0.10.2,
+# it moved a float32 matmul-sigmoid-mean from 94.78074646 to 94.78059387 (6th digit), where
+# --xla_cpu_max_isa=SSE4_2 or AVX2 moved nothing. The compile cache keys on XLA's flags, so
+# these programs never mix with the plain run's.
+ROUNDING_FLAGS := --xla_cpu_enable_fast_math=true --xla_cpu_fast_math_honor_nans=true \
+	--xla_cpu_fast_math_honor_infs=true
+ROUNDING_TESTS := tests/test_tolerance.py tests/test_align.py tests/test_couplings.py \
+	tests/test_search_scale.py tests/test_rbm.py tests/test_tasks.py tests/test_tasks_sampling.py \
+	tests/test_gymnax_interop.py tests/test_linalg.py tests/test_sweep_grid.py \
+	tests/test_transfer.py tests/test_sparse_coding.py tests/test_sparse_mapping.py \
+	tests/test_sparse_gp.py tests/test_rl_lspi.py tests/test_rl_basis.py \
+	tests/test_rl_eval_sarsa.py tests/test_guard.py tests/test_metrics.py tests/test_compare.py
+test-rounding: install-test
+	XLA_FLAGS="$(ROUNDING_FLAGS) $$XLA_FLAGS" $(BIN)/python -m pytest -n 2 --dist loadgroup \
+		$(ROUNDING_TESTS) $(PYTEST_ARGS)
 
 # The declared lower bounds of pyproject.toml, installed exactly in a fresh venv, with the
 # test tools at their own lower bounds. Keep in step with pyproject.toml.

@@ -18,6 +18,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rbmtransfer import _runtime
+
 Array = jax.Array
 
 _ROTATIONS = ((13, 15, 26, 6), (17, 29, 16, 24))
@@ -30,7 +32,7 @@ def _rotl(x, r):
 # Jitted: a program that draws at many places (the job's sample-set stage has about 160
 # call sites) traces and lowers the 20 rounds once per shape instead of once per call; XLA
 # inlines the call, so the compiled code and its bits are the same.
-@jax.jit
+@_runtime.jit
 def threefry2x32(k1: Array, k2: Array, x1: Array, x2: Array) -> tuple[Array, Array]:
     """The Threefry-2x32 block function (20 rounds), elementwise over `x1`, `x2` (uint32)."""
     ks = (k1, k2, k1 ^ k2 ^ np.uint32(0x1BD11BDA))

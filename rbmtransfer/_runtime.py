@@ -1,31 +1,37 @@
-"""Process-wide XLA and JAX settings: the crash workaround (on import) and the compile cache.
+"""Process-wide XLA and JAX settings: the crash workaround, the package's compiler options
+and the compile cache.
 
 jaxlib 0.10 and 0.11 on x86-64 can crash (SIGSEGV inside YNNPACK's transpose, in an XLA:CPU
 pool thread) or hang in YNN fusions of rank-7 and rank-8 multiply-reduce ops, which the
 correspondence search's vmapped fit compiles to. It happens on some CPUs (AVX2-only AMD
-EPYC) and not on others (AVX-512 Intel Xeon), so the package cannot wait to see it: on
-import it appends `--xla_cpu_experimental_ynn_fusion_type=` (no YNN fusion types) to
-`XLA_FLAGS`, which XLA reads once, when JAX starts its CPU backend.
+EPYC) and not on others (AVX-512 Intel Xeon), so the package cannot wait to see it. Every
+program the package jits (`jit`) compiles with YNN fusions off as a compiler option of its
+own (`ynn_compiler_options`), so the workaround does not depend on import order. For the
+user's own jits, the import also appends `--xla_cpu_experimental_ynn_fusion_type=` to
+`XLA_FLAGS`, which XLA reads once, when JAX starts its CPU backend (too late if the user ran
+a computation before importing the package; JAX has no public way to tell).
 
-- Only jaxlib releases that know the flag get it (0.8.1 and later); XLA aborts the process
-  on a flag it does not know, and jaxlib 0.8.0 has no YNN fusions to turn off.
-- A setting of the flag already in `XLA_FLAGS` is the user's and is left as it is.
-- `RBMTRANSFER_XLA_WORKAROUND=off` in the environment leaves `XLA_FLAGS` untouched.
+- Only jaxlib releases that know the flag get it (0.8.1 and later); XLA aborts on a flag it
+  does not know, and jaxlib 0.8.0 has no YNN fusions to turn off.
+- A setting of the flag already in `XLA_FLAGS` is the user's: it is left as it is, and the
+  package's programs get no option (the user's setting applies).
+- `RBMTRANSFER_XLA_WORKAROUND=off` in the environment turns both off.
 - The change is to `os.environ`, so child processes inherit it.
-- If JAX's backend is already running when the package is imported, the flag can no longer
-  take effect: the package then changes nothing and warns once.
 
 `status()` says which of these happened in this process (for `rbmtransfer info` and the
 `environment` block of every result).
 
-`fit_compiler_options()` are the compiler options of the alignment fits' own jit
+`fit_compiler_options()` are the alignment fits' extra options
 (`rbmtransfer.align.adapter`): XLA:CPU's classic loop emitters
 (`xla_cpu_use_fusion_emitters=False`). The search's program is many small fusions, which
 they compile in about 30% less time than the newer fusion emitters and run as fast or
 faster. They are not the process's setting: the RBM's training loops run about 40% slower
-with them. `jit_with_own_options` gives the fit's jit those options where it compiles as a
-program of its own (called or vmapped directly); traced into a caller's `jit` (or scan),
-where JAX refuses them, it compiles as part of the caller's program, with its options.
+with them.
+
+A jit's compiler options apply only where it compiles as a program of its own (called,
+or vmapped, directly). Traced into a caller's `jit` (or scan, or grad), where JAX refuses
+them, it compiles as part of the caller's program, with the caller's options
+(`call_top_level`).
 
 `enable_compilation_cache()` turns on JAX's persistent compilation cache, so that a second
 run of the same job loads its compiled programs instead of compiling them again. The
@@ -34,11 +40,12 @@ turn it off); importing the package does not.
 """
 from __future__ import annotations
 
+import functools
 import importlib.metadata
 import os
 import re
 import sys
-import warnings
+import threading
 
 YNN_FLAG = "--xla_cpu_experimental_ynn_fusion_type"
 OPT_OUT_VARIABLE = "RBMTRANSFER_XLA_WORKAROUND"
@@ -73,17 +80,6 @@ def jaxlib_version() -> str:
         return jaxlib.version.__version__
 
 
-def _backend_started() -> bool:
-    if "jax" not in sys.modules:
-        return False
-    try:
-        from jax._src import xla_bridge
-    except ImportError:  # pragma: no cover - private module moved
-        return False
-    started = getattr(xla_bridge, "backends_are_initialized", None)
-    return bool(started()) if started else bool(getattr(xla_bridge, "_backends", {}))
-
-
 def apply_ynn_workaround() -> dict[str, str]:
     """Turns YNN fusions off for this process where that is needed and still possible.
 
@@ -101,24 +97,26 @@ def apply_ynn_workaround() -> dict[str, str]:
                                                "fusions keep jaxlib's default")
     elif _version_tuple(version) < FIRST_JAXLIB_WITH_FLAG:
         _state.update(workaround="not needed", reason=f"jaxlib {version} has no YNN fusions")
-    elif _backend_started():
-        _state.update(workaround="too late", reason="JAX's backend started before rbmtransfer "
-                                                    "was imported, so YNN fusions stay on")
-        warnings.warn(
-            f"rbmtransfer was imported after JAX started its backend, so it could not turn "
-            f"off XLA:CPU's YNN fusions, which crash jaxlib {version} on some CPUs. Import "
-            f"rbmtransfer first, or set XLA_FLAGS={YNN_FLAG}= yourself.",
-            RuntimeWarning, stacklevel=3)
     else:
         os.environ["XLA_FLAGS"] = f"{flags} {YNN_FLAG}=".strip()
-        _state.update(workaround="flag set", reason=f"{YNN_FLAG}= appended to XLA_FLAGS "
-                                                    "(YNN fusions off)")
+        _state.update(workaround="flag set", reason=f"the package's programs compile with YNN "
+                                                    f"fusions off; {YNN_FLAG}= appended to "
+                                                    "XLA_FLAGS for the user's own jits")
     return status()
 
 
 def status() -> dict[str, str]:
-    """{'workaround': 'flag set' | 'user' | 'off' | 'not needed' | 'too late', 'reason': ...}."""
+    """{'workaround': 'flag set' | 'user' | 'off' | 'not needed', 'reason': ...}."""
     return dict(_state)
+
+
+def ynn_compiler_options() -> dict:
+    """{"xla_cpu_experimental_ynn_fusion_type": ""} (no YNN fusion types) where the
+    workaround is in effect (`status()` is "flag set"); {} where the user set the flag, opted
+    out, or has a jaxlib without YNN fusions."""
+    if apply_ynn_workaround()["workaround"] != "flag set":
+        return {}
+    return {YNN_FLAG.lstrip("-"): ""}
 
 
 def fit_compiler_options() -> dict:
@@ -132,26 +130,85 @@ def fit_compiler_options() -> dict:
     return {FUSION_EMITTERS: False}
 
 
-def compiled_on_its_own() -> bool:
-    """Whether a jit called now compiles as a program of its own: not traced into a
-    caller's jit, scan or other staged function (JAX refuses compiler options there)."""
+def compiler_options(extra: dict | None = None) -> dict:
+    """The compiler options of the package's own programs: `ynn_compiler_options()` and
+    `extra` (`fit_compiler_options()` for the fits)."""
+    return {**ynn_compiler_options(), **(extra or {})}
+
+
+_tracing = threading.local()
+# Whether a package program was called in this process, so JAX's backend is running (JAX
+# has no public way to ask it).
+_called: list[bool] = []
+
+
+def backend_in_use() -> bool:
+    """Whether this process has called one of the package's jitted programs (which starts
+    JAX's backend)."""
+    return bool(_called)
+
+
+def _inside_package_trace() -> bool:
+    return getattr(_tracing, "depth", 0) > 0
+
+
+def _marks_its_trace(fn):
+    """`fn`, noting while it runs (while JAX traces it) that a package program is traced."""
+    @functools.wraps(fn)
+    def traced(*args, **kwargs):
+        _tracing.depth = getattr(_tracing, "depth", 0) + 1
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            _tracing.depth -= 1
+
+    return traced
+
+
+def call_top_level(own, plain, *args, **kwargs):
+    """Calls the jitted `own` (compiled with options) where it is a program of its own, and
+    `plain` (the same function without options) where it is traced into a caller's program.
+
+    JAX refuses compiler options on a jit staged into another one (a jit, scan or grad),
+    and offers no public way to ask whether a call is staged. Inside the package's own
+    programs a thread-local mark says so (their options already apply). Elsewhere `own` is
+    tried: inside a user's `jit` JAX refuses it once it has traced it, and `plain` runs on
+    the same trace (jax 0.10's trace cache does not key on compiler options). Under a
+    plain `vmap` `own` is its own program and keeps its options.
+    """
+    if _inside_package_trace():
+        return plain(*args, **kwargs)
+    _called[:] = [True]
     try:
-        from jax._src.core import unsafe_am_i_under_a_jit
-    except ImportError:  # pragma: no cover - the private function moved: play safe
-        return False
-    return not unsafe_am_i_under_a_jit()
+        return own(*args, **kwargs)
+    except ValueError as err:
+        if "compiler_options" not in str(err):
+            raise
+        return plain(*args, **kwargs)
 
 
-def jit_with_own_options(fn, options: dict):
-    """`jax.jit(fn)`, compiled with the compiler `options` where it is its own program
-    (`compiled_on_its_own`) and without them where a caller's jit traces it in."""
+def jit(fn=None, *, options: dict | None = None, **jit_kwargs):
+    """`jax.jit(fn, **jit_kwargs)` for the package's own programs: compiled with
+    `compiler_options(options)` where it is a program of its own (`call_top_level`), so the
+    crash workaround holds whatever the user imported first. Also a decorator:
+    `@_runtime.jit(static_argnames=...)`. Its `own` and `plain` are the two jits; `lower`
+    lowers the program with its options.
+    """
+    if fn is None:
+        return functools.partial(jit, options=options, **jit_kwargs)
     import jax
 
-    plain = jax.jit(fn)
-    if not options:
-        return plain
-    own = jax.jit(fn, compiler_options=options)
-    return lambda *args: (own if compiled_on_its_own() else plain)(*args)
+    body = _marks_its_trace(fn)
+    plain = jax.jit(body, **jit_kwargs)
+    opts = compiler_options(options)
+    own = jax.jit(body, compiler_options=opts, **jit_kwargs) if opts else plain
+
+    @functools.wraps(fn)
+    def call(*args, **kwargs):
+        return call_top_level(own, plain, *args, **kwargs)
+
+    call.own, call.plain, call.lower = own, plain, own.lower
+    return call
 
 
 def default_cache_dir() -> str:

@@ -77,7 +77,7 @@ def _cpu() -> dict[str, Any]:
 
 
 def _backend(start: bool) -> dict[str, Any] | None:
-    if not (start or _runtime._backend_started()):
+    if not (start or _runtime.backend_in_use()):
         return None
     import jax
 
@@ -99,7 +99,8 @@ def environment_info(*, start_backend: bool = False) -> dict[str, Any]:
         start_backend: start JAX's backend to report it. Off by default: once started, JAX
             ignores later settings of `XLA_FLAGS` and of its device count, so a function
             that only describes the process does not start it; `jax_backend` is then None
-            unless it is already running (as in every job, which computes first).
+            unless one of the package's programs has run (as in every job, which computes
+            first), which started it.
 
     Returns:
         dict with
@@ -114,14 +115,16 @@ def environment_info(*, start_backend: bool = False) -> dict[str, Any]:
         `xla_flags`: `XLA_FLAGS` now, `user_xla_flags`: as the user set it (None: unset);
         `xla_workaround`: `rbmtransfer._runtime.status()`, the XLA:CPU crash workaround in
             this process (`workaround` and `reason`);
+        `compiler_options`: `rbmtransfer._runtime.compiler_options()`, the options every
+            program of the package compiles with (the workaround's, where it is on);
         `fit_compiler_options`: `rbmtransfer._runtime.fit_compiler_options()`, the options
-            of the alignment fits' own jit;
+            the alignment fits' own jit adds;
         `compilation_cache`: JAX's persistent compilation cache folder (None: off).
 
     >>> info = environment_info()
     >>> sorted(info)  # doctest: +NORMALIZE_WHITESPACE
-    ['compilation_cache', 'cpu', 'fit_compiler_options', 'jax_backend', 'machine',
-     'platform', 'user_xla_flags', 'versions', 'xla_flags', 'xla_workaround']
+    ['compilation_cache', 'compiler_options', 'cpu', 'fit_compiler_options', 'jax_backend',
+     'machine', 'platform', 'user_xla_flags', 'versions', 'xla_flags', 'xla_workaround']
     >>> sorted(info["cpu"]), sorted(info["xla_workaround"])
     (['cores', 'model', 'simd_flags', 'usable_cores'], ['reason', 'workaround'])
     """
@@ -135,6 +138,7 @@ def environment_info(*, start_backend: bool = False) -> dict[str, Any]:
         "xla_flags": os.environ.get("XLA_FLAGS"),
         "user_xla_flags": _runtime.USER_XLA_FLAGS,
         "xla_workaround": _runtime.status(),
+        "compiler_options": _runtime.compiler_options(),
         "fit_compiler_options": _runtime.fit_compiler_options(),
         "compilation_cache": _compilation_cache(),
     }
@@ -152,7 +156,6 @@ _WORKAROUND = {
     "user": "the user's own setting",
     "off": "turned off by the user",
     "not needed": "none needed",
-    "too late": "none, too late",
 }
 
 
@@ -191,6 +194,7 @@ def format_environment(info: dict[str, Any]) -> str:
         f"  as given  {info['user_xla_flags'] if info['user_xla_flags'] is not None else unset}",
         f"workaround  {_WORKAROUND.get(kind, kind)}: {status.get('reason', 'not decided')}",
         "            (XLA:CPU's YNN fusions crash jaxlib 0.10-0.11 on some x86-64 CPUs)",
+        f"programs    {_options(info.get('compiler_options'))}",
         f"fit jit     {_options(info.get('fit_compiler_options'))}",
         f"jit cache   {info['compilation_cache'] or 'off'}",
     ])
@@ -199,7 +203,8 @@ def format_environment(info: dict[str, Any]) -> str:
 def _options(options: dict | None) -> str:
     if options is None:  # a result saved before the field existed
         return "not recorded"
-    return ", ".join(f"{k}={v}" for k, v in options.items()) or "XLA's defaults"
+    return ", ".join(f"{k}={v!r}" if v == "" else f"{k}={v}"
+                     for k, v in options.items()) or "XLA's defaults"
 
 
 def info_job(args) -> dict[str, Any]:

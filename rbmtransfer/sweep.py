@@ -46,6 +46,7 @@ import numpy as np
 from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from rbmtransfer import _runtime
 from rbmtransfer._checks import check_seeds
 
 __all__ = ["check_chunk", "chunk_for_memory", "grid", "physical_memory_bytes", "run",
@@ -83,7 +84,7 @@ def _build(fn_ref: Callable[[], Callable | None], devices: tuple
     # the seed axis), which is all out_specs=P("seed") claims.
     sharded = jax.shard_map(per_device, mesh=mesh, in_specs=spec, out_specs=spec,
                             check_vma=False)
-    return jax.jit(sharded), NamedSharding(mesh, spec)
+    return _runtime.jit(sharded), NamedSharding(mesh, spec)
 
 
 def _sweep_fn(fn: Callable, devices: tuple) -> tuple[Callable, NamedSharding]:

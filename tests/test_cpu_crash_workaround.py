@@ -2,12 +2,17 @@
 search's vmapped fit, which segfaults without it on AVX2-only AMD CPUs, runs."""
 import json
 import os
+import pathlib
 import platform
 import subprocess
 import sys
 import textwrap
 
+import jax
+import jax.numpy as jnp
+import numpy as np
 import pytest
+import tolerance as tol
 
 from rbmtransfer import _runtime
 
@@ -120,27 +125,43 @@ def test_the_opt_out_variable_leaves_xla_flags_untouched():
         assert got["ynn"] > 0  # the probe does reach YNN fusions when they are on (x86-64)
 
 
-def test_importing_after_the_backend_started_warns_and_changes_nothing():
-    script = textwrap.dedent("""
-        import json, os, warnings
-        import jax
-        jax.devices()
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            import rbmtransfer
-        print(json.dumps({"flags": os.environ.get("XLA_FLAGS"),
-                          "warned": [str(w.message) for w in caught],
-                          **rbmtransfer._runtime.status()}))
-    """)
-    proc = _run(script, _user_env(XLA_FLAGS=None))
-    assert proc.returncode == 0, proc.stderr
-    got = json.loads(proc.stdout.strip().splitlines()[-1])
+# jax and gymnax imported, and a computation run, before the package: XLA_FLAGS is read by
+# then, so only the package's own compiler options keep its programs off YNN fusions.
+_IMPORTED_LAST = textwrap.dedent("""
+    import json, warnings
+    warnings.simplefilter("error")
+    import jax, jax.numpy as jnp
+    import gymnax
+    env, env_params = gymnax.make("CartPole-v1")
+    obs, state = env.reset(jax.random.key(0), env_params)
+    float(jnp.sum(obs))
+    import rbmtransfer
+    x = jnp.ones((14, 2, 16, 3, 30, 1, 1))
+    reduce = lambda a, b: jnp.sum(a * b, axis=4)
+    ynn = lambda f: f.lower(x, x).compile().as_text().lower().count("ynn")
+    package, user = ynn(rbmtransfer._runtime.jit(reduce)), ynn(jax.jit(reduce))
+    print(json.dumps({"package": package, "user": user, **rbmtransfer._runtime.status()}))
+""")
+
+
+def test_importing_jax_and_gymnax_first_keeps_the_package_programs_off_ynn_fusions():
+    pytest.importorskip("gymnax")
+    # Warnings are errors in the child, so a warning at import fails it.
+    proc = _run(_IMPORTED_LAST + _VMAPPED_SEARCH_FIT.replace("import jax, jax.numpy as jnp", ""),
+                _user_env(XLA_FLAGS=None), timeout=300)
+    assert proc.returncode == 0, f"exit {proc.returncode}: {proc.stderr[-2000:]}"
+    assert "Warning" not in proc.stderr, proc.stderr[-2000:]
+    lines = proc.stdout.strip().splitlines()
+    got = json.loads(lines[0])
+    assert lines[-1] == "ok"
     if not _knows_flag():
         assert got["workaround"] == "not needed"
         return
-    assert got["workaround"] == "too late"
-    assert got["flags"] is None
-    assert any("import rbmtransfer first" in w.lower() for w in got["warned"])
+    assert got["workaround"] == "flag set"
+    assert got["package"] == 0  # the package's program carries the option itself
+    if (_runtime._version_tuple(_runtime.jaxlib_version()) >= (0, 10)
+            and platform.machine().lower() in ("x86_64", "amd64")):
+        assert got["user"] > 0  # the user's own jit: XLA_FLAGS came too late for it
 
 
 def test_a_jaxlib_without_the_flag_gets_nothing(monkeypatch):
@@ -153,3 +174,44 @@ def test_a_jaxlib_without_the_flag_gets_nothing(monkeypatch):
     monkeypatch.delenv(_runtime.OPT_OUT_VARIABLE, raising=False)
     assert _runtime.apply_ynn_workaround()["workaround"] == "not needed"
     assert "XLA_FLAGS" not in os.environ
+
+
+def test_a_package_jit_runs_directly_vmapped_and_inside_a_users_jit_scan_and_grad():
+    x = jnp.arange(4.0)
+    f = _runtime.jit(lambda v: jnp.sin(v) * 2.0, options=_runtime.fit_compiler_options())
+    want = np.sin(np.arange(4.0)) * 2.0
+    # XLA's float32 sine and a product against NumPy's float64: elementwise, MIN_TERMS.
+    tol.same_math(f(x), want, terms=tol.MIN_TERMS)
+    tol.same_math(jax.vmap(f)(x[:, None])[:, 0], want, terms=tol.MIN_TERMS)
+    # Staged into a user's program, where JAX refuses compiler options: with tracers, with
+    # constants, in a scan and under grad.
+    tol.same_math(jax.jit(f)(x), want, terms=tol.MIN_TERMS)
+    tol.same_math(jax.jit(lambda: f(x))(), want, terms=tol.MIN_TERMS)
+    tol.same_math(jax.lax.scan(lambda c, v: (c, f(v)), 0.0, x)[1], want, terms=tol.MIN_TERMS)
+    tol.same_math(jax.grad(lambda v: f(v).sum())(x), 2.0 * np.cos(np.arange(4.0)),
+                  terms=tol.MIN_TERMS)
+    # Where it compiles on its own it is a jit of its own, with the options.
+    assert f.own is not f.plain
+
+
+def test_inside_a_package_program_a_package_jit_is_traced_once_without_its_options():
+    traces = []
+    inner = _runtime.jit(lambda v: traces.append(1) or v * 2.0)
+    outer = _runtime.jit(lambda v: inner(v) + 1.0)
+    tol.exact(outer(jnp.arange(3.0)), np.arange(3.0) * 2.0 + 1.0)
+    # Tried with its options first, the inner body would be traced twice (JAX refuses them
+    # only after tracing): the outer program's mark sends it straight to its plain jit.
+    assert traces == [1]
+    assert _runtime.backend_in_use()
+    # Under a user's jit the outer one is tried with its options and refused; its plain jit
+    # then runs (on jax 0.10 reusing that trace: the trace cache does not key on options).
+    tol.exact(jax.jit(lambda v: outer(v))(jnp.arange(4.0)), np.arange(4.0) * 2.0 + 1.0)
+    assert 2 <= len(traces) <= 3
+
+
+def test_the_package_uses_public_jax_apis_only():
+    package = pathlib.Path(_runtime.__file__).parent
+    private = [f"{p.relative_to(package)}:{i}" for p in sorted(package.rglob("*.py"))
+               for i, line in enumerate(p.read_text().splitlines(), 1)
+               if "jax._src" in line or "jaxlib._" in line]
+    assert private == []

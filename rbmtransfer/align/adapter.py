@@ -106,8 +106,8 @@ def _fit_on_params(key, src, tgt, source_arrays, target_arrays, static: FitStati
 def _shared_fit() -> Callable:
     # One jitted function for every factory's own program: its cache holds a compiled
     # program per `FitStatic`.
-    return jax.jit(_fit_on_params, static_argnums=5,
-                   compiler_options=_runtime.fit_compiler_options() or None)
+    return _runtime.jit(_fit_on_params, static_argnums=5,
+                        options=_runtime.fit_compiler_options())
 
 
 def statemap_mapping(source, source_params, target, target_params, core: Callable,
@@ -128,15 +128,15 @@ def statemap_mapping(source, source_params, target, target_params, core: Callabl
     static = FitStatic(core, source, source_static, target, target_static, tuple(settings),
                        model)
     # XLA:CPU's classic emitters compile the fit faster (`_runtime.fit_compiler_options`).
-    own_jit = _runtime.jit_with_own_options(lambda *args: _fit_on_params(*args, static),
-                                            _runtime.fit_compiler_options())
+    own_jit = _runtime.jit(lambda *args: _fit_on_params(*args, static),
+                           options=_runtime.fit_compiler_options())
     if is_hashable(static):
         shared = _shared_fit()
         # Traced into a caller's program, the factory's own jit: a trace shared between
         # callers' programs can lower to other text after other programs in the process,
         # and the persistent compilation cache would then miss.
-        run = lambda *args: (shared(*args, static) if _runtime.compiled_on_its_own()
-                             else own_jit(*args))
+        run = lambda *args: _runtime.call_top_level(
+            lambda *a: shared.own(*a, static), own_jit.plain, *args)
     else:  # closed over what cannot be hashed
         run = own_jit
 

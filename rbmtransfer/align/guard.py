@@ -37,7 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rbmtransfer import transfer
+from rbmtransfer import _runtime, transfer
 from rbmtransfer._checks import (
     check_array,
     check_key,
@@ -354,7 +354,7 @@ def _check_state(state) -> None:
 def _checked(g: _Guard, core: Callable) -> Callable:
     """`run(key, state, source)`: host checks, the inner mapping's apply, then `core(g,
     guard_key, state, transferred)`, jitted (under an outer `vmap` too: one batched program)."""
-    core_jit = jax.jit(lambda *a: core(g, *a))
+    core_jit = _runtime.jit(lambda *a: core(g, *a))
     min_rows = min_target_rows(g.target.state_dim)
 
     def run(key, state, src):
@@ -377,7 +377,7 @@ def _checked(g: _Guard, core: Callable) -> Callable:
 def _fit(g: _Guard) -> Callable:
     """`fit(key, source, target) -> GuardState`: the inner fit and the target model."""
     values = jnp.asarray(g.target_params.action_values, jnp.float32)
-    fit_model_jit = jax.jit(lambda tgt: g.model.fit(tgt, values))
+    fit_model_jit = _runtime.jit(lambda tgt: g.model.fit(tgt, values))
     min_rows = min_target_rows(g.target.state_dim)
 
     def fit(key, src, tgt):

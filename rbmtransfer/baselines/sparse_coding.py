@@ -25,7 +25,7 @@ import chex
 import jax
 import jax.numpy as jnp
 
-from rbmtransfer import _linalg
+from rbmtransfer import _linalg, _runtime
 from rbmtransfer._checks import check_array, check_key
 
 __all__ = ["sparse_codes", "learn_dictionary", "lasso_objective"]
@@ -63,7 +63,7 @@ def lasso_objective(dictionary: chex.Array, x: chex.Array, code: chex.Array, lam
     return 0.5 * jnp.sum(r * r) + lam * jnp.sum(jnp.abs(code))
 
 
-@functools.partial(jax.jit, static_argnames=("n_iter",))
+@functools.partial(_runtime.jit, static_argnames=("n_iter",))
 def sparse_codes(dictionary: chex.Array, x: chex.Array, lam, n_iter: int = 100,
                  init: chex.Array | None = None) -> chex.Array:
     """The L1 sparse code of one vector by `n_iter` FISTA iterations.
@@ -140,7 +140,7 @@ def learn_dictionary(key: chex.PRNGKey, x: chex.Array, n_atoms: int, lam, n_iter
     return _learn_dictionary(check_key("key", key), x, n_atoms, lam, n_iter, n_code_iter, ridge)
 
 
-@functools.partial(jax.jit, static_argnames=("n_atoms", "n_iter", "n_code_iter"))
+@functools.partial(_runtime.jit, static_argnames=("n_atoms", "n_iter", "n_code_iter"))
 def _learn_dictionary(key, x, n_atoms: int, lam, n_iter: int, n_code_iter: int, ridge):
     check_array("x", x, ndim=2, min_len=1, finite=False)
     n, d = x.shape

@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from rbmtransfer import _linalg
+from rbmtransfer import _linalg, _runtime
 from rbmtransfer._checks import check_array, check_key
 
 __all__ = ["GPState", "fit_sparse_gp", "predict", "negative_log_marginal_likelihood"]
@@ -154,7 +154,7 @@ def fit_sparse_gp(key: chex.PRNGKey, x: chex.Array, y: chex.Array, n_inducing: i
                           n_opt, optimise_inducing, approximation, jitter)
 
 
-@functools.partial(jax.jit, static_argnames=(
+@functools.partial(_runtime.jit, static_argnames=(
     "n_inducing", "n_steps", "n_opt", "optimise_inducing", "approximation"))
 def _fit_sparse_gp(key, x, y, n_inducing: int, n_steps: int, learning_rate, n_opt: int,
                    optimise_inducing: bool, approximation: str, jitter) -> GPState:

@@ -40,6 +40,7 @@ import chex
 import jax
 import jax.numpy as jnp
 
+from rbmtransfer import _runtime
 from rbmtransfer._checks import check_array, check_choice, check_key, check_positive
 from rbmtransfer.baselines.sparse_coding import learn_dictionary, sparse_codes
 from rbmtransfer.baselines.sparse_gp import GPState, fit_sparse_gp, predict
@@ -179,8 +180,8 @@ def _apply(state: SparseMappingState, source):
     return standardise.inverse(standardise.Standardiser(state.target_mean, state.target_std), t)
 
 
-_fit_jit = jax.jit(_fit, static_argnums=0)
-_apply_jit = jax.jit(_apply)
+_fit_jit = _runtime.jit(_fit, static_argnums=0)
+_apply_jit = _runtime.jit(_apply)
 
 
 def sparse_coded_mapping(n_atoms: int = 16, lam: float = 0.1, n_inducing: int = 32, *,

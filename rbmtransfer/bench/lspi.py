@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rbmtransfer import _runtime
 from rbmtransfer.bench import write_json
 from rbmtransfer.rl.basis import CARTPOLE_CENTRES, CARTPOLE_SIGMA2, cartpole_basis, grid_centres
 from rbmtransfer.rl.lspi import LSPIConfig, lspi, lstdq
@@ -128,8 +129,8 @@ def run(num_samples: int = NUM_SAMPLES, batch: int = BATCH, reps: int = 5, seed:
            "default_solver": config.solver, "device": jax.devices()[0].device_kind}
     for solver in ("qr", "cholesky"):
         cfg = config._replace(solver=solver)
-        single = jax.jit(lambda t, cfg=cfg: lspi(t, basis, num_actions, cfg))
-        many = jax.jit(jax.vmap(lambda t, cfg=cfg: lspi(t, basis, num_actions, cfg)))
+        single = _runtime.jit(lambda t, cfg=cfg: lspi(t, basis, num_actions, cfg))
+        many = _runtime.jit(jax.vmap(lambda t, cfg=cfg: lspi(t, basis, num_actions, cfg)))
         t0 = time.perf_counter()
         res = jax.block_until_ready(single(tr))
         compile_single = time.perf_counter() - t0

@@ -36,7 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rbmtransfer import rbm, sweep
+from rbmtransfer import _runtime, rbm, sweep
 from rbmtransfer.bench import job_output, load_average, time_interleaved, write_json
 from rbmtransfer.rbm import standardise
 
@@ -135,7 +135,7 @@ def _jax_runner(model, params, source, target, sweep_devices=None):
     core = functools.partial(rbm.train_core, model=model, params=params, source=source,
                              target=target, config=cfg)
     if sweep_devices is None:
-        fn, args = jax.jit(core), (jax.random.key(0),)
+        fn, args = _runtime.jit(core), (jax.random.key(0),)
     else:  # what `sweep.run(core, SWEEP, devices=...)` runs, compiled ahead to time it apart
         fn, sharding = sweep._sweep_fn(core, tuple(sweep_devices))
         args = (jax.device_put(np.arange(SWEEP, dtype=np.uint32), sharding),)

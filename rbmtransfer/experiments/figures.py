@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rbmtransfer import io, metrics, sweep
+from rbmtransfer import _runtime, io, metrics, sweep
 from rbmtransfer.experiments import aligned, checkpoint
 from rbmtransfer.experiments.offline import (
     Mappings,
@@ -216,7 +216,7 @@ def _online_compiled(setup: Setup, keys, batch, mask):
     # number of seeds.
     cache_key = (setup.preset, keys.shape[0])
     if cache_key not in _ONLINE_COMPILED:
-        online = jax.jit(jax.vmap(lambda k, b, m: online_seed(k, setup, b, m)))
+        online = _runtime.jit(jax.vmap(lambda k, b, m: online_seed(k, setup, b, m)))
         _ONLINE_COMPILED[cache_key] = online.lower(keys, batch, mask).compile()
     return _ONLINE_COMPILED[cache_key]
 

@@ -32,6 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rbmtransfer import _runtime
 from rbmtransfer.environment import environment_info
 from rbmtransfer.experiments import progress
 from rbmtransfer.experiments.progress import heartbeat
@@ -98,7 +99,7 @@ def run_lspi(seeds: int = 20, n_starts: int = 100, cap: int = 3000, seed: int = 
     t0 = time.perf_counter()
     keys = jax.random.split(jax.random.key(seed), seeds)
     steps, iters, conv, n_samples = map(
-        np.asarray, jax.block_until_ready(jax.jit(jax.vmap(repetition))(keys)))
+        np.asarray, jax.block_until_ready(_runtime.jit(jax.vmap(repetition))(keys)))
     elapsed = time.perf_counter() - t0
     mean, ci = _summarise(steps)
     return {
@@ -203,7 +204,7 @@ def run_sarsa(seeds: int = 8, n_starts: int = 100, seed: int = 0) -> dict:
         t0 = time.perf_counter()
         keys = jax.random.split(jax.random.key(seed), seeds)
         steps, returns, train_steps = map(
-            np.asarray, jax.block_until_ready(jax.jit(jax.vmap(run))(keys)))
+            np.asarray, jax.block_until_ready(_runtime.jit(jax.vmap(run))(keys)))
         elapsed = time.perf_counter() - t0
         out["episodes_trained"][name] = setup.config.num_episodes
         out[f"{name}_time_s"] = elapsed

@@ -23,6 +23,7 @@ import chex
 import jax
 import jax.numpy as jnp
 
+from rbmtransfer import _runtime
 from rbmtransfer._checks import check_key, check_positive
 from rbmtransfer.rbm import _gaussian, trrbm
 
@@ -68,7 +69,7 @@ def init(key, n_source: int, n_target: int, n_hidden: int, n_factors: int = 25, 
 
 # Jitted (sizes static): called eagerly, its PRNG ops would each be dispatched and compiled
 # one by one (seconds on CPU); inside another jit this is inlined.
-@functools.partial(jax.jit, static_argnames=("n_source", "n_target", "n_hidden", "n_factors",
+@functools.partial(_runtime.jit, static_argnames=("n_source", "n_target", "n_hidden", "n_factors",
                                              "factor_std"))
 def _init(key, n_source: int, n_target: int, n_hidden: int, n_factors: int, *,
           factor_std: float) -> Params:

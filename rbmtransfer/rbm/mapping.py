@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rbmtransfer import _checks
+from rbmtransfer import _checks, _runtime
 from rbmtransfer import mapping as _mapping
 from rbmtransfer.rbm import gibbs, standardise
 from rbmtransfer.rbm import parallel_cd as _train
@@ -77,7 +77,7 @@ def fit_core(key, model: Any, source, target, n_hidden: int, n_factors: Optional
     return TrainedMapping(params, s_scaler, t_scaler, history)
 
 
-_fit_jit = jax.jit(fit_core, static_argnums=(1, 4, 5, 7))
+_fit_jit = _runtime.jit(fit_core, static_argnums=(1, 4, 5, 7))
 
 
 def fit(key, model: Any, source, target, n_hidden: int, n_factors: Optional[int] = None,

@@ -65,7 +65,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from rbmtransfer import _checks, _prng
+from rbmtransfer import _checks, _prng, _runtime
 from rbmtransfer._config import settings
 from rbmtransfer.rbm import _gaussian, gibbs
 
@@ -309,7 +309,7 @@ def train_core(key, model: Any, params, source, target, config: TrainConfig = Tr
     return s.best_params, history
 
 
-_train_jit = jax.jit(train_core, static_argnums=(1,))
+_train_jit = _runtime.jit(train_core, static_argnums=(1,))
 
 
 def check_model(model: Any, name: str = "model") -> Any:

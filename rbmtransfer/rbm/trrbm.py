@@ -15,6 +15,7 @@ import chex
 import jax
 import jax.numpy as jnp
 
+from rbmtransfer import _runtime
 from rbmtransfer._checks import check_key, check_positive
 from rbmtransfer.rbm import _gaussian
 
@@ -54,7 +55,7 @@ def init(key, n_source: int, n_target: int, n_hidden: int, *, weight_std: float 
 
 # Jitted (sizes static): called eagerly, its PRNG ops would each be dispatched and compiled
 # one by one (seconds on CPU); inside another jit this is inlined.
-@functools.partial(jax.jit,
+@functools.partial(_runtime.jit,
                    static_argnames=("n_source", "n_target", "n_hidden", "weight_std"))
 def _init(key, n_source: int, n_target: int, n_hidden: int, *, weight_std: float) -> Params:
     for name, n in (("n_source", n_source), ("n_target", n_target), ("n_hidden", n_hidden)):

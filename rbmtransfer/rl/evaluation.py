@@ -15,7 +15,7 @@ import chex
 import jax
 import jax.numpy as jnp
 
-from rbmtransfer import _checks
+from rbmtransfer import _checks, _runtime
 from rbmtransfer._checks import check_array, check_positive
 from rbmtransfer._types import Task
 
@@ -84,7 +84,7 @@ def evaluate(key: Array, task: Task, params, policy: Callable[[Any, Array], Arra
     return _evaluate(key, task, params, policy, policy_params, n_starts, cap, starts, gamma)
 
 
-@functools.partial(jax.jit, static_argnames=("task", "policy", "n_starts", "cap"))
+@functools.partial(_runtime.jit, static_argnames=("task", "policy", "n_starts", "cap"))
 def _evaluate(key, task: Task, params, policy, policy_params, n_starts: int, cap: int,
               starts, gamma) -> EvalResult:
     k_reset, k_run = jax.random.split(key)

@@ -23,7 +23,7 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from rbmtransfer import _checks
+from rbmtransfer import _checks, _runtime
 from rbmtransfer._checks import check_choice, check_positive
 from rbmtransfer._config import settings
 from rbmtransfer._types import Task
@@ -247,7 +247,7 @@ def train_source(key: Array, name: str, *, num_episodes: int | None = None,
                        _source_config(setup, num_episodes, max_episode_steps))
 
 
-_train_source_jit = jax.jit(train_source,
+_train_source_jit = _runtime.jit(train_source,
                             static_argnames=("name", "num_episodes", "max_episode_steps"))
 
 

@@ -24,20 +24,21 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rbmtransfer import _runtime
 from rbmtransfer._checks import check_array, check_positive
 from rbmtransfer._types import Task, TaskState, Transitions
 
 Array = jax.Array
 
 
-@functools.partial(jax.jit, static_argnums=0)
+@functools.partial(_runtime.jit, static_argnums=0)
 def _reset(task: Task, key, params):
     key, k = jax.random.split(key)
     state, obs = task.reset(k, params)
     return key, state, obs
 
 
-@functools.partial(jax.jit, static_argnums=0)
+@functools.partial(_runtime.jit, static_argnums=0)
 def _step(task: Task, key, state, action, params):
     key, k = jax.random.split(key)
     return (key,) + tuple(task.step(k, state, action, params))

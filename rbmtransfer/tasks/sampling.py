@@ -11,7 +11,7 @@ from typing import Any, Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from rbmtransfer import _checks, _prng
+from rbmtransfer import _checks, _prng, _runtime
 from rbmtransfer._checks import check_positive
 from rbmtransfer._types import Task, TaskState, Transitions
 
@@ -144,7 +144,7 @@ def _record(state: TaskState, a, r_t, s_t, term, trunc) -> Transitions:
     return Transitions(state.s.T, a, r_t, s_t.T, term, trunc)
 
 
-@functools.partial(jax.jit, static_argnames=("task", "num_envs", "num_steps"))
+@functools.partial(_runtime.jit, static_argnames=("task", "num_envs", "num_steps"))
 def _random_scan(key: Array, task: Task, params, num_envs: int, num_steps: int) -> Transitions:
     """Transitions [num_steps, num_envs, ...] of uniform random actions with auto-reset."""
     num_actions = _num_actions(params)
@@ -167,7 +167,7 @@ def _random_scan(key: Array, task: Task, params, num_envs: int, num_steps: int) 
     return tr
 
 
-@functools.partial(jax.jit, static_argnames=("task", "n", "num_envs"))
+@functools.partial(_runtime.jit, static_argnames=("task", "n", "num_envs"))
 def _random_transitions(key: Array, task: Task, params, n: int, num_envs: int) -> Transitions:
     num_steps = -(-n // num_envs)
     tr = _random_scan(key, task, params, num_envs, num_steps)
@@ -208,7 +208,7 @@ def random_transitions(key: Array, task: Task, params, n: int, num_envs: int = 2
     return _random_transitions(key, task, params, n, min(num_envs, n))
 
 
-@functools.partial(jax.jit, static_argnames=("task", "n_episodes", "max_len"))
+@functools.partial(_runtime.jit, static_argnames=("task", "n_episodes", "max_len"))
 def _episodes_scan(key, task: Task, params, n_episodes: int, max_len: int):
     num_actions = _num_actions(params)
     k0, k_a, key = _prng.split(key, 3)
@@ -280,7 +280,7 @@ class EpisodeStats(NamedTuple):
     num_terminated: Array
 
 
-@functools.partial(jax.jit, static_argnames=("task", "policy", "num_envs", "num_steps",
+@functools.partial(_runtime.jit, static_argnames=("task", "policy", "num_envs", "num_steps",
                                              "with_key"))
 def _rollout_scan(key, task: Task, params, policy, policy_params, num_envs: int,
                   num_steps: int, with_key: bool):
