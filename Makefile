@@ -17,7 +17,7 @@ install-test: $(BIN)/python
 	$(BIN)/python -m pip install -q -e ".[test,plot,gymnax]"
 
 run: install-run
-	$(BIN)/rbmtransfer run ip-cp
+	$(BIN)/rbmtransfer run ip-cp --compare experiments/results/ip_cp/ip_cp.json
 
 # PYTEST_ARGS: more pytest options, e.g. PYTEST_ARGS="--test-order reversed".
 test: install-test

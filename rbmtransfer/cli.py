@@ -5,7 +5,9 @@ Every job is a function `job(args: argparse.Namespace) -> dict` in the module th
 this file only parses arguments and prints the result. A job prints its own human-readable
 report unless `args.quiet` or `args.json` is set; with `--json` the returned dict is printed
 as one JSON object on stdout (and nothing else goes to stdout). Jobs raise `ValueError` for
-bad input; the CLI turns that into a message on stderr and exit status 2.
+bad input; the CLI turns that into a message on stderr and exit status 2. A result that
+holds a `comparison` (`rbmtransfer compare`, `rbmtransfer run ... --compare REF.json`;
+`rbmtransfer.compare`) that does not agree gives exit status 1.
 
 `rbmtransfer bench rbm` measures a 32-seed sweep sharded over devices, so the program
 (`entry`: the console script and `python -m rbmtransfer`) runs that job with every CPU core
@@ -51,6 +53,7 @@ JOBS: dict[tuple[str, str], str] = {
 # One-word commands: name -> "module:function".
 COMMANDS: dict[str, str] = {
     "info": "rbmtransfer.environment:info_job",
+    "compare": "rbmtransfer.compare:compare_job",
 }
 
 # Jobs run with one XLA host device per CPU core (see the module docstring).
@@ -61,6 +64,8 @@ _HELP = {
     "validate": "external checks of the RL solvers against published results",
     "run": "the paper's experiments (Figures 3-6) and the transfer matrix",
     "info": "versions, CPU and XLA settings of this process (for a bug report)",
+    "compare": "whether a result JSON agrees with a reference one as statistics "
+               "(exit 0 agrees, 1 does not)",
 }
 
 
@@ -102,6 +107,20 @@ def _add_common(p: argparse.ArgumentParser, group: str) -> None:
         p.add_argument("--resume", action="store_true",
                        help="continue an interrupted run from its partial results "
                             "(<out>/<name>.partial.json), or add seeds to a finished one")
+        p.add_argument("--compare", default=None, metavar="REFERENCE.json",
+                       help="read this result first, then end with whether the run agrees "
+                            "with it as statistics (exit 1 when not; rbmtransfer.compare)")
+
+
+def _add_compare(p: argparse.ArgumentParser) -> None:
+    p.add_argument("new", metavar="NEW.json", help="the result to check (a re-run)")
+    p.add_argument("reference", metavar="REFERENCE.json", help="the result to check against")
+    p.add_argument("--level", type=float, default=0.05,
+                   help="family-wise level of the paired tests over all cells (default 0.05)")
+
+
+# Arguments of the one-word commands beyond --json.
+_COMMAND_ARGS = {"compare": _add_compare}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -119,6 +138,8 @@ def build_parser() -> argparse.ArgumentParser:
     for command in COMMANDS:
         p = groups.add_parser(command, help=_HELP[command])
         p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+        if command in _COMMAND_ARGS:
+            _COMMAND_ARGS[command](p)
     return parser
 
 
@@ -148,6 +169,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.json:
         json.dump(result, sys.stdout, indent=None, default=float)
         sys.stdout.write("\n")
+    comparison = result if args.group == "compare" else (
+        result.get("comparison") if isinstance(result, dict) else None)
+    if isinstance(comparison, dict) and comparison.get("agrees") is False:
+        return 1
     return 0
 
 

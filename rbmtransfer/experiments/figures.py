@@ -49,7 +49,7 @@ from rbmtransfer.experiments.preset import (
 )
 from rbmtransfer.experiments.progress import ChunkClock, heartbeat
 from rbmtransfer.experiments.progress import bar as progress_bar
-from rbmtransfer.experiments.report import clean, fmt, stat, write_results
+from rbmtransfer.experiments.report import clean, fmt, read_reference, stat, write_results
 from rbmtransfer.rl.online import OnlineLSPIResult
 
 # Re-exported: the experiment's pieces stay reachable from the job module.
@@ -505,6 +505,7 @@ def job(experiment: str, args: argparse.Namespace) -> dict:
     """The `rbmtransfer run ip-cp|mc-cp` job (see `ip_cp_job`)."""
     if args.seeds is not None and args.seeds < 1:
         raise ValueError(f"--seeds must be a positive integer, got {args.seeds}")
+    reference = read_reference(args, experiment)  # --compare: a bad file fails before any work
     small = bool(getattr(args, "small", False))
     resume = bool(getattr(args, "resume", False))
     p = preset(experiment, small=small)
@@ -559,7 +560,7 @@ def job(experiment: str, args: argparse.Namespace) -> dict:
         io.save(save, new["maps"], kind="transfer_mappings", config=config)
         res["saved"] = str(save)
     res["loaded"] = getattr(args, "load", None)
-    return write_results(res, plan.path, _report, args, plan=plan)
+    return write_results(res, plan.path, _report, args, plan=plan, reference=reference)
 
 
 def ip_cp_job(args: argparse.Namespace) -> dict:
@@ -571,7 +572,9 @@ def ip_cp_job(args: argparse.Namespace) -> dict:
     `--chunk K` (seeds per compiled call; default `default_chunk`: within half of physical
     memory by `SEED_BYTES`), `--resume` (continue from `<out>/ip_cp.partial.json`, written
     after every chunk, or add seeds to a finished `ip_cp.json`; seed count and chunk from the
-    file unless given; not with `--save`).
+    file unless given; not with `--save`), `--compare REFERENCE.json` (read first; the run
+    ends with whether it agrees with that result as statistics, stored under `comparison`;
+    `rbmtransfer.compare`).
 
     JSON layout: `samples` [n_sizes]; `lspi_iterations`, `control_steps`: method ->
     `{"mean": [n_sizes], "ci95": [n_sizes]}` (95% Student-t half-widths over seeds) or None

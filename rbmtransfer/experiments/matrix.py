@@ -44,7 +44,7 @@ from rbmtransfer.align.search import SearchSettings, search_mapping
 from rbmtransfer.baselines.hand_coded import hand_coded_mapping
 from rbmtransfer.experiments import checkpoint
 from rbmtransfer.experiments.progress import ChunkClock, heartbeat
-from rbmtransfer.experiments.report import fmt, stat, write_results
+from rbmtransfer.experiments.report import fmt, read_reference, stat, write_results
 from rbmtransfer.experiments.validate import LP_CONFIG, LP_MAX_LEN
 from rbmtransfer.rl import sarsa
 from rbmtransfer.rl.basis import cartpole_basis, lp_pendulum_basis
@@ -496,9 +496,11 @@ def matrix_job(args: argparse.Namespace) -> dict:
     pair, which `skipped_pairs` names), `--seeds` (default 20), `--out` (default
     experiments/results/matrix/), `--json`, `--quiet`, `--small` (tiny sizes: a smoke run),
     `--chunk K` (seeds per compiled call, default `DEFAULT_CHUNK`), `--resume` (continue
-    each pair from `matrix_<pair>.partial.json`, or add seeds to its finished result).
+    each pair from `matrix_<pair>.partial.json`, or add seeds to its finished result),
+    `--compare REFERENCE.json` (as `figures.ip_cp_job`).
 
-    JSON layout (`matrix.json`): `pairs`: pair -> `summarise_pair`'s report; `goals`;
+    JSON layout (`matrix.json`): `pairs`: pair -> `summarise_pair`'s report (and the
+    `seeds` of its per-seed values); `goals`;
     `development` (the pairs and seeds the guard was tuned on); `n_seeds`; `preset`;
     `wall_s` (per pair and total); `environment`; `plots`. Each pair's own
     `matrix_<pair>.json` holds its per-seed raw results (`rbmtransfer.experiments.checkpoint`).
@@ -509,6 +511,7 @@ def matrix_job(args: argparse.Namespace) -> dict:
     for opt in ("save", "load"):
         if getattr(args, opt, None):
             raise ValueError(f"--{opt} is not supported by the matrix job")
+    reference = read_reference(args, "matrix")  # --compare: a bad file fails before any work
     small = bool(getattr(args, "small", False))
     p = SMALL if small else Preset()
     out_dir = pathlib.Path(args.out or os.path.join("experiments", "results", "matrix"))
@@ -535,6 +538,7 @@ def matrix_job(args: argparse.Namespace) -> dict:
         raw = checkpoint.results(plan, _LIKE)
         summary = summarise_pair(setup, raw)
         summary["wall_s"] = checkpoint.add_wall(plan.wall_s, wall)
+        summary["seeds"] = plan.seeds.tolist()  # of per_seed_control_steps (rbmtransfer.compare)
         walls[setup.pair] = summary["wall_s"].get("total", 0.0)
         out_dir.mkdir(parents=True, exist_ok=True)
         checkpoint.write_final(plan, {"pair": setup.pair, **summary})
@@ -548,4 +552,4 @@ def matrix_job(args: argparse.Namespace) -> dict:
            "wall_s": {"per_pair": walls, "total": sum(walls.values()),
                       "this_run": time.perf_counter() - t0}}
     res["plots"] = plot(res, out_dir)
-    return write_results(res, out_dir / "matrix.json", _report, args)
+    return write_results(res, out_dir / "matrix.json", _report, args, reference=reference)

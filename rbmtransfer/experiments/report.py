@@ -4,17 +4,22 @@ Every `rbmtransfer run ...` job summarises per-seed NumPy arrays with `stat` (me
 Student-t half-width over the leading seed axis), makes them JSON-able with `clean` (NaN and
 inf become null), writes the result with `write_results` (which adds the run's
 `environment`) and prints table cells with `fmt`.
+
+`--compare REFERENCE.json` (`rbmtransfer.compare`): a job reads the reference with
+`read_reference` before any computation and hands it to `write_results`, which stores the
+comparison under `comparison` in the result and prints its verdict as the last line.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import pathlib
+import sys
 from typing import Callable
 
 import numpy as np
 
-from rbmtransfer import sweep
+from rbmtransfer import compare, sweep
 from rbmtransfer.environment import environment_info
 from rbmtransfer.experiments import checkpoint
 
@@ -52,16 +57,58 @@ def fmt(mean, ci95) -> str:
     return f"{mean:.1f}" + ("" if ci95 is None else f"+-{ci95:.1f}")
 
 
+def read_reference(args: argparse.Namespace, experiment: str) -> dict | None:
+    """The `--compare` reference of a run of `experiment`, read and checked now (None
+    without `--compare`), so that a bad reference fails before any computation.
+
+    Raises:
+        ValueError: a missing, unreadable or unknown file, one of another experiment or
+            of other sizes (`--small`), or fewer than 2 seeds asked for.
+    """
+    path = getattr(args, "compare", None)
+    if not path:
+        return None
+    try:
+        ref = compare.load_result(path)
+    except ValueError as err:
+        raise ValueError(f"--compare {err}") from None
+    got = compare.experiment_of(ref)
+    if got != experiment:
+        raise ValueError(f"--compare {path}: is a result of {got}, expected one of {experiment}")
+    small, ref_small = bool(getattr(args, "small", False)), compare.small_of(ref)
+    if ref_small is not None and ref_small != small:
+        size = lambda s: "--small" if s else "full-size"
+        raise ValueError(f"--compare {path}: is a {size(ref_small)} result and this run is "
+                         f"{size(small)}: expected a result of the same sizes")
+    if getattr(args, "seeds", None) is not None and args.seeds < 2:
+        raise ValueError(f"--compare needs at least 2 seeds for an interval, got --seeds "
+                         f"{args.seeds}")
+    return ref
+
+
 def write_results(res: dict, path: pathlib.Path, report: Callable[[dict], str],
-                  args: argparse.Namespace, plan: checkpoint.Plan | None = None) -> dict:
+                  args: argparse.Namespace, plan: checkpoint.Plan | None = None,
+                  reference: dict | None = None) -> dict:
     """Writes a job's result JSON (beside its plots), prints `report(res)` unless --quiet or
     --json, and returns `res` with its "json" path and "environment" (`environment_info()`,
     this process's; shared by every `run` job).
 
     With the run's `plan` (`rbmtransfer.experiments.checkpoint`), the file also holds the
     per-seed results and replaces the run's partial file; either way it is written to a
-    temporary file and renamed, so a previous result is replaced only by a complete one."""
+    temporary file and renamed, so a previous result is replaced only by a complete one.
+
+    With a `reference` (`read_reference`), `res["comparison"]` is
+    `compare.compare_results(res, reference)`, written with the result, and its verdict is
+    printed last (on stderr with --json, whose stdout is the JSON alone; also with --quiet).
+    A comparison that cannot be made raises ValueError after the result is written."""
     res["environment"] = environment_info()
+    failed = None
+    if reference is not None:
+        try:
+            res["comparison"] = compare.compare_results(
+                res, reference, new_name=str(path), reference_name=str(args.compare))
+        except ValueError as err:
+            failed = err
     if plan is None:
         checkpoint.write_json(path, json.dumps(res, indent=1))
     else:
@@ -70,4 +117,10 @@ def write_results(res: dict, path: pathlib.Path, report: Callable[[dict], str],
     if not (args.quiet or args.json):
         print(report(res))
         print(f"\nwrote {path} and {', '.join(res['plots'])}")
+    if failed is not None:
+        raise ValueError(f"--compare {args.compare}: {failed} (the results are written to "
+                         f"{path})")
+    if reference is not None:
+        print(compare.format_verdict(res["comparison"]),
+              file=sys.stderr if args.json else sys.stdout)
     return res

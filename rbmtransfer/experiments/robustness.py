@@ -56,7 +56,7 @@ from rbmtransfer.experiments import preset as figures_preset
 from rbmtransfer.experiments.offline import solve_sets
 from rbmtransfer.experiments.progress import ChunkClock, heartbeat
 from rbmtransfer.experiments.progress import bar as progress_bar
-from rbmtransfer.experiments.report import clean, fmt, stat, write_results
+from rbmtransfer.experiments.report import clean, fmt, read_reference, stat, write_results
 from rbmtransfer.rl import sarsa
 
 Array = jax.Array
@@ -457,7 +457,8 @@ def robustness_job(args: argparse.Namespace) -> dict:
     experiments/results/robustness_<source>/), `--json`, `--quiet`, `--small` (tiny sizes, a
     smoke run, not the paper's experiment), `--chunk K` (seeds per compiled call; default
     `default_chunk`), `--resume` (continue from `robustness_<source>.partial.json`, written
-    after every chunk, or add seeds to a finished result; as `figures.ip_cp_job`).
+    after every chunk, or add seeds to a finished result; as `figures.ip_cp_job`),
+    `--compare REFERENCE.json` (as `figures.ip_cp_job`).
 
     JSON layout: `samples` [n_sizes] (transferred sample counts); `target_counts`;
     `control_steps` and `lspi_iterations`: "<source>/<n_target>/<method>" ->
@@ -478,6 +479,7 @@ def robustness_job(args: argparse.Namespace) -> dict:
     for opt in ("save", "load"):
         if getattr(args, opt, None):
             raise ValueError(f"--{opt} is not supported by the robustness job")
+    reference = read_reference(args, f"robustness_{source}")  # --compare, before any work
     small = bool(getattr(args, "small", False))
     p = preset(source, small=small)
     out_dir = pathlib.Path(args.out or os.path.join("experiments", "results",
@@ -505,4 +507,4 @@ def robustness_job(args: argparse.Namespace) -> dict:
     res["seeds_from_an_earlier_run"] = n_before
     out_dir.mkdir(parents=True, exist_ok=True)
     res["plots"] = plot(res, out_dir)
-    return write_results(res, plan.path, _report, args, plan=plan)
+    return write_results(res, plan.path, _report, args, plan=plan, reference=reference)
