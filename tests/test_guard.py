@@ -1,15 +1,18 @@
 """The transfer guard (`rbmtransfer.align.guard`): it judges the transferred samples from
 target data only, refuses (or mixes) samples that never show a failure, keeps samples that
-do, decides the same under jit, vmap and eager, and is off when asked."""
+do, prefers in a tie the set that can teach, falls back to the user's own target samples,
+decides the same under jit, vmap and eager, and is off when asked."""
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import tolerance as tol
 
 from rbmtransfer import tasks, transfer
 from rbmtransfer.align import guard
+from rbmtransfer.experiments.validate import LP_CONFIG
 from rbmtransfer.mapping import Mapping
-from rbmtransfer.rl.basis import cartpole_basis
+from rbmtransfer.rl.basis import cartpole_basis, lp_pendulum_basis
 from rbmtransfer.rl.lspi import LSPIConfig
 
 CP, CPP = tasks.make("cartpole")
@@ -51,13 +54,16 @@ def test_samples_that_never_fail_are_refused_or_mixed(data, guarded):
     st = guarded.fit(jax.random.key(0), confined, tgt)
     out, dec = guarded.decide(jax.random.key(1), st, confined)
     assert int(dec.choice) != 0
-    assert float(dec.terminal_fraction[0]) == 0.0
+    tol.exact(dec.terminal_fraction[0], 0.0)
     assert float(dec.terminal_fraction[int(dec.choice)]) > 0.0
     ret = np.asarray(dec.model_returns)
     assert ret[int(dec.choice)] > 1.1 * ret[0]
-    np.testing.assert_array_equal(np.asarray(out),
-                                  np.asarray(guarded.candidates(jax.random.key(1), st,
-                                                                confined)[int(dec.choice)]))
+    # Cart-Pole rewards spread (cos theta): the model returns decided, not the teaching rule.
+    assert bool(dec.teaches[0]) and int(dec.rule) == 0
+    # The same sets from the candidates' own program (model episodes: chains of up to 200
+    # model steps, each a few roundings).
+    tol.same_math(out, guarded.candidates(jax.random.key(1), st, confined)[int(dec.choice)],
+                  terms=2000)
     words = guard.describe_guard(dec)
     assert "REFUSED" in words and "never shows the learner a failure" in words
 
@@ -68,8 +74,9 @@ def test_samples_that_cover_the_failures_are_used_as_they_are(data, guarded):
     out, dec = guarded.decide(jax.random.key(1), st, covering)
     assert float(dec.terminal_fraction[0]) > 0.02
     assert int(dec.choice) == 0, guard.describe_guard(dec)
-    np.testing.assert_array_equal(np.asarray(out), np.asarray(covering))
-    assert "kept the transferred set" in guard.describe_guard(dec)
+    tol.exact(out, covering)
+    words = guard.describe_guard(dec)
+    assert "kept the transferred set" in words and "never shows" not in words
 
 
 def test_same_decision_under_jit_vmap_and_eager(data, guarded):
@@ -84,9 +91,9 @@ def test_same_decision_under_jit_vmap_and_eager(data, guarded):
         _, eager = guarded.decide(keys[i], st, src[i])
         _, jit = jitted(keys[i], st, src[i])
         for other in (jit, jax.tree.map(lambda x: x[i], batched)):
-            assert int(other.choice) == int(eager.choice)
-            np.testing.assert_allclose(np.asarray(other.model_returns),
-                                       np.asarray(eager.model_returns), rtol=1e-4)
+            tol.exact(int(other.choice), int(eager.choice))
+            # LSPI's solves (246 features, 10 iterations) and 100 model steps per return.
+            tol.same_math(other.model_returns, eager.model_returns, terms=1000)
     # The two sources get different verdicts, so agreement is not a constant.
     assert int(batched.choice[0]) != 0 and int(batched.choice[1]) == 0
 
@@ -99,9 +106,9 @@ def test_guard_off_returns_the_inner_output_exactly(data):
     st = off.fit(jax.random.key(0), confined, tgt)
     key = jax.random.key(3)
     want = inner.apply(key, inner.fit(jax.random.key(0), confined, tgt), confined)
-    np.testing.assert_array_equal(np.asarray(off.apply(key, st, confined)), np.asarray(want))
+    tol.same_program(off.apply(key, st, confined), want)
     out, dec = off.decide(key, st, confined)
-    np.testing.assert_array_equal(np.asarray(out), np.asarray(want))
+    tol.same_program(out, want)
     assert not bool(dec.enabled) and int(dec.choice) == 0
     assert guard.describe_guard(dec).startswith("guard off")
 
@@ -110,9 +117,9 @@ def test_bad_inputs_are_named_before_any_compile(data, guarded, compiles):
     tgt, confined, _ = data
     k = jax.random.key(0)
     narrow, few, bad = tgt[:, :5], tgt[:10], tgt.at[3, 2].set(jnp.nan)
-    row = confined[0]
+    row, row_t = confined[0], tgt[0]
     st = guard.GuardState(jnp.zeros(()), None, tgt)
-    batch = guard.GuardDecision(*([jnp.zeros((2,))] * 9))
+    batch = guard.GuardDecision(*([jnp.zeros((2,))] * len(guard.GuardDecision._fields)))
     counter = compiles()
     cases = [
         (lambda: guard.guarded_mapping(object(), CP, CPP, LEARNER), "mapping must be a Mapping"),
@@ -133,6 +140,9 @@ def test_bad_inputs_are_named_before_any_compile(data, guarded, compiles):
         (lambda: guarded.fit(k, confined, bad),
          "target must be finite"),
         (lambda: guarded.decide(k, None, confined), "state must be the Guard"),
+        (lambda: guarded.decide(k, st, confined, narrow), r"target_samples must have shape"),
+        (lambda: guarded.decide(k, st, confined, bad), "target_samples must be finite"),
+        (lambda: guarded.apply(k, st, confined, row_t), "target_samples must be a 2-d"),
     ]
     for call, msg in cases:
         with pytest.raises(ValueError, match=msg):
@@ -144,3 +154,82 @@ def test_bad_inputs_are_named_before_any_compile(data, guarded, compiles):
     with pytest.raises(ValueError, match="describe_guard takes one seed"):
         guard.describe_guard(batch)
     assert counter.count == 0
+
+
+def _decision(returns, terminal, spread, choice, rule):
+    """A hand-built one-seed decision over the three default candidates (mixed not compared)."""
+    nan = float("nan")
+    ret = jnp.array([returns[0], nan, returns[1], returns[2]], jnp.float32)
+    term = jnp.array([terminal[0], nan, terminal[1], terminal[2]], jnp.float32)
+    std = jnp.array([spread[0], nan, spread[1], spread[2]], jnp.float32)
+    teaches = (jnp.nan_to_num(term) > 0) | (jnp.nan_to_num(std) > 1e-6)
+    return guard.GuardDecision(jnp.int32(choice), jnp.int32(rule), jnp.array(True), ret,
+                               ret, jnp.ones(4), term, std, teaches, jnp.float32(0.1),
+                               jnp.float32(0.3))
+
+
+def test_a_tie_goes_to_the_candidate_that_shows_failures():
+    # L&P's tie: equal model returns; the transferred set has no terminal row and a constant
+    # reward, the others have failures. Without the teaching rule the first would be kept.
+    ret = jnp.array([-1.0, jnp.nan, -1.0, -1.0])
+    teaches = jnp.array([False, False, True, True])
+    tol.exact([int(x) for x in guard.choose(ret, 0.1)], [0, 0])
+    tol.exact([int(x) for x in guard.choose(ret, 0.1, teaches)], [2, 1])
+    # Model episodes are kept only when they teach and the earlier ones do not.
+    tol.exact([int(x) for x in guard.choose(ret, 0.1, jnp.array([False, False, False, True]))],
+              [3, 1])
+    # A better-scoring set that cannot teach loses to one that can, even outside the tie.
+    tol.exact([int(x) for x in guard.choose(jnp.array([-1.0, jnp.nan, -50.0, -1.0]), 0.1,
+                                            teaches)], [3, 1])
+    # No candidate teaches: the model returns alone decide.
+    tol.exact([int(x) for x in guard.choose(ret, 0.1, jnp.zeros(4, bool))], [0, 0])
+    # A set with a terminal row teaches; the rule leaves the returns' choice alone.
+    tol.exact([int(x) for x in guard.choose(jnp.array([-1.0, jnp.nan, -1.0, -5.0]), 0.1,
+                                            jnp.ones(4, bool))], [0, 0])
+
+
+def test_describe_guard_says_which_rule_decided_and_never_keeps_a_set_that_cannot_fail():
+    refused = guard.describe_guard(_decision((-1, -1, -1), (0, .06, .1), (0, .2, .3), 2, 1))
+    assert "teaching rule" in refused and "used the target_data set" in refused
+    assert "the transferred set never shows the learner a failure and has no reward" in refused
+    assert "kept" not in refused
+    # IP->CP: no terminal row, but cos(theta) rewards spread; kept by the model returns.
+    kept = guard.describe_guard(_decision((150, 100, 90), (0, .02, .03), (.05, .1, .1), 0, 0))
+    assert "kept the transferred set by the model returns" in kept
+    assert "it shows no failure, but its rewards spread" in kept
+    assert "never shows the learner a failure" not in kept
+    # Nothing teaches: kept, and said so, without claiming a failure it cannot show.
+    none = guard.describe_guard(_decision((-1, -1, -1), (0, 0, 0), (0, 0, 0), 0, 0))
+    assert "kept" in none and "no candidate teaches" in none
+    assert "never shows the learner a failure" not in none
+
+
+LP, LPP = tasks.make("lp_pendulum")
+LP_LEARNER = guard.GuardLearner(lp_pendulum_basis(), LP_CONFIG)
+
+
+def test_the_fallback_on_lp_is_the_users_own_random_samples():
+    # The L&P case of the issue: transferred rows that never fail and whose reward is 0
+    # everywhere (no spread), a fit on target triplets from few environments, and the random
+    # samples a user would otherwise learn from (16 environments, as `run matrix` draws its
+    # baseline) handed in as `target_samples`.
+    k_t, k_src, k_rand = jax.random.split(jax.random.key(21), 3)
+    n = 1500
+    draw = lambda k: tasks.to_triplets(tasks.random_transitions(k, LP, LPP, n, num_envs=16),
+                                       LPP)
+    tgt, pool, baseline = draw(k_t), draw(k_src), draw(k_rand)
+    upright = pool[~np.asarray(transfer.label(pool, LP, LPP).terminated_t)][:n]
+    g = guard.guarded_mapping(IDENTITY, LP, LPP, LP_LEARNER, SETTINGS)
+    st = g.fit(jax.random.key(0), upright, tgt)
+    out, dec = g.decide(jax.random.key(1), st, upright, baseline)
+    words = guard.describe_guard(dec)
+    assert not bool(dec.teaches[0]) and int(dec.choice) != 0, words
+    assert "kept" not in words
+    share = float(jnp.mean(transfer.label(out, LP, LPP).terminated_t))
+    base = float(jnp.mean(transfer.label(baseline, LP, LPP).terminated_t))
+    assert base > 0.05   # 16 environments: episodes run long enough to fail
+    if int(dec.choice) == guard.CANDIDATES.index("target_data"):
+        tol.exact(out, baseline[:out.shape[0]])   # the no-transfer baseline itself (cut)
+    else:  # model episodes, kept only because they teach more in the model
+        assert share > 0.5 * base, words
+    tol.exact(float(dec.real_terminal_fraction) > 0, True)

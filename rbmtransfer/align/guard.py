@@ -8,7 +8,9 @@ candidate sets of the requested size from the same source rows (`CANDIDATES`;
 
 - "transferred": the inner mapping's output, as it is;
 - "mixed": a random `mix_fraction` of those rows replaced by rows of "model_episodes";
-- "target_data": the real random target triplets, in order, repeated to the size;
+- "target_data": real target triplets, in order, repeated to the size: the
+  `target_samples` handed to `decide`/`apply` where given, else the fit's random target
+  triplets;
 - "model_episodes": uniform-random-action episodes in the fitted target model, started at
   the real target states and run until the target's `terminated` (as
   `rbmtransfer.align.model_task` runs them); nothing from the source.
@@ -16,10 +18,27 @@ candidate sets of the requested size from the same source rows (`CANDIDATES`;
 Model-based policy selection: the target learner (LSPI, at most `lspi_iterations`) is
 solved on the same `n_solve` random rows of each labelled candidate; each greedy policy is
 rolled out for `horizon` steps in the fitted target model from `n_starts` real target states
-(rows of the target data), with the target's own reward and termination. The first
-candidate in `CANDIDATES` order whose mean return is within `min_gain` (relative) of the best
-is kept: ties go to the source. Only the random target triplets decide: no real rollout and
-no LSPI result on the real target.
+(rows of the target data), with the target's own reward and termination.
+
+The choice (`choose`) decides by what a set can teach first, then by the model returns. A
+labelled set *teaches* when it holds a terminal row or a reward spread (`reward_std > 1e-6 *
+(1 + |mean reward|)`, so a constant reward such as L&P's 0 everywhere has none): LSPI on a
+set with neither learns weights that say nothing (on L&P they stay exactly 0). The eligible
+candidates are the compared ones that teach, if any does, else all compared; among them the
+first in `CANDIDATES` order whose mean return is within `min_gain` (relative) of the best
+eligible return is kept (ties go to the source). So a tie of the model returns never keeps a
+set that cannot teach when another candidate can, whichever candidate it is ("model_episodes"
+included). `GuardDecision.rule` says whether the teaching rule changed the choice.
+
+The fallback is no worse than not transferring. With `target_samples` (the real target
+samples the user has at the transfer's budget, e.g. the random samples they would otherwise
+learn from), a refusal to "target_data" hands the learner exactly those samples: the
+no-transfer baseline itself, so the guarded set can lose to it only through a kept
+"transferred" or "model_episodes" set. Without them, "target_data" is the fit's random target
+triplets, which should then be drawn the way the user would draw their random samples (on
+L&P from few environments, so that episodes run long enough to fail; `rbmtransfer run
+matrix` hands in its `random` row). Only target data decides: no real rollout and no LSPI
+result on the real target.
 
 The model is fitted on the random target triplets and is trusted inside the box of their
 states (`RidgeDynamics.low`/`high`); outside it the polynomial extrapolates (and is clipped
@@ -48,6 +67,7 @@ from rbmtransfer._checks import (
 from rbmtransfer.align import statemap as sm
 from rbmtransfer.align.adapter import min_target_rows
 from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics, ridge_dynamics
+from rbmtransfer.guard_settings import GuardLearner, GuardSettings
 from rbmtransfer.mapping import Mapping
 from rbmtransfer.rl.lspi import LSPIConfig, check_basis, check_config, lspi
 from rbmtransfer.rl.policy import greedy_policy
@@ -58,44 +78,6 @@ Array = jax.Array
 # model's own (on IP->L&P dev seed 501 model episodes and real data tied in the model, and
 # gave 6 and 3000 real steps).
 CANDIDATES = ("transferred", "mixed", "target_data", "model_episodes")
-
-
-class GuardLearner(NamedTuple):
-    """The target's learner: LSPI on `basis` with `config` (its validated setting, e.g.
-    `cartpole_basis()`, `LSPIConfig(gamma=0.95)`; L&P: ridge 1e-8, solver "qr")."""
-    basis: Any
-    config: LSPIConfig
-
-
-class GuardSettings(NamedTuple):
-    """Static settings of `guarded_mapping` (hashable).
-
-    Attributes:
-        enabled: False: `apply` returns the inner mapping's output exactly.
-        n_solve: rows of each candidate LSPI is solved on (a random subset, the same rows of
-          each; bounds the cost).
-        lspi_iterations: the guard's LSPI iteration cap (replaces `config.max_iterations`).
-        n_starts: real target states each policy is rolled out from in the model.
-        horizon: model steps per rollout (200 and `min_gain` 0.1: on dev seeds 500-502 they
-          kept IP->CP's transferred set and refused L&P->CP's and IP->L&P's, 9 of 9).
-        candidates: the candidates compared, in `CANDIDATES` order with "transferred"
-          first ("mixed" is opt-in: on IP->CP dev seeds 500-502 the search's samples mixed
-          with model episodes gave 398-691 real steps against 2070-2422, unseen by the model).
-        model_envs: episodes run side by side for "model_episodes" (few, so that they run
-          long enough to fail: 256 episodes of 1000 rows in all stop 4 steps from the start).
-        mix_fraction: share of the "mixed" set's rows taken from "model_episodes".
-        min_gain: a candidate replaces an earlier one only if its model return beats it by
-          more than `min_gain` times the largest absolute return.
-    """
-    enabled: bool = True
-    n_solve: int = 2000
-    lspi_iterations: int = 10
-    n_starts: int = 32
-    horizon: int = 200
-    candidates: tuple = ("transferred", "target_data", "model_episodes")
-    model_envs: int = 16
-    mix_fraction: float = 0.5
-    min_gain: float = 0.1
 
 
 class GuardState(NamedTuple):
@@ -116,6 +98,9 @@ class GuardDecision(NamedTuple):
 
     Attributes:
         choice: [] int32 index into `CANDIDATES`.
+        rule: [] int32, what decided (`choose`): 0 the model returns (the same choice as
+          without the teaching rule); 1 the teaching rule (it excluded a set with no terminal
+          row and no reward spread that the returns alone would have kept).
         enabled: [] bool, False when the guard is off (then only the coverage is filled).
         model_returns: [4] mean return of each candidate's greedy policy in the model (NaN
           for a candidate not in `settings.candidates`; so are the next two).
@@ -123,25 +108,29 @@ class GuardDecision(NamedTuple):
         rollout_in_box: [4] share of those steps inside the model's data box.
         terminal_fraction: [4] share of terminal rows in each candidate set.
         reward_std: [4] standard deviation of each set's rewards.
-        real_terminal_fraction: [] the same for the real random target triplets.
+        teaches: [4] bool, the set holds a terminal row or a reward spread (`choose`).
+        real_terminal_fraction: [] the same for the real target triplets ("target_data").
         real_reward_std: [] likewise.
     """
     choice: Array
+    rule: Array
     enabled: Array
     model_returns: Array
     model_steps: Array
     rollout_in_box: Array
     terminal_fraction: Array
     reward_std: Array
+    teaches: Array
     real_terminal_fraction: Array
     real_reward_std: Array
 
 
 class GuardedMapping(NamedTuple):
-    """A `Mapping` (`name`, `fit`, `apply`) plus `decide(key, state, source) -> (triplets
-    [p, 2dt+1], GuardDecision)` (`apply` is `decide(...)[0]`) and `candidates(key, state,
-    source) -> [4, p, 2dt+1]`, the sets `decide` chose from. `.mapping` is the plain
-    `Mapping`."""
+    """A `Mapping` (`name`, `fit`, `apply`) plus `decide(key, state, source,
+    target_samples=None) -> (triplets [p, 2dt+1], GuardDecision)` (`apply` is
+    `decide(...)[0]`) and `candidates(key, state, source, target_samples=None) -> [4, p,
+    2dt+1]`, the sets `decide` chose from. `target_samples` [k, 2dt+1]: the real target
+    triplets the user has (module docstring). `.mapping` is the plain `Mapping`."""
     name: str
     fit: Callable
     apply: Callable
@@ -177,24 +166,60 @@ def check_settings(st: GuardSettings) -> GuardSettings:
     return st._replace(candidates=cands)
 
 
-def _coverage(tr) -> tuple[Array, Array]:
-    """([] share of terminal rows, [] reward standard deviation) of labelled `Transitions`."""
-    return jnp.mean(tr.terminated_t.astype(jnp.float32)), jnp.std(tr.r_t)
+# A reward spread below this (relative to 1 + |mean reward|) is float noise on a constant.
+SPREAD_RTOL = 1e-6
 
 
-def choose(returns: Array, min_gain: float) -> Array:
-    """[] int32: the first candidate whose return [c] is within `min_gain * max|returns|` of
-    the best (ties go to the earlier, more source-informed candidate); NaN: not compared.
+def _coverage(tr) -> tuple[Array, Array, Array]:
+    """([] share of terminal rows, [] reward standard deviation, [] bool teaches) of labelled
+    `Transitions`: it teaches when it holds a terminal row or a reward spread."""
+    term = jnp.mean(tr.terminated_t.astype(jnp.float32))
+    std = jnp.std(tr.r_t)
+    spread = std > SPREAD_RTOL * (1.0 + jnp.abs(jnp.mean(tr.r_t)))
+    return term, std, (term > 0) | spread
 
-    >>> int(choose(jnp.array([26.0, 190.0, 200.0]), 0.1)), int(choose(jnp.array(
-    ...     [195.0, jnp.nan, 200.0]), 0.1))
-    (1, 0)
+
+def _first_within(returns: Array, eligible: Array, min_gain: float) -> Array:
+    """[] int32: the first eligible candidate within `min_gain * max|returns|` of the best
+    eligible return (the scale is over every compared candidate)."""
+    used = ~jnp.isnan(returns)
+    best = jnp.max(jnp.where(eligible, returns, -jnp.inf))
+    tol = min_gain * jnp.max(jnp.where(used, jnp.abs(returns), 0.0)) + 1e-6
+    return jnp.argmax(eligible & (returns >= best - tol)).astype(jnp.int32)
+
+
+def choose(returns: Array, min_gain: float, teaches: Array | None = None
+           ) -> tuple[Array, Array]:
+    """(choice [] int32, rule [] int32): which candidate to keep, and what decided.
+
+    Args:
+        returns: [c] model returns; NaN: not compared.
+        min_gain: a later candidate replaces an earlier one only if it beats it by more than
+          `min_gain * max|returns|`.
+        teaches: [c] bool, the set holds a terminal row or a reward spread (None: all do).
+
+    Eligible are the compared candidates that teach, if any does, else all compared (so a set
+    that cannot teach is kept only when none can). Among them the first (ties go to the
+    earlier, more source-informed candidate) whose return is within the tolerance of the best
+    eligible return. `rule` is 1 where the teaching rule changed the choice of the returns
+    alone, else 0.
+
+    Worked by hand: returns 26, 190, 200 keep the second (within 20 of 200); 195, -, 200 keep
+    the first; a tie -1, -1, -1 where the first set teaches nothing keeps the second (rule 1).
+
+    >>> [tuple(map(int, choose(jnp.array(r), 0.1, t))) for r, t in [
+    ...     ([26.0, 190.0, 200.0], None), ([195.0, jnp.nan, 200.0], None),
+    ...     ([-1.0, -1.0, -1.0], jnp.array([False, True, True]))]]
+    [(1, 0), (0, 0), (1, 1)]
     """
     used = ~jnp.isnan(returns)
-    best = jnp.max(jnp.where(used, returns, -jnp.inf))
-    tol = min_gain * jnp.max(jnp.where(used, jnp.abs(returns), 0.0)) + 1e-6
-    ok = used & (returns >= best - tol)
-    return jnp.argmax(ok).astype(jnp.int32)
+    plain = _first_within(returns, used, min_gain)
+    if teaches is None:
+        return plain, jnp.int32(0)
+    good = used & teaches
+    eligible = jnp.where(jnp.any(good), good, used)
+    choice = _first_within(returns, eligible, min_gain)
+    return choice, (choice != plain).astype(jnp.int32)
 
 
 def _step(model: DynamicsModel, mstate: RidgeDynamics, s: Array, a: Array) -> Array:
@@ -306,43 +331,54 @@ def _judge(g: _Guard, sets, mstate: RidgeDynamics, starts: Array):
     return judge(sets, mstate, starts)
 
 
-def _candidates(g: _Guard, key: Array, state: GuardState, out: Array) -> Array:
-    """[4, n, width] the candidate sets (`CANDIDATES`) around the transferred `out` [n, width]."""
+def _real(state: GuardState, target_samples: Array | None) -> Array:
+    """[k, width] the real target triplets of "target_data": the user's, else the fit's."""
+    return state.target_data if target_samples is None else target_samples
+
+
+def _candidates(g: _Guard, key: Array, state: GuardState, out: Array,
+                target_samples: Array | None = None) -> Array:
+    """[4, n, width] the candidate sets (`CANDIDATES`) around the transferred `out` [n, width]
+    ("target_data" from `target_samples` [k, width] where given)."""
     n = out.shape[0]
     k_fb, k_mix = jax.random.split(jax.random.fold_in(key, 0), 2)
     fallback = model_episodes(k_fb, g.model, state.model, g.target, g.target_params,
                               state.target_data, n, g.settings.model_envs)
     take = jax.random.permutation(k_mix, n) < round(g.settings.mix_fraction * n)
     mixed = jnp.where(take[:, None], fallback, out)
-    real = sm.tile_rows(state.target_data, n)
+    real = sm.tile_rows(_real(state, target_samples), n)
     cands = jnp.stack([out, mixed, real, fallback])
     chex.assert_shape(cands, (len(CANDIDATES), n, g.width))
     return cands
 
 
-def _decide(g: _Guard, key: Array, state: GuardState, out: Array):
+def _decide(g: _Guard, key: Array, state: GuardState, out: Array,
+            target_samples: Array | None = None):
     """(the kept set [n, width], `GuardDecision`) for the transferred `out` [n, width]."""
     st = g.settings
-    real_term, real_std = _coverage(g.label(state.target_data))
+    real_term, real_std, _ = _coverage(g.label(_real(state, target_samples)))
     nan = jnp.full((len(CANDIDATES),), jnp.nan, jnp.float32)
     if not st.enabled:
-        term, std = _coverage(g.label(out))
-        return out, GuardDecision(jnp.int32(0), jnp.array(False), nan, nan, nan,
-                                  nan.at[0].set(term), nan.at[0].set(std), real_term, real_std)
-    cands = _candidates(g, key, state, out)
+        term, std, teach = _coverage(g.label(out))
+        teaches = jnp.zeros((len(CANDIDATES),), bool).at[0].set(teach)
+        return out, GuardDecision(jnp.int32(0), jnp.int32(0), jnp.array(False), nan, nan, nan,
+                                  nan.at[0].set(term), nan.at[0].set(std), teaches, real_term,
+                                  real_std)
+    cands = _candidates(g, key, state, out, target_samples)
     n, m = out.shape[0], state.target_data.shape[0]
     k_rows, k_starts = jax.random.split(jax.random.fold_in(key, 1), 2)
     sets = jax.vmap(g.label)(cands)
-    term, std = jax.vmap(_coverage)(sets)
+    term, std, teaches = jax.vmap(_coverage)(sets)
     used = np.flatnonzero([c in st.candidates for c in CANDIDATES])
     rows = jax.random.permutation(k_rows, n)[:min(n, st.n_solve)]
     sub = jax.tree.map(lambda x: x[used][:, rows], sets)
     pick = jax.random.choice(k_starts, m, (st.n_starts,), replace=m < st.n_starts)
     starts = state.target_data[pick, :g.target.state_dim]
     returns, steps, in_box = (nan.at[used].set(x) for x in _judge(g, sub, state.model, starts))
-    choice = choose(returns, st.min_gain)
-    return cands[choice], GuardDecision(choice, jnp.array(True), returns, steps, in_box,
-                                        term, std, real_term, real_std)
+    # Coverage is measured on the whole set, which is what the learner is handed.
+    choice, rule = choose(returns, st.min_gain, teaches)
+    return cands[choice], GuardDecision(choice, rule, jnp.array(True), returns, steps, in_box,
+                                        term, std, teaches, real_term, real_std)
 
 
 def _check_state(state) -> None:
@@ -352,16 +388,20 @@ def _check_state(state) -> None:
 
 
 def _checked(g: _Guard, core: Callable) -> Callable:
-    """`run(key, state, source)`: host checks, the inner mapping's apply, then `core(g,
-    guard_key, state, transferred)`, jitted (under an outer `vmap` too: one batched program)."""
+    """`run(key, state, source, target_samples=None)`: host checks, the inner mapping's
+    apply, then `core(g, guard_key, state, transferred, target_samples)`, jitted (under an
+    outer `vmap` too: one batched program)."""
     core_jit = _runtime.jit(lambda *a: core(g, *a))
     min_rows = min_target_rows(g.target.state_dim)
 
-    def run(key, state, src):
+    def run(key, state, src, target_samples=None):
         _check_state(state)
         src = check_array("source", src, ndim=2, min_len=1)
         check_array("state.target_data", state.target_data, ndim=2, shape=(None, g.width),
                     min_len=min_rows)
+        if target_samples is not None:
+            target_samples = check_array("target_samples", target_samples, ndim=2,
+                                         shape=(None, g.width), min_len=1)
         # The inner mapping gets the key as it is (and runs as it would alone), so the
         # transferred candidate is its own output; the guard's streams use a fold of it.
         guard_key = jax.random.fold_in(check_key("key", key), 0x6A2D)
@@ -370,7 +410,7 @@ def _checked(g: _Guard, core: Callable) -> Callable:
             raise ValueError(f"mapping {g.name!r}: the inner mapping's apply returned shape "
                              f"{tuple(out.shape)}, expected ({src.shape[0]}, {g.width}) "
                              "target triplets")
-        return core_jit(guard_key, state, out)
+        return core_jit(guard_key, state, out, target_samples)
     return run
 
 
@@ -407,13 +447,14 @@ def guarded_mapping(mapping, target, target_params, learner: GuardLearner,
 
     Returns:
         `GuardedMapping`: `fit(key, source [m, ws], target [n, 2dt+1]) -> GuardState`,
-        `apply(key, state, source [p, ws]) -> [p, 2dt+1]`, `decide(...) -> (triplets,
-        GuardDecision)`.
+        `apply(key, state, source [p, ws], target_samples=None) -> [p, 2dt+1]`,
+        `decide(...) -> (triplets, GuardDecision)`; `target_samples` [k, 2dt+1]: real target
+        triplets at the transfer's budget for the "target_data" fallback (module docstring).
 
     Raises:
         ValueError: (at once) a bad mapping, task, params, learner or settings; (in `fit`
-          and `decide`, before any compile) target triplets of the wrong width or too few,
-          non-finite values, a bad key, a state not from `fit`.
+          and `decide`, before any compile) target triplets or `target_samples` of the wrong
+          width or too few, non-finite values, a bad key, a state not from `fit`.
     """
     if not all(callable(getattr(mapping, f, None)) for f in ("fit", "apply")):
         raise ValueError(f"mapping must be a Mapping with callable fit and apply, got "
@@ -426,18 +467,22 @@ def guarded_mapping(mapping, target, target_params, learner: GuardLearner,
                ridge_dynamics() if model is None else model, num_actions, name)
     decide = _checked(g, _decide)
 
-    def apply(key, state, src):
+    def apply(key, state, src, target_samples=None):
         if not g.settings.enabled:
             _check_state(state)
             return mapping.apply(key, state.inner, src)
-        return decide(key, state, src)[0]
+        return decide(key, state, src, target_samples)[0]
 
     return GuardedMapping(name=name, fit=_fit(g), apply=apply, decide=decide,
                           candidates=_checked(g, _candidates))
 
 
 def describe_guard(decision: GuardDecision) -> str:
-    """The guard's decision and its reasons in plain words (host side, one seed)."""
+    """The guard's decision and its reasons in plain words (host side, one seed).
+
+    It says which rule decided (`GuardDecision.rule`), and never says that the guard kept a
+    set together with "it never shows the learner a failure": a kept set with no terminal row
+    either has a reward spread or no candidate teaches, and is worded as such."""
     d = jax.tree.map(np.asarray, decision)
     if d.choice.ndim:
         raise ValueError(f"describe_guard takes one seed's decision, got a choice of shape "
@@ -445,24 +490,45 @@ def describe_guard(decision: GuardDecision) -> str:
     pct = lambda x: f"{100 * float(x):.1f}%"
     cover = (f"the transferred set holds {pct(d.terminal_fraction[0])} terminal rows and reward "
              f"spread {float(d.reward_std[0]):.3g}, against {pct(d.real_terminal_fraction)} and "
-             f"{float(d.real_reward_std):.3g} in the real random target samples")
+             f"{float(d.real_reward_std):.3g} in the real target samples")
     model_term = d.terminal_fraction[CANDIDATES.index("model_episodes")]
     if bool(d.enabled):
         cover += f" and {pct(model_term)} terminal rows in the model episodes"
     can_fail = float(d.real_terminal_fraction) > 0 or (bool(d.enabled) and model_term > 0)
-    if float(d.terminal_fraction[0]) == 0 and can_fail:
+    c = int(d.choice)
+    no_failure = float(d.terminal_fraction[0]) == 0 and can_fail
+    if no_failure and not (bool(d.enabled) and c == 0):
         cover += ": it never shows the learner a failure"
     if not bool(d.enabled):
         return f"guard off: the transferred set is used as it is ({cover})."
-    c = int(d.choice)
     used = [i for i in range(len(CANDIDATES)) if not np.isnan(d.model_returns[i])]
     rets = ", ".join(f"{CANDIDATES[i]} {float(d.model_returns[i]):.3g}" for i in used)
     box = ", ".join(f"{CANDIDATES[i]} {100 * float(d.rollout_in_box[i]):.0f}%" for i in used)
     trust = f"the rollouts' steps inside the model's data box (where it is trusted): {box}"
-    if c == 0:
-        verdict = ("guard kept the transferred set: in the fitted target model its policy "
-                   "does as well as any candidate's")
+    mute = [CANDIDATES[i] for i in used if not bool(d.teaches[i])]
+    some_teach = any(bool(d.teaches[i]) for i in used)
+    if int(d.rule) == 1:
+        sets = " and ".join(f"the {m} set" for m in mute)
+        verb = "never shows" if len(mute) == 1 else "never show"
+        have = "has" if len(mute) == 1 else "have"
+        why = (f"by the teaching rule: {sets} {verb} the learner a failure and {have} no "
+               f"reward spread, and another candidate does, so in a tie of the model returns "
+               f"(within min_gain) the guard passed it over")
+        verdict = (f"guard kept the transferred set {why}" if c == 0 else
+                   f"guard REFUSED the transferred set and used the {CANDIDATES[c]} set {why}")
+    elif c == 0:
+        verdict = ("guard kept the transferred set by the model returns: in the fitted target "
+                   "model its policy does as well as any candidate's")
+        if no_failure:
+            verdict += (
+                f"; it shows no failure, but its rewards spread (std "
+                f"{float(d.reward_std[0]):.3g}), so LSPI can still rank its states"
+                if bool(d.teaches[0]) else
+                "; it shows no failure and no reward spread, but neither does any candidate")
     else:
-        verdict = (f"guard REFUSED the transferred set and used the {CANDIDATES[c]} set: in the "
-                   f"fitted target model the transferred set's policy does worse")
+        verdict = (f"guard REFUSED the transferred set and used the {CANDIDATES[c]} set by the "
+                   f"model returns: in the fitted target model the transferred set's policy "
+                   f"does worse")
+    if not some_teach:
+        verdict += " (no candidate teaches: the model returns alone decided)"
     return f"{verdict} (mean model returns: {rets}); {cover}; {trust}."
