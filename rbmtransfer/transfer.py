@@ -16,7 +16,9 @@ The pieces, each jittable and composable in user code:
    sample counts from one padded set without recompiling.
 
 `algorithm1(...)` composes 1-5 for one seed and one mapping: one jittable function of the key
-(vmap it over seeds, e.g. with `rbmtransfer.sweep.run`). `transition_fidelity` is a
+(vmap it over seeds, e.g. with `rbmtransfer.sweep.run`). It wraps the mapping in the transfer
+guard (`rbmtransfer.align.guarded_mapping`) unless asked not to (`guard=None`: the paper's
+Algorithm 1 as it is). `transition_fidelity` is a
 diagnostic only (never used for learning): how far each transferred `s'` lies from the target
 task's true dynamics applied to the transferred `(s, a)`.
 
@@ -34,6 +36,7 @@ import numpy as np
 
 from rbmtransfer import _checks
 from rbmtransfer import tasks as _tasks
+from rbmtransfer.guard_settings import GuardSettings
 from rbmtransfer.mapping import Mapping
 from rbmtransfer.rl.lspi import lspi
 from rbmtransfer.tasks import Task, Transitions
@@ -265,21 +268,32 @@ class Algorithm1Result(NamedTuple):
         mapping_state: the fitted mapping's state.
         transitions: the transferred target `Transitions` [n_transfer].
         lspi: `rbmtransfer.rl.lspi.LSPIResult` of LSPI on them.
+        decision: the guard's `rbmtransfer.align.GuardDecision` (None when unguarded).
     """
     mapping_state: Any
     transitions: Transitions
     lspi: Any
+    decision: Any = None
 
 
 def algorithm1(key: Array, source: Task, source_params, target: Task, target_params,
                mapping: Mapping, policy: Callable[[Any, Array], Array], policy_params: Any,
                basis, lspi_config, *,
                n_source_random: int = 3000, n_target_random: int = 2000,
-               n_transfer: int = 5000) -> Algorithm1Result:
+               n_transfer: int = 5000,
+               guard: GuardSettings | None = GuardSettings()) -> Algorithm1Result:
     """Paper Algorithm 1 for one seed: one jittable function of `key` (vmap it over seeds).
 
     Random source/target triplets -> `mapping.fit` -> `n_transfer` source transitions under
     the greedy source `policy` -> `mapping.apply`, snap, label -> LSPI from zero weights.
+
+    Guarded by default: `mapping` is wrapped in `guarded_mapping(mapping, target,
+    target_params, GuardLearner(basis, lspi_config), guard)` (a mapping that is already a
+    `GuardedMapping` is used as it is, with `guard=None` too), so the learner gets the transferred set only where
+    the guard keeps it, else the target's random triplets or model episodes. The guard gets
+    no `target_samples`: its "target_data" fallback is the `n_target_random` random target
+    triplets the fit learns from (auto-reset episodes of `random_triplets`' environments).
+    `guard=None` is the paper's unguarded Algorithm 1.
 
     Args:
         key: PRNG key.
@@ -293,9 +307,10 @@ def algorithm1(key: Array, source: Task, source_params, target: Task, target_par
         lspi_config: `rbmtransfer.rl.lspi.LSPIConfig`.
         n_source_random, n_target_random: random triplets the mapping learns from (static).
         n_transfer: transferred samples (static).
+        guard: `rbmtransfer.align.GuardSettings` of the guard (static), or None: no guard.
 
     Returns:
-        `Algorithm1Result`.
+        `Algorithm1Result` (`decision`: the guard's, None when unguarded).
 
     >>> from rbmtransfer.baselines import hand_coded_mapping
     >>> from rbmtransfer.rl.basis import cartpole_basis
@@ -305,18 +320,36 @@ def algorithm1(key: Array, source: Task, source_params, target: Task, target_par
     >>> run = jax.jit(lambda k: algorithm1(
     ...     k, ip, ipp, cp, cpp, hand_coded_mapping(), lambda _, s: (s[0] + .3 * s[1] < 0) * 1,
     ...     None, cartpole_basis(), LSPIConfig(gamma=0.95), n_source_random=50,
-    ...     n_target_random=50, n_transfer=200))
+    ...     n_target_random=80, n_transfer=200))
     >>> res = run(jax.random.key(0))
-    >>> res.transitions.s_t.shape, res.lspi.weights.shape
-    ((200, 4), (246,))
+    >>> res.transitions.s_t.shape, res.lspi.weights.shape, res.decision.choice.shape
+    ((200, 4), (246,), ())
     """
-    k_s, k_t, k_fit, k_pol, k_map = jax.random.split(_checks.check_key("key", key), 5)
+    key = _checks.check_key("key", key)
+    if guard is not None:
+        # Imported here: the guard imports this module.
+        from rbmtransfer.align import guard as _guard
+
+        if not isinstance(guard, GuardSettings):
+            raise ValueError(f"guard must be a GuardSettings or None (unguarded), got "
+                             f"{type(guard).__name__}")
+        if not isinstance(mapping, _guard.GuardedMapping):
+            mapping = _guard.guarded_mapping(mapping, target, target_params,
+                                             _guard.GuardLearner(basis, lspi_config), guard)
+    k_s, k_t, k_fit, k_pol, k_map = jax.random.split(key, 5)
     src = random_triplets(k_s, source, source_params, n_source_random)
     tgt = random_triplets(k_t, target, target_params, n_target_random)
     state = mapping.fit(k_fit, src, tgt)
     greedy = policy_transitions(k_pol, source, source_params, policy, policy_params,
                                 n_transfer)
-    mapped = transfer(k_map, mapping, state, _tasks.to_triplets(greedy, source_params),
-                      target, target_params)
+    src_greedy = _tasks.to_triplets(greedy, source_params)
+    decision, decide = None, getattr(mapping, "decide", None)
+    if callable(decide):
+        # A guarded mapping's apply is its decide's set: decide once, keep the decision.
+        kept, decision = decide(k_map, state, src_greedy)
+        mapped = label(kept, target, target_params)
+    else:
+        mapped = transfer(k_map, mapping, state, src_greedy, target, target_params)
     num_actions = int(np.shape(target_params.action_values)[0])
-    return Algorithm1Result(state, mapped, lspi(mapped, basis, num_actions, lspi_config))
+    return Algorithm1Result(state, mapped, lspi(mapped, basis, num_actions, lspi_config),
+                            decision)

@@ -3,6 +3,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import tolerance as tol
 
 from rbmtransfer import tasks, transfer
 from rbmtransfer.baselines import hand_coded_mapping
@@ -42,9 +43,10 @@ def test_transferred_samples_are_target_samples_under_jit(key):
     assert tr.a_tm1.shape == (300,) and tr.a_tm1.dtype == jnp.int32
     assert set(np.unique(np.asarray(tr.a_tm1))) <= {0, 1, 2}
     want_r = jax.vmap(CP.reward, in_axes=(0, 0, 0, None))(tr.s_tm1, tr.a_tm1, tr.s_t, CPP)
-    np.testing.assert_array_equal(np.asarray(tr.r_t), np.asarray(want_r))
+    # The labels against the task's reward outside jit: cos(theta), a few roundings.
+    tol.same_math(tr.r_t, want_r, terms=tol.MIN_TERMS)
     want_term = jax.vmap(CP.terminated, in_axes=(0, None))(tr.s_t, CPP)
-    np.testing.assert_array_equal(np.asarray(tr.terminated_t), np.asarray(want_term))
+    tol.exact(tr.terminated_t, want_term)
     assert not np.asarray(tr.truncated_t).any()
     # The hand-coded map: cart at rest, pole angle copied, force opposite to the torque.
     assert np.all(np.asarray(tr.s_tm1[:, :2]) == 0)
@@ -67,25 +69,25 @@ def test_label_snaps_actions_and_uses_target_reward():
                       [0., 0., 0.1, 0., -40.0, 3.0, 0., 0.0, 0.]])
     tr = transfer.label(rows, CP, CPP)
     assert tr.a_tm1.tolist() == [2, 1, 0]
-    np.testing.assert_allclose(np.asarray(tr.r_t), np.cos([0.2, 0.3, 0.0]), rtol=1e-6)
+    tol.same_math(tr.r_t, np.cos([0.2, 0.3, 0.0]), terms=tol.MIN_TERMS)
     assert tr.terminated_t.tolist() == [False, True, True]   # 0.3 rad > 12 deg; |x| > 2.4
 
 
 def test_policy_transitions_same_key_same_samples_and_shuffled_rows(key):
     a, b = greedy_ip(key, 200), greedy_ip(key, 200)
-    for x, y in zip(a, b):
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    tol.same_program(a, b)
     # Greedy balancing keeps the pendulum upright: reward +1 on (almost) every sample.
     assert float(jnp.mean(a.r_t)) > 0.9
     # Each row is a real transition of the source dynamics.
     pred = jax.jit(jax.vmap(IP.dynamics, in_axes=(None, 0, 0, None)))(key, a.s_tm1, a.a_tm1, IPP)
-    np.testing.assert_allclose(np.asarray(pred), np.asarray(a.s_t), atol=1e-6)
+    # The rollout's dynamics against the same dynamics jitted alone: one Euler step.
+    tol.same_math(pred, a.s_t, terms=tol.MIN_TERMS)
 
 
 def test_shuffle_columns_keeps_marginals_and_breaks_rows(key):
     x = jax.random.normal(key, (500, 5))
     y = transfer.shuffle_columns(jax.random.key(3), x)
-    np.testing.assert_array_equal(np.sort(np.asarray(x), 0), np.sort(np.asarray(y), 0))
+    tol.exact(np.sort(np.asarray(x), 0), np.sort(np.asarray(y), 0))
     assert np.mean(np.all(np.asarray(x) == np.asarray(y), axis=1)) < 0.01
     # Correlation between columns is destroyed.
     xc = x.at[:, 1].set(x[:, 0])
@@ -111,8 +113,8 @@ def test_fidelity_zero_for_real_and_positive_for_hand_coded(key):
     # A mask restricts the rows counted.
     half = fidelity(key, mapped, real, jnp.arange(300) < 150)
     sub = jax.tree.map(lambda x: jnp.concatenate([x[:150], x[:150]]), mapped)
-    np.testing.assert_allclose(np.asarray(half.rmse),
-                               np.asarray(fidelity(key, sub, real, everything).rmse), rtol=1e-5)
+    # A masked sum of 150 rows against the same rows summed twice over 300.
+    tol.same_math(half.rmse, fidelity(key, sub, real, everything).rmse, terms=300)
 
 
 def test_algorithm1_vmaps_over_seeds_and_repeats():
@@ -121,10 +123,52 @@ def test_algorithm1_vmaps_over_seeds_and_repeats():
 
     run = jax.jit(jax.vmap(lambda k: transfer.algorithm1(
         k, IP, IPP, CP, CPP, hand_coded_mapping(), balance, None, cartpole_basis(),
-        LSPIConfig(gamma=0.95, max_iterations=5), n_source_random=50, n_target_random=50,
+        LSPIConfig(gamma=0.95, max_iterations=5), n_source_random=50, n_target_random=80,
         n_transfer=100)))
     keys = jax.random.split(jax.random.key(7), 2)
     a, b = run(keys), run(keys)
-    assert a.lspi.weights.shape == (2, 246)
-    np.testing.assert_array_equal(np.asarray(a.lspi.weights), np.asarray(b.lspi.weights))
-    assert not np.array_equal(np.asarray(a.lspi.weights[0]), np.asarray(a.lspi.weights[1]))
+    assert a.lspi.weights.shape == (2, 246) and a.decision.choice.shape == (2,)
+    tol.same_program(a.lspi.weights, b.lspi.weights)
+    tol.differ(a.lspi.weights[0], a.lspi.weights[1])
+
+
+def same_set(a, b):
+    """Two programs' labelled sets: copied rows and discrete labels exact; rewards and states
+    (a model episode's chained steps, at most 20 here) within their rounding."""
+    tol.exact((a.a_tm1, a.terminated_t, a.truncated_t), (b.a_tm1, b.terminated_t, b.truncated_t))
+    tol.same_math((a.s_tm1, a.s_t, a.r_t), (b.s_tm1, b.s_t, b.r_t), terms=200)
+
+
+def test_algorithm1_is_guarded_by_default_and_unguarded_by_name():
+    from rbmtransfer.align import guard
+    from rbmtransfer.rl.basis import cartpole_basis
+    from rbmtransfer.rl.lspi import LSPIConfig
+
+    basis, config = cartpole_basis(), LSPIConfig(gamma=0.95, max_iterations=5)
+    small = guard.GuardSettings(n_solve=200, lspi_iterations=3, n_starts=4, horizon=20)
+    run = lambda **kw: jax.jit(lambda k: transfer.algorithm1(
+        k, IP, IPP, CP, CPP, kw.pop("mapping", HAND), balance, None, basis, config,
+        n_source_random=50, n_target_random=80, n_transfer=200, **kw))(jax.random.key(3))
+    plain = run(guard=None)
+    assert plain.decision is None
+    # Unguarded by name: the paper's Algorithm 1, the mapping's own transfer.
+    k_s, k_t, k_fit, k_pol, k_map = jax.random.split(jax.random.key(3), 5)
+    greedy = tasks.to_triplets(transfer.policy_transitions(k_pol, IP, IPP, balance, None,
+                                                           200), IPP)
+    same_set(plain.transitions, hand_transfer(k_map, greedy))
+    guarded = run(guard=small)
+    choice = int(guarded.decision.choice)
+    assert 0 <= choice < len(guard.CANDIDATES) and bool(guarded.decision.enabled)
+    # A mapping already guarded is used as it is (not wrapped twice), with guard=None too.
+    g = guard.guarded_mapping(HAND, CP, CPP, guard.GuardLearner(basis, config), small)
+    for kw in ({}, {"guard": None}):
+        again = run(mapping=g, **kw)
+        tol.exact(int(again.decision.choice), choice)
+        same_set(again.transitions, guarded.transitions)
+    # The default is the guard's default settings.
+    import inspect
+    default = inspect.signature(transfer.algorithm1).parameters["guard"].default
+    assert default == guard.GuardSettings()
+    with pytest.raises(ValueError, match="guard must be a GuardSettings or None"):
+        transfer.algorithm1(jax.random.key(0), IP, IPP, CP, CPP, HAND, balance, None, basis,
+                            config, guard="on")

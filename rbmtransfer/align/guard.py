@@ -416,8 +416,10 @@ def _checked(g: _Guard, core: Callable) -> Callable:
 
 def _fit(g: _Guard) -> Callable:
     """`fit(key, source, target) -> GuardState`: the inner fit and the target model."""
-    values = jnp.asarray(g.target_params.action_values, jnp.float32)
-    fit_model_jit = _runtime.jit(lambda tgt: g.model.fit(tgt, values))
+    # The action values are made inside the program: a guard built inside a caller's trace
+    # (`transfer.algorithm1` under jit) must close over no array of that trace.
+    fit_model_jit = _runtime.jit(lambda tgt: g.model.fit(
+        tgt, jnp.asarray(g.target_params.action_values, jnp.float32)))
     min_rows = min_target_rows(g.target.state_dim)
 
     def fit(key, src, tgt):

@@ -80,7 +80,10 @@ def rbf_basis(centres, sigma2=1.0, constant: bool = True) -> Basis:
     if not np.all(sigma2 > 0) or not np.all(np.isfinite(sigma2)):
         raise ValueError(f"sigma2 must be positive and finite, got {sigma2}")
     inv = 1.0 / (2.0 * sigma2)
-    c_arr, inv_arr = jnp.asarray(centres), jnp.asarray(inv)
+    # NumPy constants, not jax arrays: a basis built inside a caller's trace (e.g. under
+    # jit(vmap(algorithm1))) then closes over no tracer of that trace, which a nested program
+    # (the guard's sequential_vmap) could not lower.
+    c_arr, inv_arr = centres, inv.astype(np.float32)
 
     def features(s: Array) -> Array:
         chex.assert_shape(s, (d,))
