@@ -98,6 +98,8 @@ def _add_common(p: argparse.ArgumentParser, group: str) -> None:
                        help="source task of the robustness study")
         p.add_argument("--pairs", default=None, metavar="A,B",
                        help="pairs of the transfer matrix (default all; the job lists them)")
+        p.add_argument("--first-seed", type=int, default=None, metavar="N",
+                       help="run seeds N..N+seeds-1 (run matrix only; default 0)")
         p.add_argument("--small", action="store_true",
                        help="tiny sizes (smoke run); not the paper's experiment")
         p.add_argument("--chunk", type=_chunk_size, default=None, metavar="K",
@@ -154,6 +156,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if seeds is not None and seeds < 1:
         print(f"rbmtransfer: error: --seeds must be a positive integer, got {seeds}",
               file=sys.stderr)
+        return 2
+    if getattr(args, "first_seed", None) is not None and args.name != "matrix":
+        print(f"rbmtransfer: error: --first-seed is an option of 'run matrix', not of "
+              f"'run {args.name}'", file=sys.stderr)
         return 2
     if getattr(args, "pairs", None) is not None and args.name != "matrix":
         print(f"rbmtransfer: error: --pairs is an option of 'run matrix', not of "

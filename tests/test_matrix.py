@@ -7,17 +7,18 @@ import shutil
 
 import numpy as np
 import pytest
+import tolerance as tol
 
 from rbmtransfer import cli
 from rbmtransfer.align import guard
-from rbmtransfer.experiments import matrix
+from rbmtransfer.experiments import checkpoint, matrix
 
 SMOKE_PAIR = "lp-cp"  # the LSPI-learnt source, a hand-coded map with the force sign kept
 
 
 def _args(out, **kw):
     base = dict(seeds=2, json=True, quiet=True, out=str(out), small=True, save=None,
-                load=None, chunk=None, resume=False, pairs=SMOKE_PAIR)
+                load=None, chunk=None, resume=False, pairs=SMOKE_PAIR, first_seed=None)
     return argparse.Namespace(**{**base, **kw})
 
 
@@ -61,6 +62,10 @@ def test_the_smoke_run_writes_per_seed_rows_the_guard_and_the_heat_map(smoke):
     assert sum(r["guard_choice"].values()) == 2
     assert all(c in guard.CANDIDATES for c in r["guard_choice_per_seed"])
     assert all(d.startswith("guard ") for d in r["guard_describe_per_seed"])
+    assert all(x in ("teaching", "model_returns") for x in r["guard_rule_per_seed"])
+    assert r["bimodal"] is False and set(r["success_rate"]) == set(matrix.ROWS)
+    assert res["first_seed"] == 0 and res["seeds"] == [0, 1]
+    assert isinstance(res["goals"]["describe_consistent"], bool)
     assert set(r["paired_difference_vs_random"]) == set(matrix.ROWS) - {"random"}
     assert (out / "matrix.png").stat().st_size > 0
     on_disk = json.loads((out / "matrix.json").read_text())
@@ -80,6 +85,22 @@ def test_resume_adds_a_seed_and_keeps_the_earlier_ones(smoke, tmp_path):
     after = more["pairs"][SMOKE_PAIR]["per_seed_control_steps"]
     assert more["n_seeds"] == 3
     assert all(after[m][:2] == before[m] for m in matrix.ROWS)
+
+
+def test_resume_refuses_another_first_seed(smoke, tmp_path):
+    _, out = smoke
+    copy = shutil.copytree(out, tmp_path / "matrix")
+    with pytest.raises(ValueError, match="first_seed"):
+        matrix.matrix_job(_args(copy, resume=True, first_seed=1000))
+    with pytest.raises(ValueError, match="--first-seed must be"):
+        matrix.matrix_job(_args(copy, first_seed=-1))
+
+
+def test_first_seed_shifts_the_seeds(tmp_path):
+    p = checkpoint.plan(tmp_path / "r.json", {"first_seed": 1000}, seeds=3, default_seeds=20,
+                        chunk=None, default_chunk=5, resume=False, first_seed=1000)
+    tol.exact(p.seeds, np.array([1000, 1001, 1002], np.uint32))
+    tol.exact(checkpoint.todo(p), p.seeds)
 
 
 def test_an_unknown_pair_names_the_valid_ones(capsys):
@@ -110,8 +131,9 @@ def test_check_pairs_keeps_the_matrix_order():
         matrix.check_pairs("")
 
 
-def _summary(guarded, unguarded, hand=None):
-    """A pair's summary with paired differences (mean, low, high) as given."""
+def _summary(guarded, unguarded, hand=None, at_cap=None):
+    """A pair's summary with paired differences (mean, low, high) as given; `at_cap`
+    (guarded, random) seeds at the cap of a bimodal target."""
     def d(mean, lo, hi):
         return {"mean": mean, "low": lo, "high": hi, "significantly_below_random": hi < 0,
                 "significantly_above_random": lo > 0}
@@ -119,16 +141,51 @@ def _summary(guarded, unguarded, hand=None):
     steps = {"random": {"mean": 1000.0}, "guarded": {"mean": 1000.0 + guarded[0]}}
     if hand is not None:
         steps["hand_coded"] = {"mean": hand}
-    return {"paired_difference_vs_random": rows, "control_steps": steps}
+    out = {"paired_difference_vs_random": rows, "control_steps": steps}
+    if at_cap is not None:
+        out["bimodal"] = True
+        out["success_rate"] = {m: {"count": k, "n": 20} for m, k in zip(("guarded", "random"),
+                                                                         at_cap)}
+    return out
 
 
 def test_goals_worked_by_hand():
     pairs = {"ip-cp": _summary((900, 600, 1200), (900, 600, 1200), hand=2300),
              "lp-cp": _summary((-50, -200, 100), (-1100, -1300, -900)),
-             "ip-lp": _summary((-300, -500, -100), (-300, -500, -100))}
+             "ip-lp": _summary((-300, -500, -100), (-300, -500, -100), at_cap=(9, 10))}
     g = matrix.goals(pairs)
+    # ip-lp: 700 < 900 and its interval below 0; lp-cp: 950 >= 900.
+    assert g["never_hurts"] == {"ip-cp": True, "lp-cp": True, "ip-lp": False}
+    assert g["success_rate_kept"] == {"ip-lp": False}     # 9 < 10 seeds at the cap
+    assert g["describe_consistent"] is True
     assert g["no_negative_transfer"] is False       # ip-lp's guarded interval lies below 0
     assert g["gains_kept"] == {"ip-cp": True, "ip-cpgym": None}   # 1900 >= 0.8 * 2300
     assert g["guard_earns_its_place"] == ["lp-cp"]
     pairs["ip-cp"] = _summary((700, 600, 800), (0, -10, 10), hand=2300)   # 1700 < 1840
     assert matrix.goals(pairs)["gains_kept"]["ip-cp"] is False
+
+
+def test_success_rate_worked_by_hand():
+    # Per-seed means over the evaluation starts: a seed is at the cap only when every start
+    # reached it (3000); 2999.9 had one start fall short.
+    steps = np.array([3000.0, 2999.9, 6.0, 3000.0, 7.0])
+    sr = matrix.success_rate(steps, 3000)
+    tol.exact((sr["count"], sr["n"], sr["rate"]), (2, 5, 0.4))
+    # Wilson 95%: (p + z^2/2n +- z sqrt(p(1-p)/n + z^2/4n^2)) / (1 + z^2/n), z = 1.96.
+    z = 1.959964
+    mid, half = (0.4 + z * z / 10) / (1 + z * z / 5), z * np.sqrt(
+        0.24 / 5 + z * z / 100) / (1 + z * z / 5)
+    tol.same_math((sr["low"], sr["high"]), (mid - half, mid + half), terms=tol.MIN_TERMS)
+    tol.exact(matrix.success_rate(np.zeros(3), 3000)["low"], 0.0)
+
+
+def test_describe_consistent_catches_a_kept_set_that_never_fails():
+    pairs = {"ip-lp": _summary((0, -1, 1), (0, -1, 1))}
+    pairs["ip-lp"]["guard_describe_per_seed"] = [
+        "guard kept the transferred set ...; it never shows the learner a failure; ..."]
+    assert matrix.goals(pairs)["describe_consistent"] is False
+
+
+def test_only_the_lp_target_is_bimodal():
+    tol.exact({t: s.bimodal for t, s in matrix.TARGETS.items()},
+              {"cp": False, "cpgym": False, "gxcp": False, "lp": True})

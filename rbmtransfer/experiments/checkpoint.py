@@ -321,7 +321,7 @@ class Plan(NamedTuple):
 
 def plan(path: str | os.PathLike, config: Mapping[str, Any], *, seeds: int | None,
          default_seeds: int, chunk: int | None, default_chunk: int | Callable[[int], int],
-         resume: bool) -> Plan:
+         resume: bool, first_seed: int = 0) -> Plan:
     """Sets up a run: fresh (refusing to overwrite another run's partial results) or resumed.
 
     A resumed run takes its seed count and chunk from the file unless given, and keeps its
@@ -337,6 +337,8 @@ def plan(path: str | os.PathLike, config: Mapping[str, Any], *, seeds: int | Non
         default_chunk: the job's default chunk (from its memory budget), or a function of
             the seed count giving it.
         resume: continue from the partial file (or a finished result) of `path`.
+        first_seed: the seeds are `first_seed, ..., first_seed + seeds - 1`. A job that
+          offers it puts it in `config` too, so that a resume refuses another first seed.
 
     Returns:
         The `Plan`.
@@ -363,7 +365,12 @@ def plan(path: str | os.PathLike, config: Mapping[str, Any], *, seeds: int | Non
         if chunk is None:
             chunk = default_chunk(seeds) if callable(default_chunk) else default_chunk
         chunk = min(chunk, seeds)
-    return Plan(path, json.loads(json.dumps(dict(config))), np.arange(seeds, dtype=np.uint32),
+    if isinstance(first_seed, bool) or not isinstance(first_seed, (int, np.integer)) or not (
+            0 <= first_seed and first_seed + seeds <= 2 ** 32):
+        raise ValueError(f"first_seed must be an integer >= 0 (seeds are uint32), got "
+                         f"{first_seed!r}")
+    seeds_arr = np.arange(first_seed, first_seed + seeds, dtype=np.uint32)
+    return Plan(path, json.loads(json.dumps(dict(config))), seeds_arr,
                 int(chunk), done, wall, tuple(e for e in earlier if e is not None))
 
 

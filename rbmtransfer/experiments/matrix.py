@@ -8,7 +8,9 @@ seeds by `rbmtransfer.sweep.run`):
    would stop before the task fails: `TargetSpec.num_envs`), and `n` greedy source triplets
    of the seed's source policy;
 2. the search (`align.search_mapping`, default settings, its fallback on) wrapped by the
-   guard (`align.guarded_mapping`, default `GuardSettings`), fitted once;
+   guard (`align.guarded_mapping`, default `GuardSettings`), fitted once; the guard's
+   target-data fallback is the `random` row's own samples (`target_samples`), so a refusal
+   hands LSPI exactly what the no-transfer row gets at the same budget;
 3. the sets LSPI learns from, `n` rows each (`ROWS`):
    - `random`: random target samples (no transfer; the baseline every row is paired with);
    - `guarded`: the set the guard keeps (transferred, real target data or model episodes);
@@ -20,7 +22,9 @@ seeds by `rbmtransfer.sweep.run`):
    real target starts (the same starts for every row of a seed).
 
 Only random target triplets and the fitted target model reach the guard; the real
-evaluation judges the rows, never chooses them. Every pair runs as its own resumable sweep
+evaluation judges the rows, never chooses them. Targets whose runs end at the cap or at once
+(`TargetSpec.bimodal`, L&P) report the success rate (the share of seeds whose every
+evaluation start reaches the cap) beside the mean. Every pair runs as its own resumable sweep
 (`<out>/matrix_<pair>.json`, `--chunk`/`--resume` as the other jobs); `<out>/matrix.json`
 gathers the summaries and `matrix.png` is the heat map of paired differences against random.
 """
@@ -28,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import math
 import os
 import pathlib
 import sys
@@ -89,6 +94,8 @@ class TargetSpec(NamedTuple):
         num_envs: environments the random target samples are drawn from (L&P: 16, since
           256 environments of a few steps each stop before the pendulum falls).
         needs: an optional package the target needs (None: none).
+        bimodal: its runs end at the cap or within a few steps (L&P), so a mean hides what
+          matters: the reports give the success rate (seeds at the cap) beside it.
     """
     label: str
     make: Callable[[], tuple]
@@ -97,6 +104,7 @@ class TargetSpec(NamedTuple):
     n_random: int
     num_envs: int
     needs: str | None = None
+    bimodal: bool = False
 
 
 def _gymnax_cartpole():
@@ -119,7 +127,8 @@ TARGETS = {
     "cpgym": TargetSpec("cpgym", lambda: tasks.make("cartpole", "gymnasium"), "cartpole",
                         5000, 2000, 256),
     "gxcp": TargetSpec("gxcp", _gymnax_cartpole, "cartpole", 5000, 2000, 256, "gymnax"),
-    "lp": TargetSpec("lp", lambda: tasks.make("lp_pendulum"), "lp", 1500, 1500, 16),
+    "lp": TargetSpec("lp", lambda: tasks.make("lp_pendulum"), "lp", 1500, 1500, 16,
+                     bimodal=True),
 }
 # pair -> (source, target, hand-coded action sign or None). The hand-coded map copies the
 # angle and angular velocity and sets the cart at rest; its sign maps an action to the one
@@ -297,13 +306,17 @@ def seed_result(key: Array, setup: PairSetup) -> SeedResult:
     greedy = transfer.policy_transitions(k_greedy, S, sp, *policy, n)
     greedy_tr = tasks.to_triplets(greedy, sp)
 
+    random = transfer.shuffle_rows(k_order, tasks.random_transitions(
+        k_rand, T, tp, n, num_envs=tspec.num_envs))
     state = setup.guarded.fit(k_fit, src, tgt)
-    kept, decision = setup.guarded.decide(k_apply, state, greedy_tr)
+    # The guard's target-data fallback is the random row itself (n rows: no tiling), so a
+    # refusal to target data gives the no-transfer result at the same budget.
+    kept, decision = setup.guarded.decide(k_apply, state, greedy_tr,
+                                          tasks.to_triplets(random, tp))
     label = lambda x: transfer.label(x, T, tp)
     searched = label(setup.search.apply(k_apply, state.inner, greedy_tr))
     sets = {
-        "random": transfer.shuffle_rows(k_order, tasks.random_transitions(
-            k_rand, T, tp, n, num_envs=tspec.num_envs)),
+        "random": random,
         "guarded": label(kept),
         "unguarded": label(setup.unguarded.apply(k_apply, state.inner, greedy_tr)),
         "search_plus_target": jax.tree.map(lambda a, b: jnp.concatenate([a, b])[:n],
@@ -362,8 +375,37 @@ def run_pair(setup: PairSetup, seeds, *, chunk: int, bar, on_chunk=None, label: 
     return {"result": jax.tree.map(np.asarray, result), "wall_s": clock.stop()}
 
 
+def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """The Wilson score 95% interval of a binomial share `k / n` (n >= 1).
+
+    >>> [round(x, 3) for x in wilson(12, 20)]
+    [0.387, 0.781]
+    """
+    p, z2 = k / n, z * z
+    mid = (p + z2 / (2 * n)) / (1 + z2 / n)
+    half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / (1 + z2 / n)
+    return max(mid - half, 0.0), min(mid + half, 1.0)
+
+
+def success_rate(steps: np.ndarray, cap: float) -> dict:
+    """The share of seeds at the cap, from per-seed mean control steps `steps` [n_seeds].
+
+    A seed's steps are the mean over its evaluation starts of steps capped at `cap`, so it
+    reaches the cap only when every start balanced to the cap (mean >= cap; the 1e-3 allows
+    for a float32 mean of equal integers).
+
+    >>> success_rate(np.array([3000.0, 2999.0, 6.0, 3000.0]), 3000)["count"]
+    2
+    """
+    steps = np.asarray(steps, np.float64)
+    k, n = int(np.sum(steps >= cap - 1e-3)), int(steps.size)
+    lo, hi = wilson(k, n)
+    return {"rate": k / n, "count": k, "n": n, "low": lo, "high": hi}
+
+
 def summarise_pair(setup: PairSetup, r: SeedResult) -> dict:
-    """A pair's report: per-row statistics, paired differences against random, the guard."""
+    """A pair's report: per-row statistics, paired differences against random, the guard,
+    and per row the success rate (`success_rate`; `bimodal`: the reports show it)."""
     steps = np.asarray(r.control_steps, np.float64)
     rows = setup.rows
     rand = steps[:, rows.index("random")]
@@ -381,6 +423,9 @@ def summarise_pair(setup: PairSetup, r: SeedResult) -> dict:
                       for i in range(len(choices))]
     return {
         "source": setup.source_spec.task, "target": setup.target_spec.label,
+        "bimodal": bool(setup.target_spec.bimodal), "cap": setup.preset.cap,
+        "success_rate": {m: success_rate(steps[:, i], setup.preset.cap)
+                         for i, m in enumerate(rows)},
         "n_samples": setup.size(setup.target_spec.n_samples), "rows": list(rows),
         "control_steps": {m: stat(steps[:, i]) for i, m in enumerate(rows)},
         "paired_difference_vs_random": diff,
@@ -388,6 +433,8 @@ def summarise_pair(setup: PairSetup, r: SeedResult) -> dict:
                                    for i, m in enumerate(rows)},
         "guard_choice": {c: int(np.sum(choices == k)) for k, c in enumerate(_guard.CANDIDATES)},
         "guard_choice_per_seed": [_guard.CANDIDATES[int(c)] for c in choices],
+        "guard_rule_per_seed": ["teaching" if int(x) else "model_returns"
+                                for x in np.asarray(r.guard.rule)],
         "guard_describe_per_seed": seeds_describe,
         "search_informative": int(np.sum(np.asarray(r.informative))),
         "search_ratio": stat(np.asarray(r.ratio)),
@@ -398,10 +445,34 @@ def summarise_pair(setup: PairSetup, r: SeedResult) -> dict:
     }
 
 
+# The words `describe_guard` must never use together (issue 44): keeping a set it says
+# cannot teach.
+_CONTRADICTION = ("kept", "it never shows the learner a failure")
+
+
 def goals(pairs: dict) -> dict:
-    """The matrix's goals, checked on its summaries (a goal whose pairs did not run: None)."""
+    """The matrix's goals, checked on its summaries (a goal whose pairs did not run: None).
+
+    - `no_negative_transfer`: every pair's guarded interval reaches 0 or lies above it;
+    - `never_hurts`: per pair, the guarded mean is at least 90% of random's or its paired
+      interval lies above 0;
+    - `gains_kept`: IP->CP and IP->CP-gym guarded at least 80% of hand-coded, above random;
+    - `guard_earns_its_place`: the pairs where the unguarded search is significantly below
+      random and the guarded one is not;
+    - `success_rate_kept`: per bimodal pair, guarded seeds at the cap >= random's;
+    - `describe_consistent`: no seed's description says "kept" with "it never shows the
+      learner a failure".
+    """
     d = lambda p, m: pairs[p]["paired_difference_vs_random"].get(m)
     no_negative = all(d(p, "guarded")["high"] >= 0 for p in pairs)
+
+    def never_hurts(p):
+        steps = pairs[p]["control_steps"]
+        return bool(steps["guarded"]["mean"] >= 0.9 * steps["random"]["mean"]
+                    or d(p, "guarded")["low"] > 0)
+
+    rate = lambda p, m: pairs[p]["success_rate"][m]["count"]
+    words = [w for p in pairs for w in pairs[p].get("guard_describe_per_seed", ())]
 
     def kept(p):
         if p not in pairs:
@@ -412,17 +483,30 @@ def goals(pairs: dict) -> dict:
     earns = [p for p in pairs if d(p, "unguarded")["significantly_below_random"]
              and d(p, "guarded")["high"] >= 0]
     return {"no_negative_transfer": no_negative,
+            "never_hurts": {p: never_hurts(p) for p in pairs},
             "gains_kept": {p: kept(p) for p in ("ip-cp", "ip-cpgym")},
-            "guard_earns_its_place": earns}
+            "guard_earns_its_place": earns,
+            "success_rate_kept": {p: bool(rate(p, "guarded") >= rate(p, "random"))
+                                  for p in pairs if pairs[p].get("bimodal")},
+            "describe_consistent": not any(all(x in w for x in _CONTRADICTION)
+                                           for w in words)}
 
 
 _LABELS = {"guarded": "guarded search", "unguarded": "unguarded search",
            "search_plus_target": "search + target data", "hand_coded": "hand-coded map"}
 
 
+# What the heat map's pair codes stand for (its caption).
+_CODES = {"ip": "paper pendulum (SARSA policy)", "mc": "Mountain Car (SARSA policy)",
+          "lp": "L&P pendulum (as a source: LSPI policy)", "cp": "paper Cart-Pole",
+          "cpgym": "gymnasium's Cart-Pole preset", "gxcp": "gymnax Cart-Pole"}
+
+
 def plot(res: dict, out_dir: pathlib.Path) -> list[str]:
     """Writes `matrix.png`: pairs by rows, each cell the paired difference against random
-    (mean and 95% interval, control steps), coloured by the mean."""
+    (mean and 95% interval, control steps), coloured by the mean; on bimodal targets (L&P)
+    each cell and the random label also give the seeds at the cap. A caption below explains
+    the pair codes and the `*`."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -440,8 +524,11 @@ def plot(res: dict, out_dir: pathlib.Path) -> list[str]:
                 star = "*" if d["significantly_below_random"] or d[
                     "significantly_above_random"] else ""
                 text[i][j] = f"{d['mean']:+.0f}{star}\n[{d['low']:+.0f}, {d['high']:+.0f}]"
+                rate = res["pairs"][p].get("success_rate", {}).get(m)
+                if res["pairs"][p].get("bimodal") and rate is not None:
+                    text[i][j] += f"\n({rate['count']}/{rate['n']} at cap)"
     lim = max(np.nanmax(np.abs(mean)), 1.0) if np.isfinite(mean).any() else 1.0
-    fig, ax = plt.subplots(figsize=(2.0 * len(cols) + 2.5, 0.62 * len(pairs) + 1.6))
+    fig, ax = plt.subplots(figsize=(2.0 * len(cols) + 2.5, 0.8 * len(pairs) + 2.6))
     cmap = plt.get_cmap("RdBu").with_extremes(bad="0.85")
     im = ax.imshow(np.ma.masked_invalid(mean), cmap=cmap, vmin=-lim, vmax=lim, aspect="auto")
     for i in range(len(pairs)):
@@ -449,14 +536,32 @@ def plot(res: dict, out_dir: pathlib.Path) -> list[str]:
             dark = np.isfinite(mean[i, j]) and abs(mean[i, j]) > 0.6 * lim
             ax.text(j, i, text[i][j], ha="center", va="center", fontsize=7.5,
                     color="white" if dark else "black")
-    rand = [res["pairs"][p]["control_steps"]["random"]["mean"] for p in pairs]
-    ax.set_yticks(range(len(pairs)), [f"{p} (random {r:.0f})" for p, r in zip(pairs, rand)])
+    def ylabel(p):
+        r = res["pairs"][p]
+        label = f"{p} (random {r['control_steps']['random']['mean']:.0f}"
+        if r.get("bimodal"):
+            sr = r["success_rate"]["random"]
+            label += f",\n{sr['count']}/{sr['n']} at cap"
+        return label + ")"
+
+    ax.set_yticks(range(len(pairs)), [ylabel(p) for p in pairs])
     ax.set_xticks(range(len(cols)), [_LABELS[m] for m in cols], fontsize=8)
     fig.colorbar(im, ax=ax, label="steps minus random")
+    seeds = res.get("seeds")
+    which = f" ({seeds[0]}-{seeds[-1]})" if seeds else ""
     ax.set_title(f"Transfer matrix: paired difference against random target samples\n"
-                 f"{res['n_seeds']} seeds, 95% interval in brackets, * significant",
+                 f"{res['n_seeds']} seeds{which}, 95% interval in brackets, * significant",
                  fontsize=9)
-    fig.tight_layout()
+    used = sorted({c for p in pairs for c in p.split("-")}, key=list(_CODES).index)
+    cap = res.get("preset", {}).get("cap", "the cap")
+    caption = ("Pairs: source-target; " + "; ".join(f"{c} = {_CODES[c]}" for c in used)
+               + ".\n* the paired 95% interval excludes 0 (significantly above or below "
+               "random). Cells: guarded etc. minus random, control steps, [95% interval]"
+               + (f";\non L&P targets (bimodal) also the seeds whose every start reached the "
+                  f"cap of {cap} steps." if any(res["pairs"][p].get("bimodal") for p in pairs)
+                  else "."))
+    fig.text(0.01, 0.01, caption, fontsize=7, ha="left", va="bottom", wrap=True)
+    fig.tight_layout(rect=(0, 0.12, 1, 1))
     path = out_dir / "matrix.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -480,6 +585,11 @@ def _report(res: dict) -> str:
         kept = ", ".join(f"{c} {k}" for c, k in r["guard_choice"].items() if k)
         lines.append(p.ljust(10) + fmt(rand["mean"], rand["ci95"]).rjust(14)
                      + "".join(f"{c:>26}" for c in cells) + f"  {kept}")
+        if r.get("bimodal"):  # seeds at the cap, beside the means
+            sr = r["success_rate"]
+            at = lambda m: "n/a" if m not in sr else f"{sr[m]['count']}/{sr[m]['n']}"
+            lines.append("  at cap".ljust(10) + at("random").rjust(14)
+                         + "".join(f"{at(m):>26}" for m in cols))
     lines.append(f"goals: {res['goals']}")
     return "\n".join(lines)
 
@@ -496,11 +606,13 @@ def matrix_job(args: argparse.Namespace) -> dict:
     pair, which `skipped_pairs` names), `--seeds` (default 20), `--out` (default
     experiments/results/matrix/), `--json`, `--quiet`, `--small` (tiny sizes: a smoke run),
     `--chunk K` (seeds per compiled call, default `DEFAULT_CHUNK`), `--resume` (continue
-    each pair from `matrix_<pair>.partial.json`, or add seeds to its finished result),
+    each pair from `matrix_<pair>.partial.json`, or add seeds to its finished result; it
+    refuses another `--first-seed`), `--first-seed N` (seeds N..N+seeds-1, default 0: seeds
+    nobody tuned on, e.g. 1000),
     `--compare REFERENCE.json` (as `figures.ip_cp_job`).
 
     JSON layout (`matrix.json`): `pairs`: pair -> `summarise_pair`'s report (and the
-    `seeds` of its per-seed values); `goals`;
+    `seeds` of its per-seed values); `goals`; `first_seed` and `seeds`;
     `development` (the pairs and seeds the guard was tuned on); `n_seeds`; `preset`;
     `wall_s` (per pair and total); `environment`; `plots`. Each pair's own
     `matrix_<pair>.json` holds its per-seed raw results (`rbmtransfer.experiments.checkpoint`).
@@ -511,21 +623,26 @@ def matrix_job(args: argparse.Namespace) -> dict:
     for opt in ("save", "load"):
         if getattr(args, opt, None):
             raise ValueError(f"--{opt} is not supported by the matrix job")
+    first = getattr(args, "first_seed", None)
+    first = 0 if first is None else first
+    if isinstance(first, bool) or not isinstance(first, int) or first < 0:
+        raise ValueError(f"--first-seed must be an integer >= 0, got {first!r}")
     reference = read_reference(args, "matrix")  # --compare: a bad file fails before any work
     small = bool(getattr(args, "small", False))
     p = SMALL if small else Preset()
     out_dir = pathlib.Path(args.out or os.path.join("experiments", "results", "matrix"))
     show = not (args.quiet or args.json)
     setups = [make_pair_setup(pair, p) for pair in pairs]  # gymnax missing: an error now
-    summaries, walls, n_seeds = {}, {}, 0
+    summaries, walls, n_seeds, seeds = {}, {}, 0, []
     t0 = time.perf_counter()
     for i, setup in enumerate(setups):
         plan = checkpoint.plan(
             out_dir / f"matrix_{setup.pair}.json",
             {"experiment": "matrix", "pair": setup.pair, "small": small,
-             "preset": p._asdict()},
+             "preset": p._asdict(), "first_seed": first},
             seeds=args.seeds, default_seeds=20, chunk=getattr(args, "chunk", None),
-            default_chunk=DEFAULT_CHUNK, resume=bool(getattr(args, "resume", False)))
+            default_chunk=DEFAULT_CHUNK, resume=bool(getattr(args, "resume", False)),
+            first_seed=first)
         todo = checkpoint.todo(plan)
         bar = checkpoint.progress_bar(f"matrix {setup.pair} ({i + 1}/{len(setups)})", plan,
                                       enabled=show)
@@ -543,10 +660,11 @@ def matrix_job(args: argparse.Namespace) -> dict:
         out_dir.mkdir(parents=True, exist_ok=True)
         checkpoint.write_final(plan, {"pair": setup.pair, **summary})
         summaries[setup.pair] = summary
-        n_seeds = len(plan.seeds)
+        n_seeds, seeds = len(plan.seeds), plan.seeds.tolist()
     skipped = {q: f"needs {missing_package(q)}" for q in PAIRS
                if q not in pairs and missing_package(q)}
-    res = {"experiment": "matrix", "small": small, "n_seeds": n_seeds, "preset": p._asdict(),
+    res = {"experiment": "matrix", "small": small, "n_seeds": n_seeds, "first_seed": first,
+           "seeds": seeds, "preset": p._asdict(),
            "pairs": summaries, "skipped_pairs": skipped, "goals": goals(summaries),
            "development": DEVELOPMENT,
            "wall_s": {"per_pair": walls, "total": sum(walls.values()),
