@@ -7,8 +7,9 @@ reported seeds 0-19).
 Pairs: `ip-cp` (pendulum SARSA policy -> Cart-Pole), `lp-cp` (L&P pendulum, LSPI on 1000
 random episodes -> Cart-Pole), `ip-lp` (pendulum -> L&P pendulum), each set up as
 `rbmtransfer run matrix` sets it up (5000 samples into Cart-Pole, 1500 into L&P). Per seed:
-the search (`search_mapping`, default settings) wrapped by the guard; the guard's choice and model
-returns; and, to judge the guard only (never inside it), the real LSPI result of each
+the search (`search_mapping`, default settings) wrapped by the guard, its target-data fallback
+the random target samples (`target_samples`, as `run matrix` hands them); the guard's choice,
+rule and model returns; and, to judge the guard only (never inside it), the real LSPI result of each
 candidate set and of random target samples (the target's own learner, real evaluation).
 Writes `experiments/results/dev_guard.json`.
 """
@@ -62,18 +63,21 @@ def run_pair(pair, seeds):
             ev = evaluate(k_eval, tt, tp, greedy_policy(learner.basis, na), w, 10, cap=3000)
             return float(jnp.mean(ev.steps.astype(jnp.float32)))
 
-        rand = real(tasks.random_transitions(k_rand, tt, tp, n, num_envs=tspec.num_envs))
+        rand_tr = tasks.random_transitions(k_rand, tt, tp, n, num_envs=tspec.num_envs)
+        rand = real(rand_tr)
+        rand_trip = tasks.to_triplets(rand_tr, tp)
         row = {"pair": pair, "seed": int(seed), "random": rand, "prep_s": round(t_prep, 1)}
         for iname, g in guarded.items():
             t1 = time.perf_counter()
             st = jax.block_until_ready(g.fit(k_fit, src, tgt))
             t_fit = time.perf_counter() - t1
             t1 = time.perf_counter()
-            out, dec = jax.block_until_ready(g.decide(k_apply, st, greedy))
+            out, dec = jax.block_until_ready(g.decide(k_apply, st, greedy, rand_trip))
             t_dec = time.perf_counter() - t1
-            cands = g.candidates(k_apply, st, greedy)
+            cands = g.candidates(k_apply, st, greedy, rand_trip)
             reals = [real(transfer.label(c, tt, tp)) for c in cands]
             row[iname] = {"choice": guard.CANDIDATES[int(dec.choice)],
+                          "rule": "teaching" if int(dec.rule) else "model_returns",
                           "model_returns": np.round(np.asarray(dec.model_returns), 2).tolist(),
                           "model_in_box": np.round(np.asarray(dec.rollout_in_box), 2).tolist(),
                           "terminal_fraction": np.round(np.asarray(dec.terminal_fraction),
@@ -85,7 +89,8 @@ def run_pair(pair, seeds):
                           "describe": guard.describe_guard(dec)}
             if iname == "search":
                 row[iname]["informative"] = bool(st.inner.informative)
-            print(pair, seed, iname, row[iname]["choice"], "model", row[iname]["model_returns"],
+            print(pair, seed, iname, row[iname]["choice"], row[iname]["rule"], "model",
+                  row[iname]["model_returns"],
                   "real", {k: round(v) for k, v in row[iname]["real"].items()}, "random",
                   round(rand), f"fit {t_fit:.1f}s decide {t_dec:.1f}s", flush=True)
         rows.append(row)

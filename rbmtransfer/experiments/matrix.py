@@ -498,7 +498,7 @@ _LABELS = {"guarded": "guarded search", "unguarded": "unguarded search",
 
 # What the heat map's pair codes stand for (its caption).
 _CODES = {"ip": "paper pendulum (SARSA policy)", "mc": "Mountain Car (SARSA policy)",
-          "lp": "L&P pendulum (as a source: LSPI policy)", "cp": "paper Cart-Pole",
+          "lp": "L&P pendulum (its LSPI policy as a source)", "cp": "paper Cart-Pole",
           "cpgym": "gymnasium's Cart-Pole preset", "gxcp": "gymnax Cart-Pole"}
 
 
