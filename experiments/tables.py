@@ -2,6 +2,9 @@
 
     python experiments/tables.py [validate|figures|align|matrix|robustness|bench] > /tmp/tables.md
 
+`matrix` prints the committed matrix (experiments/results/matrix/) and, where it exists, the
+fresh-seed one (experiments/results/matrix_fresh/, `run matrix --first-seed 1000`).
+
 Every number comes from a measured JSON file; nothing here is typed by hand except the
 paper's published values, which the JSON files record themselves under "paper".
 """
@@ -262,16 +265,20 @@ def bench_spread():
               "3.5 minutes | | | <= 5 s")
 
 
-def matrix():
-    d = _load("matrix/matrix.json")
+def matrix(folder="matrix", what="Transfer matrix"):
+    d = _load(f"{folder}/matrix.json")
     if d is None:
         return
     cols = ("guarded", "unguarded", "search_plus_target", "hand_coded")
-    print(f"\n#### Transfer matrix ({d['n_seeds']} seeds): mean control steps, and the paired "
-          "difference against random target samples (mean ± 95% CI)\n")
+    seeds = d.get("seeds") or list(range(d["n_seeds"]))
+    print(f"\n#### {what} ({d['n_seeds']} seeds, {seeds[0]}-{seeds[-1]}): mean control steps, "
+          "and the paired difference against random target samples (mean ± 95% CI); on the "
+          "L&P target also the seeds at the cap\n")
     print("pair | random | " + " | ".join(cols) + " | search informative | guard kept (seeds)")
     print("---|" * (len(cols) + 4))
     for pair, r in d["pairs"].items():
+        rates = r.get("success_rate", {}) if r.get("bimodal") else {}
+        at = lambda m: (f" [{rates[m]['count']}/{rates[m]['n']} at cap]" if m in rates else "")
         cells = []
         for m in cols:
             diff = r["paired_difference_vs_random"].get(m)
@@ -280,11 +287,14 @@ def matrix():
                 continue
             star = "**" if diff["significantly_below_random"] else ""
             cells.append(f"{r['control_steps'][m]['mean']:.0f} ({star}{diff['mean']:+.0f} ± "
-                         f"{diff['ci95']:.0f}{star})")
+                         f"{diff['ci95']:.0f}{star}){at(m)}")
         rand = r["control_steps"]["random"]
         kept = ", ".join(f"{c.replace('_', ' ')} {k}" for c, k in r["guard_choice"].items()
                          if k)
-        print(f"{pair} | {_pm(rand['mean'], rand['ci95'])} | " + " | ".join(cells)
+        rules = r.get("guard_rule_per_seed")
+        if rules and "teaching" in rules:
+            kept += f" ({rules.count('teaching')} by the teaching rule)"
+        print(f"{pair} | {_pm(rand['mean'], rand['ci95'])}{at('random')} | " + " | ".join(cells)
               + f" | {r['search_informative']}/{d['n_seeds']} | {kept}")
     w = d["wall_s"]
     print(f"\nwall: {w['total']:.0f} s in all; per pair "
@@ -303,6 +313,7 @@ def main(section="all"):
         align("mc_cp")
     if section in ("all", "matrix"):
         matrix()
+        matrix("matrix_fresh", "Transfer matrix on fresh seeds")
     if section in ("all", "robustness"):
         robustness("ip")
         robustness("mc")
