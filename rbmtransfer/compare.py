@@ -12,7 +12,7 @@ Result files understood (`load_result`):
   `control_steps` and `lspi_iterations`. A cell is "metric/method@size".
 - `run matrix` (`matrix.json`): `pairs[pair].per_seed_control_steps[row]` per seed; the
   seeds are `pairs[pair].seeds`, else the top-level `seeds`, else 0..n-1 (what
-  `checkpoint.plan` always runs; `matrix_<pair>.json` records them). A cell is
+  `checkpoint.plan` runs without a `first_seed`; `matrix_<pair>.json` records them). A cell is
   "control_steps/row@pair". A pair's own `matrix_<pair>.json` reads as a one-pair matrix.
 
 The rules, per cell present in both files, on the seeds both hold (matched by number):
