@@ -6,15 +6,89 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import tolerance as tol
 
 from rbmtransfer.tasks import NAMES, PRESETS, Transitions, from_triplets, make, to_triplets
 
+# The float32 roundings along the longest chain of one step of each task's physics, from the
+# state to the next state (the operations, and the float32 constants they use):
+# - cartpole: temp (5, and 2 constants), thetaacc (9 more, and 2 constants), xacc (4 more),
+#   the Euler update (2, and tau): 24.
+# - mountain_car: cos(3 position) times gravity, the force times the action value, the
+#   velocity's two sums, the position's sum, and the 2 constants: 10 (a few ulp for cos).
+# - pendulum: sin(theta) times 3 g / 2 l, plus 3 / (m l^2) u, times dt, plus theta_dot,
+#   times dt, plus theta, and the constant dt: 10; the paper preset's wrap of theta into
+#   [-pi, pi) adds 5 (pi, 2 pi and the three operations).
+# - lp_pendulum: 4 RK4 stages, each theta_acc (sin, cos, theta_dot^2, sin(2 theta), 4
+#   products and 3 sums in the numerator, the denominator's 3, the division, the constants:
+#   about 15) after the stage's update (3); then the stages' weighted sum and the update (6),
+#   and the noisy force (2).
+STEP_TERMS = {"cartpole": 24, "mountain_car": 10, "pendulum": 10 + 5,
+              "lp_pendulum": 4 * (15 + 3) + 6 + 2}
+GYM_STEP_TERMS = dict(STEP_TERMS, pendulum=10)
+# gymnasium Pendulum's cost: the wrap of theta (5), its square, 0.1 theta_dot^2 (2 and a
+# constant), 0.001 u^2 (2 and a constant) and the two sums: 14.
+PENDULUM_COST_TERMS = 14
 
-def _one_step_parity(name, gym_id, set_state, get_state, gym_action, n_starts, n_steps, seed):
-    """Steps ours and gymnasium from the same state with the same actions; returns max errors.
+
+def _pendulum_cost_scale(s, u):
+    """The magnitude of the cost's terms: the wrap rounds at the scale of |theta| + pi, which
+    the square multiplies by 2 |wrapped theta|."""
+    th, thdot = float(s[0]), float(s[1])
+    wrapped = (th + math.pi) % (2 * math.pi) - math.pi
+    return wrapped ** 2 + 2 * abs(wrapped) * (abs(th) + math.pi) + 0.1 * thdot ** 2 + 0.001 * u ** 2
+
+
+def _flag_scores(name, params, s):
+    """The comparisons `score > threshold` that set a task's terminated flag from states
+    [..., d]: (scores [..., c], thresholds [c], any_), set where any (any_) or all of them
+    hold; None where the flag is constant (the pendulum never terminates)."""
+    s = np.asarray(s, np.float64)
+    if name == "cartpole":
+        return (np.abs(s[..., [0, 2]]), np.array([params.x_threshold, params.theta_threshold]),
+                True)
+    if name == "mountain_car":
+        # velocity >= 0 compares with 0 a sum that cancels: shifted by its terms' magnitude
+        # (the speed bound, the force and gravity), the margin is measured against their
+        # rounding rather than the velocity's own size.
+        v0 = params.max_speed + params.force + params.gravity
+        return (np.stack([s[..., 0], s[..., 1] + v0], -1),
+                np.array([params.goal_position, params.goal_velocity + v0]), False)
+    if name == "lp_pendulum":
+        return np.abs(s[..., :1]), np.array([params.fail_angle]), True
+    return None
+
+
+def _reward_scores(name, params, s):
+    """`_flag_scores` for a paper task's reward where a comparison chooses it (cartpole's
+    cos(theta) is continuous: None)."""
+    if name == "pendulum":  # +1 where |wrapped theta| < pi / 12
+        th = np.asarray(s, np.float64)[..., :1]
+        wrapped = (th + math.pi) % (2 * math.pi) - math.pi
+        return -np.abs(wrapped), np.array([-params.balance_angle]), True
+    if name == "cartpole":
+        return None
+    return _flag_scores(name, params, s)  # the goal or the failure
+
+
+def _same_flags(flags, expected, scored, *, terms):
+    """Flags (or values they choose) against another program's: `tol.same_flags` on
+    `_flag_scores`'s triple (None: a constant flag, exact)."""
+    if scored is None:
+        tol.exact(flags, expected)
+        return
+    scores, thresholds, any_ = scored
+    tol.same_flags(flags, expected, scores, thresholds, terms=terms, any_=any_)
+
+
+def _one_step_parity(name, gym_id, set_state, get_state, gym_action, n_starts, n_steps, seed,
+                     reward_scale=None):
+    """Steps ours and gymnasium from the same state with the same actions; returns the
+    number of steps checked.
 
     gymnasium's state is set to ours before every step (one-step parity), so float32 vs
-    float64 rounding cannot accumulate through chaotic dynamics.
+    float64 rounding cannot accumulate through chaotic dynamics: each step is two programs of
+    one step's physics (`GYM_STEP_TERMS`).
     """
     task, params = make(name, "gymnasium")
     step = jax.jit(task.step)
@@ -34,9 +108,16 @@ def _one_step_parity(name, gym_id, set_state, get_state, gym_action, n_starts, n
             obs_g, r_g, term_g, _, _ = env.step(gym_action(a, params))
             state_t, obs, r, term, trunc = step(k, state, a, params)
             s_g = get_state(env)
-            np.testing.assert_allclose(np.asarray(state_t.s), s_g, rtol=1e-5, atol=1e-5)
-            assert float(r) == pytest.approx(float(r_g), rel=1e-5, abs=1e-5)
-            assert bool(term) == bool(term_g)
+            terms = GYM_STEP_TERMS[name]
+            tol.same_math(np.asarray(state_t.s), s_g, terms=terms,
+                          scale=tol.step_scale(state.s, state_t.s))
+            if reward_scale is None:  # a constant reward
+                tol.exact(r, np.float32(r_g))
+            else:
+                tol.same_math(r, r_g, terms=PENDULUM_COST_TERMS,
+                              scale=reward_scale(state.s, float(gym_action(a, params)[0])))
+            _same_flags(bool(term), bool(term_g), _flag_scores(name, params, state_t.s),
+                        terms=terms)
             n_checked += 1
             if term_g:
                 break
@@ -66,7 +147,7 @@ def test_pendulum_matches_gymnasium():
     n = _one_step_parity("pendulum", "Pendulum-v1",
                          lambda env, s: setattr(env, "state", s), lambda env: env.state,
                          lambda a, p: np.array([float(p.action_values[a])], np.float32),
-                         n_starts=5, n_steps=200, seed=2)
+                         n_starts=5, n_steps=200, seed=2, reward_scale=_pendulum_cost_scale)
     assert n == 1000
 
 
@@ -81,8 +162,10 @@ def test_mountain_car_reaches_wall_and_goal_like_gymnasium():
         _, r_g, term_g, _, _ = env.step(a)
         s0 = jnp.array(s0, jnp.float32)
         s_t = task.dynamics(jax.random.key(0), s0, a, params)
-        np.testing.assert_allclose(np.asarray(s_t), np.array(env.state), rtol=1e-5, atol=1e-6)
-        assert bool(task.terminated(s_t, params)) == term_g
+        tol.same_math(np.asarray(s_t), np.array(env.state), terms=GYM_STEP_TERMS["mountain_car"],
+                      scale=tol.step_scale(s0, s_t))
+        _same_flags(bool(task.terminated(s_t, params)), term_g,
+                    _flag_scores("mountain_car", params, s_t), terms=GYM_STEP_TERMS["mountain_car"])
 
 
 def test_multi_step_trajectory_stays_close_to_gymnasium():
@@ -94,11 +177,14 @@ def test_multi_step_trajectory_stays_close_to_gymnasium():
     env.state = np.array(s, np.float64)
     rng = np.random.default_rng(0)
     dyn = jax.jit(task.dynamics)
+    scale = 0.0
     for _ in range(200):
         a = int(rng.integers(5))
         env.step(np.array([float(params.action_values[a])], np.float32))
-        s = dyn(jax.random.key(0), s, a, params)
-    np.testing.assert_allclose(np.asarray(s), env.state, rtol=1e-4, atol=1e-4)
+        s, s_tm1 = dyn(jax.random.key(0), s, a, params), s
+        scale = max(scale, tol.step_scale(s_tm1, s))
+    # Two programs, 200 steps of one step's physics each, at the largest step's scale.
+    tol.same_math(np.asarray(s), env.state, terms=200 * GYM_STEP_TERMS["pendulum"], scale=scale)
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -135,9 +221,10 @@ def test_paper_presets_action_sets():
 def test_paper_pendulum_reward_and_no_termination(key):
     task, p = make("pendulum")
     s0 = jnp.zeros(2)
+    # Planted: every theta lies at least 0.01 from the pi/12 threshold.
     for theta, r in [(0.0, 1.0), (math.pi / 12 - 0.01, 1.0), (math.pi / 12 + 0.01, -1.0),
                      (-0.5, -1.0), (2 * math.pi - 0.1, 1.0)]:
-        assert float(task.reward(s0, 0, jnp.array([theta, 0.0]), p)) == r
+        tol.exact(task.reward(s0, 0, jnp.array([theta, 0.0]), p), np.float32(r))
         assert not bool(task.terminated(jnp.array([theta, 0.0]), p))
     # theta is wrapped into [-pi, pi) and the pendulum can be pushed up against gravity.
     s = jnp.array([math.pi - 0.01, 8.0])
@@ -150,25 +237,28 @@ def test_paper_pendulum_reward_and_no_termination(key):
 def test_paper_cartpole_reward_and_failure():
     task, p = make("cartpole")
     s0 = jnp.zeros(4)
-    assert float(task.reward(s0, 1, jnp.array([0.0, 0.0, 0.1, 0.0]), p)) == pytest.approx(
-        math.cos(0.1))
+    # float32 cos against float64's: an elementwise op.
+    tol.same_math(task.reward(s0, 1, jnp.array([0.0, 0.0, 0.1, 0.0]), p), math.cos(0.1),
+                  terms=tol.MIN_TERMS)
     assert not bool(task.terminated(jnp.array([2.39, 0.0, 0.2, 0.0]), p))
     assert bool(task.terminated(jnp.array([2.41, 0.0, 0.0, 0.0]), p))
     assert bool(task.terminated(jnp.array([0.0, 0.0, -0.21, 0.0]), p))
-    # Action 1 is zero force: from rest upright nothing moves.
+    # Action 1 is zero force: from rest upright nothing moves (every term is an exact 0).
     s_t = task.dynamics(jax.random.key(0), s0, 1, p)
-    assert jnp.array_equal(s_t, s0)
+    tol.exact(s_t, s0)
 
 
 def test_paper_mountain_car_reward_and_goal():
     task, p = make("mountain_car")
     s0 = jnp.array([0.45, 0.06])
-    s_goal = jnp.array([0.52, 0.06])
-    assert bool(task.terminated(s_goal, p)) and float(task.reward(s0, 1, s_goal, p)) == 1.0
+    s_goal = jnp.array([0.52, 0.06])  # planted: 0.02 past the goal position
+    assert bool(task.terminated(s_goal, p))
+    tol.exact(task.reward(s0, 1, s_goal, p), np.float32(1.0))
     s_mid = jnp.array([-0.5, 0.0])
-    assert not bool(task.terminated(s_mid, p)) and float(task.reward(s0, 1, s_mid, p)) == -1.0
-    assert float(make("mountain_car", "gymnasium")[0].reward(s0, 1, s_goal, make(
-        "mountain_car", "gymnasium")[1])) == -1.0
+    assert not bool(task.terminated(s_mid, p))
+    tol.exact(task.reward(s0, 1, s_mid, p), np.float32(-1.0))
+    gym_task, gym_p = make("mountain_car", "gymnasium")
+    tol.exact(gym_task.reward(s0, 1, s_goal, gym_p), np.float32(-1.0))
 
 
 def test_lp_pendulum_sanity(key):
@@ -176,7 +266,7 @@ def test_lp_pendulum_sanity(key):
     task = task._replace(dynamics=jax.jit(task.dynamics))
     # Upright with no force and noise the pendulum stays put; the noise moves it.
     s_t = task.dynamics(key, jnp.zeros(2), 1, p._replace(noise=0.0))
-    assert jnp.array_equal(s_t, jnp.zeros(2))
+    tol.exact(s_t, np.zeros(2, np.float32))  # every term is an exact 0
     # Gravity pulls a tilted pendulum further over; a push toward upright slows the fall.
     s = jnp.array([0.3, 0.0])
     free = task.dynamics(key, s, 1, p._replace(noise=0.0))
@@ -188,11 +278,15 @@ def test_lp_pendulum_sanity(key):
     lo = task.dynamics(key, s, 1, p._replace(noise=0.0, action_values=jnp.array([0., 10., 0.])))
     hi = task.dynamics(key, s, 1, p._replace(noise=0.0, action_values=jnp.array([0., -10., 0.])))
     assert float(nxt[:, 1].std()) > 0
-    assert float(lo[1]) - 1e-5 <= float(nxt[:, 1].min()) and float(nxt[:, 1].max()) <= float(
-        hi[1]) + 1e-5
+    # The bounds are other programs (other forces) than the draws: up to a step's rounding.
+    slack = tol.rounding_rtol(STEP_TERMS["lp_pendulum"]) * max(abs(float(lo[1])),
+                                                                abs(float(hi[1])))
+    assert float(lo[1]) - slack <= float(nxt[:, 1].min())
+    assert float(nxt[:, 1].max()) <= float(hi[1]) + slack
     assert bool(task.terminated(jnp.array([1.6, 0.0]), p))
-    assert float(task.reward(s, 0, jnp.array([-1.6, 0.0]), p)) == -1.0
-    assert float(task.reward(s, 0, jnp.array([1.5, 0.0]), p)) == 0.0
+    # Planted: 0.03 and 0.07 from the pi/2 threshold.
+    tol.exact(task.reward(s, 0, jnp.array([-1.6, 0.0]), p), np.float32(-1.0))
+    tol.exact(task.reward(s, 0, jnp.array([1.5, 0.0]), p), np.float32(0.0))
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -206,11 +300,22 @@ def test_step_agrees_with_standalone_functions_and_horizon(name, getkey):
         state_tm1 = state
         a = t % params.action_values.shape[0]
         state, obs, r, term, trunc = step(k, state, a, params)
-        assert jnp.array_equal(obs, state.s) and int(state.t) == t
-        # jit vs eager may differ by an ulp (fused multiply-adds).
-        np.testing.assert_allclose(state.s, task.dynamics(k, state_tm1.s, a, params), rtol=1e-6)
-        assert float(r) == pytest.approx(float(task.reward(state_tm1.s, a, state.s, params)))
-        assert bool(term) == bool(task.terminated(state.s, params))
+        tol.exact(obs, state.s)  # the observation is the state, copied
+        assert int(state.t) == t
+        # jit against eager: two programs of one step's physics (fused multiply-adds).
+        tol.same_math(state.s, task.dynamics(k, state_tm1.s, a, params), terms=STEP_TERMS[name],
+                      scale=tol.step_scale(state_tm1.s, state.s, wrapped=name == "pendulum"))
+        # The eager reward and flag from the step's own next state: a reward that a comparison
+        # chooses, or cartpole's cos(theta) (elementwise); the choices' margins over the
+        # rounding of a recomputed (fused) state.
+        r_eager = task.reward(state_tm1.s, a, state.s, params)
+        scored = _reward_scores(name, params, state.s)
+        if scored is None:
+            tol.same_math(r, r_eager, terms=STEP_TERMS[name] + tol.MIN_TERMS)
+        else:
+            _same_flags(r, r_eager, scored, terms=STEP_TERMS[name])
+        _same_flags(bool(term), bool(task.terminated(state.s, params)),
+                    _flag_scores(name, params, state.s), terms=STEP_TERMS[name])
         assert bool(trunc) == (t == 5 and not bool(term))
         assert not (bool(term) and bool(trunc))
 
@@ -233,10 +338,25 @@ def test_vmap_and_jit_agree_with_single_steps(name, key):
     states, _ = jax.vmap(task.reset, in_axes=(0, None))(keys, params)
     actions = jnp.arange(6) % params.action_values.shape[0]
     batched = jax.jit(jax.vmap(task.step, in_axes=(0, 0, 0, None)))(keys, states, actions, params)
+    terms = STEP_TERMS[name]
     for i in range(6):
         single = task.step(keys[i], jax.tree.map(lambda x: x[i], states), actions[i], params)
-        for b, s in zip(jax.tree.leaves(batched), jax.tree.leaves(single)):
-            np.testing.assert_allclose(np.asarray(b[i]), np.asarray(s), rtol=1e-6, atol=1e-6)
+        (b_state, b_obs, b_r, b_term, b_trunc) = jax.tree.map(lambda x: x[i], batched)
+        s_state, s_obs, s_r, s_term, s_trunc = single
+        # vmap and jit against one eager step: two programs of one step's physics.
+        scale = tol.step_scale(states.s[i], s_state.s, wrapped=name == "pendulum")
+        tol.same_math(b_state.s, s_state.s, terms=terms, scale=scale)
+        tol.same_math(b_obs, s_obs, terms=terms, scale=scale)
+        tol.exact(b_state.t, s_state.t)
+        # The reward (chosen by a comparison, or cos(theta)) and the flags, from next states
+        # that differ by the step's rounding.
+        scored = _reward_scores(name, params, s_state.s)
+        if scored is None:
+            tol.same_math(b_r, s_r, terms=terms + tol.MIN_TERMS)
+        else:
+            _same_flags(b_r, s_r, scored, terms=terms)
+        _same_flags(b_term, s_term, _flag_scores(name, params, s_state.s), terms=terms)
+        tol.exact(b_trunc, s_trunc)  # the clock and the flag
 
 
 def test_unknown_name_or_preset_lists_the_valid_ones():
@@ -257,7 +377,11 @@ def test_triplets_round_trip_and_snap(key):
     trip = to_triplets(tr, params)
     assert trip.shape == (n, 9)
     s_tm1, a_tm1, s_t = from_triplets(trip + jnp.array([[0.0] * 4 + [3.0] + [0.0] * 4]), params)
-    assert jnp.array_equal(a_tm1, a) and jnp.allclose(s_tm1, s) and jnp.allclose(s_t, s + 1)
+    # The states are only copied through the triplets (the added 0.0 is exact), the action
+    # snapped to the nearest value: 3.0 away from the others.
+    tol.exact(a_tm1, a)
+    tol.exact(s_tm1, s)
+    tol.exact(s_t, s + 1)
     _, a_far, _ = from_triplets(trip.at[:, 4].set(-123.0), params)
     assert bool(jnp.all(a_far == 0))
     with pytest.raises(ValueError, match="odd width"):
@@ -279,11 +403,15 @@ def test_a_transformed_task_is_its_base_in_new_coordinates_with_the_transform_as
     to_src = lambda x: gain * np.asarray(x)[tr.perm]
     want = base.dynamics(key, s, tr.action_perm[2], bp)
     got = jax.jit(task.dynamics)(key, jnp.asarray(to_src(s)), a, p)
-    np.testing.assert_allclose(got, to_src(want), rtol=1e-5, atol=1e-7)
-    assert float(p.action_values[2]) == float(bp.action_values[tr.action_perm[2]])
+    # Two programs of a cartpole step, the transformed one also mapping its state back from
+    # and to the new coordinates (a division and a product by the gains, and the float32
+    # rounding of `to_src`).
+    tol.same_math(got, to_src(want), terms=STEP_TERMS["cartpole"] + 3,
+                  scale=tol.step_scale(to_src(s), got))
+    tol.exact(p.action_values[2], bp.action_values[tr.action_perm[2]])  # gathered
     # The params' arrays are a program's inputs; its Python numbers stay static.
     arrays, static = _params.split(p)
     assert all(isinstance(x, jax.Array) for x in arrays)
     assert 9.8 in static.leaves and hash(static) == hash(_params.split(p)[1])
     assert _params.join(arrays, static).base.gravity == bp.gravity
-    np.testing.assert_array_equal(_params.join(arrays, static).perm, p.perm)
+    tol.exact(_params.join(arrays, static).perm, p.perm)

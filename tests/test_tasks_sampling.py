@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import tolerance as tol
 from gymnasium.utils.env_checker import check_env
 
 from rbmtransfer import _prng
@@ -23,6 +24,18 @@ from rbmtransfer.tasks import (
 # One sampler shape for most tests (each distinct task/size compiles once): cart-pole,
 # 20 environments, 1990 rows = 99 full steps and a partial last one.
 N_ENVS, N_ROWS = 20, 1990
+# The float32 roundings along the longest chain of one physics step (as tests/test_tasks.py
+# counts them): cart-pole's temp, thetaacc, xacc and Euler update with their float32 constants
+# (24); the pendulum's (10) and its wrap of theta into [-pi, pi) (5).
+CARTPOLE_TERMS, PENDULUM_TERMS = 24, 10 + 5
+
+
+def _same_failure_flags(flags, expected, s_t, params, *, terms):
+    """Cart-pole failure flags (|x| > 2.4 or |theta| > 12 degrees, of states [n, 4]) against
+    another program's (`tol.same_flags`)."""
+    scores = np.abs(np.asarray(s_t, np.float64)[..., [0, 2]])
+    tol.same_flags(flags, expected, scores, [params.x_threshold, params.theta_threshold],
+                   terms=terms)
 
 
 def _sample(key, params):
@@ -38,19 +51,22 @@ def test_random_transitions_shapes_and_dtypes(key):
     assert tr.terminated_t.dtype == jnp.bool_ and tr.truncated_t.dtype == jnp.bool_
     # Three actions drawn uniformly (4 sigma bound on each frequency).
     freq = np.bincount(np.asarray(tr.a_tm1), minlength=3) / N_ROWS
-    np.testing.assert_allclose(freq, 1 / 3, atol=0.043)
+    tol.within(freq, np.full(3, 1 / 3), atol=0.043)
 
 
 def test_random_transitions_follow_the_physics_and_reset(key):
     params = make("cartpole")[1]._replace(max_steps=30)
     task, tr = _sample(key, params)
     # Every row is a real transition of the task's functions.
+    # (the vmapped functions against the sampler's loop: two programs of one step)
     s_t = jax.vmap(task.dynamics, in_axes=(None, 0, 0, None))(key, tr.s_tm1, tr.a_tm1, params)
-    np.testing.assert_allclose(s_t, tr.s_t, rtol=1e-5, atol=1e-6)
+    tol.same_math(s_t, tr.s_t, terms=CARTPOLE_TERMS, scale=tol.step_scale(tr.s_tm1, tr.s_t))
+    # The reward cos(theta_t) and the failure flag from the sampler's next states, which its
+    # program may recompute (fused) from the step: the step's rounding, then the cosine's.
     r = jax.vmap(task.reward, in_axes=(0, 0, 0, None))(tr.s_tm1, tr.a_tm1, tr.s_t, params)
-    np.testing.assert_allclose(r, tr.r_t, rtol=1e-6)
-    assert jnp.array_equal(jax.vmap(task.terminated, in_axes=(0, None))(tr.s_t, params),
-                           tr.terminated_t)
+    tol.same_math(r, tr.r_t, terms=CARTPOLE_TERMS + tol.MIN_TERMS)
+    _same_failure_flags(jax.vmap(task.terminated, in_axes=(0, None))(tr.s_t, params),
+                        tr.terminated_t, tr.s_t, params, terms=CARTPOLE_TERMS)
     assert not bool(jnp.any(tr.terminated_t & tr.truncated_t))
     assert int(tr.terminated_t.sum()) > 0 and int(tr.truncated_t.sum()) > 0
     # Time-major rows: env e's next row continues from s_t, or, after termination or
@@ -60,7 +76,7 @@ def test_random_transitions_follow_the_physics_and_reset(key):
     s_t = tr.s_t[:steps * N_ENVS].reshape(steps, N_ENVS, 4)
     done = (tr.terminated_t | tr.truncated_t)[:steps * N_ENVS].reshape(steps, N_ENVS)
     cont = ~done[:-1]
-    assert jnp.array_equal(s_tm1[1:][cont], s_t[:-1][cont])
+    tol.exact(s_tm1[1:][cont], s_t[:-1][cont])  # the state carried over, copied
     fresh = s_tm1[1:][done[:-1]]
     assert fresh.shape[0] > 0 and bool(jnp.all(jnp.abs(fresh) <= 0.05))
     assert np.unique(np.asarray(fresh), axis=0).shape[0] == fresh.shape[0]
@@ -90,7 +106,7 @@ def test_action_bits_map_uniformly():
         bits = (n - 1).bit_length() if n & (n - 1) == 0 else 16
         a = np.asarray(_actions_from_words(words, 4000 * (32 // max(1, bits)), n))
         assert a.min() == 0 and a.max() == n - 1
-        np.testing.assert_allclose(np.bincount(a) / a.size, 1 / n, atol=0.01)
+        tol.within(np.bincount(a) / a.size, np.full(n, 1 / n), atol=0.01)
 
 
 def test_random_transitions_deterministic_per_key_and_jittable(key):
@@ -98,9 +114,8 @@ def test_random_transitions_deterministic_per_key_and_jittable(key):
     task, a = _sample(key, params)
     _, b = _sample(key, params)
     _, c = _sample(jax.random.key(7), params)
-    for x, y in zip(a, b):
-        assert jnp.array_equal(x, y)
-    assert not jnp.array_equal(a.s_t, c.s_t)
+    tol.same_program(a, b)
+    tol.differ(a.s_t, c.s_t)
     # Traceable under an outer jit with the sizes static (lowering only: compiling it would
     # cost seconds and test nothing more).
     lowered = jax.jit(random_transitions, static_argnums=(1, 3, 4)).lower(
@@ -114,9 +129,8 @@ def test_random_episodes_padding_and_mask(key):
     tr, mask = random_episodes(key, task, params, n_ep, max_len)
     # Same key, same (noisy) episodes; another key, others.
     tr2, mask2 = random_episodes(key, task, params, n_ep, max_len)
-    assert jnp.array_equal(tr.s_t, tr2.s_t) and jnp.array_equal(mask, mask2)
-    assert not jnp.array_equal(random_episodes(jax.random.key(9), task, params, n_ep,
-                                               max_len)[0].s_t, tr.s_t)
+    tol.same_program((tr.s_t, mask), (tr2.s_t, mask2))
+    tol.differ(random_episodes(jax.random.key(9), task, params, n_ep, max_len)[0].s_t, tr.s_t)
     assert tr.s_t.shape == (n_ep * max_len, 2) and mask.shape == (n_ep * max_len,)
     m = np.asarray(mask).reshape(n_ep, max_len)
     term = np.asarray(tr.terminated_t).reshape(n_ep, max_len)
@@ -134,7 +148,7 @@ def test_random_episodes_padding_and_mask(key):
     s_tm1 = np.asarray(tr.s_tm1).reshape(n_ep, max_len, 2)
     s_t = np.asarray(tr.s_t).reshape(n_ep, max_len, 2)
     assert np.all(np.abs(s_tm1[:, 0]) <= 0.1)
-    np.testing.assert_array_equal(s_tm1[:, 1:][m[:, 1:]], s_t[:, :-1][m[:, 1:]])
+    tol.exact(s_tm1[:, 1:][m[:, 1:]], s_t[:, :-1][m[:, 1:]])  # copied
 
 
 def _balance(obs):
@@ -159,18 +173,18 @@ def test_rollout_runs_a_policy_and_reports_episodes(key):
     # The controller balances far longer than random actions (about 20 steps).
     assert float(stats.first_length.mean()) > 60
     ends = tr.terminated_t | tr.truncated_t
-    assert jnp.array_equal(ends.sum(1), stats.num_episodes)
-    assert jnp.array_equal(tr.terminated_t.sum(1), stats.num_terminated)
+    tol.exact(ends.sum(1), stats.num_episodes)  # counts
+    tol.exact(tr.terminated_t.sum(1), stats.num_terminated)
     # first_length / first_return describe the first episode of each environment.
     first_end = jnp.argmax(ends, axis=1)
     has_end = ends.any(1)
-    assert jnp.array_equal(jnp.where(has_end, first_end + 1, 200), stats.first_length)
+    tol.exact(jnp.where(has_end, first_end + 1, 200), stats.first_length)
     mask = jnp.arange(200)[None, :] < stats.first_length[:, None]
-    np.testing.assert_allclose(jnp.sum(jnp.where(mask, tr.r_t, 0.0), 1), stats.first_return,
-                               rtol=1e-5)
+    # The rollout's running sum against this one: up to 200 positive rewards cos(theta).
+    tol.same_math(jnp.sum(jnp.where(mask, tr.r_t, 0.0), 1), stats.first_return, terms=200)
     # Rows chain within episodes.
     cont = ~ends[:, :-1]
-    assert jnp.array_equal(tr.s_tm1[:, 1:][cont], tr.s_t[:, :-1][cont])
+    tol.exact(tr.s_tm1[:, 1:][cont], tr.s_t[:, :-1][cont])
 
 
 def test_fast_threefry_is_jaxs_hash(key):
@@ -180,9 +194,10 @@ def test_fast_threefry_is_jaxs_hash(key):
     x2 = x1 * jnp.uint32(2654435761)
     want = jr.threefry2x32_p.bind(k1, k2, x1, x2)
     got = _prng.threefry2x32(k1, k2, x1, x2)
-    assert jnp.array_equal(want[0], got[0]) and jnp.array_equal(want[1], got[1])
+    tol.exact(got, want)  # uint32 hashes
     u = _prng.uniform(key, (20000,), -2.0, 3.0)
-    assert float(u.min()) >= -2.0 and float(u.max()) < 3.0 and abs(float(u.mean()) - 0.5) < 0.05
+    assert float(u.min()) >= -2.0 and float(u.max()) < 3.0
+    tol.within(u.mean(), 0.5, atol=0.05)  # the sample mean against its expectation
     keys = _prng.split(key, 1000)
     data = np.asarray(jax.random.key_data(keys))
     assert np.unique(data, axis=0).shape[0] == 1000
@@ -207,7 +222,7 @@ def test_adapter_passes_check_env(name, preset):
     env = to_gymnasium(name, preset)
     check_env(env, skip_render_check=True)
     values = np.asarray(make(name, preset)[1].action_values)
-    assert np.array_equal(env.unwrapped.action_values, values)
+    tol.exact(env.unwrapped.action_values, values)
 
 
 def test_adapter_follows_the_task_and_truncates():
@@ -215,13 +230,15 @@ def test_adapter_follows_the_task_and_truncates():
     task, params = make("pendulum")
     obs, _ = env.reset(seed=3)
     obs2, _ = env.reset(seed=3)
-    assert np.array_equal(obs, obs2)
+    tol.same_program(obs, obs2)
     steps, trunc = 0, False
     dynamics = jax.jit(task.dynamics)
     while not trunc:
         nxt, r, term, trunc, _ = env.step(steps % 2)
         want = dynamics(jax.random.key(0), jnp.asarray(obs), steps % 2, params)
-        np.testing.assert_allclose(nxt, want, rtol=1e-5, atol=1e-6)
+        # The adapter's compiled step against this one: two programs of a pendulum step.
+        tol.same_math(nxt, want, terms=PENDULUM_TERMS,
+                      scale=tol.step_scale(obs, want, wrapped=True))
         assert not term
         obs = nxt
         steps += 1
@@ -237,15 +254,17 @@ def test_collector_on_gymnasium_cartpole():
     assert int(tr.terminated_t.sum()) > 5
     # Continuation rows chain; the row after a termination starts from a reset state.
     done = np.asarray(tr.terminated_t | tr.truncated_t)[:-1]
-    np.testing.assert_array_equal(tr.s_tm1[1:][~done], tr.s_t[:-1][~done])
+    tol.exact(tr.s_tm1[1:][~done], tr.s_t[:-1][~done])  # copied
     assert np.all(np.abs(np.asarray(tr.s_tm1[1:][done])) <= 0.05)
     # Same seed, same data; and the transitions match our gymnasium-preset physics.
     tr2 = collect_transitions(gym.make("CartPole-v1"), 400, seed=0)
-    assert jnp.array_equal(tr.s_t, tr2.s_t) and jnp.array_equal(tr.a_tm1, tr2.a_tm1)
+    tol.same_program((tr.s_t, tr.a_tm1), (tr2.s_t, tr2.a_tm1))
     task, params = make("cartpole", "gymnasium")
     s_t = jax.vmap(task.dynamics, in_axes=(None, 0, 0, None))(
         jax.random.key(0), tr.s_tm1, tr.a_tm1, params)
-    np.testing.assert_allclose(s_t, tr.s_t, rtol=1e-4, atol=1e-5)
+    # Our float32 step against gymnasium's float64 one: gymnasium steps its float64 state,
+    # which the collected float32 observations round, once before and once after the step.
+    tol.same_math(s_t, tr.s_t, terms=CARTPOLE_TERMS + 2, scale=tol.step_scale(tr.s_tm1, tr.s_t))
     trip = to_triplets(tr, params)
     assert trip.shape == (400, 9) and set(np.unique(trip[:, 4]).tolist()) == {-10.0, 10.0}
 
@@ -268,14 +287,14 @@ def test_gymnasium_params_turn_collected_transitions_into_triplets():
     assert params.action_values.dtype == jnp.float32 and params.max_steps == 500
     trip = to_triplets(tr, params)
     assert trip.shape == (50, 9)
-    np.testing.assert_array_equal(trip[:, 4], tr.a_tm1.astype(np.float32))
-    np.testing.assert_array_equal(trip[:, :4], tr.s_tm1)
-    np.testing.assert_array_equal(trip[:, 5:], tr.s_t)
+    tol.exact(trip[:, 4], tr.a_tm1.astype(np.float32))  # copied and gathered
+    tol.exact(trip[:, :4], tr.s_tm1)
+    tol.exact(trip[:, 5:], tr.s_t)
     # Explicit physical values (CartPole-v1's forces), round trip through from_triplets.
     forces = gymnasium_params(env, action_values=np.array([-10.0, 10.0]))
     trip = to_triplets(tr, forces)
-    np.testing.assert_array_equal(trip[:, 4], np.where(tr.a_tm1 == 1, 10.0, -10.0))
-    np.testing.assert_array_equal(from_triplets(trip, forces)[1], tr.a_tm1)
+    tol.exact(trip[:, 4], np.where(tr.a_tm1 == 1, 10.0, -10.0))
+    tol.exact(from_triplets(trip, forces)[1], tr.a_tm1)  # snapped: 20 from the other value
     # Our own adapter carries its action table and horizon.
     ours = gymnasium_params(to_gymnasium("cartpole", "gymnasium"))
     assert ours.action_values.tolist() == [-10.0, 10.0] and ours.max_steps == 500

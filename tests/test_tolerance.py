@@ -105,3 +105,28 @@ def test_within_is_for_method_accuracy_and_differ_for_results_that_must_not_agre
     tol.differ(np.zeros(3), np.zeros(4))
     with pytest.raises(AssertionError, match="must differ"):
         tol.differ(np.float32(1.0), np.float32(1.0) + tol.EPS32)
+
+
+def test_same_flags_compares_flags_whose_deciding_margin_exceeds_rounding():
+    scores = np.array([[0.5, 3.0], [0.1, 0.2], [2.0, 2.0]])
+    thresholds = np.array([1.0, 1.0])
+    flags = np.array([True, False, True])  # any comparison holds
+    tol.same_flags(flags, flags, scores, thresholds, terms=10)
+    with pytest.raises(AssertionError):
+        tol.same_flags(flags, ~flags, scores, thresholds, terms=10)
+    # All must hold: only the last row is set.
+    tol.same_flags(np.array([False, False, True]), np.array([False, False, True]), scores,
+                   thresholds, terms=10, any_=False)
+    # A row within rounding of its threshold is an error, unless allowed and left out.
+    near = np.array([[1.0 + tol.EPS32, 0.0], [3.0, 0.0]])
+    with pytest.raises(AssertionError, match="within rounding"):
+        tol.same_flags(np.array([True, True]), np.array([False, True]), near, thresholds,
+                       terms=10)
+    compared = tol.same_flags(np.array([True, True]), np.array([False, True]), near,
+                              thresholds, terms=10, allow_unclear=1)
+    tol.exact(compared, np.array([False, True]))
+
+
+def test_step_scale_is_the_size_of_the_terms_of_an_update():
+    tol.exact(tol.step_scale([1.0, -2.0], [1.5, -2.0]), 2.0 + 0.0)
+    tol.exact(tol.step_scale([0.0], [0.0], wrapped=True), np.pi)

@@ -135,3 +135,51 @@ def differ(actual, expected, *, terms: int = MIN_TERMS):
         if a.shape != e.shape or not np.allclose(a, e, rtol=rtol, atol=atol, equal_nan=True):
             return
     raise AssertionError(f"the results agree within rounding ({terms} terms): they must differ")
+
+
+def step_scale(s_tm1, s_t, wrapped: bool = False) -> float:
+    """The `scale` of a state update's comparison: each coordinate is the last one plus an
+    increment, so its terms are as large as |s_tm1| + |s_t - s_tm1| (large where they
+    cancel); the wrap of an angle into [-pi, pi) rounds at the scale of |theta| + pi."""
+    s_tm1, s_t = np.asarray(s_tm1, np.float64), np.asarray(s_t, np.float64)
+    return float(np.max(np.abs(s_tm1) + np.abs(s_t - s_tm1))) + (np.pi if wrapped else 0.0)
+
+
+def same_flags(flags, expected, scores, thresholds, *, terms, any_: bool = True,
+               allow_unclear: int = 0):
+    """Flags set by comparisons `scores > thresholds` against another program's, as
+    `same_choice` at the row whose deciding comparison has the smallest margin.
+
+    A row's flag is set where any (`any_`) or all of its comparisons hold. A flag that one
+    comparison settles is decided by the widest such one; otherwise by the narrowest. Of
+    many random states a few may lie within rounding of a threshold, where another CPU may
+    decide either way: at most `allow_unclear` such rows are left out.
+
+    Args:
+      flags, expected: [...] the two programs' flags (or values the flags choose).
+      scores: [..., c] the compared values; thresholds: [c].
+      terms: the roundings of each score (a count, or one per row).
+
+    Returns:
+      [...] bool, the rows compared.
+    """
+    shape = np.shape(flags)
+    scores = np.asarray(scores, np.float64).reshape(-1, np.shape(thresholds)[-1])
+    thresholds = np.broadcast_to(np.asarray(thresholds, np.float64), scores.shape)
+    terms = np.broadcast_to(terms, (scores.shape[0],))
+    rel = np.abs(scores - thresholds) / np.maximum(np.abs(scores), np.abs(thresholds))
+    held = scores > thresholds
+    settles = held == any_                          # a comparison that settles the flag alone
+    one_decides = settles.any(1)
+    decided = np.where(one_decides, np.where(settles, rel, -np.inf).max(1), rel.min(1))
+    rounding = np.array([rounding_rtol(int(n)) for n in terms])
+    clear = decided > 2 * rounding
+    assert (~clear).sum() <= allow_unclear, (
+        f"{(~clear).sum()} rows lie within rounding of a threshold")
+    row = int(np.argmin(np.where(clear, decided / rounding, np.inf)))
+    col = int(np.argmax(np.where(settles[row], rel[row], -np.inf)) if one_decides[row]
+              else np.argmin(rel[row]))
+    flat = lambda x: np.asarray(x).reshape(-1)[clear] if np.ndim(x) else x
+    same_choice(flat(flags), flat(expected), best=scores[row, col],
+                runner_up=thresholds[row, col], terms=int(terms[row]))
+    return clear.reshape(shape)
