@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import tolerance as tol
 
 from rbmtransfer import align, tasks, transfer
 from rbmtransfer.align import dynamics, model_task
@@ -33,12 +34,63 @@ def transformed_copy(base, base_params, scales=SCALES, perm=PERM, signs=SIGNS,
                                                     np.asarray(scales), np.asarray(action_perm)))
 
 
-def assert_same_choice(x, y, rtol: float = 1e-5):
-    """Two `Correspondence`s: the discrete parts exactly, the scales to float rounding (the
-    scale polish's arithmetic is fused differently eagerly, under jit and under vmap)."""
-    for field in ("slots", "signs", "actions", "model_steps"):
-        np.testing.assert_array_equal(getattr(x, field), getattr(y, field))
-    np.testing.assert_allclose(x.scales, y.scales, rtol=rtol)
+def score_terms(n_target: int, n_rows: int, d: int) -> int:
+    """The float32 roundings behind a search's score (`statemap.normalised_error`) when
+    another program computes it: the ridge model's Gram sums over the `n_target` target rows
+    and a model step's sum over the cubic model's features of `d` variables feed each of up
+    to `MAX_MODEL_STEPS` chained model steps of a rollout; the box weights' total, then the
+    weighted sums of the errors and of the changes' spread run over the `n_rows` scored
+    rows."""
+    n_features = dynamics.monomials(d, 3).shape[0]
+    return sm.MAX_MODEL_STEPS * (n_target + n_features) + 2 * n_rows
+
+
+def scale_terms(n_target: int, n_rows: int, d: int, polish_steps: int) -> int:
+    """The float32 roundings behind a search's chosen scales: the spread ratios' standard
+    deviations over the `n_target` target rows and the `n_rows` scored rows (a grid's
+    factors add a rounding each), and each of the polish's `polish_steps` chained Adam steps
+    on the score's gradient (`score_terms`)."""
+    return n_target + n_rows + polish_steps * score_terms(n_target, n_rows, d)
+
+
+def assert_same_choice(x, y, *, terms: int, scale_terms: int):
+    """Two programs' fits of one search (`SearchState`s): the discrete parts (slots, signs,
+    actions, model steps) are a choice among the finalists, equal where the runner-up
+    finalist's score (`top_scores[1]`) is further from the choice's than `terms` roundings
+    (`tol.same_choice`); the scores agree to `terms` roundings, the scales (continuous, fused
+    differently eagerly, under jit and under vmap) to `scale_terms`."""
+    discrete = lambda s: [getattr(s.choice, f) for f in ("slots", "signs", "actions",
+                                                         "model_steps")]
+    tol.same_choice(discrete(y), discrete(x), best=x.top_scores[0], runner_up=x.top_scores[1],
+                    terms=terms)
+    tol.same_math(y.choice.scales, x.choice.scales, terms=scale_terms)
+    tol.same_math(y.score, x.score, terms=terms)
+
+
+def assert_recovered(st, perm, signs, actions, *, terms: int, model_steps=None):
+    """A search's choice (`SearchState`) is the planted truth: its slots, signs and actions
+    (and `model_steps` where given), a choice among the finalists, asserted where the
+    runner-up finalist's score (`top_scores[1]`) is further than `terms` roundings."""
+    got = [st.choice.slots, st.choice.signs, st.choice.actions]
+    want = [np.asarray(perm), np.asarray(signs, np.float32), np.asarray(actions)]
+    if model_steps is not None:
+        got, want = got + [st.choice.model_steps], want + [model_steps]
+    tol.same_choice(got, want, best=st.top_scores[0], runner_up=st.top_scores[1], terms=terms)
+
+
+def assert_same_ambiguity(x, y, *, margin: float, terms: int):
+    """Two programs' `ambiguous` verdicts (`search.is_ambiguous`): the runner-up's score
+    against the choice's plus `margin` of it (floored at `NOISE_FLOOR` of the null's), a
+    choice asserted where the two are further apart than `terms` roundings. Without a rival
+    (runner-up score inf) no rounding can make the fit ambiguous."""
+    ru = float(x.runner_up_score)
+    if np.isinf(ru):
+        tol.exact([y.runner_up_score, y.ambiguous], [x.runner_up_score, x.ambiguous])
+        return
+    best = float(x.top_scores[0])
+    floor = align.search.NOISE_FLOOR * abs(float(x.null_score))
+    threshold = best + margin * max(abs(best), floor)
+    tol.same_choice(y.ambiguous, x.ambiguous, best=ru, runner_up=threshold, terms=terms)
 
 
 def asymmetric_pendulum():
@@ -66,27 +118,30 @@ def test_search_recovers_the_inverse_transform_exactly(pair):
     m = align.search_mapping(st_task, sp, base, bp, SearchSettings(
         reward_aware=False, spread_scales=False, polish_steps=0))
     st = m.fit(jax.random.key(0), src, tgt)
-    c = jax.tree.map(np.asarray, st.choice)
-    np.testing.assert_array_equal(c.slots, PERM)
-    np.testing.assert_array_equal(c.signs, SIGNS)
-    # Equal up to float32 rounding of the grid's factors.
-    np.testing.assert_allclose(c.scales, 1.0 / SCALES, rtol=1e-6)
-    np.testing.assert_array_equal(c.actions, ACTION_PERM)
-    assert int(c.model_steps) == 1
+    # Default settings: 600 scored rows.
+    assert_recovered(st, PERM, SIGNS, ACTION_PERM, model_steps=1,
+                     terms=score_terms(1500, 600, 2))
+    # Equal up to float32 rounding of the grid's factors: a coarse scale (a power of 2)
+    # times one factor per sweep (3 sweeps), each factor and each product rounded once.
+    scale_roundings = 1 + 2 * 3
+    tol.same_math(st.choice.scales, 1.0 / SCALES, terms=scale_roundings)
     assert bool(st.informative) and float(st.ratio) < 0.1
     # Mapped source triplets are the base task's own transitions.
     out = m.apply(jax.random.key(1), st, src[:50])
     d = base.state_dim
-    np.testing.assert_allclose(out[:, :d], jax.vmap(lambda x: (x / (SIGNS * SCALES))[
-        np.argsort(PERM)])(src[:50, :d]), rtol=1e-5, atol=1e-5)
+    # The scale's roundings, the map's product (a 2-term dot) and the reference's division.
+    tol.same_math(out[:, :d], jax.vmap(lambda x: (x / (SIGNS * SCALES))[
+        np.argsort(PERM)])(src[:50, :d]), terms=scale_roundings + 3)
     assert "far better than its null" in align.describe(st)
 
 
 def test_reward_aware_search_agrees_on_the_synthetic_pair(pair):
     base, bp, st_task, sp, src, tgt = pair
     st = align.search_mapping(st_task, sp, base, bp).fit(jax.random.key(0), src, tgt)
-    np.testing.assert_array_equal(np.asarray(st.choice.slots), PERM)
-    np.testing.assert_array_equal(np.asarray(st.choice.actions), ACTION_PERM)
+    # Default settings: 600 scored rows.
+    tol.same_choice([st.choice.slots, st.choice.actions], [PERM, ACTION_PERM],
+                    best=st.top_scores[0], runner_up=st.top_scores[1],
+                    terms=score_terms(1500, 600, 2))
 
 
 @pytest.mark.parametrize("structure", ["slots", "full"])
@@ -104,9 +159,10 @@ def test_refined_recovers_off_grid_scales_within_a_few_percent(structure):
     st = m.fit(jax.random.key(0), src, tgt)
     matrix = np.asarray(st.statemap.matrix)
     got = matrix[PERM, np.arange(2)] * SIGNS         # the recovered inverse scales
-    np.testing.assert_allclose(got, 1.0 / scales, rtol=0.03)
-    np.testing.assert_array_equal(np.argmax(np.asarray(st.statemap.action_probs), 1),
-                                  ACTION_PERM)
+    tol.within(got, 1.0 / scales, rtol=0.03)
+    # The refinement keeps only the hard actions (no scores to take a margin from): the
+    # planted truth.
+    tol.exact(np.argmax(np.asarray(st.statemap.action_probs), 1), ACTION_PERM)
 
 
 def test_collapse_onto_a_fixed_point_scores_worse_than_the_truth():
@@ -144,24 +200,34 @@ def test_dynamics_model_explains_cartpole_inside_its_data():
 def test_dynamics_features_are_the_monomials_in_their_order():
     z = jnp.asarray([2.0, 3.0])
     # monomials(2, 2): 1, z0, z1, z0^2, z0 z1, z1^2
-    np.testing.assert_array_equal(dynamics._features(z, 2), [1.0, 2.0, 3.0, 4.0, 6.0, 9.0])
+    tol.exact(dynamics._features(z, 2), np.array([1.0, 2.0, 3.0, 4.0, 6.0, 9.0]))
     z3 = jnp.asarray([0.5, -2.0, 3.0])
     for degree in (1, 3, 4):
         want = np.prod(np.asarray(z3)[None, :] ** dynamics.monomials(3, degree), axis=1)
-        np.testing.assert_allclose(dynamics._features(z3, degree), want, rtol=1e-6)
+        # Products of 0.5, -2 and 3 up to the 4th degree (at most 3^4 = 81 times a power of
+        # 2) are exact in float32: no rounding at all, in any order.
+        tol.exact(dynamics._features(z3, degree), want)
 
 
 @pytest.mark.parametrize("d,degree", [(2, 3), (4, 3), (8, 3), (3, 4), (5, 1)])
-def test_the_rollouts_features_and_their_gradient_are_the_fits_bit_for_bit(key, d, degree):
+def test_the_rollouts_features_and_their_gradient_are_the_fits(key, d, degree):
     # Batched and jitted, as the search's rollouts call them.
     z = jax.random.normal(key, (257, d))
     fast = jax.jit(jax.vmap(lambda x: dynamics._rollout_features(x, degree)))
     plain = jax.jit(jax.vmap(lambda x: dynamics._features(x, degree)))
-    np.testing.assert_array_equal(fast(z), plain(z))
-    w = jax.random.normal(jax.random.fold_in(key, 1), (dynamics.monomials(d, degree).shape[0],))
+    # The same multiplies on the same operands, in two programs: bit for bit where XLA
+    # keeps each product's order, but a compiler free to reassociate (fast math) chains a
+    # monomial's `degree` factors in another order.
+    tol.same_math(fast(z), plain(z), terms=degree)
+    n_features = dynamics.monomials(d, degree).shape[0]
+    w = jax.random.normal(jax.random.fold_in(key, 1), (n_features,))
     grad = lambda f: jax.jit(jax.grad(lambda x: jnp.sum(jax.vmap(lambda r: f(r, degree))(x) @ w)))
-    np.testing.assert_array_equal(grad(dynamics._rollout_features)(z),
-                                  grad(dynamics._features)(z))
+    # Its derivative is `_features`' own: per variable a sum over the features of `degree`
+    # chained factors each. The sum cancels, so the scale is its terms' magnitude.
+    jac = jax.vmap(jax.jacfwd(lambda x: dynamics._features(x, degree)))(z)   # [n, F, d]
+    scale = float(jnp.max(jnp.einsum("nfd,f->nd", jnp.abs(jac), jnp.abs(w))))
+    tol.same_math(grad(dynamics._rollout_features)(z), grad(dynamics._features)(z),
+                  terms=n_features + degree, scale=scale)
 
 
 def test_dynamics_prediction_under_mixed_actions_is_the_mix_of_the_hard_ones():
@@ -171,8 +237,10 @@ def test_dynamics_prediction_under_mixed_actions_is_the_mix_of_the_hard_ones():
     st = model.fit(data, cpp.action_values)
     s, probs = data[0, :4], jnp.asarray([0.2, 0.5, 0.3])
     hard = jnp.stack([model.predict(st, s, jax.nn.one_hot(a, 3)) for a in range(3)])
-    np.testing.assert_allclose(model.predict(st, s, probs), probs @ hard, rtol=1e-5,
-                               atol=1e-7)
+    # A mix of 3 actions' predictions, each a sum over the 35 cubic monomials of
+    # Cart-Pole's 4 variables; the mix may cancel, so the scale is the predictions'.
+    tol.same_math(model.predict(st, s, probs), probs @ hard, terms=35 + 3,
+                  scale=float(jnp.max(jnp.abs(hard))))
 
 
 @pytest.mark.parametrize("next_state", ["mapped", "model"])
@@ -190,9 +258,9 @@ def test_transferred_next_states_follow_the_transferred_action(next_state):
                                next_state, c.model_steps)
     s, a, s2 = out[:, :4], out[:, 4], out[:, 5:]
     a_src = tasks.from_triplets(src, ipp)[1]
-    np.testing.assert_array_equal(np.asarray(a), np.asarray(cpp.action_values)[
-        np.asarray(c.actions)[np.asarray(a_src)]])
-    np.testing.assert_allclose(s[:, 2:], np.asarray(src[:, :2]) * np.array([0.8, -0.5]), rtol=1e-6)
+    tol.exact(a, np.asarray(cpp.action_values)[np.asarray(c.actions)[np.asarray(a_src)]])
+    # One product (a 2-term dot with a zero), against float64 constants.
+    tol.same_math(s[:, 2:], np.asarray(src[:, :2]) * np.array([0.8, -0.5]), terms=2)
     # The cart (unmapped) starts at real target states: rows of the target data.
     assert np.all(np.any(np.all(np.asarray(s[:, None, :2]) == np.asarray(tgt[None, :, :2]),
                                 axis=-1), axis=1))
@@ -201,11 +269,15 @@ def test_transferred_next_states_follow_the_transferred_action(next_state):
     # "model": every variable from the model over the candidate's 2 steps; "mapped": the
     # pole mapped from the source's own next state, the cart (unmapped) completed by one
     # model step under the transferred action.
-    pred = s + roll(model, mstate, s, onehot, 2 if next_state == "model" else 1)
-    np.testing.assert_allclose(s2[:, :2], pred[:, :2], rtol=1e-5, atol=1e-6)
+    steps = 2 if next_state == "model" else 1
+    pred = s + roll(model, mstate, s, onehot, steps)
+    # Each chained model step standardises the state (2 roundings) and sums the 35 cubic
+    # monomials of Cart-Pole's 4 variables; the state adds one.
+    model_terms = steps * (35 + 2) + 1
+    tol.same_math(s2[:, :2], pred[:, :2], terms=model_terms)
     pole = (pred[:, 2:] if next_state == "model"
             else np.asarray(src[:, 3:]) * np.array([0.8, -0.5]))
-    np.testing.assert_allclose(s2[:, 2:], pole, rtol=1e-5, atol=1e-6)
+    tol.same_math(s2[:, 2:], pole, terms=model_terms if next_state == "model" else 2)
 
 
 def test_same_key_same_result_jit_equals_eager_vmap_equals_loop(pair):
@@ -216,18 +288,23 @@ def test_same_key_same_result_jit_equals_eager_vmap_equals_loop(pair):
     a = m.fit(keys[0], src, tgt)
     b = m.fit(keys[0], src, tgt)
     c = jax.jit(m.fit)(keys[0], src, tgt)
-    for x, y in ((a, b), (a, c)):
-        assert_same_choice(x.choice, y.choice)
-        np.testing.assert_allclose(float(x.score), float(y.score), rtol=1e-5)
+    # The same compiled fit twice: bit for bit, the whole state.
+    tol.same_program(b, a)
+    # Jitted by the caller, the fit is inlined into another program; 300 scored rows, the
+    # default polish of 30 steps.
+    terms, st_terms = score_terms(1500, 300, 2), scale_terms(1500, 300, 2, 30)
+    assert_same_choice(a, c, terms=terms, scale_terms=st_terms)
     srcs = jnp.stack([src, src[::-1]])
     tgts = jnp.stack([tgt, tgt[::-1]])
     batched = jax.vmap(m.fit)(keys, srcs, tgts)
     for i in range(2):
         one = m.fit(keys[i], srcs[i], tgts[i])
-        assert_same_choice(one.choice, jax.tree.map(lambda x: x[i], batched.choice))
-        np.testing.assert_allclose(float(one.score), float(batched.score[i]), rtol=1e-4)
+        assert_same_choice(one, jax.tree.map(lambda x: x[i], batched), terms=terms,
+                           scale_terms=st_terms)
     out = jax.jit(m.apply)(keys[1], a, src[:20])
-    np.testing.assert_array_equal(out, m.apply(keys[1], a, src[:20]))
+    # The map's product of the same scales (a 2-term dot with a zero); the fill and the
+    # action are gathered.
+    tol.same_math(out, m.apply(keys[1], a, src[:20]), terms=2)
 
 
 def test_fallback_returns_the_real_target_samples(pair):
@@ -240,7 +317,7 @@ def test_fallback_returns_the_real_target_samples(pair):
     assert not bool(st.informative)
     assert "NO better than its null" in align.describe(st)
     out = m.apply(jax.random.key(1), st, jnp.concatenate([src, src])[:2000])
-    np.testing.assert_array_equal(out, tgt[jnp.arange(2000) % tgt.shape[0]])
+    tol.exact(out, tgt[jnp.arange(2000) % tgt.shape[0]])
 
 
 def test_fallback_runs_random_episodes_in_the_target_model():
@@ -254,12 +331,14 @@ def test_fallback_runs_random_episodes_in_the_target_model():
     st = m.fit(jax.random.key(2), src, tgt)
     assert not bool(st.informative)
     out = m.apply(jax.random.key(3), st, jnp.concatenate([src] * 9))          # 5400 rows
-    np.testing.assert_array_equal(out, m.apply(jax.random.key(3), st, jnp.concatenate([src] * 9)))
+    tol.same_program(out, m.apply(jax.random.key(3), st, jnp.concatenate([src] * 9)))
     s, a, s2 = out[:, :4], out[:, 4], out[:, 5:]
     onehot = jax.nn.one_hot(tasks.from_triplets(out, cpp)[1], 3)
     step = jax.vmap(sm.rollout_change, (None, None, 0, 0, None))(align.ridge_dynamics(),
                                                                   st.model, s, onehot, 1)
-    np.testing.assert_allclose(s2, s + step, rtol=1e-5, atol=1e-5)
+    # One model step: the state standardised (2 roundings), a sum over the 35 cubic
+    # monomials of Cart-Pole's 4 variables, the state added.
+    tol.same_math(s2, s + step, terms=35 + 3)
     # The real triplets never fail; the model's episodes run on until Cart-Pole's own
     # termination ends them, under each of the three forces.
     assert not np.any(np.asarray(transfer.label(tgt, cp, cpp).terminated_t))
@@ -282,13 +361,11 @@ def test_fits_of_other_transforms_and_factories_reuse_one_compiled_search(pair, 
         jax.random.key(0), src2, tgt)
     assert counter.count == 0
     # The params are the program's inputs, not constants of the first fit's program.
-    c = jax.tree.map(np.asarray, st.choice)
-    np.testing.assert_array_equal(c.slots, perm)
-    np.testing.assert_array_equal(c.signs, signs)
-    np.testing.assert_array_equal(c.actions, action_perm)
+    assert_recovered(st, perm, signs, action_perm, terms=score_terms(1500, 300, 2))
     # Reward-free random pendulum data hold the scales up to a common factor (the first
     # transform's ratio is 0.25).
-    assert c.scales[0] / c.scales[1] == pytest.approx(2.0, rel=0.1)
+    c = jax.tree.map(np.asarray, st.choice)
+    tol.within(c.scales[0] / c.scales[1], 2.0, rtol=0.1)
     # A params field that is a Python number is part of the program: a new one compiles.
     counter = compiles()
     align.search_mapping(other_task, other_params, base, bp._replace(m=1.1), FAST).fit(
@@ -387,8 +464,10 @@ def test_switching_the_reward_off_gives_the_dynamics_only_search(pair):
     b = jax.jit(lambda k: search_module.search_core(
         k, src, tgt, st_task, sp, base, bp, settings, align.ridge_dynamics(),
         jnp.array(False)))(jax.random.key(2))
-    assert_same_choice(a.choice, b.choice)
-    np.testing.assert_allclose(float(a.score), float(b.score), rtol=1e-5)
+    # Two programs (the fit's own jit and options, and the caller's jit of the core): 300
+    # scored rows, no polish.
+    assert_same_choice(a, b, terms=score_terms(1500, 300, 2),
+                       scale_terms=scale_terms(1500, 300, 2, 0))
 
 
 def test_score_candidates_reproduces_the_search_scores(pair):
@@ -399,8 +478,28 @@ def test_score_candidates_reproduces_the_search_scores(pair):
     st = align.search_mapping(st_task, sp, base, bp, settings).fit(jax.random.key(4), src, tgt)
     dyn, ba = jax.jit(lambda k, c: search_module.score_candidates(
         k, src, tgt, c, st_task, sp, base, bp, settings))(jax.random.key(4), st.top)
-    np.testing.assert_allclose(np.asarray(dyn), np.asarray(st.top_scores), rtol=1e-4)
-    assert float(dyn[0]) == pytest.approx(float(st.score), rel=1e-4)
+    # The plain path against the search's shared rollouts, each with its own model fit.
+    terms = score_terms(1500, 300, 2)
+    tol.same_math(dyn, st.top_scores, terms=terms)
+    tol.same_math(dyn[0], st.score, terms=terms)
+
+
+def _errors_by_model_steps(scorer, slots, signs, scales, actions) -> np.ndarray:
+    """[MAX_MODEL_STEPS] the plain path's dynamics error of one candidate over 1, 2, ...
+    target-model steps per source step (`statemap.dynamics_error`): the scores the
+    scorer's choice of model steps is made from."""
+    smap = to_statemap(Correspondence(slots, signs, scales, actions, 1), scorer.dt, scorer.n_ta)
+    return np.asarray([float(sm.dynamics_error(align.ridge_dynamics(), scorer.mstate, smap,
+                                               scorer.rows, k))
+                       for k in range(1, sm.MAX_MODEL_STEPS + 1)])
+
+
+# One scorer (one fitted model, one set of 300 rows) scored two ways: the rollouts' and the
+# rows' roundings, no fit's.
+SCORER_TERMS = score_terms(0, 300, 2)
+# A balanced accuracy of counts of the same mapped states' verdicts (their one product is
+# the same on every path): two divisions, a sum and a halving.
+AGREEMENT_TERMS = 4
 
 
 def _pair_scorer(pair, seed):
@@ -420,9 +519,12 @@ def test_rollouts_under_each_maps_own_actions_score_as_the_shared_ones(pair):
     for scales in (jnp.array([0.5, 2.0]), jnp.array([1.3, 0.7])):
         shared = jax.jit(lambda sc: scorer(slots, signs, sc, maps))(scales)
         own = jax.jit(lambda sc: scorer(slots, signs, sc, maps, per_map=True))(scales)
-        np.testing.assert_allclose(own[0], shared[0], rtol=1e-5)
-        np.testing.assert_array_equal(own[1], shared[1])
-        np.testing.assert_allclose(own[2], shared[2], rtol=1e-6)
+        tol.same_math(own[0], shared[0], terms=SCORER_TERMS)
+        for i in range(maps.shape[0]):
+            errs = np.sort(_errors_by_model_steps(scorer, slots, signs, scales, maps[i]))
+            tol.same_choice(own[1][i], shared[1][i], best=errs[0], runner_up=errs[1],
+                            terms=SCORER_TERMS)
+        tol.same_math(own[2], shared[2], terms=AGREEMENT_TERMS)
 
 
 # Hand-worked values of each scoring piece (the numbers in the comments are the arithmetic).
@@ -440,9 +542,10 @@ def test_balanced_accuracy_by_hand():
     truth = jnp.array([True, False, False, False, True])
     # Positives 0, 4: predicted 0 -> TPR 1/2. Negatives 1, 2, 3: not predicted 2, 3 -> TNR
     # 2/3. (Counting `pred & neg` would give 1/3 and 5/12.)
-    assert float(sm.balanced_accuracy(pred, truth)) == pytest.approx(0.5 * (1 / 2 + 2 / 3))
+    # Two divisions of counts, a sum and a halving.
+    tol.same_math(sm.balanced_accuracy(pred, truth), 0.5 * (1 / 2 + 2 / 3), terms=4)
     # An empty class: no information.
-    assert float(sm.balanced_accuracy(pred, jnp.ones(5, bool))) == 0.5
+    tol.exact(sm.balanced_accuracy(pred, jnp.ones(5, bool)), 0.5)
 
 
 def test_normalised_error_and_collapse_penalty_by_hand():
@@ -453,19 +556,19 @@ def test_normalised_error_and_collapse_penalty_by_hand():
     both = jnp.ones(2)
     # err = mean of (pred - change)^2 / delta_std^2 = (1/2, (4/2)/4) = (0.5, 0.5); the change's
     # std is (1, 1), so collapse = relu(1 - std / delta_std)^2 = (0, 0.25).
-    # Score = mean over mapped variables of err + collapse = (0.5 + 0.75) / 2.
-    assert float(sm.normalised_error(change, pred, w, mstate, both, 1)) == pytest.approx(0.625)
+    # Score = mean over mapped variables of err + collapse = (0.5 + 0.75) / 2. Sums of 2
+    # rows and 2 variables, a square root and a few divisions: a few roundings each.
+    hand = lambda w, mapped, steps: sm.normalised_error(change, pred, w, mstate, mapped, steps)
+    tol.same_math(hand(w, both, 1), 0.625, terms=8)
     # Only variable 0 mapped: 0.5 + 0.
-    assert float(sm.normalised_error(change, pred, w, mstate, jnp.array([1.0, 0.0]), 1)) == \
-        pytest.approx(0.5)
+    tol.same_math(hand(w, jnp.array([1.0, 0.0]), 1), 0.5, terms=8)
     # Two model steps: norm (2, 4): err (1/8, 1/8), collapse (1/4, 9/16).
-    assert float(sm.normalised_error(change, pred, w, mstate, both, 2)) == \
-        pytest.approx((0.125 + 0.25 + 0.125 + 0.5625) / 2)
+    tol.same_math(hand(w, both, 2), (0.125 + 0.25 + 0.125 + 0.5625) / 2, terms=8)
     # Fewer than MIN_ROWS_IN_BOX rows in the box: marked unreliable.
-    assert float(sm.normalised_error(change, pred, jnp.ones(2), mstate, both, 1)) == \
-        pytest.approx(sm.UNRELIABLE + 0.625)
+    tol.same_math(hand(jnp.ones(2), both, 1), sm.UNRELIABLE + 0.625, terms=8)
     # The per-row residuals: row 0 (1/1 + 0) / 2, row 1 (0 + 4/4) / 2.
-    np.testing.assert_allclose(sm.row_residuals(change, pred, mstate, both, 1), [0.5, 0.5])
+    tol.same_math(sm.row_residuals(change, pred, mstate, both, 1), np.array([0.5, 0.5]),
+                  terms=8)
 
 
 def test_box_weights_by_hand():
@@ -476,14 +579,18 @@ def test_box_weights_by_hand():
             0.5 * sig(55.0) * sig(27.5) ** 2,    # on the margin's edge in one variable
             0.5 * sig(55.0) * sig(55.0) * 0.5,   # on two edges
             sig(27.5) ** 2 * sig(56.0) * sig(-1.0)]  # one soft edge beyond the margin
-    np.testing.assert_allclose(sm.box_weights(mstate, s), want, rtol=1e-5)
+    # The soft edge's argument cancels: (1.05 - 1.07) / 0.02 rounds 1.07 / 0.02 = 54 times
+    # as much as its inputs; the sigmoids and their product add a few roundings.
+    tol.same_math(sm.box_weights(mstate, s), np.array(want), terms=54 + 8)
 
 
 def test_reward_thresholds_and_agreement_by_hand():
     th = sm.reward_thresholds(jnp.array([0.0, 0.0, 3.0, 0.0]), jnp.array([-1.0, 1.0, 5.0]))
     # Source rewards {0, 3}: midpoint 1.5, 1 row in 4 above it; target range [-1, 5]: 2.
-    assert float(th.source_mid) == 1.5 and bool(th.source_varies)
-    assert float(th.target_mid) == 2.0
+    # Halves of sums of small integers: exact.
+    tol.exact(th.source_mid, 1.5)
+    assert bool(th.source_varies)
+    tol.exact(th.target_mid, 2.0)
     # A third value: a continuous reward, no natural threshold, so the agreement is off.
     assert not bool(sm.reward_thresholds(jnp.array([0.0, 0.0, 1.0, 3.0]),
                                          jnp.zeros(3)).source_varies)
@@ -491,16 +598,16 @@ def test_reward_thresholds_and_agreement_by_hand():
     assert not bool(sm.reward_thresholds((jnp.arange(200) == 199).astype(jnp.float32),
                                         jnp.zeros(3)).source_varies)
     good = sm.target_good(th, jnp.array([1.0, 3.0, 2.5, 4.0]), jnp.zeros(4, bool), "reward")
-    np.testing.assert_array_equal(good, [False, True, True, True])
-    np.testing.assert_array_equal(
-        sm.target_good(th, jnp.zeros(4), jnp.array([True, False, True, False]), "terminated"),
-        [False, True, False, True])
+    tol.exact(good, np.array([False, True, True, True]))
+    tol.exact(sm.target_good(th, jnp.zeros(4), jnp.array([True, False, True, False]),
+                             "terminated"),
+              np.array([False, True, False, True]))
     rows = sm.ScoredTransitions(*(jnp.zeros((4, 1)),) * 3, jnp.array([0.0, 0.0, 0.0, 3.0]),
                                 *(jnp.zeros((4, 1)),) * 2)
     # Source good (reward above 1.5): row 3 only, good in the target too -> TPR 1; of rows
     # 0, 1, 2 only row 0 is not good in the target -> TNR 1/3.
-    assert float(sm.agreement(good, rows, th)) == pytest.approx(0.5 * (1 + 1 / 3))
-    assert float(sm.agreement(good, rows, th._replace(source_varies=jnp.array(False)))) == 0.5
+    tol.same_math(sm.agreement(good, rows, th), 0.5 * (1 + 1 / 3), terms=AGREEMENT_TERMS)
+    tol.exact(sm.agreement(good, rows, th._replace(source_varies=jnp.array(False))), 0.5)
 
 
 def test_the_shared_rollout_scorer_equals_the_plain_scores(pair):
@@ -516,14 +623,13 @@ def test_the_shared_rollout_scorer_equals_the_plain_scores(pair):
             smap = to_statemap(c, 2, 2)
             plain = sm.dynamics_error(align.ridge_dynamics(), scorer.mstate, smap, scorer.rows,
                                       int(k[i]))
-            assert float(dyn[i]) == pytest.approx(float(plain), rel=1e-5)
+            tol.same_math(dyn[i], plain, terms=SCORER_TERMS)
             # The chosen model steps are the best of the plain scores.
-            others = [float(sm.dynamics_error(align.ridge_dynamics(), scorer.mstate, smap,
-                                              scorer.rows, j))
-                      for j in range(1, sm.MAX_MODEL_STEPS + 1)]
-            assert float(plain) == pytest.approx(min(others), rel=1e-5)
+            others = _errors_by_model_steps(scorer, slots, signs, scales, maps[i])
+            tol.same_choice(k[i], np.argmin(others) + 1, best=np.min(others),
+                            runner_up=np.sort(others)[1], terms=SCORER_TERMS)
             agree = sm.reward_agreement(smap, scorer.rows, scorer.thresholds, base, bp)
-            assert float(ba[i]) == pytest.approx(float(agree), rel=1e-6)
+            tol.same_math(ba[i], agree, terms=AGREEMENT_TERMS)
 
 
 def test_the_state_carries_its_statemap_and_fallback_is_a_wrapper(pair):
@@ -531,17 +637,18 @@ def test_the_state_carries_its_statemap_and_fallback_is_a_wrapper(pair):
     settings = FAST._replace(fallback="off")
     inner = align.search_mapping(st_task, sp, base, bp, settings)
     st = inner.fit(jax.random.key(0), src, tgt)
-    jax.tree.map(np.testing.assert_array_equal, st.statemap, to_statemap(st.choice, 2, 2))
+    # One-hot rows times sign times scale: the scales copied, negated or zeroed, no
+    # rounding.
+    tol.exact(st.statemap, to_statemap(st.choice, 2, 2))
     swapped = align.search.with_choice(st, jax.tree.map(lambda x: x[1], st.top))
-    jax.tree.map(np.testing.assert_array_equal, swapped.statemap,
-                 to_statemap(swapped.choice, 2, 2))
+    tol.exact(swapped.statemap, to_statemap(swapped.choice, 2, 2))
     key, x = jax.random.key(1), src[:30]
     out = inner.apply(key, st, x)
     # The verdict is a hook: True keeps the inner output, False falls back.
     keep = align.with_fallback(inner, base, bp, "real", decide=lambda s: jnp.array(True))
     drop = align.with_fallback(inner, base, bp, "real", decide=lambda s: jnp.array(False))
-    np.testing.assert_array_equal(keep.apply(key, st, x), out)
-    np.testing.assert_array_equal(drop.apply(key, st, x), tgt[:30])
+    tol.same_program(keep.apply(key, st, x), out)
+    tol.exact(drop.apply(key, st, x), tgt[:30])
     assert keep.fit is inner.fit and keep.name == inner.name
     with pytest.raises(ValueError, match="must be an rbmtransfer.mapping.Mapping"):
         align.with_fallback(lambda k, s, x: x, base, bp)
@@ -578,9 +685,10 @@ def test_the_experiments_fit_and_apply_with_one_settings_object(pair):
         k, src, tgt, st_task, sp, base, bp, aset.search_settings, aset.model,
         jnp.array(True)))(key)
     fit = aset.search.fit(key, src, tgt)
-    assert_same_choice(core.choice, fit.choice)
-    np.testing.assert_allclose(float(core.score), float(fit.score), rtol=1e-5)
+    # Two programs: 300 scored rows, the default polish of 30 steps.
+    assert_same_choice(fit, core, terms=score_terms(1500, 300, 2),
+                       scale_terms=scale_terms(1500, 300, 2, 30))
     # An informative fit transfers the same rows with and without the fallback.
     assert bool(fit.informative)
-    np.testing.assert_array_equal(aset.search.apply(key, fit, src[:20]),
-                                  aset.search_no_fallback.apply(key, fit, src[:20]))
+    tol.same_program(aset.search.apply(key, fit, src[:20]),
+                     aset.search_no_fallback.apply(key, fit, src[:20]))

@@ -5,11 +5,26 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import tolerance as tol
 
 from rbmtransfer import align, tasks, transfer
 from rbmtransfer.align import couplings as cp
 from rbmtransfer.align import search as search_module
 from rbmtransfer.tasks import transformed as tf
+
+
+def invariant_terms(n: int, p: int) -> int:
+    """The float32 roundings behind an invariant (`couplings._partial_correlations`) of `n`
+    rows and `p` regressors computed by another program: the standardisation's mean and
+    standard deviation (2n), the normal equations' sums (n), their inverse (p) and the
+    residuals' sum (n), chained; and one for data seen through a transform (its product)."""
+    return 4 * n + p + 1
+
+
+# `couplings.mismatch` sums a squared difference per invariant: ds x ds state couplings and
+# n_actions x ds action effects.
+def mismatch_terms(ds: int, n_actions: int) -> int:
+    return ds * ds + n_actions * ds
 
 
 def test_partial_correlation_by_hand():
@@ -19,7 +34,8 @@ def test_partial_correlation_by_hand():
     x1, x2, e = rng.standard_normal((3, 200_000)).astype(np.float32)
     x = jnp.stack([x1, x2, np.ones_like(x1)], axis=1)
     r = cp._partial_correlations(x, jnp.asarray(x1 + e)[:, None])
-    np.testing.assert_allclose(r[:2, 0], [1 / np.sqrt(2), 0.0], atol=5e-3)
+    # An estimate from 200 000 samples: sampling error about 1 / sqrt(200 000) = 2.2e-3.
+    tol.within(r[:2, 0], np.array([1 / np.sqrt(2), 0.0]), atol=5e-3)
     # Three regressors plus the intercept: 4 coefficients, so 2 * (2 + 1 + 1) rows at least.
     assert cp.min_rows(2, 1) == 8
 
@@ -53,10 +69,12 @@ def twin():
 def test_invariants_are_the_base_tasks_permuted_and_signed(twin):
     tr, src, base = twin
     sg = tr.signs
-    np.testing.assert_allclose(src.state, sg[:, None] * sg[None] * base.state[tr.perm][:, tr.perm],
-                               atol=1e-3)
-    np.testing.assert_allclose(src.action, sg[None] * base.action[tr.action_perm][:, tr.perm],
-                               atol=1e-3)
+    # The same invariants computed twice, in two coordinate systems: 1500 rows, 8 state
+    # variables and 3 actions as regressors.
+    terms = invariant_terms(1500, 8 + 3)
+    tol.same_math(src.state, sg[:, None] * sg[None] * base.state[tr.perm][:, tr.perm],
+                  terms=terms)
+    tol.same_math(src.action, sg[None] * base.action[tr.action_perm][:, tr.perm], terms=terms)
     assert np.all(np.abs(base.state) <= 1.0) and np.all(np.abs(base.action) <= 1.0)
 
 
@@ -64,16 +82,27 @@ def test_the_matching_finds_the_transform_first_with_its_signs(twin):
     tr, src, base = twin
     amaps = jnp.asarray(search_module.action_maps(3, 3))
     found = jax.jit(cp.match, static_argnums=(3, 4))(src, base, amaps, 16, 4)
-    np.testing.assert_array_equal(found.slots[0], tr.perm)
-    np.testing.assert_array_equal(amaps[found.actions[0]], tr.action_perm)
+    # The costs carry the invariants' roundings (computed in two coordinate systems) and the
+    # mismatch's sum.
+    terms = invariant_terms(1500, 8 + 3) + mismatch_terms(8, 3)
+    # The slots: the best proposal against the next (another slot assignment).
+    tol.same_choice(found.slots[0], tr.perm, best=found.costs[0], runner_up=found.costs[1],
+                    terms=terms)
+    # Its action map: the best of every action map with those slots against the next.
+    by_map = np.sort(np.asarray(jax.vmap(cp.mismatch, (None, None, None, 0))(
+        src, base, found.slots[0], amaps)))
+    tol.same_choice(amaps[found.actions[0]], tr.action_perm, best=by_map[0],
+                    runner_up=by_map[1], terms=terms)
     assert float(found.costs[0]) < 1e-4 < float(found.costs[1])
-    # The beam's incremental costs are the whole assignment's mismatch.
+    # The beam's incremental costs are the whole assignment's mismatch, summed in another
+    # order.
     whole = jax.vmap(cp.mismatch, (None, None, 0, 0))(src, base, found.slots,
                                                        amaps[found.actions])
-    np.testing.assert_allclose(found.costs, whole, rtol=1e-4, atol=1e-6)
+    tol.same_math(found.costs, whole, terms=mismatch_terms(8, 3))
     assert len({tuple(s) for s in np.asarray(found.slots)}) == 4     # distinct proposals
     signs = cp.match_signs(src, base, found.slots[0], amaps[found.actions[0]])
-    np.testing.assert_array_equal(signs, tr.signs)
+    # `match_signs` exposes no votes to take a margin from: the planted truth.
+    tol.exact(signs, tr.signs)
 
 
 def test_a_beam_too_narrow_still_returns_valid_distinct_assignments(twin):
@@ -82,7 +111,7 @@ def test_a_beam_too_narrow_still_returns_valid_distinct_assignments(twin):
     found = cp.match(src, base, amaps, 2, 2)
     for s in np.asarray(found.slots):
         assert sorted(s.tolist()) == list(range(8))
-    assert not np.array_equal(found.slots[0], found.slots[1])
+    tol.differ(found.slots[0], found.slots[1])
 
 
 def test_matched_family_jit_equals_eager_and_vmap_equals_a_loop():
@@ -96,12 +125,22 @@ def test_matched_family_jit_equals_eager_and_vmap_equals_a_loop():
     fam = lambda s, t: search_module.matched_family(s, t, sp, bp, st)
     batched = jax.jit(jax.vmap(fam))(src, tgt)
     assert batched.family.slots.shape == (2, 3 * 27, 4)
+    amaps = jnp.asarray(search_module.action_maps(3, 3))
+    # The invariants of 400 rows, 4 state variables and 3 actions, batched or not.
+    terms = invariant_terms(400, 4 + 3)
     for i in range(2):
         one, row = fam(src[i], tgt[i]), jax.tree.map(lambda x: x[i], batched)
-        for a, b in zip(one.family, row.family):
-            np.testing.assert_array_equal(a, b)
-        for a, b in zip(jax.tree.leaves(one[1:]), jax.tree.leaves(row[1:])):
-            np.testing.assert_allclose(a, b, atol=1e-5)     # rounding, batched or not
+        tol.same_math(row[1:], one[1:], terms=terms)
+        # The family: the matching's n_top proposals in the order of their costs, a choice
+        # asserted where the closest two of the n_top + 1 best costs are further apart than
+        # rounding (an inf cost is an empty proposal, ordered by position alone).
+        costs = np.asarray(cp.match(one.source, one.target, amaps, st.beam_width,
+                                    st.n_top + 1).costs)
+        finite = costs[np.isfinite(costs)]
+        assert finite.size >= 2
+        j = int(np.argmin(np.diff(finite)))
+        tol.same_choice(row.family, one.family, best=finite[j], runner_up=finite[j + 1],
+                        terms=terms + mismatch_terms(4, 3))
 
 
 def test_the_invariants_break_ties_the_dynamics_cannot():
@@ -111,13 +150,14 @@ def test_the_invariants_break_ties_the_dynamics_cannot():
                                                 c([1.0], [1.0], [1.0]), c([0], [0], [0]),
                                                 c(1, 1, 1)),
         dyn=c(1.0, 1.05, 2.0), agreement=c(0.5, 0.5, 0.5), best_agreement=jnp.float32(0.5))
+    # Scores written here, 5% and 100% apart: no rounding decides the order.
     plain = search_module._ranked(fin, 0.0)
-    np.testing.assert_array_equal(plain.order, [0, 1, 2])
+    tol.exact(plain.order, np.array([0, 1, 2]))
     # Within 10% of the best, the lower mismatch first; the rest by their score.
     ties = search_module._ranked(fin, 0.0, c(5.0, 1.0, 0.0), 0.1)
-    np.testing.assert_array_equal(ties.order, [1, 0, 2])
-    np.testing.assert_array_equal(search_module._ranked(fin, 0.0, c(5.0, 1.0, 0.0),
-                                                        0.01).order, [0, 1, 2])
+    tol.exact(ties.order, np.array([1, 0, 2]))
+    tol.exact(search_module._ranked(fin, 0.0, c(5.0, 1.0, 0.0), 0.01).order,
+              np.array([0, 1, 2]))
 
 
 def test_a_matched_search_needs_enough_source_rows_and_no_wider_source():

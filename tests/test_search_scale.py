@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import tolerance as tol
 
 from rbmtransfer import align, tasks, transfer
 from rbmtransfer.align import search as search_module
@@ -43,9 +44,38 @@ SMALL = SearchSettings(n_score_rows=300, n_top=4, sweeps=1, coarse_scales=(0.5, 
                        fine_octaves=1.0, polish_steps=0)
 
 
-def _same_choice(a, b):
-    _test_align().assert_same_choice(a.choice, b.choice)
-    np.testing.assert_allclose(float(a.score), float(b.score), rtol=1e-5)
+def _same_choice(a, b, n_target: int, d: int):
+    """Two searches' fits (`SearchState`s) with `SMALL` (300 scored rows, no polish) on
+    `n_target` target rows of `d` variables: the same choice (margin-checked against `a`'s
+    runner-up), score and scales (`test_align.assert_same_choice`)."""
+    ta = _test_align()
+    ta.assert_same_choice(a, b, terms=ta.score_terms(n_target, 300, d),
+                          scale_terms=ta.scale_terms(n_target, 300, d, 0))
+
+
+def _same_choice_up_to_the_mirror(a, b, n_target: int, d: int):
+    """`_same_choice`, or `b` is `a`'s mirror image: the same slots with every sign flipped
+    (with the action map that goes with it), margin-checked against each side's runner-up
+    finalist."""
+    if np.asarray(b.choice.signs)[0] == np.asarray(a.choice.signs)[0]:
+        _same_choice(a, b, n_target, d)
+        return
+    terms = _test_align().score_terms(n_target, 300, d)
+    for st in (a, b):
+        tol.same_choice([b.choice.slots, b.choice.signs], [a.choice.slots, -a.choice.signs],
+                        best=st.top_scores[0], runner_up=st.top_scores[1], terms=terms)
+
+
+def _assert_recovered(st, tr: tf.Transform, n_target: int, n_rows: int, d: int,
+                      scale_rtol: float | None = None):
+    """A search's choice is the secret transform's inverse (`tf.recovered`): slots, signs and
+    actions margin-checked against the runner-up finalist's score (`test_align`'s
+    `assert_recovered`), and with `scale_rtol` every scale within it of the truth."""
+    ta = _test_align()
+    ta.assert_recovered(st, tr.perm, tr.signs, tr.action_perm,
+                        terms=ta.score_terms(n_target, n_rows, d))
+    if scale_rtol is not None:
+        tol.within(np.asarray(st.choice.scales), 1.0 / tr.scales, rtol=scale_rtol)
 
 
 @pytest.mark.parametrize("source", ["pendulum", "mountain_car"])
@@ -57,10 +87,23 @@ def test_beam_and_matching_equal_the_enumeration_on_the_jobs_pairs(source):
     tgt = transfer.random_triplets(k2, cp, cpp, 2000)
     fits = [align.search_mapping(src_task, sp, cp, cpp, SMALL._replace(search=s)).fit(
         k3, src, tgt) for s in ("exhaustive", "beam", "matched")]
-    _same_choice(fits[0], fits[1])
+    ta = _test_align()
+    terms = ta.score_terms(2000, 300, 4)          # 2000 Cart-Pole rows, 300 scored rows
     if source == "pendulum":
-        _same_choice(fits[0], fits[2])
+        _same_choice(fits[0], fits[1], 2000, 4)
+        # The matching votes each proposal's signs from its action map's effects
+        # (`couplings.match_signs`). Pushing Cart-Pole left and right has the same
+        # |invariants| up to sampling noise, so the pole's best action map may send both
+        # torques to one force, whose two effects cancel exactly: then the sign it proposes
+        # is float rounding's, and the matched family holds the enumeration's choice or its
+        # mirror image (as on a CPU whose rounding differs).
+        _same_choice_up_to_the_mirror(fits[0], fits[2], 2000, 4)
     else:
+        # MC->CP: the best candidates lie within rounding of each other (the fit flags them
+        # ambiguous), so which one wins is rounding's choice, not the search's: the beam
+        # finds the enumeration's best score and the same verdicts.
+        tol.same_math(fits[1].score, fits[0].score, terms=terms)
+        ta.assert_same_ambiguity(fits[0], fits[1], margin=SMALL.ambiguity_margin, terms=terms)
         # Both refused (below), the matching picks a different map no better than its null.
         assert not bool(fits[2].informative)
     if source == "pendulum":
@@ -131,8 +174,9 @@ def test_a_beam_step_scores_only_the_free_options_and_keeps_the_best(monkeypatch
         n_before = beam.slots.shape[0]
         beam = step(scorer, beam, t, width, None, None)
         assert seen[-1] == n_before * 2 * (max(ds, dt) - t)     # the free options only
-        np.testing.assert_array_equal(beam.slots, want[0])
-        np.testing.assert_array_equal(beam.signs, want[1])
+        # Integer-valued stand-in scores: no rounding decides the order.
+        tol.exact(beam.slots, want[0])
+        tol.exact(beam.signs, want[1])
 
 
 class _TargetWidth(NamedTuple):
@@ -166,7 +210,7 @@ def test_a_tie_between_rivals_is_flagged_and_not_trusted():
     assert slots == {(0, 1), (1, 0)}
     assert "ambiguous: the runner-up" in align.describe(st)
     # The "trusted" verdict does not transfer an ambiguous fit.
-    np.testing.assert_array_equal(m.apply(jax.random.key(3), st, src[:20]), tgt[:20])
+    tol.exact(m.apply(jax.random.key(3), st, src[:20]), tgt[:20])
 
 
 def _finalists(scores, slots, signs, actions):
@@ -185,14 +229,15 @@ def test_the_runner_up_is_the_best_rival_and_the_mirror_is_no_rival():
     actions = [[0, 1], [1, 0], [0, 0], [0, 1]]
     res = search_module._rank(_finalists([1.0, 1.0, 1.05, 1.5], slots, signs, actions),
                               0.005, jnp.zeros(4))
-    assert float(res.runner_up_score) == pytest.approx(1.05)
-    np.testing.assert_array_equal(res.runner_up.actions, [0, 0])
+    # The scores are written here: the ranking only orders and copies them (plus 0 out of
+    # band), so no rounding touches the runner-up or its score.
+    tol.exact(res.runner_up_score, np.float32(1.05))
+    tol.exact(res.runner_up.actions, np.array([0, 0]))
     # Only the mirror is left: no rival at all.
     res = search_module._rank(_finalists([1.0, 1.0], slots[:2], signs[:2], actions[:2]),
                               0.005, jnp.zeros(2))
-    assert float(res.runner_up_score) == np.inf
-    jax.tree.map(np.testing.assert_array_equal, res.runner_up,
-                 jax.tree.map(lambda x: x[0], res.top))
+    tol.exact(res.runner_up_score, np.inf)
+    tol.exact(res.runner_up, jax.tree.map(lambda x: x[0], res.top))
 
 
 def test_ambiguity_margin_by_hand():
@@ -236,11 +281,12 @@ def test_a_wider_source_maps_each_target_variable_from_one_source_variable():
     m = align.search_mapping(src_task, sp, pend, pp, SMALL._replace(search="beam",
                                                                      reward_aware=False))
     st = m.fit(jax.random.key(5), src, tgt)
-    c = jax.tree.map(np.asarray, st.choice)
     # Source variable 0 is the passenger (dropped); 1 and 2 are the pendulum's 0 and 1.
-    np.testing.assert_array_equal(c.slots, [-1, 0, 1])
-    np.testing.assert_array_equal(c.signs[1:], tr.signs[1:])
-    np.testing.assert_array_equal(c.actions, tr.action_perm)
+    # 1500 pendulum target rows, 300 scored rows.
+    tol.same_choice([st.choice.slots, st.choice.signs[1:], st.choice.actions],
+                    [np.array([-1, 0, 1]), tr.signs[1:], tr.action_perm],
+                    best=st.top_scores[0], runner_up=st.top_scores[1],
+                    terms=_test_align().score_terms(1500, 300, 2))
     assert bool(st.informative) and " x s0" not in align.describe(st)
     assert m.apply(jax.random.key(6), st, src[:7]).shape == (7, 5)
 
@@ -252,9 +298,9 @@ def test_beam_and_matching_equal_the_enumeration_on_the_pendulum_pair():
     src_task, sp, src, tgt = synthetic_pair(base, bp, tr, 7, 1500, 1500)
     fits = [align.search_mapping(src_task, sp, base, bp, SMALL._replace(search=s))
             .fit(jax.random.key(0), src, tgt) for s in ("exhaustive", "beam", "matched")]
-    _same_choice(fits[0], fits[1])
-    _same_choice(fits[0], fits[2])
-    assert tf.recovered(fits[1].choice, tr)[0]
+    _same_choice(fits[0], fits[1], 1500, 2)
+    _same_choice(fits[0], fits[2], 1500, 2)
+    _assert_recovered(fits[1], tr, 1500, 300, 2)
 
 
 def confidently_wrong(st, tr: tf.Transform) -> bool:
@@ -270,14 +316,17 @@ def test_cartpole_behind_a_secret_transform_is_recovered(search):
     src_task, sp, src, tgt = synthetic_pair(base, bp, tr, 1, 3000, 2000)
     st = align.search_mapping(src_task, sp, base, bp, SearchSettings(search=search)).fit(
         jax.random.key(1), src, tgt)
-    # Slots, signs and actions exact, every scale within 10% of the truth.
-    assert tf.recovered(st.choice, tr)[1] and bool(st.informative)
+    # Slots, signs and actions exact, every scale within 10% of the truth (2000 target
+    # rows, the default 600 scored rows).
+    _assert_recovered(st, tr, 2000, 600, 4, scale_rtol=0.1)
+    assert bool(st.informative)
 
 
 def test_only_a_two_valued_source_reward_switches_the_agreement_on():
     th = lambda r: sm.reward_thresholds(jnp.asarray(r, jnp.float32), jnp.zeros(3))
     binary = [1.0] * 50 + [-1.0] * 50
-    assert bool(th(binary).source_varies) and float(th(binary).source_mid) == 0.0
+    assert bool(th(binary).source_varies)
+    tol.exact(th(binary).source_mid, 0.0)                 # half of -1 + 1: exact
     # A third value (a continuous reward): its midrange is an arbitrary level, so no.
     assert not bool(th(binary[:-1] + [0.5]).source_varies)
     # Two values, but one on fewer than 1% of the rows.
@@ -305,11 +354,14 @@ def test_the_coarse_grid_by_hand():
     slots = jnp.array([[0, 1], [2, 0]], jnp.int32)
     grid = search_module._coarse_grid(scorer, slots, (0.5, 2.0), spread=True)
     assert grid.shape == (2, 4, 2)
-    # Common scales, then times each variable's target/source spread ratio.
-    np.testing.assert_allclose(grid[0], [[0.5, 0.5], [2.0, 2.0], [0.25, 4.0], [1.0, 16.0]])
-    np.testing.assert_allclose(grid[1], [[0.5, 0.5], [2.0, 2.0], [2.5, 1.0], [10.0, 4.0]])
-    np.testing.assert_allclose(search_module._coarse_grid(scorer, slots, (0.5, 2.0), False),
-                               grid[:, :2])
+    # Common scales, then times each variable's target/source spread ratio: a standard
+    # deviation of 2 rows, a division and a product, a few roundings each.
+    tol.same_math(grid[0], np.array([[0.5, 0.5], [2.0, 2.0], [0.25, 4.0], [1.0, 16.0]]),
+                  terms=8)
+    tol.same_math(grid[1], np.array([[0.5, 0.5], [2.0, 2.0], [2.5, 1.0], [10.0, 4.0]]),
+                  terms=8)
+    # The common scales times ones: copies.
+    tol.exact(search_module._coarse_grid(scorer, slots, (0.5, 2.0), False), grid[:, :2])
 
 
 def test_twin_cartpoles_behind_a_secret_transform_are_recovered():
@@ -318,9 +370,10 @@ def test_twin_cartpoles_behind_a_secret_transform_are_recovered():
     tr = tf.random_transform(0, 8, 3)
     src_task, sp, src, tgt = synthetic_pair(base, bp, tr, 0, 3000, 2000)
     st = align.search_mapping(src_task, sp, base, bp, SMALL).fit(jax.random.key(0), src, tgt)
-    # Slots, signs and actions exact (SMALL has no scale polish: scales within 25%).
-    assert tf.recovered(st.choice, tr)[0] and bool(st.informative)
-    assert np.all(np.abs(np.asarray(st.choice.scales) * tr.scales - 1.0) < 0.25)
+    # Slots, signs and actions exact (SMALL has no scale polish: scales within 25%); 2000
+    # target rows, 300 scored rows.
+    _assert_recovered(st, tr, 2000, 300, 8, scale_rtol=0.25)
+    assert bool(st.informative)
 
 
 def test_the_twin_cartpole_built_first_inside_a_jit_keeps_concrete_params(monkeypatch):
@@ -331,8 +384,9 @@ def test_the_twin_cartpole_built_first_inside_a_jit_keeps_concrete_params(monkey
     assert task is tf.twin_cartpole()[0]
     for leaf in jax.tree.leaves(params):
         assert not isinstance(leaf, jax.core.Tracer)
-    np.testing.assert_allclose(out, 1.0 + 8 * 0.05, rtol=1e-6)
-    np.testing.assert_array_equal(params.reset_low, -params.reset_high)
+    # A sum of 8 float32 0.05s and 1.
+    tol.same_math(out, 1.0 + 8 * 0.05, terms=9)
+    tol.exact(params.reset_low, -params.reset_high)
 
 
 def test_the_beam_under_vmap_equals_a_loop():
@@ -344,8 +398,11 @@ def test_the_beam_under_vmap_equals_a_loop():
         search="beam", beam_width=4, n_score_rows=200, reward_aware=False))
     keys = jax.random.split(jax.random.key(9), 2)
     batched = jax.vmap(m.fit, (0, None, None))(keys, src, tgt)
+    ta = _test_align()
+    # 800 target rows, 200 scored rows, no polish.
+    terms = ta.score_terms(800, 200, 2)
     for i in range(2):
-        one = m.fit(keys[i], src, tgt)
-        _test_align().assert_same_choice(one.choice,
-                                         jax.tree.map(lambda x: x[i], batched.choice))
-        np.testing.assert_array_equal(one.ambiguous, batched.ambiguous[i])
+        one, row = m.fit(keys[i], src, tgt), jax.tree.map(lambda x: x[i], batched)
+        ta.assert_same_choice(one, row, terms=terms,
+                              scale_terms=ta.scale_terms(800, 200, 2, 0))
+        ta.assert_same_ambiguity(one, row, margin=SMALL.ambiguity_margin, terms=terms)

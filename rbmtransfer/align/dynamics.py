@@ -126,8 +126,9 @@ def _features(z: Array, degree: int) -> Array:
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
 def _rollout_features(z: Array, degree: int) -> Array:
-    """`_features(z, degree)`, the same multiplies on the same operands (so bit for bit the
-    same), moved by static slices instead of gathers: batched over a search's candidates
+    """`_features(z, degree)`, the same multiplies on the same operands (bit for bit the
+    same where XLA keeps their order; fast math may reassociate the chained products by an
+    ulp), moved by static slices instead of gathers: batched over a search's candidates
     and rows, the gathers were most of a model step's time. Its derivative is
     `_features`' own, so gradients through the model are unchanged too. The fit keeps
     `_features`: XLA lays out its Gram product by its producer, and the weights would move
