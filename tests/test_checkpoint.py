@@ -5,6 +5,7 @@ from typing import NamedTuple
 
 import numpy as np
 import pytest
+import tolerance as tol
 
 from rbmtransfer.experiments import checkpoint
 
@@ -31,7 +32,7 @@ def _batch(seeds):
 def _equal(a, b):
     for x, y in zip(a["res"] + (a["curve"],), b["res"] + (b["curve"],)):
         assert x.dtype == y.dtype and x.shape == y.shape
-        np.testing.assert_array_equal(x, y)
+        tol.exact(x, y)  # records only split, stacked, written and read: copied data
 
 
 def test_split_stack_round_trip_in_any_seed_order():
@@ -41,7 +42,7 @@ def test_split_stack_round_trip_in_any_seed_order():
     assert sorted(done) == [2, 4, 9]
     _equal(checkpoint.stack(seeds, done, LIKE), batch)
     back = checkpoint.stack([2, 4], done, LIKE)
-    np.testing.assert_array_equal(back["res"].its, batch["res"].its[[2, 0]])
+    tol.exact(back["res"].its, batch["res"].its[[2, 0]])
     with pytest.raises(ValueError, match="no results for seeds"):
         checkpoint.stack([2, 5], done, LIKE)
     with pytest.raises(ValueError, match="leading axis"):
@@ -127,8 +128,8 @@ def test_plan_record_results_and_write_final_resume_where_it_stopped(tmp_path):
     checkpoint.record(q, [2, 3, 4], _batch([2, 3, 4]), {"total": 1.0})
     assert checkpoint.todo(q).size == 0
     got = checkpoint.results(q, LIKE)
-    np.testing.assert_array_equal(got["res"].its[:2], _batch([0, 1])["res"].its)
-    np.testing.assert_array_equal(got["res"].its[2:], _batch([2, 3, 4])["res"].its)
+    tol.exact(got["res"].its[:2], _batch([0, 1])["res"].its)
+    tol.exact(got["res"].its[2:], _batch([2, 3, 4])["res"].its)
     checkpoint.write_final(q, {"n_seeds": 5})
     final = json.loads(path.read_text())
     assert final["partial"] is False

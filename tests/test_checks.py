@@ -3,6 +3,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import tolerance as tol
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -138,7 +139,7 @@ def test_check_positive_rejects(value, integer, match):
 
 
 def test_check_positive_passes_tracers_through():
-    assert float(jax.jit(lambda lr: check_positive("lr", lr) * 2)(0.5)) == 1.0
+    tol.exact(jax.jit(lambda lr: check_positive("lr", lr) * 2)(0.5), 1.0)  # 0.5 * 2 exactly
 
 
 # ----------------------------------------------------------------------------- check_choice
@@ -194,9 +195,9 @@ def test_check_actions_property(values, num_actions):
 # ------------------------------------------------------------------------------ check_seeds
 
 def test_check_seeds():
-    np.testing.assert_array_equal(check_seeds("seeds", 4), [0, 1, 2, 3])
+    tol.exact(check_seeds("seeds", 4), np.arange(4))
     assert check_seeds("seeds", np.int64(2)).dtype == np.uint32
-    np.testing.assert_array_equal(check_seeds("seeds", (9, 2**32 - 1)), [9, 2**32 - 1])
+    tol.exact(check_seeds("seeds", (9, 2**32 - 1)), np.array([9, 2**32 - 1], np.uint32))
     for bad in (0, -1, [], [[1]], [0.5], "12", True, [1, -2], [2**32], 2**33):
         with pytest.raises(ValueError, match="seeds"):
             check_seeds("seeds", bad)

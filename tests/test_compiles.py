@@ -1,6 +1,7 @@
 """Numbers and weights are traced: new values reuse the compiled program (compiles counted)."""
 import jax
 import numpy as np
+import tolerance as tol
 
 from rbmtransfer import rbm, rl, tasks
 from rbmtransfer.rbm import ftrrbm
@@ -22,7 +23,8 @@ def test_evaluating_20_seeds_weights_compiles_once(compiles):
     assert counter.count == 1
     ref = rl.evaluate(key, CP, CPP, lambda w, s: rl.greedy_action(w, BASIS, 3, s),
                       weights[7], 4, cap=30)
-    np.testing.assert_array_equal(steps[7], np.asarray(ref.steps))
+    # The lambda traces to the same operations as the policy object: the same program again.
+    tol.same_program(steps[7], np.asarray(ref.steps))
     assert len({tuple(s) for s in steps}) > 1       # the weights do change the rollouts
 
 
@@ -36,7 +38,7 @@ def test_policy_weights_are_traced_in_rollout_and_policy_transitions(compiles):
     outs = [first] + [transfer.policy_transitions(key, CP, CPP, rl.greedy_policy(BASIS, 3), w,
                                                   40, 8) for w in weights[1:]]
     assert counter.count == 0
-    assert not np.array_equal(np.asarray(outs[0].a_tm1), np.asarray(outs[1].a_tm1))
+    tol.differ(outs[0].a_tm1, outs[1].a_tm1)
 
 
 SRC = jax.random.normal(jax.random.key(5), (60, 5))
@@ -61,9 +63,11 @@ def test_learning_rate_by_seed_sweep_compiles_once(compiles):
     # Each point equals its own eager fit (lr a Python float there).
     one = rbm.fit(keys[5], ftrrbm, SRC, TGT, 8, 4,
                   rbm.TrainConfig(learning_rate=1e-2, batch_size=20, max_epochs=3))
-    np.testing.assert_allclose(np.asarray(out[2, 5]), np.asarray(one.history.recon_error),
-                               rtol=1e-4)
-    assert not np.allclose(np.asarray(out[0, 5]), np.asarray(out[3, 5]))
+    # The vmapped sweep against the single fit: two programs. Each epoch's error sums
+    # 3 batches x 20 pairs x 14 squared errors (840) of chains through parameters updated
+    # 9 times (3 epochs x 3 batches) from averages over 20 chains (9 x 20).
+    tol.same_math(out[2, 5], one.history.recon_error, terms=3 * 20 * 14 + 9 * 20)
+    tol.differ(out[0, 5], out[3, 5])
 
 
 def test_lspi_and_sarsa_numbers_are_traced(compiles):
@@ -72,7 +76,8 @@ def test_lspi_and_sarsa_numbers_are_traced(compiles):
     counter = compiles()
     a = solve(rl.LSPIConfig(gamma=0.9, ridge=1e-3, max_iterations=3))
     b = solve(rl.LSPIConfig(gamma=0.95, ridge=1e-2, max_iterations=3))
-    assert counter.count == 1 and not np.allclose(np.asarray(a), np.asarray(b))
+    assert counter.count == 1
+    tol.differ(a, b)
     solve(rl.LSPIConfig(gamma=0.95, max_iterations=4))  # a loop count is structure
     assert counter.count == 2
 
@@ -83,4 +88,5 @@ def test_lspi_and_sarsa_numbers_are_traced(compiles):
     counter = compiles()
     w1 = train(rl.SarsaConfig(num_episodes=2, max_episode_steps=30, alpha=0.5, gamma=0.99))
     w2 = train(rl.SarsaConfig(num_episodes=2, max_episode_steps=30, alpha=0.1, gamma=0.9))
-    assert counter.count == 1 and not np.allclose(np.asarray(w1), np.asarray(w2))
+    assert counter.count == 1
+    tol.differ(w1, w2)

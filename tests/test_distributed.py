@@ -9,6 +9,7 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+import tolerance as tol
 
 from rbmtransfer import sweep
 
@@ -100,7 +101,10 @@ def test_two_processes_return_the_full_one_process_results(tmp_path):
     got = [dict(np.load(p)) for p in paths]
     for out in got:
         assert sorted(out) == sorted(ref)
-        for name in ref:
-            # Bit-equal: each seed's program is the same whichever process runs it.
-            np.testing.assert_array_equal(out[name], ref[name], err_msg=name)
+        tol.exact(out["keys/key"], ref["keys/key"])  # key data: integers
+        for name in sorted(set(ref) - {"keys/key"}):
+            # Two programs (2 processes of 1 device, batches of 3 or 4 seeds, and XLA_FLAGS
+            # left out there, against 1 device here): 4 chained steps of a 3-term dot and a
+            # tanh (MIN_TERMS), and `trace` sums 3 of them.
+            tol.same_math(out[name], ref[name], terms=4 * (3 + tol.MIN_TERMS) + 3)
     assert got[0]["chunked/h"].shape == (7, 3)

@@ -9,15 +9,15 @@ import sys
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 import pytest
+import tolerance as tol
 
 import rbmtransfer
 from rbmtransfer import _runtime, bench, cli, environment
 from rbmtransfer.experiments import validate
 
 REQUIRED = ("python", "rbmtransfer", "jax", "jaxlib", "numpy", "optax", "chex", "gymnasium")
-STATES = {"flag set", "user", "off", "not needed", "too late"}
+STATES = {"flag set", "user", "off", "not needed"}
 
 
 def test_keys_types_and_json_round_trip():
@@ -39,9 +39,12 @@ def test_keys_types_and_json_round_trip():
     assert info["xla_workaround"] == _runtime.status()
     assert info["xla_workaround"]["workaround"] in STATES
     assert info["fit_compiler_options"] == _runtime.fit_compiler_options()
+    assert info["compiler_options"] == _runtime.compiler_options()
     assert json.loads(json.dumps(info)) == info  # plain JSON types only (no tuples)
 
-    jax.devices()  # once the backend runs, it is reported without being asked for
+    # Once a package program has run, the backend it started is reported without being
+    # asked for (JAX has no public way to tell whether a user's computation started it).
+    _runtime.jit(lambda v: v + 1.0)(jnp.ones(2))
     backend = rbmtransfer.environment_info()["jax_backend"]
     assert backend["name"] == jax.default_backend()
     assert backend["device_count"] == jax.device_count() and backend["error"] is None
@@ -100,31 +103,14 @@ def test_fit_compiler_options_compile_here_and_yield_to_a_newer_jaxlib_or_the_us
     assert options == ({_runtime.FUSION_EMITTERS: False} if checked else {})
     # XLA refuses a compile option it does not know: this jaxlib compiles with them.
     f = jax.jit(lambda x: jnp.sin(x) * 2.0, compiler_options=options)
-    assert float(f(jnp.float32(0.5))) == pytest.approx(2.0 * math.sin(0.5), rel=1e-6)
+    # XLA's float32 sine against Python's: a sine and a product (elementwise, MIN_TERMS).
+    tol.same_math(f(jnp.float32(0.5)), 2.0 * math.sin(0.5), terms=tol.MIN_TERMS)
     monkeypatch.setattr(_runtime, "jaxlib_version", lambda: "0.11.0")
     assert _runtime.fit_compiler_options() == {}
     monkeypatch.setattr(_runtime, "jaxlib_version", lambda: "0.8.0")
     assert _runtime.fit_compiler_options() == {_runtime.FUSION_EMITTERS: False}
     monkeypatch.setattr(_runtime, "USER_XLA_FLAGS", "--xla_cpu_use_fusion_emitters=true")
     assert _runtime.fit_compiler_options() == {}
-
-
-def test_a_jit_with_its_own_options_runs_directly_vmapped_and_inside_a_callers_jit():
-    x = jnp.arange(4.0)
-    f = _runtime.jit_with_own_options(lambda v: jnp.sin(v) * 2.0,
-                                      _runtime.fit_compiler_options())
-    want = np.sin(np.arange(4.0)) * 2.0
-    assert _runtime.compiled_on_its_own()
-    np.testing.assert_allclose(f(x), want, rtol=1e-6)
-    np.testing.assert_allclose(jax.vmap(f)(x[:, None])[:, 0], want, rtol=1e-6)
-    # Traced in, where JAX refuses compiler options: with tracers, and with constants.
-    np.testing.assert_allclose(jax.jit(f)(x), want, rtol=1e-6)
-    np.testing.assert_allclose(jax.jit(lambda: f(x))(), want, rtol=1e-6)
-    out = jax.lax.scan(lambda c, v: (c, f(v)), 0.0, x)[1]
-    np.testing.assert_allclose(out, want, rtol=1e-6)
-    seen = []
-    jax.jit(lambda v: seen.append(_runtime.compiled_on_its_own()) or v)(x)
-    assert seen == [False]
 
 
 def test_info_json_in_a_fresh_process():

@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import tolerance as tol
 
 from rbmtransfer import tasks, transfer
 from rbmtransfer.align import guard
@@ -17,6 +18,21 @@ LEARNER = guard.GuardLearner(cartpole_basis(), LSPIConfig(gamma=0.95, max_iterat
 # Small sizes keep the file fast; the decision does not depend on them here.
 SETTINGS = guard.GuardSettings(n_solve=1000, lspi_iterations=8, n_starts=16, horizon=100)
 N = 1000
+# The model's returns are means over 16 starts of 100-step rollouts (100 x 16 rewards) of
+# the greedy policy of 8 LSPI iterations, each summing 1000 rows (8 x 1000).
+RETURN_TERMS = 8 * SETTINGS.n_solve + SETTINGS.horizon * SETTINGS.n_starts
+
+
+def choice_scores(returns, choice):
+    """(threshold, score) of `guard.choose`'s closest call: the choice is the first candidate
+    whose return is at least `best - min_gain * max|returns|`, so it turns on the chosen
+    candidate's and the earlier ones' returns against that threshold."""
+    r = np.asarray(returns, np.float64)
+    used = ~np.isnan(r)
+    threshold = r[used].max() - (SETTINGS.min_gain * np.abs(r[used]).max() + 1e-6)
+    near = [i for i in range(int(choice) + 1) if used[i]]
+    closest = min(near, key=lambda i: abs(r[i] - threshold))
+    return threshold, r[closest]
 
 # An exact mapping: Cart-Pole triplets into Cart-Pole, as they are.
 IDENTITY = Mapping("identity", lambda key, src, tgt: jnp.zeros(()),
@@ -51,13 +67,15 @@ def test_samples_that_never_fail_are_refused_or_mixed(data, guarded):
     st = guarded.fit(jax.random.key(0), confined, tgt)
     out, dec = guarded.decide(jax.random.key(1), st, confined)
     assert int(dec.choice) != 0
-    assert float(dec.terminal_fraction[0]) == 0.0
+    tol.exact(dec.terminal_fraction[0], 0.0)  # no terminal label in the copied rows
     assert float(dec.terminal_fraction[int(dec.choice)]) > 0.0
     ret = np.asarray(dec.model_returns)
     assert ret[int(dec.choice)] > 1.1 * ret[0]
-    np.testing.assert_array_equal(np.asarray(out),
-                                  np.asarray(guarded.candidates(jax.random.key(1), st,
-                                                                confined)[int(dec.choice)]))
+    cands = guarded.candidates(jax.random.key(1), st, confined)
+    # decide's program and candidates' build the sets: the chosen one (model episodes
+    # here) holds rows of up to 63 chained model steps (1000 rows by 16 envs), each a sum
+    # of 35 cubic monomials times their weights.
+    tol.same_math(out, cands[int(dec.choice)], terms=63 * 35)
     words = guard.describe_guard(dec)
     assert "REFUSED" in words and "never shows the learner a failure" in words
 
@@ -68,7 +86,7 @@ def test_samples_that_cover_the_failures_are_used_as_they_are(data, guarded):
     out, dec = guarded.decide(jax.random.key(1), st, covering)
     assert float(dec.terminal_fraction[0]) > 0.02
     assert int(dec.choice) == 0, guard.describe_guard(dec)
-    np.testing.assert_array_equal(np.asarray(out), np.asarray(covering))
+    tol.exact(out, covering)  # the identity mapping's rows, kept as they are
     assert "kept the transferred set" in guard.describe_guard(dec)
 
 
@@ -83,10 +101,17 @@ def test_same_decision_under_jit_vmap_and_eager(data, guarded):
         st = guarded.fit(keys[i], src[i], tgt)
         _, eager = guarded.decide(keys[i], st, src[i])
         _, jit = jitted(keys[i], st, src[i])
+        threshold, closest = choice_scores(eager.model_returns, eager.choice)
         for other in (jit, jax.tree.map(lambda x: x[i], batched)):
-            assert int(other.choice) == int(eager.choice)
-            np.testing.assert_allclose(np.asarray(other.model_returns),
-                                       np.asarray(eager.model_returns), rtol=1e-4)
+            # The decision: a choice by the model returns, with its margin over rounding.
+            # (The returns themselves are LSPI solves and greedy rollouts, whose discrete
+            # steps two programs' rounding can change: compared through the choice only.)
+            tol.same_choice(other.choice, eager.choice, best=threshold, runner_up=closest,
+                            terms=RETURN_TERMS)
+            # The sets it judged, an earlier float stage: their rewards' spread (cos theta of
+            # magnitude 1, a std over 1000 rows; the real set's over 600).
+            tol.same_math(other.reward_std, eager.reward_std, terms=N, scale=1.0)
+            tol.same_math(other.real_reward_std, eager.real_reward_std, terms=600, scale=1.0)
     # The two sources get different verdicts, so agreement is not a constant.
     assert int(batched.choice[0]) != 0 and int(batched.choice[1]) == 0
 
@@ -99,9 +124,10 @@ def test_guard_off_returns_the_inner_output_exactly(data):
     st = off.fit(jax.random.key(0), confined, tgt)
     key = jax.random.key(3)
     want = inner.apply(key, inner.fit(jax.random.key(0), confined, tgt), confined)
-    np.testing.assert_array_equal(np.asarray(off.apply(key, st, confined)), np.asarray(want))
+    # Off: apply and decide run the inner mapping's own apply, on the same key and state.
+    tol.same_program(off.apply(key, st, confined), want)
     out, dec = off.decide(key, st, confined)
-    np.testing.assert_array_equal(np.asarray(out), np.asarray(want))
+    tol.same_program(out, want)
     assert not bool(dec.enabled) and int(dec.choice) == 0
     assert guard.describe_guard(dec).startswith("guard off")
 

@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import tolerance as tol
 
 import rbmtransfer
 from rbmtransfer import io
@@ -58,7 +59,7 @@ def assert_same(a, b):
         if jnp.issubdtype(x.dtype, jax.dtypes.prng_key):
             x, y = jax.random.key_data(x), jax.random.key_data(y)
         assert x.dtype == y.dtype and x.shape == y.shape
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        tol.same_program(np.asarray(x), np.asarray(y))  # a save and a load
 
 
 @pytest.fixture

@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import tolerance as tol
 
 from rbmtransfer import align, baselines, rbm, rl, tasks, transfer
 from rbmtransfer.align import model_task as mt
@@ -169,21 +170,22 @@ JITTED = {"rl.online_lspi"}
 
 
 def _assert_same(a, b):
+    """A legacy key's result against the typed key's: the legacy key is wrapped into the
+    typed key before anything runs, so it is the same program on the same key."""
     leaves_a, tree_a = jax.tree.flatten(a)
     leaves_b, tree_b = jax.tree.flatten(b)
     assert tree_a == tree_b
     for x, y in zip(leaves_a, leaves_b):
         if hasattr(x, "dtype") and jnp.issubdtype(x.dtype, jax.dtypes.prng_key):
             x, y = jax.random.key_data(x), jax.random.key_data(y)
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        tol.same_program(np.asarray(x), np.asarray(y))
 
 
 def test_a_legacy_key_holds_the_typed_keys_data():
     legacy = jax.random.PRNGKey(SEED)
     assert legacy.dtype == jnp.uint32 and legacy.shape == (2,)
-    np.testing.assert_array_equal(jax.random.key_data(jax.random.key(SEED)), legacy)
-    np.testing.assert_array_equal(
-        jax.random.key_data(jax.random.wrap_key_data(legacy)), legacy)
+    tol.exact(jax.random.key_data(jax.random.key(SEED)), legacy)  # key data: integers
+    tol.exact(jax.random.key_data(jax.random.wrap_key_data(legacy)), legacy)
 
 
 @pytest.mark.parametrize("name", list(CASES))
@@ -220,8 +222,8 @@ def test_a_batch_of_legacy_keys_under_vmap():
     legacy = jax.vmap(jax.random.PRNGKey)(jnp.arange(3))               # uint32[3, 2]
     fn = jax.vmap(lambda k: tasks.random_transitions(k, CP, CPP, 16, num_envs=4))
     typed = jax.random.wrap_key_data(legacy)                           # key[3]
-    np.testing.assert_array_equal(jax.random.key_data(typed),
-                                  jax.random.key_data(jax.vmap(jax.random.key)(jnp.arange(3))))
+    tol.exact(jax.random.key_data(typed),
+              jax.random.key_data(jax.vmap(jax.random.key)(jnp.arange(3))))
     _assert_same(fn(legacy), fn(typed))
 
 

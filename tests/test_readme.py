@@ -1,9 +1,15 @@
 """The README's short examples run as written (each is read from README.md and executed)."""
+import os
 import pathlib
 import re
+import subprocess
+import sys
 
 import numpy as np
 import pytest
+import tolerance as tol
+
+from rbmtransfer import _runtime
 
 README = pathlib.Path(__file__).resolve().parents[1] / "README.md"
 _BLOCK = re.compile(r"<!-- tested in tests/test_readme.py: ([\w-]+) -->\n```python\n(.*?)```",
@@ -36,10 +42,29 @@ def test_lr_sweep_runs_and_compiles_once(compiles):
     seeds, hp = sweep.grid(8, lr=[2e-3, 5e-3, 2e-2, 5e-2])
     other = sweep.unflatten(sweep.run(fit, seeds, hp), (4, 8))
     assert counter.count == 0                  # other learning rates: the same program
-    assert not np.allclose(other[:, :, -1], errors[:, :, -1])
+    tol.differ(other[:, :, -1], errors[:, :, -1])
 
 
 def test_gymnax_transfer_runs_under_one_jit(capsys):
     pytest.importorskip("gymnax")
     exec(_examples()["gymnax-transfer"], {})
     assert capsys.readouterr().out.strip() == "(300, 4)"
+
+
+@pytest.mark.parametrize("name", ["lr-sweep", "gymnax-transfer"])
+def test_each_example_runs_alone_in_a_fresh_process_with_no_warning(name, tmp_path):
+    # As a user pastes it: a new interpreter, in an empty folder, warnings shown. The
+    # gymnax block imports gymnax and jax before the package.
+    if name == "gymnax-transfer":
+        pytest.importorskip("gymnax")
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    if _runtime.USER_XLA_FLAGS is not None:
+        env["XLA_FLAGS"] = _runtime.USER_XLA_FLAGS
+    cache = os.environ.get(_runtime.CACHE_VARIABLE, "off")
+    if cache != "off":  # the session's compile cache, as JAX's own setting
+        env.update(JAX_COMPILATION_CACHE_DIR=cache,
+                   JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0.1")
+    proc = subprocess.run([sys.executable, "-W", "always", "-c", _examples()[name]],
+                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "Warning" not in proc.stderr, proc.stderr[-2000:]

@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import tolerance as tol
 
 from rbmtransfer.rl.basis import (
     cartpole_basis,
@@ -19,7 +20,7 @@ from rbmtransfer.rl.basis import (
 def test_grid_centres_order_and_shape():
     c = grid_centres([[0.0, 1.0], [5.0, 6.0, 7.0]])
     assert c.shape == (6, 2)
-    np.testing.assert_array_equal(c[:3], [[0, 5], [0, 6], [0, 7]])
+    tol.exact(c[:3], np.array([[0, 5], [0, 6], [0, 7]]))  # the grid's values, copied
     with pytest.raises(ValueError):
         grid_centres([[]])
 
@@ -28,8 +29,9 @@ def test_rbf_values_constant_and_widths():
     b = rbf_basis(np.array([[0.0, 0.0], [1.0, 2.0]]), np.array([1.0, 4.0]))
     f = b.features(jnp.array([1.0, 0.0]))
     assert b.num_features == 3 and f.shape == (3,)
-    assert float(f[0]) == 1.0
-    np.testing.assert_allclose(f[1:], [math.exp(-0.5), math.exp(-4 / 8)], rtol=1e-6)
+    tol.exact(f[0], 1.0)  # the constant
+    # float32 RBFs against math.exp: a 2-term squared distance and an exp (MIN_TERMS).
+    tol.same_math(f[1:], np.array([math.exp(-0.5), math.exp(-4 / 8)]), terms=tol.MIN_TERMS)
     assert rbf_basis(np.zeros((2, 2)), constant=False).num_features == 2
     with pytest.raises(ValueError):
         rbf_basis(np.zeros((2, 2)), -1.0)
@@ -43,7 +45,8 @@ def test_state_action_features_block_structure():
         phi = jax.jit(state_action_features, static_argnums=(0, 3))(b, s, a, 3)
         assert phi.shape == (30,)
         blocks = np.asarray(phi).reshape(3, 10)
-        np.testing.assert_allclose(blocks[a], phi_s)
+        # Jitted against eager: a 2-term squared distance and an exp each (MIN_TERMS).
+        tol.same_math(blocks[a], phi_s, terms=tol.MIN_TERMS)
         assert np.all(np.delete(blocks, a, axis=0) == 0)
         assert blocks[a, 0] == 1.0
 
@@ -53,7 +56,8 @@ def test_presets():
     b = cartpole_basis()
     f = jax.vmap(b.features)(jnp.zeros((5, 4)))
     assert b.num_features == 82 and f.shape == (5, 82)
-    assert float(f[0].max()) == 1.0   # the constant, and the RBF centred at the origin
+    # The constant, and exp(-0) of the RBF centred at the origin (an exp: MIN_TERMS).
+    tol.same_math(f[0].max(), 1.0, terms=tol.MIN_TERMS)
 
 
 def test_tile_coding_active_tiles_and_generalisation():
@@ -61,11 +65,12 @@ def test_tile_coding_active_tiles_and_generalisation():
     assert b.num_features == 8 * 5 * 5
     feat = jax.jit(b.features)
     f0 = feat(jnp.array([0.1, 1.0]))
-    assert float(f0.sum()) == 8.0 and set(np.unique(np.asarray(f0))) <= {0.0, 1.0}
+    tol.exact(f0.sum(), 8.0)  # a sum of 0s and 1s: no rounding
+    assert set(np.unique(np.asarray(f0))) <= {0.0, 1.0}
     near = float(f0 @ feat(jnp.array([0.12, 1.02])))
     far = float(f0 @ feat(jnp.array([-0.9, 0.1])))
     assert near >= 6 and far == 0
-    assert float(feat(jnp.array([5.0, -5.0])).sum()) == 8.0   # clipped into the box
+    tol.exact(feat(jnp.array([5.0, -5.0])).sum(), 8.0)   # clipped into the box
 
 
 def test_tile_coding_wraps_periodic_dimension():
@@ -73,5 +78,6 @@ def test_tile_coding_wraps_periodic_dimension():
     assert b.num_features == 4 * 8
     a = b.features(jnp.array([math.pi - 1e-3]))
     c = b.features(jnp.array([-math.pi + 1e-3]))
-    assert float(a @ c) == 3.0   # only the unshifted tiling has its edge at +-pi
-    assert float(a @ b.features(jnp.array([0.0]))) == 0.0
+    # Dot products of 0/1 tiles: counts, no rounding.
+    tol.exact(a @ c, 3.0)   # only the unshifted tiling has its edge at +-pi
+    tol.exact(a @ b.features(jnp.array([0.0])), 0.0)

@@ -2,6 +2,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import tolerance as tol
 
 from rbmtransfer.rl.basis import cartpole_basis, lp_pendulum_basis, tile_coding
 from rbmtransfer.rl.evaluation import evaluate
@@ -34,7 +35,9 @@ def test_evaluate_counts_steps_until_termination():
     for i in range(3):
         steps, ret = _manual_steps(task, params, starts[i], push_right, 500)
         assert int(res.steps[i]) == steps < 500
-        np.testing.assert_allclose(float(res.returns[i]), ret, rtol=1e-5)
+        # The jitted rollout against the eager steps: a sum of `steps` rewards, each a cos
+        # (MIN_TERMS roundings) of a state the same dynamics reached.
+        tol.same_math(res.returns[i], ret, terms=steps * tol.MIN_TERMS)
 
 
 def test_evaluate_caps_non_terminating_rollouts():
@@ -53,8 +56,8 @@ def test_sarsa_smoke_deterministic_per_key():
     keys = jnp.stack([jax.random.key(0), jax.random.key(0), jax.random.key(1)])
     w, hist = fn(keys)
     assert w.shape == (3, 2 * basis.num_features) and hist.steps.shape == (3, 3)
-    np.testing.assert_array_equal(w[0], w[1])
-    assert not np.array_equal(np.asarray(w[0]), np.asarray(w[2]))
+    tol.same_program(w[0], w[1])  # the same key twice in one batch
+    tol.differ(w[0], w[2])
     assert np.all(np.asarray(hist.returns) < 0)   # -1 per step, goal not reached this soon
     assert np.any(np.asarray(w) != 0)
     a = greedy_policy(basis, 2)(w[0], jnp.array([-0.5, 0.0]))
@@ -69,7 +72,8 @@ def test_evaluate_scores_the_cap_at_the_equilibrium():
     res = evaluate(jax.random.key(0), task, params, zero_force, None, 2, cap=250,
                    starts=jnp.zeros((2, 4)))
     assert res.steps.tolist() == [250, 250]
-    np.testing.assert_allclose(np.asarray(res.returns), 250.0)
+    # The state stays exactly 0 (no force, no angle), cos(0) = 1, and 250 ones sum exactly.
+    tol.exact(res.returns, np.full(2, 250.0))
 
 
 def test_trained_sarsa_pendulum_policy_stays_upright_unlike_a_constant_torque():

@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import tolerance as tol
 
 from rbmtransfer.bench.lspi import numpy_lstdq, numpy_rbf_features
 from rbmtransfer.rl.basis import grid_centres, rbf_basis
@@ -52,7 +53,9 @@ def test_lstdq_matches_numpy_float64(solver):
         got = _jax_lstdq(tr, mask, w_pi, 0.9, 1e-3, solver)
         assert got.dtype == np.float64
     want = _numpy(tr, mask, w_pi, 0.9, 1e-3)
-    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
+    # float64 against float64 NumPy: 300-row sums and a 30-unknown solve round 2**29 times
+    # finer than one float32 rounding, so within the policy's least tolerance (MIN_TERMS).
+    tol.same_math(got, want, terms=1)
 
 
 @pytest.mark.parametrize("solver,tol", [("qr", 1e-5), ("cholesky", 1e-4)])
@@ -71,8 +74,9 @@ def test_terminal_transitions_do_not_bootstrap():
     base = _jax_lstdq(tr, mask, w_pi, 0.9, 1e-3)
     # Moving the next state of terminal rows changes nothing ...
     moved = tr._replace(s_t=np.where(tr.terminated_t[:, None], tr.s_t + 0.7, tr.s_t))
-    np.testing.assert_allclose(_jax_lstdq(moved, mask, w_pi, 0.9, 1e-3), base, rtol=1e-5,
-                               atol=1e-6)
+    # The same program: the terminal rows' next-state features are zeroed before any sum
+    # and any greedy choice, so no value that reaches the solve differs.
+    tol.same_program(_jax_lstdq(moved, mask, w_pi, 0.9, 1e-3), base)
     # ... while truncation alone does not stop bootstrapping.
     trunc = moved._replace(truncated_t=tr.terminated_t, terminated_t=np.zeros_like(mask))
     assert np.abs(_jax_lstdq(trunc, mask, w_pi, 0.9, 1e-3) - base).max() > 1e-2
@@ -85,7 +89,9 @@ def test_masked_samples_change_nothing():
     mask = np.concatenate([np.ones(200, bool), np.zeros(100, bool)])
     got = _jax_lstdq(both, mask, w_pi, 0.9, 1e-3)
     want = _jax_lstdq(tr, np.ones(200, bool), w_pi, 0.9, 1e-3)
-    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+    # Two programs (300 rows, 100 masked, against 200): a QR over the 300 rows, then a solve
+    # of 3 x 10 unknowns.
+    tol.same_math(got, want, terms=300 + 30)
 
 
 @pytest.mark.parametrize("chunk", [4, 7, 64])
@@ -96,7 +102,12 @@ def test_segment_outer_sum_matches_dense(chunk):
     got = _segment_outer_sum(jnp.asarray(keys), jnp.asarray(x, jnp.float32),
                              jnp.asarray(y, jnp.float32), 4, chunk)
     want = np.stack([(x[keys == q].T @ y[keys == q]) for q in range(4)])
-    np.testing.assert_allclose(np.asarray(got), want, rtol=1e-5, atol=1e-5)
+    # float32 chunks against float64 NumPy: each entry sums one segment's rows (at most
+    # `rows`), each cast to float32 and multiplied (2 roundings); the sums cancel, so the
+    # scale is the sum of the products' magnitudes.
+    rows = int(np.bincount(keys[keys < 4]).max())
+    mags = np.stack([np.abs(x[keys == q]).T @ np.abs(y[keys == q]) for q in range(4)])
+    tol.same_math(got, want, terms=rows + 2, scale=float(mags.max()))
 
 
 def _chain(seed, n_per_pair=60):
@@ -149,5 +160,9 @@ def test_lspi_vmaps_over_sample_sets_and_masks():
     res = jax.jit(jax.vmap(lambda t, m: lspi(t, basis, 2, cfg, mask=m)))(batched, masks)
     single = lspi(jax.tree.map(jnp.asarray, sets[2]), basis, 2, cfg, mask=masks[2])
     assert res.weights.shape == (3, 8)
-    np.testing.assert_allclose(res.weights[2], single.weights, rtol=1e-5, atol=1e-5)
+    # vmapped against one set: two programs. The last solve depends on the earlier ones
+    # only through their greedy choices (the same here: their convergence deltas end in an
+    # exact 0, the policy unchanged), so the weights round as one LSTDQ solve: sums over
+    # the 480 rows, then an 8-unknown solve.
+    tol.same_math(res.weights[2], single.weights, terms=480 + 8)
     assert int(res.iterations[2]) == int(single.iterations)

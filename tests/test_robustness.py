@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 import pytest
+import tolerance as tol
 
 from rbmtransfer.experiments import robustness as rob
 
@@ -37,7 +38,10 @@ def test_json_layout(small_job):
     d = res["paired_differences"][f"ip/{p.target_counts[0]}/search - ftrrbm"]
     a = np.array(per["control_steps"][f"{p.target_counts[0]}/search"], float)
     b = np.array(per["control_steps"][f"{p.target_counts[0]}/ftrrbm"], float)
-    np.testing.assert_allclose(d["mean"], (a - b).mean(0), rtol=1e-6)
+    # The job's float32 difference and float64 mean against NumPy's float64 ones: a
+    # difference (which cancels: the steps' scale) and a mean over the 2 seeds.
+    tol.same_math(np.asarray(d["mean"], float), (a - b).mean(0), terms=2 + 1,
+                  scale=float(np.abs([a, b]).max()))
     assert set(res["search_verdict"]) == {f"ip/{n}" for n in p.target_counts}
     for block in res["control_steps"].values():
         assert len(block["mean"]) == len(block["ci95"]) == len(p.sizes)
@@ -56,13 +60,17 @@ def test_same_seed_same_numbers(small_job):
     p = rob.preset("ip", small=True)
     a = rob.run(p, [0, 1], chunk=2, progress=False)["result"]
     b = rob.run(p, [1, 0], chunk=2, progress=False)["result"]
-    np.testing.assert_array_equal(a.control_steps[0], b.control_steps[1])
-    np.testing.assert_array_equal(a.control_steps[1], b.control_steps[0])
-    np.testing.assert_array_equal(a.iterations, b.iterations[::-1])
+    # One compiled sweep of 2 seeds, the seeds in the other order: each seed's lane runs the
+    # same instructions on the same key, the same program.
+    tol.same_program(a.control_steps[0], b.control_steps[1])
+    tol.same_program(a.control_steps[1], b.control_steps[0])
+    tol.same_program(a.iterations, b.iterations[::-1])
     # ...and the job's report is the summary of exactly these per-seed values.
     mean = a.control_steps[:, p.set_names.index(f"{p.target_counts[0]}/ftrrbm")].mean(0)
     got = res["control_steps"][f"ip/{p.target_counts[0]}/ftrrbm"]["mean"]
-    np.testing.assert_allclose(got, mean, rtol=1e-6)
+    # The job's float64 mean against this float32 one of the same per-seed values (the job
+    # ran the same compiled sweep): a mean over 2 seeds.
+    tol.same_math(np.asarray(got, float), mean, terms=2)
 
 
 def test_bad_source_is_value_error():

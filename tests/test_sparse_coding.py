@@ -2,6 +2,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import tolerance as tol
 
 from rbmtransfer.baselines.sparse_coding import lasso_objective, learn_dictionary, sparse_codes
 
@@ -26,10 +27,14 @@ def test_fista_recovers_planted_code_under_jit():
     lam = 0.01
     got = jax.jit(jax.vmap(sparse_codes, in_axes=(None, 0, None, None)),
                   static_argnums=3)(atoms, x, lam, 300)
-    np.testing.assert_allclose(got[0], sparse_codes(atoms, x[0], lam, 300), atol=1e-6)
-    np.testing.assert_array_equal(np.abs(np.asarray(got)) > 0.1, np.asarray(codes) != 0)
+    # vmapped under jit against one eager code: two programs. FISTA contracts to its fixed
+    # point, so rounding does not pile up over the iterations: the fixed point's inputs, the
+    # 16-term Gram and D x entries, and a step's 8-term G y (16 + 8).
+    tol.same_math(got[0], sparse_codes(atoms, x[0], lam, 300), terms=D + K)
+    # The support against the planted one (magnitudes >= 1 against 0: a clear construction).
+    tol.exact(np.abs(np.asarray(got)) > 0.1, np.asarray(codes) != 0)
     # The lasso shrinks each active coefficient by about lam (more with correlated atoms).
-    np.testing.assert_allclose(got, codes, atol=0.05)
+    tol.within(got, codes, atol=0.05)
 
 
 def test_fista_satisfies_lasso_optimality_on_overcomplete_dictionary(getkey):
@@ -42,7 +47,8 @@ def test_fista_satisfies_lasso_optimality_on_overcomplete_dictionary(getkey):
     c = np.asarray(c)
     active = np.abs(c) > 1e-6
     assert 0 < active.sum() < 12
-    np.testing.assert_allclose(grad[active], -lam * np.sign(c[active]), atol=2e-3)
+    # The optimality condition, to the accuracy of 2000 FISTA iterations.
+    tol.within(grad[active], -lam * np.sign(c[active]), atol=2e-3)
     assert np.all(np.abs(grad[~active]) <= lam + 2e-3)
     # And FISTA beats any nearby perturbation of its answer.
     base = lasso_objective(atoms, x, jnp.asarray(c), lam)
@@ -55,7 +61,9 @@ def test_learn_dictionary_recovers_planted_atoms_deterministically():
     atoms, _, x = _planted(1, 600)
     lam = 0.2
     learnt = learn_dictionary(jax.random.key(7), x, K, lam, 50)
-    np.testing.assert_allclose(jnp.linalg.norm(learnt, axis=1), 1.0, atol=1e-5)
+    # Atoms divided by their norm, then normed again: two 16-term sums of squares, a sqrt
+    # and a division, against the closed form 1.
+    tol.same_math(jnp.linalg.norm(learnt, axis=1), np.ones(K), terms=2 * D + 2)
     # Each planted atom is matched, up to sign and order, by a learnt one ...
     cos = np.abs(np.asarray(learnt @ atoms.T)).max(axis=0)
     assert cos.min() > 0.95, cos
@@ -65,8 +73,8 @@ def test_learn_dictionary_recovers_planted_atoms_deterministically():
     f_learnt = obj(learnt, x, code_all(learnt, x, lam, 100), lam).mean()
     f_true = obj(atoms, x, code_all(atoms, x, lam, 100), lam).mean()
     assert f_learnt < 1.02 * f_true
-    np.testing.assert_array_equal(learnt, learn_dictionary(jax.random.key(7), x, K, lam, 50))
-    assert not np.allclose(learnt, learn_dictionary(jax.random.key(8), x, K, lam, 50))
+    tol.same_program(learnt, learn_dictionary(jax.random.key(7), x, K, lam, 50))
+    tol.differ(learnt, learn_dictionary(jax.random.key(8), x, K, lam, 50))
 
 
 def test_learn_dictionary_with_more_atoms_than_rows_keeps_unit_atoms(key):
@@ -74,4 +82,5 @@ def test_learn_dictionary_with_more_atoms_than_rows_keeps_unit_atoms(key):
     learnt = learn_dictionary(jax.random.key(1), x, 9, 0.1, n_iter=5)
     assert learnt.shape == (9, 3)
     assert bool(jnp.all(jnp.isfinite(learnt)))
-    np.testing.assert_allclose(jnp.linalg.norm(learnt, axis=1), 1.0, atol=1e-5)
+    # As above with 3-term sums of squares: normalised, then normed again.
+    tol.same_math(jnp.linalg.norm(learnt, axis=1), np.ones(9), terms=2 * 3 + 2)

@@ -5,6 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import tolerance as tol
 
 from rbmtransfer.baselines.sparse_gp import (
     GPHyper,
@@ -66,7 +67,9 @@ def test_inducing_points_at_the_data_give_the_exact_gp(approximation):
     yy = np.asarray(y, np.float64)
     _, logdet = np.linalg.slogdet(k)
     want = 0.5 * (yy @ np.linalg.solve(k, yy) + logdet + 12 * math.log(2 * math.pi)) / 12
-    np.testing.assert_allclose(float(got), want, rtol=1e-3, atol=1e-3)
+    # The sparse approximation (float32, jitter 1e-6) estimating the exact GP it equals with
+    # inducing points at the data: to the approximation's accuracy.
+    tol.within(got, want, rtol=1e-3, atol=1e-3)
 
 
 def test_optimisation_improves_the_likelihood_and_fit_is_deterministic(fitted):
@@ -74,10 +77,10 @@ def test_optimisation_improves_the_likelihood_and_fit_is_deterministic(fitted):
     heuristic = fit_sparse_gp(jax.random.key(0), x, ys, n_inducing=30, n_steps=0)
     assert np.all(np.asarray(state.nlml) < np.asarray(heuristic.nlml) - 0.1)
     # SPGP: the inducing inputs moved away from their initial random subset of the data.
-    assert not np.allclose(state.inducing, heuristic.inducing)
+    tol.differ(state.inducing, heuristic.inducing)
     again = fit_sparse_gp(jax.random.key(0), x, ys, n_inducing=30, n_steps=60)
     for a, b in zip(state, again):
-        np.testing.assert_array_equal(a, b)
+        tol.same_program(a, b)  # the same key twice
 
 
 def test_rejects_more_inducing_points_than_data():

@@ -3,6 +3,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import tolerance as tol
 
 from rbmtransfer.baselines.sparse_mapping import (
     SparseMappingState,
@@ -34,9 +35,19 @@ def test_nearest_code_pairs_matches_brute_force_under_jit():
     source = jnp.asarray(rng.normal(size=(37, 5)), jnp.float32)
     target = jnp.asarray(rng.normal(size=(23, 5)), jnp.float32)
     got = jax.jit(nearest_code_pairs, static_argnums=2)(source, target, 8)
-    dist = np.linalg.norm(np.asarray(source)[:, None] - np.asarray(target)[None], axis=-1)
+    a, t = np.asarray(source, np.float64), np.asarray(target, np.float64)
+    dist = np.linalg.norm(a[:, None] - t[None], axis=-1)
     assert got.dtype == jnp.int32
-    np.testing.assert_array_equal(got, dist.argmin(1))
+    # A choice by float32 scores |t|^2 - 2 a.t (2 x 5-term sums and their difference, 11
+    # roundings) against float64 distances. Their rounding scales with the magnitudes
+    # summed, |t|^2 + 2 |a|.|t|, not with the distance: the margin of the row closest to a
+    # tie is asserted with both scores shifted by that magnitude (the argmin is unchanged).
+    sq = np.sort(dist ** 2, axis=1)
+    mag = (t ** 2).sum(1)[None, :] + 2 * np.abs(a) @ np.abs(t).T
+    shift = mag.max(1)
+    row = int(np.argmin((sq[:, 1] - sq[:, 0]) / (sq[:, 1] + shift)))
+    tol.same_choice(got, dist.argmin(1), best=sq[row, 0] + shift[row],
+                    runner_up=sq[row, 1] + shift[row], terms=2 * 5 + 1)
 
 
 def test_align_atoms_orders_by_usage_and_keeps_reconstructions():
@@ -45,11 +56,14 @@ def test_align_atoms_orders_by_usage_and_keeps_reconstructions():
                        [0.1, -1.0, 0.0, 2.0],
                        [0.0, -0.5, 0.0, 0.0]])
     d, c = align_atoms(dictionary, codes)
-    np.testing.assert_allclose(c @ d, codes @ dictionary, atol=1e-6)
+    # Permuted, sign-flipped atoms: the same 4 products summed in another order; the sums
+    # cancel, so the scale is the sum of their magnitudes.
+    scale = float((np.abs(np.asarray(codes)) @ np.abs(np.asarray(dictionary))).max())
+    tol.same_math(c @ d, codes @ dictionary, terms=4, scale=scale)
     usage = np.abs(np.asarray(c)).mean(0)
     assert np.all(np.diff(usage) <= 0)
     assert np.all(np.asarray(c).mean(0) >= 0)
-    np.testing.assert_allclose(d[1], -dictionary[1], atol=1e-7)    # atom 1 flipped, 2nd used
+    tol.exact(d[1], -dictionary[1])    # atom 1 flipped (a negation), 2nd used
 
 
 SMALL = dict(n_atoms=6, n_inducing=16, n_dict_iter=10, n_code_iter=20, n_gp_steps=10)
@@ -101,16 +115,18 @@ def test_fit_and_apply_shapes_and_units(fitted):
     # apply also maps a batch of seeds' states under the caller's vmap.
     both = jax.vmap(mapping.apply, in_axes=(None, 0, None))(None, batched, source[:3])
     assert both.shape == (2, 3, 9)
-    np.testing.assert_allclose(both[0], out[:3], rtol=1e-5, atol=1e-4)
+    # vmapped against one state: two programs. Standardise (2 roundings), each kernel's
+    # 5-term scaled distance and exp (MIN_TERMS), the 16-term sum over the inducing inputs,
+    # back to physical units (2); outputs near 100 bound the scale.
+    tol.same_math(both[0], out[:3], terms=2 + 5 + tol.MIN_TERMS + 16 + 2)
 
 
 def test_fit_is_deterministic_per_key(fitted):
     mapping, source, target, batched = fitted
     again = _fit_seeds(source, target)
-    for a, b in zip(jax.tree.leaves(again), jax.tree.leaves(batched)):
-        np.testing.assert_array_equal(a, b)
-    assert not np.allclose(batched.target_dictionary[0], batched.target_dictionary[1])
-    assert not np.array_equal(batched.pairs[0], batched.pairs[1])
+    tol.same_program(again, batched)  # the same keys twice
+    tol.differ(batched.target_dictionary[0], batched.target_dictionary[1])
+    tol.differ(batched.pairs[0], batched.pairs[1])
 
 
 def test_bad_input_gives_value_errors(fitted):

@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import tolerance as tol
 
 from rbmtransfer import sweep
 
@@ -27,6 +28,21 @@ def per_seed(key):
     return {"h": h, "trace": trace, "count": jnp.sum(x > 0.5).astype(jnp.int32)}
 
 
+# Two programs of `per_seed` (vmapped or not, other batch sizes, devices): 5 chained steps of
+# a 3-term dot and a tanh (MIN_TERMS), and the trace's 3-term sum of squares.
+TERMS = 5 * (3 + tol.MIN_TERMS) + 3
+
+
+def same_per_seed(got, want):
+    """Two programs' `per_seed` results: the count (of uniforms > 0.5) exactly, the floats
+    within rounding."""
+    for name in want:
+        if name == "count":
+            tol.exact(got[name], want[name])
+        else:
+            tol.same_math(np.asarray(got[name]), np.asarray(want[name]), terms=TERMS)
+
+
 def _reference(seeds):
     outs = [per_seed(jax.random.key(int(s))) for s in seeds]
     return jax.tree_util.tree_map(lambda *xs: np.stack(xs), *outs)
@@ -36,32 +52,31 @@ def test_int_seeds_match_per_seed_reference():
     out = sweep.run(per_seed, 3)
     ref = _reference(range(3))
     assert out["h"].shape == (3, 3) and out["trace"].shape == (3, 5) and out["count"].shape == (3,)
-    for name in ref:
-        np.testing.assert_allclose(np.asarray(out[name]), ref[name], rtol=1e-6, atol=1e-7)
+    same_per_seed(out, ref)  # the vmapped sweep against eager calls
 
 
 def test_list_and_array_seeds_keep_order_and_match_count():
     by_count = sweep.run(per_seed, 8)  # 8 seeds: the same compiled sweep as other tests
     by_list = sweep.run(per_seed, [5, 0, 3])
     by_array = sweep.run(per_seed, np.array([5, 0, 3], dtype=np.int64))
-    for name in by_count:
-        np.testing.assert_array_equal(np.asarray(by_list[name]), np.asarray(by_array[name]))
-        np.testing.assert_array_equal(np.asarray(by_list[name]),
-                                      np.asarray(by_count[name])[np.array([5, 0, 3])])
+    tol.same_program(by_list, by_array)  # the same 3 seeds, the same program
+    # 3 seeds against 8: programs of other batch sizes.
+    same_per_seed(by_list, jax.tree.map(lambda x: np.asarray(x)[np.array([5, 0, 3])], by_count))
 
 
 def test_a_seed_result_does_not_depend_on_the_other_seeds():
     alone = sweep.run(per_seed, [2])
     among = sweep.run(per_seed, 8)
-    for name in alone:
-        np.testing.assert_array_equal(np.asarray(alone[name])[0], np.asarray(among[name])[2])
+    # 1 seed against 8: programs of other batch sizes.
+    same_per_seed(jax.tree.map(lambda x: np.asarray(x)[0], alone),
+                  jax.tree.map(lambda x: np.asarray(x)[2], among))
 
 
 def test_large_seed_uses_the_same_key_as_jax_random_key():
     seed = 2**32 - 1
     out = sweep.run(lambda key: jax.random.key_data(key), [seed])
     expected = jax.random.key_data(jax.random.key(seed))
-    np.testing.assert_array_equal(np.asarray(out[0]), np.asarray(expected))
+    tol.exact(out[0], expected)  # key data: integers
 
 
 @pytest.mark.parametrize("bad, match", [
@@ -101,8 +116,10 @@ def test_chunked_equals_unchunked_per_seed(chunk):
     chunked = sweep.run(per_seed, 8, chunk=chunk)
     for name in whole:
         assert chunked[name].shape == whole[name].shape
-        np.testing.assert_array_equal(np.asarray(chunked[name]), np.asarray(whole[name]),
-                                      err_msg=name)
+    if chunk == 8:
+        tol.same_program(chunked, whole)  # one call of 8 seeds: the same program
+    else:
+        same_per_seed(chunked, whole)     # calls of `chunk` seeds: other batch sizes
 
 
 def test_uneven_last_chunk_keeps_order_and_calls_back_per_chunk():
@@ -113,8 +130,7 @@ def test_uneven_last_chunk_keeps_order_and_calls_back_per_chunk():
     assert calls == [([9, 4], (2, 3)), ([7, 1], (2, 3)), ([3], (1, 3))]
     ref = _reference(seeds)
     assert isinstance(out["h"], np.ndarray) and out["h"].shape == (5, 3)
-    for name in ref:
-        np.testing.assert_allclose(out[name], ref[name], rtol=1e-6, atol=1e-7)
+    same_per_seed(out, ref)  # the chunked sweep against eager calls
 
 
 def test_chunks_reuse_one_compiled_call():
@@ -194,8 +210,9 @@ def test_summarise_matches_scipy_t_interval():
     x = rng.normal(size=(7, 2))
     mean, ci = sweep.summarise(x)
     sem = x.std(axis=0, ddof=1) / np.sqrt(7)
-    np.testing.assert_allclose(mean, x.mean(axis=0))
-    np.testing.assert_allclose(ci, stats.t.ppf(0.975, 6) * sem, rtol=1e-8)
+    tol.same_program(mean, x.mean(axis=0))  # NumPy's float64 mean, as summarise takes it
+    # The table's quantile (9 decimals: within 5e-10 of scipy's) times the same NumPy sem.
+    tol.within(ci, stats.t.ppf(0.975, 6) * sem, atol=1e-9 * float(sem.max()))
     mean1, ci1 = sweep.summarise(x, axis=1)
     assert mean1.shape == (7,) and ci1.shape == (7,)
 
@@ -208,7 +225,8 @@ def test_t_quantile_table_and_expansion_match_scipy():
 
 def test_summarise_edge_cases():
     mean, ci = sweep.summarise([4.0])
-    assert float(mean) == 4.0 and np.isnan(ci)
+    tol.exact(mean, 4.0)
+    assert np.isnan(ci)
     with pytest.raises(ValueError, match="at least one value"):
         sweep.summarise(np.zeros((0, 3)))
     with pytest.raises(ValueError, match="scalar"):
@@ -257,7 +275,6 @@ def test_four_devices_give_the_same_per_seed_results_as_one():
     one["chunked"] = one["full"]
     for case, ref in one.items():
         assert len(got[case]["h"]) == len(ref["h"])
-        for name in ref:
-            # Bit-identical: a seed's computation does not depend on the device layout.
-            np.testing.assert_array_equal(np.asarray(got[case][name], dtype=ref[name].dtype),
-                                          np.asarray(ref[name]), err_msg=f"{case}/{name}")
+        # 4 devices (2 seeds each, XLA_FLAGS replaced there) against 1: two programs.
+        same_per_seed({name: np.asarray(got[case][name], dtype=ref[name].dtype)
+                       for name in ref}, ref)

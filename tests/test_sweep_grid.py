@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 import pytest
+import tolerance as tol
 
 from rbmtransfer import sweep
 
@@ -41,10 +42,10 @@ def test_grid_of_4_learning_rates_by_8_seeds_compiles_once_and_matches_a_loop(co
     for i, lr in enumerate(lrs):
         for s in range(8):
             ref = one(jax.random.key(s), jnp.float32(lr))
-            for name in ref:
-                # Within an ulp or so: XLA fuses the batched sums differently.
-                np.testing.assert_allclose(np.asarray(grid_out[name][i, s]), ref[name],
-                                           rtol=1e-6, atol=1e-7, err_msg=f"{name} {lr} {s}")
+            # The batched sweep against one jitted call: two programs (XLA fuses the batched
+            # sums differently). 6 chained updates of 3 roundings (a difference, a product,
+            # a subtraction), then the loss's 3-term sum of squares.
+            tol.same_math(jax.tree.map(lambda x: x[i, s], grid_out), ref, terms=6 * 3 + 3)
     with compiles() as c:  # other values, same shapes: the same compiled sweep
         sweep.run(fn, *sweep.grid(8, lr=[0.1, 0.2, 0.3, 0.4]))
     assert c.count == 0
@@ -55,7 +56,7 @@ def test_grid_order_seeds_fastest_and_axes_in_given_order():
     assert seeds.tolist() == [5, 9] * 6
     assert axes["a"].tolist() == [1] * 4 + [2] * 4 + [3] * 4
     assert axes["b"].shape == (12, 2)
-    np.testing.assert_array_equal(axes["b"][:4], [[0, 1], [0, 1], [2, 3], [2, 3]])
+    tol.exact(axes["b"][:4], np.array([[0, 1], [0, 1], [2, 3], [2, 3]]))
     back = sweep.unflatten(axes, (3, 2, 2))
     assert (back["a"][:, 1, 0] == [1, 2, 3]).all() and back["b"].shape == (3, 2, 2, 2)
     only_seeds, none = sweep.grid(3)
@@ -70,22 +71,27 @@ def test_per_seed_args_pad_and_chunk_like_the_seeds():
     whole = sweep.run(fn, n, x, extra)
     expected = [float(x["a"][i] * jax.random.uniform(jax.random.key(i)) + extra[i])
                 for i in range(n)]
-    np.testing.assert_allclose(np.asarray(whole["y"]), expected, rtol=1e-6)
-    np.testing.assert_array_equal(np.asarray(whole["b"]), x["b"])
+    # The sweep against eager calls: a product and a sum (MIN_TERMS); "b" is only copied.
+    tol.same_math(whole["y"], np.array(expected), terms=tol.MIN_TERMS)
+    tol.exact(whole["b"], x["b"])
     calls = []
     for chunk in (2, 3, 7, 10):  # 10: one chunk, padded from 7 to 10
         chunked = sweep.run(fn, n, x, extra, chunk=chunk,
                             callback=lambda block, out: calls.append((len(block),
                                                                       out["b"].shape)))
-        for name in whole:
-            np.testing.assert_array_equal(np.asarray(chunked[name]), np.asarray(whole[name]))
+        if chunk == n:
+            tol.same_program(chunked, whole)  # one call of 7 seeds: the same program
+        else:  # calls of other sizes: a product and a sum; "b" only copied
+            tol.same_math(chunked["y"], whole["y"], terms=tol.MIN_TERMS)
+            tol.exact(chunked["b"], whole["b"])
     assert calls[:4] == [(2, (2, 2)), (2, (2, 2)), (2, (2, 2)), (1, (1, 2))]
 
 
 def test_seed_only_calls_unchanged_by_the_argument_path():
     fn = lambda key: jax.random.normal(key, (2,))
     with_empty = sweep.run(lambda key, tree: fn(key), 5, {})  # an argument without leaves
-    np.testing.assert_array_equal(np.asarray(sweep.run(fn, 5)), np.asarray(with_empty))
+    # An argument without leaves adds no input: both trace to the same program.
+    tol.same_program(sweep.run(fn, 5), with_empty)
 
 
 def test_the_cache_does_not_keep_the_function_alive():
@@ -109,8 +115,8 @@ def test_calling_twice_with_the_same_function_does_not_recompile(compiles):
     with compiles() as second:
         out = sweep.run(fn, [9, 8, 7, 6], np.ones(4))
     assert first.count >= 1 and second.count == 0
-    np.testing.assert_array_equal(np.asarray(out[0]),
-                                  np.asarray(jax.random.uniform(jax.random.key(9), (2,))))
+    # 1 times a uniform (bit operations, then [1, 2) minus 1): no rounding anywhere.
+    tol.exact(out[0], jax.random.uniform(jax.random.key(9), (2,)))
 
 
 def test_per_seed_args_with_padding_over_the_devices_match_the_unpadded_rows():
@@ -119,7 +125,7 @@ def test_per_seed_args_with_padding_over_the_devices_match_the_unpadded_rows():
     s = np.array([1.0, 2.0, 3.0])
     short = sweep.run(fn, [4, 5, 6], s, chunk=4)  # padded to 4 by repeating the last row
     ref = [float(v + jax.random.uniform(jax.random.key(k))) for k, v in zip([4, 5, 6], s)]
-    np.testing.assert_allclose(np.asarray(short), ref, rtol=1e-6)
+    tol.same_math(short, np.array(ref), terms=tol.MIN_TERMS)  # one sum, two programs
 
 
 @pytest.mark.parametrize("bad, match", [

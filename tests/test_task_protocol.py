@@ -6,8 +6,8 @@ from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 import pytest
+import tolerance as tol
 
 from rbmtransfer import tasks
 from rbmtransfer.rl.evaluation import evaluate
@@ -77,13 +77,13 @@ def test_user_task_types_run_through_the_samplers_and_label(kind):
     assert not isinstance(user, tasks.Task)
     ref = tasks.random_transitions(KEY, CP, CPP, 64, num_envs=8)
     got = tasks.random_transitions(KEY, user, CPP, 64, num_envs=8)
-    jax.tree.map(np.testing.assert_array_equal, got, ref)
+    tol.same_program(got, ref)  # the same functions in another container: the same program
     tr, mask = tasks.random_episodes(KEY, user, CPP, 3, 20)
     assert tr.s_t.shape == (60, 4) and mask.shape == (60,)
     tr, stats = tasks.rollout(KEY, user, CPP, lambda _, s: jnp.int32(1), None, 4, 30)
     assert tr.r_t.shape == (4, 30)
     trip = random_triplets(KEY, user, CPP, 16)
-    jax.tree.map(np.testing.assert_array_equal, label(trip, user, CPP), label(trip, CP, CPP))
+    tol.same_program(label(trip, user, CPP), label(trip, CP, CPP))
     res = evaluate(KEY, user, CPP, lambda _, s: jnp.int32(2), None, 4, cap=50)
     assert bool((res.steps < 50).all())
 
@@ -100,7 +100,8 @@ def test_make_task_from_scratch_with_user_params():
     assert bool(tr.truncated_t.reshape(7, 10)[-1].any() | tr.terminated_t.any())
     state, obs = task.reset(KEY, params)
     state_t, obs_t, r, term, trunc = task.step(KEY, state, 1, params)
-    np.testing.assert_array_equal(obs_t, cartpole.dynamics(KEY, obs, 1, params))
+    # `step` calls the same dynamics eagerly on the same state: the same program.
+    tol.same_program(obs_t, cartpole.dynamics(KEY, obs, 1, params))
 
 
 @pytest.mark.parametrize("field", ["dynamics", "reset", "step", "reward", "terminated"])

@@ -3,6 +3,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import tolerance as tol
 
 from rbmtransfer import tasks, transfer
 from rbmtransfer.baselines import hand_coded_mapping
@@ -42,9 +43,11 @@ def test_transferred_samples_are_target_samples_under_jit(key):
     assert tr.a_tm1.shape == (300,) and tr.a_tm1.dtype == jnp.int32
     assert set(np.unique(np.asarray(tr.a_tm1))) <= {0, 1, 2}
     want_r = jax.vmap(CP.reward, in_axes=(0, 0, 0, None))(tr.s_tm1, tr.a_tm1, tr.s_t, CPP)
-    np.testing.assert_array_equal(np.asarray(tr.r_t), np.asarray(want_r))
+    # The pipeline's jit against an eager vmap of the reward: a cos each (MIN_TERMS).
+    tol.same_math(tr.r_t, want_r, terms=tol.MIN_TERMS)
+    # Comparisons of the same states with the task's bounds: no rounding.
     want_term = jax.vmap(CP.terminated, in_axes=(0, None))(tr.s_t, CPP)
-    np.testing.assert_array_equal(np.asarray(tr.terminated_t), np.asarray(want_term))
+    tol.exact(tr.terminated_t, want_term)
     assert not np.asarray(tr.truncated_t).any()
     # The hand-coded map: cart at rest, pole angle copied, force opposite to the torque.
     assert np.all(np.asarray(tr.s_tm1[:, :2]) == 0)
@@ -67,25 +70,25 @@ def test_label_snaps_actions_and_uses_target_reward():
                       [0., 0., 0.1, 0., -40.0, 3.0, 0., 0.0, 0.]])
     tr = transfer.label(rows, CP, CPP)
     assert tr.a_tm1.tolist() == [2, 1, 0]
-    np.testing.assert_allclose(np.asarray(tr.r_t), np.cos([0.2, 0.3, 0.0]), rtol=1e-6)
+    tol.same_math(tr.r_t, np.cos([0.2, 0.3, 0.0]), terms=tol.MIN_TERMS)  # a float32 cos
     assert tr.terminated_t.tolist() == [False, True, True]   # 0.3 rad > 12 deg; |x| > 2.4
 
 
 def test_policy_transitions_same_key_same_samples_and_shuffled_rows(key):
     a, b = greedy_ip(key, 200), greedy_ip(key, 200)
-    for x, y in zip(a, b):
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    tol.same_program(a, b)  # the same key twice
     # Greedy balancing keeps the pendulum upright: reward +1 on (almost) every sample.
     assert float(jnp.mean(a.r_t)) > 0.9
     # Each row is a real transition of the source dynamics.
     pred = jax.jit(jax.vmap(IP.dynamics, in_axes=(None, 0, 0, None)))(key, a.s_tm1, a.a_tm1, IPP)
-    np.testing.assert_allclose(np.asarray(pred), np.asarray(a.s_t), atol=1e-6)
+    # Another program of the same step: a sin (MIN_TERMS) and 8 products, sums and clips.
+    tol.same_math(pred, a.s_t, terms=tol.MIN_TERMS + 8)
 
 
 def test_shuffle_columns_keeps_marginals_and_breaks_rows(key):
     x = jax.random.normal(key, (500, 5))
     y = transfer.shuffle_columns(jax.random.key(3), x)
-    np.testing.assert_array_equal(np.sort(np.asarray(x), 0), np.sort(np.asarray(y), 0))
+    tol.exact(np.sort(np.asarray(x), 0), np.sort(np.asarray(y), 0))  # values only moved
     assert np.mean(np.all(np.asarray(x) == np.asarray(y), axis=1)) < 0.01
     # Correlation between columns is destroyed.
     xc = x.at[:, 1].set(x[:, 0])
@@ -111,8 +114,9 @@ def test_fidelity_zero_for_real_and_positive_for_hand_coded(key):
     # A mask restricts the rows counted.
     half = fidelity(key, mapped, real, jnp.arange(300) < 150)
     sub = jax.tree.map(lambda x: jnp.concatenate([x[:150], x[:150]]), mapped)
-    np.testing.assert_allclose(np.asarray(half.rmse),
-                               np.asarray(fidelity(key, sub, real, everything).rmse), rtol=1e-5)
+    # The same squared errors, summed over 300 rows (150 masked) or 300 (150 twice), then a
+    # division and a sqrt.
+    tol.same_math(half.rmse, fidelity(key, sub, real, everything).rmse, terms=300 + 2)
 
 
 def test_algorithm1_vmaps_over_seeds_and_repeats():
@@ -126,5 +130,5 @@ def test_algorithm1_vmaps_over_seeds_and_repeats():
     keys = jax.random.split(jax.random.key(7), 2)
     a, b = run(keys), run(keys)
     assert a.lspi.weights.shape == (2, 246)
-    np.testing.assert_array_equal(np.asarray(a.lspi.weights), np.asarray(b.lspi.weights))
-    assert not np.array_equal(np.asarray(a.lspi.weights[0]), np.asarray(a.lspi.weights[1]))
+    tol.same_program(a.lspi.weights, b.lspi.weights)  # the same keys twice
+    tol.differ(a.lspi.weights[0], a.lspi.weights[1])

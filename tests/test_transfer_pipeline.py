@@ -6,11 +6,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import tolerance as tol
 
 from rbmtransfer import sweep, tasks
 from rbmtransfer.experiments import figures, offline, progress
 from rbmtransfer.experiments import preset as fig_preset
 from rbmtransfer.rl.lspi import lspi
+from rbmtransfer.rl.policy import greedy_action
 
 
 def _args(tmp_path, **kw):
@@ -48,7 +50,10 @@ def _check_layout(res, preset):
     diff = res["paired_differences"]["search - random"]["mean"]
     a = np.array(per["control_steps"]["search"], float)
     b = np.array(per["control_steps"]["random"], float)
-    np.testing.assert_allclose(diff, (a - b).mean(0), rtol=1e-6)
+    # The job's float32 difference and float64 mean against NumPy's float64 ones: a
+    # difference (which cancels: the steps' scale) and a mean over the seeds.
+    tol.same_math(np.asarray(diff, float), (a - b).mean(0), terms=res["n_seeds"] + 1,
+                  scale=float(np.abs([a, b]).max()))
     for learner in ("search", "search_dynamics_only", "master", "search_no_dynamics"):
         choice = res["align"][learner]
         assert len(choice["slots"]) == res["n_seeds"]
@@ -111,7 +116,8 @@ def test_the_jobs_sample_sets_are_target_samples():
     flat = jax.tree.map(lambda x: jnp.reshape(x, (2 * n_m,) + x.shape[2:]), sets)
     r = jax.vmap(jax.vmap(cp.reward, in_axes=(0, 0, 0, None)), in_axes=(0, 0, 0, None))(
         flat.s_tm1, flat.a_tm1, flat.s_t, cpp)
-    np.testing.assert_array_equal(np.asarray(flat.r_t), np.asarray(r))
+    # The job's sweep against an eager vmap of the reward: a cos each (MIN_TERMS).
+    tol.same_math(flat.r_t, r, terms=tol.MIN_TERMS)
 
 
 def test_bad_arguments(tmp_path):
@@ -119,6 +125,35 @@ def test_bad_arguments(tmp_path):
         fig_preset.preset("ip_mc")
     with pytest.raises(ValueError, match="seeds"):
         figures.ip_cp_job(_args(tmp_path, seeds=0))
+
+
+def _solve_terms(setup, tr, mask):
+    """float32 roundings of one LSTDQ solve on `tr`'s rows `mask` (`solver="cholesky"`):
+    sums over the rows, and the normal equations' error of about eps * cond(C)
+    (`rbmtransfer.rl.lspi`), C = Phi_a^T Phi_a / N + ridge I per action a, computed here."""
+    phi = np.asarray(jax.vmap(setup.basis.features)(tr.s_tm1), np.float64)
+    mask, a = np.asarray(mask), np.asarray(tr.a_tm1)
+    eye = np.eye(phi.shape[1])
+    conds = [np.linalg.cond(phi[mask & (a == b)].T @ phi[mask & (a == b)] / mask.sum()
+                            + setup.lspi_config.ridge * eye) for b in range(setup.num_actions)]
+    return phi.shape[0] + int(max(conds))
+
+
+def _greedy_scores(setup, tr, mask, w):
+    """(the library's greedy actions, NumPy's, best and runner-up Q of the row closest to a
+    tie) at the next states LSTDQ bootstraps from (kept, not terminated). A Q is a dot of
+    k features: its rounding scales with sum |w_i phi_i|, so both scores are shifted by
+    that magnitude (the argmax is unchanged)."""
+    keep = np.asarray(mask) & ~np.asarray(tr.terminated_t)
+    s_t = tr.s_t[np.flatnonzero(keep)]
+    got = jax.vmap(lambda s: greedy_action(w, setup.basis, setup.num_actions, s))(s_t)
+    phi = np.asarray(jax.vmap(setup.basis.features)(s_t), np.float64)
+    blocks = np.asarray(w, np.float64).reshape(setup.num_actions, -1)
+    q, mag = phi @ blocks.T, np.abs(phi) @ np.abs(blocks).T
+    top = np.sort(q, axis=1)
+    shift = mag.max(1)
+    row = int(np.argmin((top[:, -1] - top[:, -2]) / (top[:, -1] + shift)))
+    return got, q.argmax(1), top[row, -1] + shift[row], top[row, -2] + shift[row]
 
 
 def test_solve_sets_vmapped_over_seeds_equals_seed_by_seed_and_each_count_its_own_slice(key):
@@ -138,17 +173,27 @@ def test_solve_sets_vmapped_over_seeds_equals_seed_by_seed_and_each_count_its_ow
     res, steps = jax.jit(jax.vmap(lambda k, s, v: offline.solve_sets(k, setup, s, v)))(
         keys, sets, valid)
     assert steps.shape == res.iterations.shape == (3, 2, len(p.sizes))
+    # The vmapped sweep against seed-by-seed calls: two programs, and LSPI's greedy choices
+    # and the rollouts' steps turn their rounding into discrete outcomes (iteration counts,
+    # control steps), so what is compared is the first solve of every set and count, from
+    # the all-zero policy (no choice before it): its weight change.
     for i in range(3):
-        res_i, steps_i = solve(keys[i], jax.tree.map(lambda x: x[i], sets), valid[i])
-        np.testing.assert_array_equal(res.iterations[i], res_i.iterations)
-        np.testing.assert_allclose(res.weights[i], res_i.weights, rtol=1e-5, atol=1e-6)
-        np.testing.assert_allclose(steps[i], steps_i)
-    # Each count is LSPI on the first n rows alone (the valid ones among them).
+        res_i, _ = solve(keys[i], jax.tree.map(lambda x: x[i], sets), valid[i])
+        terms = max(_solve_terms(setup, jax.tree.map(lambda x: x[i, m, :n], sets),
+                                 valid[i, m, :n]) for m in range(2) for n in p.sizes)
+        tol.same_math(res.weight_deltas[i][..., 0], res_i.weight_deltas[..., 0], terms=terms)
+    # Each count is LSPI on the first n rows alone (the valid ones among them): its weights
+    # are LSPI's fixed point there. One LSTDQ solve here (eager, another program) of their
+    # greedy policy gives them back, to one solve's rounding, once the greedy choices it
+    # evaluates have margins over the rounding of their Q.
+    one_step = setup.lspi_config._replace(max_iterations=1)
     for c, n in enumerate(p.sizes):
         tr = jax.tree.map(lambda x: x[0, 1, :n], sets)
-        direct = lspi(tr, setup.basis, setup.num_actions, setup.lspi_config,
-                      mask=valid[0, 1, :n])
-        np.testing.assert_array_equal(res.iterations[0, 1, c], direct.iterations)
-        # Eager against jitted float32 LSTDQ solves (relative error ~4e-5 each, see
-        # rbmtransfer.rl.lspi), compounded over the iterations.
-        np.testing.assert_allclose(res.weights[0, 1, c], direct.weights, rtol=2e-3, atol=1e-4)
+        w = res.weights[0, 1, c]
+        assert bool(res.converged[0, 1, c])  # a fixed point: its last solve changed nothing
+        got, want, best, runner_up = _greedy_scores(setup, tr, valid[0, 1, :n], w)
+        tol.same_choice(got, want, best=best, runner_up=runner_up,
+                        terms=setup.basis.num_features)
+        direct = lspi(tr, setup.basis, setup.num_actions, one_step, mask=valid[0, 1, :n],
+                      init_weights=w)
+        tol.same_math(direct.weights, w, terms=_solve_terms(setup, tr, valid[0, 1, :n]))
