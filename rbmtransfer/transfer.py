@@ -289,8 +289,9 @@ def algorithm1(key: Array, source: Task, source_params, target: Task, target_par
 
     Guarded by default: `mapping` is wrapped in `guarded_mapping(mapping, target,
     target_params, GuardLearner(basis, lspi_config), guard)` (a mapping that is already a
-    `GuardedMapping` is used as it is, with `guard=None` too), so the learner gets the transferred set only where
-    the guard keeps it, else the target's random triplets or model episodes. The guard gets
+    `GuardedMapping` is used as it is, with `guard=None` too), so the learner gets the
+    transferred set only where the guard keeps it, else the target's random triplets or
+    model episodes. The guard gets
     no `target_samples`: its "target_data" fallback is the `n_target_random` random target
     triplets the fit learns from (auto-reset episodes of `random_triplets`' environments).
     `guard=None` is the paper's unguarded Algorithm 1.

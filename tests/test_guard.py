@@ -2,6 +2,8 @@
 target data only, refuses (or mixes) samples that never show a failure, keeps samples that
 do, prefers in a tie the set that can teach, falls back to the user's own target samples,
 decides the same under jit, vmap and eager, and is off when asked."""
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -180,13 +182,15 @@ def test_bad_inputs_are_named_before_any_compile(data, guarded, compiles):
     assert counter.count == 0
 
 
-def _decision(returns, terminal, spread, choice, rule):
-    """A hand-built one-seed decision over the three default candidates (mixed not compared)."""
+def _decision(returns, terminal, spread, choice, rule, imitates=(False, False, False)):
+    """A hand-built one-seed decision over the three default candidates (mixed not compared);
+    `imitates`: which sets hold a constant positive reward."""
     nan = float("nan")
     ret = jnp.array([returns[0], nan, returns[1], returns[2]], jnp.float32)
     term = jnp.array([terminal[0], nan, terminal[1], terminal[2]], jnp.float32)
     std = jnp.array([spread[0], nan, spread[1], spread[2]], jnp.float32)
-    teaches = (jnp.nan_to_num(term) > 0) | (jnp.nan_to_num(std) > 1e-6)
+    positive = jnp.array([imitates[0], False, imitates[1], imitates[2]])
+    teaches = (jnp.nan_to_num(term) > 0) | (jnp.nan_to_num(std) > 1e-6) | positive
     return guard.GuardDecision(jnp.int32(choice), jnp.int32(rule), jnp.array(True), ret,
                                ret, jnp.ones(4), term, std, teaches, jnp.float32(0.1),
                                jnp.float32(0.3))
@@ -212,6 +216,25 @@ def test_a_tie_goes_to_the_candidate_that_shows_failures():
                                             jnp.ones(4, bool))], [0, 0])
 
 
+class _Labelled(NamedTuple):
+    terminated_t: jax.Array
+    r_t: jax.Array
+
+
+@pytest.mark.parametrize("reward, failure, teaches", [
+    (1.0, False, True),    # gymnasium's Cart-Pole: a constant +1, which LSPI imitates
+    (0.0, False, False),   # L&P away from a failure: LSPI's weights stay 0
+    (-1.0, False, False),  # Mountain Car's -1 a step: LSPI shuns the set's actions
+    (0.0, True, True),     # a failure row
+])
+def test_a_set_teaches_by_failures_spread_or_a_positive_reward_to_imitate(reward, failure,
+                                                                          teaches):
+    rows = _Labelled(jnp.zeros(100, bool).at[7].set(failure), jnp.full(100, reward))
+    tol.exact(bool(guard._coverage(rows)[2]), teaches)
+    spread = _Labelled(jnp.zeros(100, bool), jnp.linspace(-1.0, 0.0, 100))
+    assert bool(guard._coverage(spread)[2])
+
+
 def test_describe_guard_says_which_rule_decided_and_never_keeps_a_set_that_cannot_fail():
     refused = guard.describe_guard(_decision((-1, -1, -1), (0, .06, .1), (0, .2, .3), 2, 1))
     assert "teaching rule" in refused and "used the target_data set" in refused
@@ -222,6 +245,11 @@ def test_describe_guard_says_which_rule_decided_and_never_keeps_a_set_that_canno
     assert "kept the transferred set by the model returns" in kept
     assert "it shows no failure, but its rewards spread" in kept
     assert "never shows the learner a failure" not in kept
+    # Gymnasium's Cart-Pole: +1 a step, no terminal row; LSPI imitates its actions.
+    gym = guard.describe_guard(_decision((150, 100, 90), (0, .02, .03), (0, 0, .1), 0, 0,
+                                         imitates=(True, True, False)))
+    assert "constant positive reward makes LSPI imitate its actions" in gym
+    assert "never shows the learner a failure" not in gym
     # Nothing teaches: kept, and said so, without claiming a failure it cannot show.
     none = guard.describe_guard(_decision((-1, -1, -1), (0, 0, 0), (0, 0, 0), 0, 0))
     assert "kept" in none and "no candidate teaches" in none

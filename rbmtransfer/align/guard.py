@@ -21,14 +21,18 @@ rolled out for `horizon` steps in the fitted target model from `n_starts` real t
 (rows of the target data), with the target's own reward and termination.
 
 The choice (`choose`) decides by what a set can teach first, then by the model returns. A
-labelled set *teaches* when it holds a terminal row or a reward spread (`reward_std > 1e-6 *
-(1 + |mean reward|)`, so a constant reward such as L&P's 0 everywhere has none): LSPI on a
-set with neither learns weights that say nothing (on L&P they stay exactly 0). The eligible
-candidates are the compared ones that teach, if any does, else all compared; among them the
-first in `CANDIDATES` order whose mean return is within `min_gain` (relative) of the best
-eligible return is kept (ties go to the source). So a tie of the model returns never keeps a
-set that cannot teach when another candidate can, whichever candidate it is ("model_episodes"
-included). `GuardDecision.rule` says whether the teaching rule changed the choice.
+labelled set *teaches* when it holds a terminal row, a reward spread (`reward_std > 1e-6 *
+(1 + |mean reward|)`), or a constant positive reward. LSPI's algebra says why: with a
+constant reward r and no terminal row every action the set holds gets Q = r / (1 - gamma)
+and the ridge pulls the actions it lacks to 0, so r > 0 makes the greedy policy imitate the
+set's actions (gymnasium's and gymnax's Cart-Pole pay +1 a step), while r = 0 (L&P's reward
+away from a failure) leaves the weights exactly 0 and r < 0 makes the policy shun the set's
+actions. The eligible candidates are the compared ones that teach, if any does, else all
+compared; among them the first in `CANDIDATES` order whose mean return is within
+`min_gain` (relative) of the best eligible return is kept (ties go to the source). So a tie
+of the model returns never keeps a set that cannot teach when another candidate can,
+whichever candidate it is ("model_episodes" included). `GuardDecision.rule` says whether the
+teaching rule changed the choice.
 
 The fallback is no worse than not transferring. With `target_samples` (the real target
 samples the user has at the transfer's budget, e.g. the random samples they would otherwise
@@ -108,7 +112,8 @@ class GuardDecision(NamedTuple):
         rollout_in_box: [4] share of those steps inside the model's data box.
         terminal_fraction: [4] share of terminal rows in each candidate set.
         reward_std: [4] standard deviation of each set's rewards.
-        teaches: [4] bool, the set holds a terminal row or a reward spread (`choose`).
+        teaches: [4] bool, the set holds a terminal row, a reward spread or a constant
+          positive reward (`choose`).
         real_terminal_fraction: [] the same for the real target triplets ("target_data").
         real_reward_std: [] likewise.
     """
@@ -172,11 +177,12 @@ SPREAD_RTOL = 1e-6
 
 def _coverage(tr) -> tuple[Array, Array, Array]:
     """([] share of terminal rows, [] reward standard deviation, [] bool teaches) of labelled
-    `Transitions`: it teaches when it holds a terminal row or a reward spread."""
+    `Transitions`: it teaches when it holds a terminal row, a reward spread, or a constant
+    positive reward (which LSPI imitates; module docstring)."""
     term = jnp.mean(tr.terminated_t.astype(jnp.float32))
-    std = jnp.std(tr.r_t)
-    spread = std > SPREAD_RTOL * (1.0 + jnp.abs(jnp.mean(tr.r_t)))
-    return term, std, (term > 0) | spread
+    mean, std = jnp.mean(tr.r_t), jnp.std(tr.r_t)
+    spread = std > SPREAD_RTOL * (1.0 + jnp.abs(mean))
+    return term, std, (term > 0) | spread | (mean > SPREAD_RTOL)
 
 
 def _first_within(returns: Array, eligible: Array, min_gain: float) -> Array:
@@ -196,7 +202,8 @@ def choose(returns: Array, min_gain: float, teaches: Array | None = None
         returns: [c] model returns; NaN: not compared.
         min_gain: a later candidate replaces an earlier one only if it beats it by more than
           `min_gain * max|returns|`.
-        teaches: [c] bool, the set holds a terminal row or a reward spread (None: all do).
+        teaches: [c] bool, the set holds a terminal row, a reward spread or a constant
+          positive reward (`_coverage`; None: all do).
 
     Eligible are the compared candidates that teach, if any does, else all compared (so a set
     that cannot teach is kept only when none can). Among them the first (ties go to the
@@ -514,19 +521,22 @@ def describe_guard(decision: GuardDecision) -> str:
         verb = "never shows" if len(mute) == 1 else "never show"
         have = "has" if len(mute) == 1 else "have"
         why = (f"by the teaching rule: {sets} {verb} the learner a failure and {have} no "
-               f"reward spread, and another candidate does, so in a tie of the model returns "
-               f"(within min_gain) the guard passed it over")
+               f"reward spread or positive reward to imitate, and another candidate does, so "
+               f"in a tie of the model returns (within min_gain) the guard passed it over")
         verdict = (f"guard kept the transferred set {why}" if c == 0 else
                    f"guard REFUSED the transferred set and used the {CANDIDATES[c]} set {why}")
     elif c == 0:
         verdict = ("guard kept the transferred set by the model returns: in the fitted target "
                    "model its policy does as well as any candidate's")
-        if no_failure:
-            verdict += (
-                f"; it shows no failure, but its rewards spread (std "
-                f"{float(d.reward_std[0]):.3g}), so LSPI can still rank its states"
-                if bool(d.teaches[0]) else
-                "; it shows no failure and no reward spread, but neither does any candidate")
+        spread = float(d.reward_std[0]) > SPREAD_RTOL
+        if no_failure and bool(d.teaches[0]) and spread:
+            verdict += (f"; it shows no failure, but its rewards spread (std "
+                        f"{float(d.reward_std[0]):.3g}), so LSPI can still rank its states")
+        elif no_failure and bool(d.teaches[0]):
+            verdict += ("; it shows no failure, but its constant positive reward makes LSPI "
+                        "imitate its actions")
+        elif no_failure:
+            verdict += "; it shows no failure and no reward spread, but neither does any candidate"
     else:
         verdict = (f"guard REFUSED the transferred set and used the {CANDIDATES[c]} set by the "
                    f"model returns: in the fitted target model the transferred set's policy "
