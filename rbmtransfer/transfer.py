@@ -18,9 +18,9 @@ The pieces, each jittable and composable in user code:
 `algorithm1(...)` composes 1-5 for one seed and one mapping: one jittable function of the key
 (vmap it over seeds, e.g. with `rbmtransfer.sweep.run`). It wraps the mapping in the transfer
 guard (`rbmtransfer.align.guarded_mapping`) unless asked not to (`guard=None`: the paper's
-Algorithm 1 as it is). `transition_fidelity` is a
-diagnostic only (never used for learning): how far each transferred `s'` lies from the target
-task's true dynamics applied to the transferred `(s, a)`.
+Algorithm 1 as it is). `transition_fidelity` is a diagnostic only (never used for
+learning): how far each transferred `s'` lies from the target task's true dynamics applied to
+the transferred `(s, a)`.
 
 Controls (`rbmtransfer.experiments`) reuse these pieces: `shuffle_columns` builds the
 "shuffled source" control.
@@ -291,9 +291,9 @@ def algorithm1(key: Array, source: Task, source_params, target: Task, target_par
     target_params, GuardLearner(basis, lspi_config), guard)` (a mapping that is already a
     `GuardedMapping` is used as it is, with `guard=None` too), so the learner gets the
     transferred set only where the guard keeps it, else the target's random triplets or
-    model episodes. The guard gets
-    no `target_samples`: its "target_data" fallback is the `n_target_random` random target
-    triplets the fit learns from (auto-reset episodes of `random_triplets`' environments).
+    model episodes. The guard gets no `target_samples`: its "target_data" fallback is the
+    `n_target_random` random target triplets the fit learns from (auto-reset episodes of
+    `random_triplets`' environments).
     `guard=None` is the paper's unguarded Algorithm 1.
 
     Args:
