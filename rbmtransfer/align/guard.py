@@ -103,8 +103,8 @@ class GuardDecision(NamedTuple):
     Attributes:
         choice: [] int32 index into `CANDIDATES`.
         rule: [] int32, what decided (`choose`): 0 the model returns (the same choice as
-          without the teaching rule); 1 the teaching rule (it excluded a set with no terminal
-          row and no reward spread that the returns alone would have kept).
+          without the teaching rule); 1 the teaching rule (it excluded a set that cannot teach,
+          `teaches`, that the returns alone would have kept).
         enabled: [] bool, False when the guard is off (then only the coverage is filled).
         model_returns: [4] mean return of each candidate's greedy policy in the model (NaN
           for a candidate not in `settings.candidates`; so are the next two).
