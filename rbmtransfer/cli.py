@@ -34,7 +34,7 @@ from typing import Any, Sequence
 
 import jax
 
-from rbmtransfer import _runtime
+from rbmtransfer import __version__, _runtime
 
 # (group, name) -> "module:function". Imported lazily so `--help` stays fast.
 JOBS: dict[tuple[str, str], str] = {
@@ -54,6 +54,20 @@ JOBS: dict[tuple[str, str], str] = {
 COMMANDS: dict[str, str] = {
     "info": "rbmtransfer.environment:info_job",
     "compare": "rbmtransfer.compare:compare_job",
+}
+
+# One help line per job (`rbmtransfer <group> --help` lists them).
+_JOB_HELP = {
+    ("bench", "tasks"): "random-action Cart-Pole throughput against gymnasium and gymnax",
+    ("bench", "rbm"): "the Parallel CD epoch and a training run against plain NumPy",
+    ("bench", "lspi"): "the jitted LSPI against a plain NumPy LSPI of the same math",
+    ("bench", "sweep"): "peak memory and wall time of a chunked IP->CP seed sweep",
+    ("validate", "lspi"): "LSPI on Lagoudakis & Parr's pendulum against their published study",
+    ("validate", "sarsa"): "the two SARSA source policies (pendulum, Mountain Car)",
+    ("run", "ip-cp"): "paper Figures 3-4: pendulum -> Cart-Pole, every mapping and control",
+    ("run", "mc-cp"): "paper Figures 3-4: Mountain Car -> Cart-Pole",
+    ("run", "robustness"): "paper Figures 5-6: FTrRBM against the sparse-coded mapping",
+    ("run", "matrix"): "the guarded search on every built-in pair of tasks",
 }
 
 # Jobs run with one XLA host device per CPU core (see the module docstring).
@@ -129,13 +143,15 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="rbmtransfer",
         description="Automatically mapped transfer between RL tasks via three-way RBMs.")
+    parser.add_argument("--version", action="version", version=f"rbmtransfer {__version__}")
     groups = parser.add_subparsers(dest="group", required=True)
     sub: dict[str, Any] = {}
     for (group, name) in JOBS:
         if group not in sub:
             g = groups.add_parser(group, help=_HELP[group])
             sub[group] = g.add_subparsers(dest="name", required=True)
-        p = sub[group].add_parser(name)
+        p = sub[group].add_parser(name, help=_JOB_HELP[(group, name)],
+                                  description=_JOB_HELP[(group, name)])
         _add_common(p, group)
     for command in COMMANDS:
         p = groups.add_parser(command, help=_HELP[command])
@@ -151,7 +167,12 @@ def _resolve(group: str, name: str | None):
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser()
+    if not argv:  # bare: what there is to run, not argparse's "arguments are required"
+        parser.print_help(sys.stderr)
+        return 2
+    args = parser.parse_args(argv)
     seeds = getattr(args, "seeds", None)
     if seeds is not None and seeds < 1:
         print(f"rbmtransfer: error: --seeds must be a positive integer, got {seeds}",

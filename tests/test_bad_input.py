@@ -591,7 +591,8 @@ def test_cli_rejects_non_positive_seeds(seeds, capsys):
     assert "--seeds must be a positive integer" in err and seeds in err
 
 
-@pytest.mark.parametrize("argv", [[], ["frobnicate"], ["run"], ["run", "nope"],
+# A bare call prints the help and returns 2 (tests/test_cli.py).
+@pytest.mark.parametrize("argv", [["frobnicate"], ["run"], ["run", "nope"],
                                   ["run", "ip-cp", "--seeds", "abc"], ["bench", "tasks", "--bogus"],
                                   ["run", "robustness", "--source", "xx"]])
 def test_cli_argparse_errors_exit_2(argv, capsys):
