@@ -83,6 +83,8 @@ def test_t_quantile_agrees_with_the_sweeps_95_percent_quantile_and_inverts_the_c
     for df in range(1, 61):
         # sweep's table holds 9 decimals to df 30, its expansion 1e-7 beyond.
         tol.within(compare.t_quantile(0.975, df), sweep.t_quantile_975(df), atol=1e-6)
+    # Host float64 arithmetic (no XLA): the bisection stops within 1e-13 of the quantile, and
+    # the CDF's continued fraction is accurate to about 1e-14, far inside 1e-10.
     for p in (0.6, 0.975, 1 - 0.05 / 340, 0.9999999):
         for df in (1, 3, 19, 200):
             tol.within(compare.t_cdf(compare.t_quantile(p, df), df), p, atol=1e-10)
