@@ -20,8 +20,12 @@ class GuardSettings(NamedTuple):
 
     Attributes:
         enabled: False: `apply` returns the inner mapping's output exactly.
-        n_solve: rows of each candidate LSPI is solved on (a random subset, the same rows of
-          each; bounds the cost).
+        n_solve: rows of each candidate LSPI is solved on: None (default) every row, the set
+          the learner is handed; a count, a random subset of that many (the same rows of each),
+          which bounds the cost. A subset can judge a different set: on IP->CP-gym dev seed
+          502 the greedy policy of 2000 of the 5000 transferred rows (+1 a step, no terminal
+          row, so LSPI imitates their actions) fell in 15 model steps, that of all 5000
+          balanced for 124.
         lspi_iterations: the guard's LSPI iteration cap (replaces `config.max_iterations`).
         n_starts: real target states each policy is rolled out from in the model.
         horizon: model steps per rollout (200 and `min_gain` 0.1: on dev seeds 500-502 they
@@ -37,7 +41,7 @@ class GuardSettings(NamedTuple):
           teach (a terminal row or a reward spread) where any does (`guard.choose`).
     """
     enabled: bool = True
-    n_solve: int = 2000
+    n_solve: int | None = None
     lspi_iterations: int = 10
     n_starts: int = 32
     horizon: int = 200

@@ -16,9 +16,9 @@ candidate sets of the requested size from the same source rows (`CANDIDATES`;
   `rbmtransfer.align.model_task` runs them); nothing from the source.
 
 Model-based policy selection: the target learner (LSPI, at most `lspi_iterations`) is
-solved on the same `n_solve` random rows of each labelled candidate; each greedy policy is
-rolled out for `horizon` steps in the fitted target model from `n_starts` real target states
-(rows of the target data), with the target's own reward and termination.
+solved on each labelled candidate (every row, or the same `n_solve` random rows of each); each
+greedy policy is rolled out for `horizon` steps in the fitted target model from `n_starts` real
+target states (rows of the target data), with the target's own reward and termination.
 
 The choice (`choose`) decides by what a set can teach first, then by the model returns. A
 labelled set *teaches* when it holds a terminal row, a reward spread (`reward_std > 1e-6 *
@@ -153,8 +153,10 @@ def check_settings(st: GuardSettings) -> GuardSettings:
         raise ValueError(f"settings must be a GuardSettings, got {type(st).__name__}")
     if not isinstance(st.enabled, bool):
         raise ValueError(f"settings.enabled must be True or False, got {st.enabled!r}")
-    for f in ("n_solve", "lspi_iterations", "n_starts", "horizon", "model_envs"):
+    for f in ("lspi_iterations", "n_starts", "horizon", "model_envs"):
         check_positive(f"settings.{f}", getattr(st, f), integer=True)
+    if st.n_solve is not None:
+        check_positive("settings.n_solve", st.n_solve, integer=True)
     mix = st.mix_fraction
     if isinstance(mix, bool) or not isinstance(mix, (int, float)) or not 0 < mix < 1:
         raise ValueError(f"settings.mix_fraction must be a number in (0, 1), got {mix!r}")
@@ -323,7 +325,7 @@ def _rollout(g: _Guard, weights: Array, mstate: RidgeDynamics, starts: Array):
 
 def _judge(g: _Guard, sets, mstate: RidgeDynamics, starts: Array):
     """(returns [c], steps [c], in_box [c]) of the c labelled candidate sets (leaves
-    [c, n_solve]): LSPI on each, its greedy policy rolled out in the model."""
+    [c, rows]): LSPI on each, its greedy policy rolled out in the model."""
     config = g.learner.config._replace(max_iterations=g.settings.lspi_iterations)
 
     # Seed by seed under an outer vmap: the decision is then the same computation as an
@@ -377,8 +379,10 @@ def _decide(g: _Guard, key: Array, state: GuardState, out: Array,
     sets = jax.vmap(g.label)(cands)
     term, std, teaches = jax.vmap(_coverage)(sets)
     used = np.flatnonzero([c in st.candidates for c in CANDIDATES])
-    rows = jax.random.permutation(k_rows, n)[:min(n, st.n_solve)]
-    sub = jax.tree.map(lambda x: x[used][:, rows], sets)
+    sub = jax.tree.map(lambda x: x[used], sets)
+    if st.n_solve is not None and st.n_solve < n:
+        rows = jax.random.permutation(k_rows, n)[:st.n_solve]
+        sub = jax.tree.map(lambda x: x[:, rows], sub)
     pick = jax.random.choice(k_starts, m, (st.n_starts,), replace=m < st.n_starts)
     starts = state.target_data[pick, :g.target.state_dim]
     returns, steps, in_box = (nan.at[used].set(x) for x in _judge(g, sub, state.model, starts))

@@ -235,7 +235,6 @@ def make_pair_setup(pair: str, p: Preset = Preset()) -> PairSetup:
     search = search_mapping(source, sp, target, tp, SearchSettings())
     unguarded = search_mapping(source, sp, target, tp, SearchSettings(fallback="off"),
                                name="unguarded")
-    # The guard solves on at most n_solve rows of a set (fewer when the set is smaller).
     guarded = _guard.guarded_mapping(search, target, tp, _guard.GuardLearner(basis, config),
                                      _guard.GuardSettings())
     hand = None if sign is None else hand_coded_mapping(action_sign=sign)
