@@ -13,6 +13,8 @@ Subpackages (each re-exports its public API by name):
   processes.
 - `rbmtransfer.io`: saving and loading trained mappings.
 - `rbmtransfer.metrics`: the transfer metrics of Taylor & Stone (2009).
+- `rbmtransfer.stats`: the mean over seeds with its 95% interval, and Student's t.
+- `rbmtransfer.memory`: seeds per compiled call from the host's memory.
 - `environment_info`: the versions, CPU and XLA settings of this process (recorded in every
   result of the CLI's jobs; printed by `rbmtransfer info`).
 
@@ -29,13 +31,24 @@ from rbmtransfer import _runtime
 # Before anything can start JAX's CPU backend (see `rbmtransfer._runtime`).
 _runtime.apply_ynn_workaround()
 
-from rbmtransfer import baselines, io, mapping, metrics, rbm, rl, sweep, tasks, transfer  # noqa: E402
+from rbmtransfer import (  # noqa: E402
+    baselines,
+    io,
+    mapping,
+    memory,
+    metrics,
+    rbm,
+    rl,
+    stats,
+    sweep,
+    tasks,
+    transfer,
+)
+from rbmtransfer._version import __version__  # noqa: E402
 from rbmtransfer.environment import environment_info  # noqa: E402
 from rbmtransfer.mapping import Mapping  # noqa: E402
 
-__version__ = "0.1.0"
-
 __all__ = [
-    "Mapping", "__version__", "baselines", "environment_info", "io", "mapping", "metrics", "rbm",
-    "rl", "sweep", "tasks", "transfer",
+    "Mapping", "__version__", "baselines", "environment_info", "io", "mapping", "memory",
+    "metrics", "rbm", "rl", "stats", "sweep", "tasks", "transfer",
 ]

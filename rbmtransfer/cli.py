@@ -34,7 +34,8 @@ from typing import Any, Sequence
 
 import jax
 
-from rbmtransfer import __version__, _runtime
+from rbmtransfer import _runtime
+from rbmtransfer._version import __version__
 
 # (group, name) -> "module:function". Imported lazily so `--help` stays fast.
 JOBS: dict[tuple[str, str], str] = {

@@ -42,6 +42,8 @@ from typing import Any
 
 import numpy as np
 
+from rbmtransfer.stats import t_cdf, t_quantile
+
 __all__ = ["ROUNDING_RTOL", "compare_job", "compare_results", "experiment_of", "format_verdict",
            "load_result", "small_of", "t_cdf", "t_quantile"]
 
@@ -51,90 +53,6 @@ ROUNDING_RTOL = 1e-6
 _METRICS = ("control_steps", "lspi_iterations")
 _KNOWN = ("a result JSON of `rbmtransfer run ip-cp`, `mc-cp`, `robustness` or `matrix` "
           "(per_seed_values with seeds and samples, or the matrix's pairs)")
-
-
-def _betacf(a: float, b: float, x: float) -> float:
-    # Continued fraction of the incomplete beta function (modified Lentz).
-    tiny, qab, qap, qam = 1e-300, a + b, a + 1.0, a - 1.0
-    c, d = 1.0, 1.0 - qab * x / qap
-    d = 1.0 / (d if abs(d) > tiny else tiny)
-    h = d
-    for m in range(1, 1000):
-        m2 = 2 * m
-        for aa in (m * (b - m) * x / ((qam + m2) * (a + m2)),
-                   -(a + m) * (qab + m) * x / ((a + m2) * (qap + m2))):
-            d = 1.0 + aa * d
-            d = 1.0 / (d if abs(d) > tiny else tiny)
-            c = 1.0 + aa / c
-            c = c if abs(c) > tiny else tiny
-            h *= d * c
-        if abs(d * c - 1.0) < 1e-15:
-            break
-    return h
-
-
-def _betainc(a: float, b: float, x: float) -> float:
-    """The regularized incomplete beta function I_x(a, b)."""
-    if x <= 0.0:
-        return 0.0
-    if x >= 1.0:
-        return 1.0
-    front = math.exp(math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b)
-                     + a * math.log(x) + b * math.log1p(-x))
-    if x < (a + 1.0) / (a + b + 2.0):
-        return front * _betacf(a, b, x) / a
-    return 1.0 - front * _betacf(b, a, 1.0 - x) / b
-
-
-def _check_df(df) -> float:
-    if isinstance(df, bool) or not isinstance(df, (int, float, np.integer, np.floating)) \
-            or not df > 0 or not math.isfinite(df):
-        raise ValueError(f"df must be a positive number, got {df!r}")
-    return float(df)
-
-
-def _t_tail(t: float, df: float) -> float:
-    """P(T > t) for t >= 0."""
-    return 0.5 * _betainc(df / 2.0, 0.5, df / (df + t * t))
-
-
-def t_cdf(t: float, df: float) -> float:
-    """Student's t CDF P(T <= t) with `df` degrees of freedom.
-
-    >>> round(t_cdf(2.2621571628, 9), 6)
-    0.975
-    """
-    df = _check_df(df)
-    tail = _t_tail(abs(float(t)), df)
-    return 1.0 - tail if t >= 0 else tail
-
-
-def t_quantile(p: float, df: float) -> float:
-    """The `p` quantile of Student's t with `df` degrees of freedom (bisection on `t_cdf`).
-
-    >>> round(t_quantile(0.975, 9), 4), round(t_quantile(0.9995, 19), 4)
-    (2.2622, 3.8834)
-    """
-    df = _check_df(df)
-    if not 0.0 < p < 1.0:
-        raise ValueError(f"p must lie in (0, 1), got {p!r}")
-    if p == 0.5:
-        return 0.0
-    if p < 0.5:
-        return -t_quantile(1.0 - p, df)
-    tail = 1.0 - p
-    lo, hi = 0.0, 1.0
-    while _t_tail(hi, df) > tail:
-        lo, hi = hi, 2.0 * hi
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        if _t_tail(mid, df) > tail:
-            lo = mid
-        else:
-            hi = mid
-        if hi - lo <= 1e-13 * hi:
-            break
-    return 0.5 * (lo + hi)
 
 
 # ------------------------------------------------------------------------------- the files

@@ -44,6 +44,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rbmtransfer import _version
+
 __all__ = ["save", "load", "FORMAT_VERSION"]
 
 FORMAT = "rbmtransfer-model"
@@ -55,8 +57,7 @@ _MODULE_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*$")
 
 
 def _library_version() -> str:
-    from rbmtransfer import __version__  # late import: io is imported by the package itself
-    return __version__
+    return _version.__version__
 
 
 def _is_namedtuple(x) -> bool:

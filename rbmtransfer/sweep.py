@@ -1,42 +1,14 @@
 """Seed sweeps: one per-seed function, vmapped over seeds and sharded over all devices.
 
-`run(fn, seeds)` evaluates `fn(jax.random.key(seed))` for every seed in one jitted call;
-`run(fn, seeds, *per_seed_args)` evaluates `fn(key, *args_i)`, where each argument is a
-pytree of arrays with a leading seed axis (one row per seed: hyperparameters, data), and
-`grid` builds such rows for a cartesian product of hyperparameter values by seeds, so a
-whole hyperparameter grid is one sweep and one compilation (`unflatten` reshapes the
-results back to the grid). The seed axis is split over the devices with `jax.shard_map` on
-a one-axis `Mesh`, so the same code uses one CPU, a GPU, or a multi-device host (e.g.
-`XLA_FLAGS=--xla_force_host_platform_device_count=4`) without change. Each device runs
-`jax.vmap(fn)` on its own block of seeds, and the key of a seed depends on the integer seed
-alone, so a seed draws the same random numbers whatever the device count and whatever other
-seeds share the sweep. Its floating-point results can still differ in the last bits: XLA
-compiles a different program for a different per-device batch, and long RL loops amplify
-rounding (measured at the full IP->CP experiment, 20 seeds on 2 devices vs 1: the means of
-the control steps moved by up to 0.6 steps of ~1000 for random samples, 8 of ~95 for FTrRBM
-and 227 for the random-source control, whose seeds spread over +-500; same conclusions). At
-the small sizes the tests check, the results are bit-identical.
-
-On several hosts, after `jax.distributed.initialize()` in every process, the same
-`run` call (made by every process, with the same arguments) shards the seeds over all
-global devices (`jax.devices()`): each process puts its own devices' share of the seeds on
-them, and every process gets the full results back as host arrays.
-
-`run(fn, seeds, chunk=c)` runs the seeds `c` at a time (one compiled call, reused for every
-chunk), so a sweep's memory is bounded by one chunk; `chunk_for_memory` picks `c` from a
-per-seed footprint and the host's memory, and a per-chunk callback can report progress and
-save partial results (`rbmtransfer.experiments.checkpoint`).
-
-On a multi-core CPU, XLA runs one sweep's small batched products on about one core, so
-several host devices (one per core) speed a sweep up: the 32-seed RBM training sweep of
-`rbmtransfer bench rbm` ran about 2x faster per seed on 2 devices than on 1. Code inside a
-sweep calls LAPACK through `rbmtransfer._linalg`, one matrix at a time: jaxlib's batched
-LAPACK kernels block XLA:CPU's pool workers and can deadlock the pool (see there).
+`run(fn, seeds, *per_seed_args)` evaluates `fn(key, *args_i)` for every seed in one jitted
+call, the seed axis split over the devices (one CPU, a GPU, several host devices, or several
+hosts after `jax.distributed.initialize()`); `grid` builds per-seed rows for a
+hyperparameter grid and `unflatten` reshapes the results back to it. `run`'s docstring says
+what stays the same across device counts and what may round differently.
 """
 from __future__ import annotations
 
 import math
-import os
 import weakref
 from typing import Any, Callable, Sequence
 
@@ -48,6 +20,8 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from rbmtransfer import _runtime
 from rbmtransfer._checks import check_seeds
+from rbmtransfer.memory import chunk_for_memory, physical_memory_bytes
+from rbmtransfer.stats import summarise, t_quantile_975
 
 __all__ = ["check_chunk", "chunk_for_memory", "grid", "physical_memory_bytes", "run",
            "summarise", "t_quantile_975", "unflatten"]
@@ -184,8 +158,11 @@ def run(fn: Callable[..., Any], seeds: int | Sequence[int] | np.ndarray, *per_se
     last seed, and the last row of every per-seed argument) to a multiple of the device
     count, split evenly over the devices with `jax.shard_map`, and the padding is dropped
     from the result. The key of seed `s` is `jax.random.key(s)`, so a seed's random numbers
-    are the same whatever the device count, chunking and other seeds (its results, up to
-    float rounding: see the module docstring). Per-seed arguments (e.g. from `grid`) are
+    are the same whatever the device count, chunking and other seeds; its floating-point
+    results can still differ in the last bits, since XLA compiles another program for
+    another per-device batch and long RL loops amplify rounding (the full IP->CP experiment,
+    20 seeds on 2 devices against 1, moved the random-sample control's mean by 0.6 of ~1000
+    steps, same conclusions). Per-seed arguments (e.g. from `grid`) are
     traced, so a sweep over hyperparameter values compiles once for all of them.
 
     With `chunk`, the seeds (and the rows of the per-seed arguments) go in calls of `chunk`
@@ -197,16 +174,22 @@ def run(fn: Callable[..., Any], seeds: int | Sequence[int] | np.ndarray, *per_se
 
     A seed's result is the unchunked one, bit for bit where the per-device batch
     (`ceil(chunk / n_devices)`) gives the same program (always at the tests' sizes; at
-    large sizes XLA may round differently for another batch size, see the module
-    docstring). After each chunk, `callback(block_seeds, block_out)` gets that chunk's
-    seeds `[k]` and results (leaves `[k, ...]`, padding dropped): a place to report
-    progress and save partial results; an exception there stops the sweep.
+    large sizes XLA may round differently for another batch size). After each chunk,
+    `callback(block_seeds, block_out)` gets that chunk's seeds `[k]` and results (leaves
+    `[k, ...]`, padding dropped): a place to report progress and save partial results; an
+    exception there stops the sweep.
 
     The sweep is jitted once per `fn` object, device set and padded call shape, and cached
     only while the caller holds `fn` (a weak reference: the cache never keeps `fn` or what
     it closes over alive). Pass the same function object (not a fresh lambda or bound
     method per call) to reuse the compiled code; a callable that cannot be weakly
     referenced (or hashed) is compiled again on every call.
+
+    On a multi-core CPU, XLA runs one sweep's small batched products on about one core, so
+    several host devices (`XLA_FLAGS=--xla_force_host_platform_device_count=N`, one per
+    core) speed a sweep up. Code inside a sweep calls LAPACK through `rbmtransfer._linalg`,
+    one matrix at a time: jaxlib's batched LAPACK kernels block XLA:CPU's pool workers and
+    can deadlock the pool.
 
     Several processes: after `jax.distributed.initialize()`, every process must make the
     same call (same `fn`, seeds and per-seed arguments). The default devices are then all
@@ -373,123 +356,3 @@ def unflatten(tree: Any, shape: Sequence[int]) -> Any:
         return _to_host(x).reshape(shape + tuple(x.shape[1:]))
 
     return jax.tree_util.tree_map_with_path(one, tree)
-
-
-def physical_memory_bytes() -> int:
-    """This host's physical memory in bytes, or the cgroup (v2) limit where that is lower.
-
-    >>> physical_memory_bytes() > 0
-    True
-    """
-    total = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    try:  # a container's limit; "max" (no limit) or no cgroup v2: keep the host's
-        with open("/sys/fs/cgroup/memory.max") as f:
-            total = min(total, int(f.read().strip()))
-    except (OSError, ValueError):
-        pass
-    return int(total)
-
-
-def chunk_for_memory(seed_bytes: float, *, fixed_bytes: float = 0.0, fraction: float = 0.5,
-                     total_bytes: int | None = None, n_seeds: int | None = None) -> int:
-    """The most seeds per chunk whose estimated peak memory fits in a share of the memory.
-
-    The peak of a chunk of `c` seeds is estimated as `fixed_bytes + c * seed_bytes` (a
-    process's memory before its first seed, plus a per-seed footprint: both measured per
-    job, see the jobs' `SEED_BYTES`), and `c` is the largest count with that estimate at
-    most `fraction * total_bytes`; at least 1. With `n_seeds`, the chunks are then evened
-    out without raising the peak (20 seeds at a limit of 18 run as 2 x 10, not as 18 and 2
-    padded to 18).
-
-    Args:
-        seed_bytes: estimated peak bytes per seed of one call (> 0).
-        fixed_bytes: estimated bytes that do not grow with the seeds (>= 0).
-        fraction: share of the memory a sweep may use, in (0, 1].
-        total_bytes: the memory; default `physical_memory_bytes()`.
-        n_seeds: the sweep's seed count, to even out its chunks (optional).
-
-    Returns:
-        A positive int chunk size.
-
-    >>> chunk_for_memory(0.25e9, fixed_bytes=1e9, total_bytes=24e9)
-    44
-    >>> chunk_for_memory(1e9, fixed_bytes=5e9, total_bytes=8e9)
-    1
-    >>> chunk_for_memory(0.5e9, fixed_bytes=3e9, total_bytes=24e9, n_seeds=20)
-    10
-    """
-    if not (isinstance(seed_bytes, (int, float)) and seed_bytes > 0):
-        raise ValueError(f"seed_bytes must be a positive number, got {seed_bytes!r}")
-    if not (isinstance(fixed_bytes, (int, float)) and fixed_bytes >= 0):
-        raise ValueError(f"fixed_bytes must be a number >= 0, got {fixed_bytes!r}")
-    if not (isinstance(fraction, (int, float)) and 0 < fraction <= 1):
-        raise ValueError(f"fraction must lie in (0, 1], got {fraction!r}")
-    total = physical_memory_bytes() if total_bytes is None else total_bytes
-    limit = max(1, int((fraction * total - fixed_bytes) // seed_bytes))
-    if n_seeds is None:
-        return limit
-    return -(-n_seeds // -(-n_seeds // limit))  # ceil(n / number of chunks)
-
-
-# Two-sided 95% Student-t quantiles t_{0.975, df} for df = 1..30 (standard table values,
-# checked against scipy.stats.t.ppf in tests/test_sweep.py).
-_T975 = (12.706204736, 4.302652730, 3.182446305, 2.776445105, 2.570581836, 2.446911851,
-         2.364624252, 2.306004135, 2.262157163, 2.228138852, 2.200985160, 2.178812830,
-         2.160368656, 2.144786688, 2.131449546, 2.119905299, 2.109815578, 2.100922040,
-         2.093024054, 2.085963447, 2.079613845, 2.073873068, 2.068657610, 2.063898562,
-         2.059538553, 2.055529439, 2.051830516, 2.048407142, 2.045229642, 2.042272456)
-_Z975 = 1.959963984540054
-
-
-def t_quantile_975(df: int) -> float:
-    """The 0.975 quantile of Student's t with `df` degrees of freedom (no scipy needed).
-
-    A table for df <= 30; beyond, the Cornish-Fisher expansion of t in powers of 1/df around
-    the normal quantile (four terms; absolute error below 1e-7 for df > 30).
-
-    >>> round(t_quantile_975(9), 4)
-    2.2622
-    """
-    if isinstance(df, bool) or not isinstance(df, (int, np.integer)) or df < 1:
-        raise ValueError(f"df must be a positive integer, got {df!r}")
-    if df <= len(_T975):
-        return _T975[df - 1]
-    z, d = _Z975, float(df)
-    return (z + (z**3 + z) / (4 * d) + (5 * z**5 + 16 * z**3 + 3 * z) / (96 * d**2)
-            + (3 * z**7 + 19 * z**5 + 17 * z**3 - 15 * z) / (384 * d**3)
-            + (79 * z**9 + 776 * z**7 + 1482 * z**5 - 1920 * z**3 - 945 * z) / (92160 * d**4))
-
-
-def summarise(x, axis: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Mean over seeds and the half-width of its two-sided 95% Student-t interval.
-
-    `ci95 = t_{0.975, n-1} * std(x, ddof=1) / sqrt(n)` with `n = x.shape[axis]`: the interval
-    `mean +- ci95` covers the true mean 95% of the time when the per-seed values are i.i.d.
-    normal (a fair approximation for means over seeds). With a single seed the interval is
-    undefined and `ci95` is NaN. Computed in float64 on the host (it is for reporting).
-
-    Args:
-        x: per-seed values, e.g. `[n_seeds, ...]` from `run`.
-        axis: the seed axis.
-
-    Returns:
-        `(mean, ci95)`, NumPy arrays of `x`'s shape without `axis` (0-d for a 1-d `x`).
-
-    >>> mean, ci = summarise(np.array([1.0, 2.0, 3.0]))
-    >>> float(mean), round(float(ci), 4)
-    (2.0, 2.4841)
-    """
-    x = np.asarray(x, dtype=np.float64)
-    if x.ndim == 0:
-        raise ValueError("x must have a seed axis, got a scalar")
-    if not -x.ndim <= axis < x.ndim:
-        raise ValueError(f"axis must be in [{-x.ndim}, {x.ndim}) for x of shape {x.shape}, "
-                         f"got {axis}")
-    n = x.shape[axis]
-    if n == 0:
-        raise ValueError(f"x must hold at least one value along axis {axis}, got shape {x.shape}")
-    mean = x.mean(axis=axis)
-    if n == 1:
-        return mean, np.full_like(mean, np.nan)
-    sem = x.std(axis=axis, ddof=1) / math.sqrt(n)
-    return mean, t_quantile_975(n - 1) * sem

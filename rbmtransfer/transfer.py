@@ -39,7 +39,7 @@ from rbmtransfer import tasks as _tasks
 from rbmtransfer.guard_settings import GuardSettings
 from rbmtransfer.mapping import Mapping
 from rbmtransfer.rl.lspi import lspi
-from rbmtransfer.tasks import Task, Transitions
+from rbmtransfer.tasks import Task, Transitions, label
 
 Array = jax.Array
 
@@ -140,35 +140,6 @@ def shuffle_columns(key: Array, triplets: Array) -> Array:
     keys = jax.random.split(key, w)
     cols = jax.vmap(lambda k, c: jax.random.permutation(k, c), in_axes=(0, 1), out_axes=1)
     return cols(keys, triplets)
-
-
-def label(triplets: Array, task: Task, params) -> Transitions:
-    """Target triplets -> `Transitions`: actions snapped, rewards/terminations from the task.
-
-    The reward is `task.reward(s, a_snapped, s', params)` and `terminated_t` is
-    `task.terminated(s', params)`; `truncated_t` is False (a transferred sample has no
-    horizon).
-
-    Args:
-        triplets: [n, 2 d + 1] target triplets in physical units (e.g. `Mapping.apply`).
-        task: the target task.
-        params: its params.
-
-    Returns:
-        `Transitions` with leading axis `n`.
-
-    >>> task, params = _tasks.make("cartpole")
-    >>> tr = label(jnp.array([[0., 0., .1, 0., 7., 0., 0., .3, 0.]]), task, params)
-    >>> tr.a_tm1.tolist(), round(float(tr.r_t[0]), 4), tr.terminated_t.tolist()
-    ([2], 0.9553, [True])
-    """
-    chex.assert_rank(triplets, 2)
-    chex.assert_axis_dimension(triplets, 1, 2 * task.state_dim + 1)
-    s_tm1, a_tm1, s_t = _tasks.from_triplets(triplets, params)
-    r_t = jax.vmap(task.reward, in_axes=(0, 0, 0, None))(s_tm1, a_tm1, s_t, params)
-    term = jax.vmap(task.terminated, in_axes=(0, None))(s_t, params)
-    return Transitions(s_tm1, a_tm1, r_t.astype(jnp.float32), s_t, term,
-                       jnp.zeros_like(term))
 
 
 def transfer(key: Array, mapping: Mapping, state: Any, source_triplets: Array, target: Task,

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import tolerance as tol
 
-from rbmtransfer import cli, compare, sweep
+from rbmtransfer import cli, compare
 from rbmtransfer.experiments import report
 
 RESULTS = pathlib.Path(__file__).parent.parent / "experiments" / "results"
@@ -67,30 +67,6 @@ def _shift(res: dict, metric: str, method: str, by, seeds=None) -> dict:
         if seeds is None or s in seeds:
             psv[metric][method][k] = [v + by for v in psv[metric][method][k]]
     return res
-
-
-# ================================================================== the t quantile
-
-
-@pytest.mark.parametrize("p, df, expected", [
-    (0.975, 9, 2.2622), (0.9995, 19, 3.8834), (0.975, 1, 12.7062), (0.995, 30, 2.7500),
-    (0.95, 5, 2.0150), (0.9995, 1, 636.6192), (0.025, 9, -2.2622), (0.5, 4, 0.0)])
-def test_t_quantile_matches_the_table(p, df, expected):
-    tol.within(compare.t_quantile(p, df), expected, atol=5e-5)  # 4-decimal table values
-
-
-def test_t_quantile_agrees_with_the_sweeps_95_percent_quantile_and_inverts_the_cdf():
-    for df in range(1, 61):
-        # sweep's table holds 9 decimals to df 30, its expansion 1e-7 beyond.
-        tol.within(compare.t_quantile(0.975, df), sweep.t_quantile_975(df), atol=1e-6)
-    # Host float64 arithmetic (no XLA): the bisection stops within 1e-13 of the quantile, and
-    # the CDF's continued fraction is accurate to about 1e-14, far inside 1e-10.
-    for p in (0.6, 0.975, 1 - 0.05 / 340, 0.9999999):
-        for df in (1, 3, 19, 200):
-            tol.within(compare.t_cdf(compare.t_quantile(p, df), df), p, atol=1e-10)
-    for bad in ((0.0, 3), (1.0, 3), (0.9, 0), (0.9, -1)):
-        with pytest.raises(ValueError):
-            compare.t_quantile(*bad)
 
 
 # ================================================================== the comparison

@@ -206,10 +206,10 @@ def test_save_bad_arguments(tmp_path, kwargs, match):
 
 def test_version_policy(saved, monkeypatch):
     path, state = saved
-    monkeypatch.setattr(rbmtransfer, "__version__", "0.1.7")
+    monkeypatch.setattr(rbmtransfer._version, "__version__", "0.1.7")
     with pytest.warns(UserWarning, match="saved by rbmtransfer 0.1.0; this is rbmtransfer 0.1.7"):
         io.load(path, allowed=ALLOWED)
-    monkeypatch.setattr(rbmtransfer, "__version__", "0.2.0")
+    monkeypatch.setattr(rbmtransfer._version, "__version__", "0.2.0")
     with pytest.raises(ValueError, match="release series differ.*allow_version_mismatch=True"):
         io.load(path, allowed=ALLOWED)
     with pytest.warns(UserWarning, match="saved by rbmtransfer 0.1.0"):

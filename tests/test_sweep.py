@@ -185,58 +185,6 @@ def test_bad_chunk_raises_before_compiling(bad):
     assert traces == []
 
 
-def test_chunk_for_memory():
-    gb = 1e9
-    assert sweep.chunk_for_memory(0.5 * gb, fixed_bytes=2 * gb, total_bytes=24 * gb) == 20
-    assert sweep.chunk_for_memory(0.5 * gb, total_bytes=24 * gb, fraction=0.25) == 12
-    assert sweep.chunk_for_memory(10 * gb, total_bytes=8 * gb) == 1  # never below one seed
-    # Evened out over a sweep: as many chunks as the limit needs, of (nearly) equal size.
-    assert sweep.chunk_for_memory(0.5 * gb, fixed_bytes=3 * gb, total_bytes=24 * gb,
-                                  n_seeds=20) == 10  # limit 18: 2 x 10, not 18 + 2
-    assert sweep.chunk_for_memory(0.5 * gb, total_bytes=10 * gb, n_seeds=37) == 10  # 4 chunks
-    assert sweep.chunk_for_memory(0.5 * gb, total_bytes=24 * gb, n_seeds=5) == 5
-    assert sweep.chunk_for_memory(1.0) >= 1
-    assert sweep.physical_memory_bytes() == min(
-        sweep.physical_memory_bytes(), os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
-    for kw in ({"seed_bytes": 0}, {"seed_bytes": 1, "fraction": 0},
-               {"seed_bytes": 1, "fraction": 1.5}, {"seed_bytes": 1, "fixed_bytes": -1}):
-        with pytest.raises(ValueError):
-            sweep.chunk_for_memory(**kw)
-
-
-def test_summarise_matches_scipy_t_interval():
-    stats = pytest.importorskip("scipy.stats")
-    rng = np.random.default_rng(0)
-    x = rng.normal(size=(7, 2))
-    mean, ci = sweep.summarise(x)
-    sem = x.std(axis=0, ddof=1) / np.sqrt(7)
-    tol.same_program(mean, x.mean(axis=0))  # NumPy's float64 mean, as summarise takes it
-    # The table's quantile (9 decimals: within 5e-10 of scipy's) times the same NumPy sem.
-    tol.within(ci, stats.t.ppf(0.975, 6) * sem, atol=1e-9 * float(sem.max()))
-    mean1, ci1 = sweep.summarise(x, axis=1)
-    assert mean1.shape == (7,) and ci1.shape == (7,)
-
-
-def test_t_quantile_table_and_expansion_match_scipy():
-    stats = pytest.importorskip("scipy.stats")
-    for df in [*range(1, 40), 50, 100, 1000, 10**6]:
-        assert abs(sweep.t_quantile_975(df) - stats.t.ppf(0.975, df)) < 1e-7, df
-
-
-def test_summarise_edge_cases():
-    mean, ci = sweep.summarise([4.0])
-    tol.exact(mean, 4.0)
-    assert np.isnan(ci)
-    with pytest.raises(ValueError, match="at least one value"):
-        sweep.summarise(np.zeros((0, 3)))
-    with pytest.raises(ValueError, match="scalar"):
-        sweep.summarise(1.0)
-    with pytest.raises(ValueError, match="axis"):
-        sweep.summarise(np.zeros(3), axis=1)
-    with pytest.raises(ValueError, match="df"):
-        sweep.t_quantile_975(0)
-
-
 _FOUR_DEVICE_SCRIPT = textwrap.dedent("""
     import json, sys
     import jax, numpy as np

@@ -60,7 +60,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rbmtransfer import _runtime, transfer
+from rbmtransfer import _runtime, tasks
 from rbmtransfer._checks import (
     check_array,
     check_key,
@@ -284,7 +284,7 @@ class _Guard(NamedTuple):
         return 2 * self.target.state_dim + 1
 
     def label(self, triplets: Array):
-        return transfer.label(triplets, self.target, self.target_params)
+        return tasks.label(triplets, self.target, self.target_params)
 
 
 def _check_learner(learner, target) -> None:

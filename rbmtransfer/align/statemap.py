@@ -37,7 +37,7 @@ import chex
 import jax
 import jax.numpy as jnp
 
-from rbmtransfer import tasks, transfer
+from rbmtransfer import tasks
 from rbmtransfer._checks import check_key
 from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics
 
@@ -213,7 +213,7 @@ def target_outcomes(target, target_params, s_tm1: Array, a_tm1: Array, s_t: Arra
     [n, dt] and action indices [n] (labelled as `transfer.label` labels triplets)."""
     values = jnp.asarray(target_params.action_values, jnp.float32)
     triplets = jnp.concatenate([s_tm1, values[a_tm1][:, None], s_t], axis=1)
-    tr = transfer.label(triplets, target, target_params)
+    tr = tasks.label(triplets, target, target_params)
     return tr.r_t, tr.terminated_t
 
 

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rbmtransfer import _runtime
-from rbmtransfer.bench import write_json
+from rbmtransfer.bench.timing import write_json
 from rbmtransfer.rl.basis import CARTPOLE_CENTRES, CARTPOLE_SIGMA2, cartpole_basis, grid_centres
 from rbmtransfer.rl.lspi import LSPIConfig, lspi, lstdq
 from rbmtransfer.tasks import make, random_transitions

@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rbmtransfer import _runtime, rbm, sweep
-from rbmtransfer.bench import job_output, load_average, time_interleaved, write_json
+from rbmtransfer.bench.timing import job_output, load_average, time_interleaved, write_json
 from rbmtransfer.rbm import standardise
 
 M_SOURCE, N_TARGET, D_SOURCE, D_TARGET = 3000, 2000, 5, 9

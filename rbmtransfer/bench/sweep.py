@@ -24,7 +24,7 @@ import sys
 import textwrap
 import time
 
-from rbmtransfer.bench import job_output, write_json
+from rbmtransfer.bench.timing import job_output, write_json
 
 COUNTS = (8, 32, 128)
 CHUNK = 8

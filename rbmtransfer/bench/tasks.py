@@ -29,7 +29,7 @@ import time
 import jax
 import numpy as np
 
-from rbmtransfer.bench import job_output, load_average, time_interleaved, write_json
+from rbmtransfer.bench.timing import job_output, load_average, time_interleaved, write_json
 from rbmtransfer.tasks import make, random_transitions
 
 NUM_ENVS = 1024

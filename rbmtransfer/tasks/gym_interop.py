@@ -27,6 +27,7 @@ import numpy as np
 from rbmtransfer import _runtime
 from rbmtransfer._checks import check_array, check_positive
 from rbmtransfer._types import Task, TaskState, Transitions
+from rbmtransfer.tasks.registry import make
 
 Array = jax.Array
 
@@ -102,8 +103,6 @@ def to_gymnasium(name: str, preset: str = "paper") -> JaxTaskEnv:
     >>> obs.shape, int(env.action_space.n), env.unwrapped.action_values.tolist()
     ((4,), 3, [-10.0, 0.0, 10.0])
     """
-    from rbmtransfer.tasks import make  # the package imports this module: a cycle at import time
-
     task, params = make(name, preset)
     return JaxTaskEnv(task, params)
 
