@@ -1,4 +1,4 @@
-"""The transfer guard (`rbmtransfer.align.guard`) on development pairs and seeds (never the
+"""The transfer guard (`rbmtransfer.guard`) on development pairs and seeds (never the
 reported seeds 0-19).
 
     python experiments/dev_guard.py [pair ...] [--seeds 500,501,502]
@@ -22,8 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rbmtransfer import environment_info, tasks, transfer
-from rbmtransfer.align import guard
+from rbmtransfer import environment_info, guard, tasks, transfer
 from rbmtransfer.experiments import matrix
 from rbmtransfer.rl.evaluation import evaluate
 from rbmtransfer.rl.lspi import lspi

@@ -7,7 +7,10 @@ Subpackages (each re-exports its public API by name):
 - `rbmtransfer.rbm`: TrRBM, FTrRBM, Gibbs chains and the paper's Parallel CD trainer.
 - `rbmtransfer.rl`: basis functions, LSTDQ/LSPI, SARSA(lambda), greedy policies and their
   evaluation.
-- `rbmtransfer.transfer`: paper Algorithm 1 as composable pure functions.
+- `rbmtransfer.align`: mappings learnt from the target's own dynamics (the search, refine,
+  paired RBMs, fallbacks).
+- `rbmtransfer.guard`: the guard that judges a mapping's transferred samples from target data.
+- `rbmtransfer.transfer`: paper Algorithm 1 as composable pure functions (guarded by default).
 - `rbmtransfer.baselines`: the hand-coded and sparse-coded inter-task mappings.
 - `rbmtransfer.sweep`: vmapped seed and hyperparameter sweeps sharded over devices and
   processes.
@@ -32,7 +35,9 @@ from rbmtransfer import _runtime
 _runtime.apply_ynn_workaround()
 
 from rbmtransfer import (  # noqa: E402
+    align,
     baselines,
+    guard,
     io,
     mapping,
     memory,
@@ -49,6 +54,6 @@ from rbmtransfer.environment import environment_info  # noqa: E402
 from rbmtransfer.mapping import Mapping  # noqa: E402
 
 __all__ = [
-    "Mapping", "__version__", "baselines", "environment_info", "io", "mapping", "memory",
-    "metrics", "rbm", "rl", "stats", "sweep", "tasks", "transfer",
+    "Mapping", "__version__", "align", "baselines", "environment_info", "guard", "io", "mapping",
+    "memory", "metrics", "rbm", "rl", "stats", "sweep", "tasks", "transfer",
 ]

@@ -17,7 +17,7 @@ The pieces, each jittable and composable in user code:
 
 `algorithm1(...)` composes 1-5 for one seed and one mapping: one jittable function of the key
 (vmap it over seeds, e.g. with `rbmtransfer.sweep.run`). It wraps the mapping in the transfer
-guard (`rbmtransfer.align.guarded_mapping`) unless asked not to (`guard=None`: the paper's
+guard (`rbmtransfer.guard.guarded_mapping`) unless asked not to (`guard=None`: the paper's
 Algorithm 1 as it is). `transition_fidelity` is a diagnostic only (never used for
 learning): how far each transferred `s'` lies from the target task's true dynamics applied to
 the transferred `(s, a)`.
@@ -36,7 +36,7 @@ import numpy as np
 
 from rbmtransfer import _checks
 from rbmtransfer import tasks as _tasks
-from rbmtransfer.guard_settings import GuardSettings
+from rbmtransfer.guard import GuardedMapping, GuardLearner, GuardSettings, guarded_mapping
 from rbmtransfer.mapping import Mapping
 from rbmtransfer.rl.lspi import lspi
 from rbmtransfer.tasks import Task, Transitions, label
@@ -239,7 +239,7 @@ class Algorithm1Result(NamedTuple):
         mapping_state: the fitted mapping's state.
         transitions: the transferred target `Transitions` [n_transfer].
         lspi: `rbmtransfer.rl.lspi.LSPIResult` of LSPI on them.
-        decision: the guard's `rbmtransfer.align.GuardDecision` (None when unguarded).
+        decision: the guard's `rbmtransfer.guard.GuardDecision` (None when unguarded).
     """
     mapping_state: Any
     transitions: Transitions
@@ -279,7 +279,7 @@ def algorithm1(key: Array, source: Task, source_params, target: Task, target_par
         lspi_config: `rbmtransfer.rl.lspi.LSPIConfig`.
         n_source_random, n_target_random: random triplets the mapping learns from (static).
         n_transfer: transferred samples (static).
-        guard: `rbmtransfer.align.GuardSettings` of the guard (static), or None: no guard.
+        guard: `rbmtransfer.guard.GuardSettings` of the guard (static), or None: no guard.
 
     Returns:
         `Algorithm1Result` (`decision`: the guard's, None when unguarded).
@@ -299,15 +299,12 @@ def algorithm1(key: Array, source: Task, source_params, target: Task, target_par
     """
     key = _checks.check_key("key", key)
     if guard is not None:
-        # Imported here: the guard imports this module.
-        from rbmtransfer.align import guard as _guard
-
         if not isinstance(guard, GuardSettings):
             raise ValueError(f"guard must be a GuardSettings or None (unguarded), got "
                              f"{type(guard).__name__}")
-        if not isinstance(mapping, _guard.GuardedMapping):
-            mapping = _guard.guarded_mapping(mapping, target, target_params,
-                                             _guard.GuardLearner(basis, lspi_config), guard)
+        if not isinstance(mapping, GuardedMapping):
+            mapping = guarded_mapping(mapping, target, target_params,
+                                      GuardLearner(basis, lspi_config), guard)
     k_s, k_t, k_fit, k_pol, k_map = jax.random.split(key, 5)
     src = random_triplets(k_s, source, source_params, n_source_random)
     tgt = random_triplets(k_t, target, target_params, n_target_random)

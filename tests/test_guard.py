@@ -1,4 +1,4 @@
-"""The transfer guard (`rbmtransfer.align.guard`): it judges the transferred samples from
+"""The transfer guard (`rbmtransfer.guard`): it judges the transferred samples from
 target data only, refuses (or mixes) samples that never show a failure, keeps samples that
 do, prefers in a tie the set that can teach, falls back to the user's own target samples,
 decides the same under jit, vmap and eager, and is off when asked."""
@@ -10,8 +10,7 @@ import numpy as np
 import pytest
 import tolerance as tol
 
-from rbmtransfer import tasks, transfer
-from rbmtransfer.align import guard
+from rbmtransfer import guard, tasks, transfer
 from rbmtransfer.experiments.validate import LP_CONFIG
 from rbmtransfer.mapping import Mapping
 from rbmtransfer.rl.basis import cartpole_basis, lp_pendulum_basis
@@ -230,9 +229,9 @@ class _Labelled(NamedTuple):
 def test_a_set_teaches_by_failures_spread_or_a_positive_reward_to_imitate(reward, failure,
                                                                           teaches):
     rows = _Labelled(jnp.zeros(100, bool).at[7].set(failure), jnp.full(100, reward))
-    tol.exact(bool(guard._coverage(rows)[2]), teaches)
+    tol.exact(bool(guard.coverage(rows)[2]), teaches)
     spread = _Labelled(jnp.zeros(100, bool), jnp.linspace(-1.0, 0.0, 100))
-    assert bool(guard._coverage(spread)[2])
+    assert bool(guard.coverage(spread)[2])
 
 
 def test_describe_guard_says_which_rule_decided_and_never_keeps_a_set_that_cannot_fail():

@@ -9,8 +9,7 @@ import numpy as np
 import pytest
 import tolerance as tol
 
-from rbmtransfer import cli
-from rbmtransfer.align import guard
+from rbmtransfer import cli, guard
 from rbmtransfer.experiments import checkpoint, matrix
 
 SMOKE_PAIR = "lp-cp"  # the LSPI-learnt source, a hand-coded map with the force sign kept

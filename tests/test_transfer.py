@@ -142,7 +142,7 @@ def same_set(a, b):
 
 
 def test_algorithm1_is_guarded_by_default_and_unguarded_by_name():
-    from rbmtransfer.align import guard
+    from rbmtransfer import guard
     from rbmtransfer.rl.basis import cartpole_basis
     from rbmtransfer.rl.lspi import LSPIConfig
 

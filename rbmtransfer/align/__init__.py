@@ -17,8 +17,8 @@ transitions. Each learner is an `rbmtransfer.mapping.Mapping` (`fit(key, source,
   (`paired`).
 - `with_fallback`: any mapping whose fit can be judged uninformative, with random episodes
   in the fitted target model (`model_task`) or the real target rows instead (`fallback`).
-- `guarded_mapping`: a guard over any mapping that judges its transferred samples from target
-  data alone (`guard`).
+- The guard over any of them (`guarded_mapping`) lives above this package, in
+  `rbmtransfer.guard`, since it solves the target's learner; its names still resolve here.
 - `statemap`: the map representation and the scores.
 """
 from rbmtransfer.align import (
@@ -26,7 +26,6 @@ from rbmtransfer.align import (
     couplings,
     dynamics,
     fallback,
-    guard,
     model_task,
     paired,
     refine,
@@ -35,14 +34,6 @@ from rbmtransfer.align import (
 )
 from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics, ridge_dynamics
 from rbmtransfer.align.fallback import FALLBACKS, with_fallback
-from rbmtransfer.align.guard import (
-    GuardDecision,
-    GuardLearner,
-    GuardSettings,
-    GuardState,
-    describe_guard,
-    guarded_mapping,
-)
 from rbmtransfer.align.model_task import ModelTaskParams
 from rbmtransfer.align.paired import PairedState, nearest_rows, paired_rbm_mapping
 from rbmtransfer.align.refine import RefinedState, RefineSettings, refined_mapping
@@ -67,3 +58,15 @@ __all__ = [
     "nearest_rows", "paired", "paired_rbm_mapping", "refine", "refined_mapping",
     "ridge_dynamics", "search", "search_mapping", "statemap", "with_fallback",
 ]
+
+# The guard's names, as this package exported them, resolved on first use: `rbmtransfer.guard`
+# imports this package, so importing it here would close a cycle.
+_GUARD_NAMES = ("GuardDecision", "GuardLearner", "GuardSettings", "GuardState", "describe_guard",
+                "guarded_mapping")
+
+
+def __getattr__(name):
+    if name == "guard" or name in _GUARD_NAMES:
+        import rbmtransfer.guard as guard
+        return guard if name == "guard" else getattr(guard, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -43,7 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from rbmtransfer import tasks, transfer
+from rbmtransfer import tasks
 from rbmtransfer._checks import check_choice, check_key
 from rbmtransfer.align import couplings as cp
 from rbmtransfer.align import statemap as sm
@@ -833,7 +833,7 @@ def _scoring_setup(key, source, target_data, source_task, source_params, target,
         reward = lambda s, a, s2: source_task.reward(s, a, s2, source_params)
     rows = sm.scored_transitions(key, source, target_data, settings.n_score_rows,
                                  source_params, reward)
-    r_t = transfer.label(target_data, target, target_params).r_t
+    r_t = tasks.label(target_data, target, target_params).r_t
     thresholds = _thresholds(rows, r_t, use_reward)
     scorer = _SharedRolloutScorer(model, mstate, rows, thresholds, target, target_params,
                                   target.state_dim, _num_actions(target_params),

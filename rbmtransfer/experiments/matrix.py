@@ -8,7 +8,7 @@ seeds by `rbmtransfer.sweep.run`):
    would stop before the task fails: `TargetSpec.num_envs`), and `n` greedy source triplets
    of the seed's source policy;
 2. the search (`align.search_mapping`, default settings, its fallback on) wrapped by the
-   guard (`align.guarded_mapping`, default `GuardSettings`), fitted once; the guard's
+   guard (`guard.guarded_mapping`, default `GuardSettings`), fitted once; the guard's
    target-data fallback is the `random` row's own samples (`target_samples`), so a refusal
    hands LSPI exactly what the no-transfer row gets at the same budget;
 3. the sets LSPI learns from, `n` rows each (`ROWS`):
@@ -43,8 +43,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rbmtransfer import guard as _guard
 from rbmtransfer import sweep, tasks, transfer
-from rbmtransfer.align import guard as _guard
 from rbmtransfer.align.search import SearchSettings, search_mapping
 from rbmtransfer.baselines.hand_coded import hand_coded_mapping
 from rbmtransfer.experiments import checkpoint

@@ -1,0 +1,28 @@
+"""The transfer guard: judges a mapping's transferred samples from target data only.
+
+A mapping can be right and its samples still useless: source policy samples that never reach
+the target's failure region hold no terminal row, and LSPI learns nothing about failure from
+them. `guarded_mapping` wraps any `rbmtransfer.mapping.Mapping`; its `decide` compares the
+transferred set with real target data and model episodes in a target model fitted on the
+random target triplets, and keeps the one whose greedy policy does best there, among those
+that can teach (`choose`). `describe_guard` says why, in words. It sits above `align` (the
+mappings) and `rl` (the learner it solves), beside `rbmtransfer.transfer`, which applies it.
+"""
+from rbmtransfer.guard.choice import SPREAD_RTOL, choose, coverage
+from rbmtransfer.guard.describe import describe_guard
+from rbmtransfer.guard.episodes import model_episodes
+from rbmtransfer.guard.guarded import guarded_mapping
+from rbmtransfer.guard.settings import (
+    CANDIDATES,
+    GuardLearner,
+    GuardSettings,
+    check_learner,
+    check_settings,
+)
+from rbmtransfer.guard.state import GuardDecision, GuardedMapping, GuardState
+
+__all__ = [
+    "CANDIDATES", "SPREAD_RTOL", "GuardDecision", "GuardLearner", "GuardSettings",
+    "GuardState", "GuardedMapping", "check_learner", "check_settings", "choose", "coverage",
+    "describe_guard", "guarded_mapping", "model_episodes",
+]

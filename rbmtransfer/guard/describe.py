@@ -1,0 +1,71 @@
+"""`describe_guard`: the guard's decision and its reasons in plain words."""
+from __future__ import annotations
+
+import jax
+import numpy as np
+
+from rbmtransfer.guard.choice import SPREAD_RTOL
+from rbmtransfer.guard.settings import CANDIDATES
+from rbmtransfer.guard.state import GuardDecision
+
+
+def _verdict(d: GuardDecision, used: list[int], no_failure: bool) -> str:
+    """The first clause of `describe_guard`: what the guard kept, and which rule decided."""
+    c = int(d.choice)
+    if int(d.rule) == 1:
+        mute = [CANDIDATES[i] for i in used if not bool(d.teaches[i])]
+        sets = " and ".join(f"the {m} set" for m in mute)
+        verb, have = ("never shows", "has") if len(mute) == 1 else ("never show", "have")
+        why = (f"by the teaching rule: {sets} {verb} the learner a failure and {have} no "
+               f"reward spread or positive reward to imitate, and another candidate does, so "
+               f"in a tie of the model returns (within min_gain) the guard passed it over")
+        return (f"guard kept the transferred set {why}" if c == 0 else
+                f"guard REFUSED the transferred set and used the {CANDIDATES[c]} set {why}")
+    if c != 0:
+        return (f"guard REFUSED the transferred set and used the {CANDIDATES[c]} set by the "
+                f"model returns: in the fitted target model the transferred set's policy "
+                f"does worse")
+    verdict = ("guard kept the transferred set by the model returns: in the fitted target "
+               "model its policy does as well as any candidate's")
+    if no_failure and bool(d.teaches[0]) and float(d.reward_std[0]) > SPREAD_RTOL:
+        verdict += (f"; it shows no failure, but its rewards spread (std "
+                    f"{float(d.reward_std[0]):.3g}), so LSPI can still rank its states")
+    elif no_failure and bool(d.teaches[0]):
+        verdict += ("; it shows no failure, but its constant positive reward makes LSPI "
+                    "imitate its actions")
+    elif no_failure:
+        verdict += "; it shows no failure and no reward spread, but neither does any candidate"
+    return verdict
+
+
+def describe_guard(decision: GuardDecision) -> str:
+    """The guard's decision and its reasons in plain words (host side, one seed).
+
+    It says which rule decided (`GuardDecision.rule`), and never says that the guard kept a
+    set together with "it never shows the learner a failure": a kept set with no terminal row
+    either has a reward spread or no candidate teaches, and is worded as such."""
+    d = jax.tree.map(np.asarray, decision)
+    if d.choice.ndim:
+        raise ValueError(f"describe_guard takes one seed's decision, got a choice of shape "
+                         f"{d.choice.shape} (index the seed axis first)")
+    pct = lambda x: f"{100 * float(x):.1f}%"
+    cover = (f"the transferred set holds {pct(d.terminal_fraction[0])} terminal rows and reward "
+             f"spread {float(d.reward_std[0]):.3g}, against {pct(d.real_terminal_fraction)} and "
+             f"{float(d.real_reward_std):.3g} in the real target samples")
+    model_term = d.terminal_fraction[CANDIDATES.index("model_episodes")]
+    if bool(d.enabled):
+        cover += f" and {pct(model_term)} terminal rows in the model episodes"
+    can_fail = float(d.real_terminal_fraction) > 0 or (bool(d.enabled) and model_term > 0)
+    no_failure = float(d.terminal_fraction[0]) == 0 and can_fail
+    if no_failure and not (bool(d.enabled) and int(d.choice) == 0):
+        cover += ": it never shows the learner a failure"
+    if not bool(d.enabled):
+        return f"guard off: the transferred set is used as it is ({cover})."
+    used = [i for i in range(len(CANDIDATES)) if not np.isnan(d.model_returns[i])]
+    rets = ", ".join(f"{CANDIDATES[i]} {float(d.model_returns[i]):.3g}" for i in used)
+    box = ", ".join(f"{CANDIDATES[i]} {100 * float(d.rollout_in_box[i]):.0f}%" for i in used)
+    trust = f"the rollouts' steps inside the model's data box (where it is trusted): {box}"
+    verdict = _verdict(d, used, no_failure)
+    if not any(bool(d.teaches[i]) for i in used):
+        verdict += " (no candidate teaches: the model returns alone decided)"
+    return f"{verdict} (mean model returns: {rets}); {cover}; {trust}."
