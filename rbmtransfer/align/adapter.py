@@ -1,5 +1,5 @@
 """`statemap_mapping`: the `Mapping` around a fit whose state carries the `StateMap` it applies,
-and the host-side checks of its inputs and settings.
+and the host-side checks of its inputs.
 
 The search and the refinement share it: host checks of the triplets before any compile, a
 jitted fit (with `rbmtransfer._runtime.fit_compiler_options`), and an `apply` that maps
@@ -21,7 +21,6 @@ from typing import Any, Callable, NamedTuple
 
 import chex
 import jax
-import numpy as np
 
 from rbmtransfer import _params, _runtime
 from rbmtransfer._checks import check_array, check_key, is_hashable
@@ -30,32 +29,6 @@ from rbmtransfer.align.dynamics import DynamicsModel
 from rbmtransfer.mapping import Mapping
 
 Array = jax.Array
-
-
-def is_number(x) -> bool:
-    """A real Python or NumPy number, not a bool."""
-    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, bool)
-
-
-def is_count_or_zero(x) -> bool:
-    """A non-negative Python or NumPy integer, not a bool."""
-    return isinstance(x, (int, np.integer)) and not isinstance(x, bool) and x >= 0
-
-
-def is_count(x) -> bool:
-    """A positive Python or NumPy integer, not a bool."""
-    return is_count_or_zero(x) and x >= 1
-
-
-def check_fields(settings, kind: type, rules) -> None:
-    """Raises a ValueError unless `settings` is a `kind` whose every `(field, ok, expected)`
-    of `rules` is `ok`; the error names the first bad field and what it expects."""
-    if not isinstance(settings, kind):
-        raise ValueError(f"settings must be a {kind.__name__}, got {type(settings).__name__}")
-    for name, ok, expected in rules(settings):
-        if not ok:
-            raise ValueError(f"{kind.__name__}.{name} must be {expected}, got "
-                             f"{getattr(settings, name)!r}")
 
 
 def min_target_rows(dt: int) -> int:

@@ -33,10 +33,10 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from rbmtransfer._checks import check_choice, check_key
+from rbmtransfer._checks import check_choice, check_fields, check_key, is_count, is_number
 from rbmtransfer.align import search as _search
 from rbmtransfer.align import statemap as sm
-from rbmtransfer.align.adapter import check_fields, is_count, is_number, statemap_mapping
+from rbmtransfer.align.adapter import statemap_mapping
 from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics, ridge_dynamics
 from rbmtransfer.align.fallback import VERDICTS, with_fallback
 from rbmtransfer.mapping import Mapping

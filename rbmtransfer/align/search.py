@@ -44,16 +44,17 @@ import numpy as np
 import optax
 
 from rbmtransfer import tasks, transfer
-from rbmtransfer._checks import check_choice, check_key
-from rbmtransfer.align import couplings as cp
-from rbmtransfer.align import statemap as sm
-from rbmtransfer.align.adapter import (
+from rbmtransfer._checks import (
+    check_choice,
     check_fields,
+    check_key,
     is_count,
     is_count_or_zero,
     is_number,
-    statemap_mapping,
 )
+from rbmtransfer.align import couplings as cp
+from rbmtransfer.align import statemap as sm
+from rbmtransfer.align.adapter import statemap_mapping
 from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics, ridge_dynamics
 from rbmtransfer.align.fallback import FALLBACKS, VERDICTS, with_fallback
 from rbmtransfer.mapping import Mapping
