@@ -16,6 +16,7 @@ from rbmtransfer import align, tasks, transfer
 from rbmtransfer.align import search as search_module
 from rbmtransfer.align import statemap as sm
 from rbmtransfer.align.search import Correspondence, SearchSettings
+from rbmtransfer.align.search import beam as beam_module
 from rbmtransfer.tasks import transformed as tf
 from rbmtransfer.tasks._base import make_task
 
@@ -163,7 +164,8 @@ def test_a_beam_step_scores_only_the_free_options_and_keeps_the_best(monkeypatch
         seen.append(slots.shape[0])
         return jnp.sum(jnp.where(slots >= 0, (slots % 2) * signs, 0.0), axis=1)
 
-    monkeypatch.setattr(search_module, "_partial_scores", fake_scores)
+    # `_beam_step` looks `_partial_scores` up in its own module, not in the package.
+    monkeypatch.setattr(beam_module, "_partial_scores", fake_scores)
     scorer = _TargetWidth(dt)
     beam = search_module.Beam(-jnp.ones((1, ds), jnp.int32), jnp.ones((1, ds), jnp.float32),
                               jnp.zeros((1,), jnp.float32))

@@ -34,11 +34,13 @@ import numpy as np
 import optax
 
 from rbmtransfer._checks import check_choice, check_fields, check_key, is_count, is_number
-from rbmtransfer.align import search as _search
 from rbmtransfer.align import statemap as sm
 from rbmtransfer.align.adapter import statemap_mapping
 from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics, ridge_dynamics
 from rbmtransfer.align.fallback import VERDICTS, with_fallback
+from rbmtransfer.align.search.candidates import Correspondence, to_statemap
+from rbmtransfer.align.search.search import SearchState, search_core
+from rbmtransfer.align.search.settings import SearchSettings, check_settings, check_widths
 from rbmtransfer.mapping import Mapping
 
 Array = jax.Array
@@ -59,10 +61,10 @@ class RefinedState(NamedTuple):
         target_data: [n, 2dt+1] the real target triplets.
     """
     statemap: sm.StateMap
-    choice: _search.Correspondence
+    choice: Correspondence
     losses: Array
     winner: Array
-    search: _search.SearchState
+    search: SearchState
     informative: Array
     ambiguous: Array
     model: RidgeDynamics
@@ -164,9 +166,9 @@ def _refine_data(key, source, target_data, source_params, settings: RefineSettin
         s_std=jnp.maximum(jnp.std(s_states, 0), 1e-6))
 
 
-def _init_restart(c: _search.Correspondence, dt: int, n_ta: int, structure: str) -> Restart:
+def _init_restart(c: Correspondence, dt: int, n_ta: int, structure: str) -> Restart:
     """The affine map and action logits of a hard candidate."""
-    smap = _search.to_statemap(c, dt, n_ta)
+    smap = to_statemap(c, dt, n_ta)
     ds = smap.matrix.shape[1]
     if structure == "slots":
         pattern = (smap.matrix != 0).astype(jnp.float32)
@@ -232,17 +234,17 @@ def _run_restart(r: Restart, data: RefineData, settings: RefineSettings,
 
 
 def refine_core(key, source, target_data, source_task, source_params, target, target_params,
-                settings: RefineSettings, search_settings: _search.SearchSettings,
+                settings: RefineSettings, search_settings: SearchSettings,
                 model: DynamicsModel) -> RefinedState:
     """Pure, jittable `fit` of `refined_mapping` (no host checks)."""
     k_search, k_refine = jax.random.split(check_key("key", key))
-    st = _search.search_core(k_search, source, target_data, source_task, source_params,
-                             target, target_params, search_settings, model)
+    st = search_core(k_search, source, target_data, source_task, source_params,
+                     target, target_params, search_settings, model)
     return refine_from_search(k_refine, st, source, target_data, source_task, source_params,
                               target, target_params, settings, model)
 
 
-def refine_from_search(key, st: _search.SearchState, source, target_data, source_task,
+def refine_from_search(key, st: SearchState, source, target_data, source_task,
                        source_params, target, target_params,
                        settings: RefineSettings = RefineSettings(),
                        model: DynamicsModel | None = None) -> RefinedState:
@@ -268,7 +270,7 @@ def refine_from_search(key, st: _search.SearchState, source, target_data, source
 
 def refined_mapping(source, source_params, target, target_params,
                     settings: RefineSettings = RefineSettings(),
-                    search_settings: _search.SearchSettings = _search.SearchSettings(), *,
+                    search_settings: SearchSettings = SearchSettings(), *,
                     model: DynamicsModel | None = None, name: str = "refined") -> Mapping:
     """A `Mapping` that refines the search's best candidates continuously (module docstring).
 
@@ -284,8 +286,8 @@ def refined_mapping(source, source_params, target, target_params,
         `Mapping` with `fit(key, source, target) -> RefinedState` and `apply`.
     """
     settings = check_refine_settings(settings)
-    search_settings = _search.check_settings(search_settings)
-    _search.check_widths(source.state_dim, target.state_dim)
+    search_settings = check_settings(search_settings)
+    check_widths(source.state_dim, target.state_dim)
     model = ridge_dynamics() if model is None else model
 
     inner = statemap_mapping(source, source_params, target, target_params, refine_core,

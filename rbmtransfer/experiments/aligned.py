@@ -42,11 +42,17 @@ import numpy as np
 
 from rbmtransfer import tasks, transfer
 from rbmtransfer.align import paired, refine
-from rbmtransfer.align import search as _search
 from rbmtransfer.align import statemap as sm
 from rbmtransfer.align.dynamics import DynamicsModel, ridge_dynamics
 from rbmtransfer.align.refine import RefineSettings, refined_mapping
-from rbmtransfer.align.search import SearchSettings, master_mapping, search_mapping
+from rbmtransfer.align.search.candidates import Correspondence, candidate_family
+from rbmtransfer.align.search.search import (
+    master_mapping,
+    search_core,
+    search_mapping,
+    with_choice,
+)
+from rbmtransfer.align.search.settings import SearchSettings, check_settings
 from rbmtransfer.mapping import Mapping
 from rbmtransfer.rbm import TrainConfig, ftrrbm
 
@@ -85,7 +91,7 @@ def make_align_setup(source, source_params, target, target_params, n_hidden: int
     """The `align` mappings (the README says how their default settings were chosen), with
     the checked settings and the model they are built from."""
     model = ridge_dynamics() if model is None else model
-    search_settings = _search.check_settings(search_settings)
+    search_settings = check_settings(search_settings)
     refine_settings = refine.check_refine_settings(refine_settings)
     tasks_ = (source, source_params, target, target_params)
     search = lambda st, name: search_mapping(*tasks_, st, model=model, name=name)
@@ -150,8 +156,7 @@ def residuals(model: DynamicsModel, state, triplets: Array,
     return res, sm.box_weights(mstate, s) > 0.5
 
 
-def random_candidate(key: Array, family: _search.Correspondence,
-                     coarse: tuple) -> _search.Correspondence:
+def random_candidate(key: Array, family: Correspondence, coarse: tuple) -> Correspondence:
     """A uniformly random member of the candidate family (see the module docstring)."""
     k_d, k_s, k_k = jax.random.split(key, 3)
     i = jax.random.randint(k_d, (), 0, family.slots.shape[0])
@@ -195,7 +200,7 @@ def fit_states(ks: AlignKeys, setup, aset: AlignSetup, src: Array, tgt: Array) -
     src_nodyn = src.at[:, ds + 1:].set(src[perm, ds + 1:])
     # The search, its no-dynamics control and its dynamics-only variant (the reward agreement
     # switched off) in one vmapped call: one compiled search, with `aset.search`'s settings.
-    fit3 = jax.vmap(lambda k, s, use: _search.search_core(
+    fit3 = jax.vmap(lambda k, s, use: search_core(
         k, s, tgt, setup.source, setup.source_params, setup.target, setup.target_params,
         aset.search_settings, aset.model, use))
     three = fit3(jnp.stack([ks.fit, ks.fit_no_dynamics, ks.fit_dynamics_only]),
@@ -216,9 +221,9 @@ def transferred(ks: AlignKeys, setup, aset: AlignSetup, states: AlignStates,
     same key)."""
     apply = lambda m, st, x: m.apply(ks.apply, st, x)
     tp = setup.target_params
-    family = _search.candidate_family(setup.source.state_dim, setup.target.state_dim,
-                                      int(np.shape(setup.source_params.action_values)[0]),
-                                      int(np.shape(tp.action_values)[0]))
+    family = candidate_family(setup.source.state_dim, setup.target.state_dim,
+                              int(np.shape(setup.source_params.action_values)[0]),
+                              int(np.shape(tp.action_values)[0]))
     cand = random_candidate(ks.random_candidate, family, aset.search_settings.coarse_scales)
     return {
         "search": apply(aset.search, states.search, greedy_tr),
@@ -231,7 +236,7 @@ def transferred(ks: AlignKeys, setup, aset: AlignSetup, states: AlignStates,
         "search_no_dynamics": apply(aset.search, states.no_dynamics, greedy_tr),
         # A random candidate is transferred whatever its verdict: no fallback.
         "search_random_candidate": apply(aset.search_no_fallback,
-                                         _search.with_choice(states.search, cand), greedy_tr),
+                                         with_choice(states.search, cand), greedy_tr),
     }
 
 

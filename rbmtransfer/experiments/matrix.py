@@ -45,7 +45,8 @@ import numpy as np
 
 from rbmtransfer import sweep, tasks, transfer
 from rbmtransfer.align import guard as _guard
-from rbmtransfer.align.search import SearchSettings, search_mapping
+from rbmtransfer.align.search.search import search_mapping
+from rbmtransfer.align.search.settings import SearchSettings
 from rbmtransfer.baselines.hand_coded import hand_coded_mapping
 from rbmtransfer.experiments import checkpoint
 from rbmtransfer.experiments.progress import ChunkClock, heartbeat
