@@ -210,7 +210,7 @@ def reward_thresholds(source_rewards: Array, target_rewards: Array) -> RewardThr
 
 def target_outcomes(target, target_params, s_tm1: Array, a_tm1: Array, s_t: Array):
     """`(reward [n] float32, terminated [n] bool)` of target transitions given as states
-    [n, dt] and action indices [n] (labelled as `transfer.label` labels triplets)."""
+    [n, dt] and action indices [n] (labelled as `tasks.label` labels triplets)."""
     values = jnp.asarray(target_params.action_values, jnp.float32)
     triplets = jnp.concatenate([s_tm1, values[a_tm1][:, None], s_t], axis=1)
     tr = tasks.label(triplets, target, target_params)
