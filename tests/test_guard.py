@@ -192,7 +192,7 @@ def _decision(returns, terminal, spread, choice, rule, imitates=(False, False, F
     teaches = (jnp.nan_to_num(term) > 0) | (jnp.nan_to_num(std) > 1e-6) | positive
     return guard.GuardDecision(jnp.int32(choice), jnp.int32(rule), jnp.array(True), ret,
                                ret, jnp.ones(4), term, std, teaches, jnp.float32(0.1),
-                               jnp.float32(0.3))
+                               jnp.float32(0.3), jnp.where(jnp.isnan(ret), nan, 5.0))
 
 
 def test_a_tie_goes_to_the_candidate_that_shows_failures():
@@ -213,6 +213,27 @@ def test_a_tie_goes_to_the_candidate_that_shows_failures():
     # A set with a terminal row teaches; the rule leaves the returns' choice alone.
     tol.exact([int(x) for x in guard.choose(jnp.array([-1.0, jnp.nan, -1.0, -5.0]), 0.1,
                                             jnp.ones(4, bool))], [0, 0])
+
+
+def test_a_difference_within_the_model_returns_noise_is_a_tie_that_goes_to_the_source():
+    # Per-start returns over 4 starts (mixed not compared). The transferred set's mean, 120,
+    # is 20 below model_episodes' 140: outside min_gain 0.1 (14), so without the noise test
+    # the guard refuses. Their paired differences (-20, -20, 40, -80 against model_episodes)
+    # deviate from their mean -20 by 0, 0, 60, -60: sd sqrt(7200 / 3) = 49.0, and a paired 95%
+    # half-width t_{.975,3} * 49.0 / sqrt(4) = 3.182 * 24.5 = 78.0 > 20: a tie.
+    per_start = jnp.array([[100.0, 150.0, 80.0, 150.0], [jnp.nan] * 4,
+                           [100.0, 100.0, 100.0, 100.0], [120.0, 170.0, 40.0, 230.0]])
+    ret = jnp.nanmean(per_start, axis=1)
+    tol.exact([int(x) for x in guard.choose(ret, 0.1)], [3, 0])
+    tol.exact([int(x) for x in guard.choose(ret, 0.1, None, per_start)], [0, 0])
+    noise = guard.paired_noise(per_start, jnp.int32(3))
+    tol.within(float(noise[0]), 3.182446305 * (7200 / 3) ** 0.5 / 2, rtol=1e-4)  # above
+    tol.exact(float(noise[3]), 0.0)
+    # The same gaps on starts that agree (transferred 20 below model_episodes at every start,
+    # target_data 50): no noise, so both are refused.
+    steady = per_start.at[0].set(per_start[3] - 20.0).at[2].set(per_start[3] - 50.0)
+    tol.exact([int(x) for x in guard.choose(jnp.nanmean(steady, axis=1), 0.1, None, steady)],
+              [3, 0])
 
 
 class _Labelled(NamedTuple):

@@ -8,7 +8,7 @@ random target triplets, and keeps the one whose greedy policy does best there, a
 that can teach (`choose`). `describe_guard` says why, in words. It sits above `align` (the
 mappings) and `rl` (the learner it solves), beside `rbmtransfer.transfer`, which applies it.
 """
-from rbmtransfer.guard.choice import SPREAD_RTOL, choose, coverage
+from rbmtransfer.guard.choice import SPREAD_RTOL, choose, coverage, paired_noise
 from rbmtransfer.guard.describe import describe_guard
 from rbmtransfer.guard.episodes import model_episodes
 from rbmtransfer.guard.guarded import guarded_mapping
@@ -24,5 +24,5 @@ from rbmtransfer.guard.state import GuardDecision, GuardedMapping, GuardState
 __all__ = [
     "CANDIDATES", "SPREAD_RTOL", "GuardDecision", "GuardLearner", "GuardSettings",
     "GuardState", "GuardedMapping", "check_learner", "check_settings", "choose", "coverage",
-    "describe_guard", "guarded_mapping", "model_episodes",
+    "describe_guard", "guarded_mapping", "model_episodes", "paired_noise",
 ]

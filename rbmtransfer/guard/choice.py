@@ -1,8 +1,12 @@
 """Which candidate the guard keeps: what a set can teach first, then the model returns."""
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
+
+from rbmtransfer.stats import t_quantile_975
 
 Array = jax.Array
 
@@ -20,17 +24,36 @@ def coverage(tr) -> tuple[Array, Array, Array]:
     return term, std, (term > 0) | spread | (mean > SPREAD_RTOL)
 
 
-def _first_within(returns: Array, eligible: Array, min_gain: float) -> Array:
-    """[] int32: the first eligible candidate within `min_gain * max|returns|` of the best
-    eligible return (the scale is over every compared candidate)."""
+def paired_noise(per_start: Array, ref: Array) -> Array:
+    """[c] half-width of the paired 95% Student-t interval of each candidate's mean return
+    minus candidate `ref`'s, over the same k starts (`per_start` [c, k]; 0 when k < 2)."""
+    k = per_start.shape[1]
+    if k < 2:
+        return jnp.zeros(per_start.shape[:1], per_start.dtype)
+    d = per_start - per_start[ref][None]
+    return t_quantile_975(k - 1) * jnp.std(d, axis=1, ddof=1) / math.sqrt(k)
+
+
+def best_of(returns: Array, eligible: Array) -> Array:
+    """[] int32: the eligible candidate with the best return."""
+    return jnp.argmax(jnp.where(eligible, returns, -jnp.inf)).astype(jnp.int32)
+
+
+def _first_within(returns: Array, eligible: Array, min_gain: float,
+                  per_start: Array | None) -> Array:
+    """[] int32: the first eligible candidate within the tolerance of the best eligible return:
+    `min_gain * max|returns|` (the scale over every compared candidate), or the paired noise of
+    its difference from the best (`paired_noise`) where that is wider."""
     used = ~jnp.isnan(returns)
-    best = jnp.max(jnp.where(eligible, returns, -jnp.inf))
+    best = best_of(returns, eligible)
     tol = min_gain * jnp.max(jnp.where(used, jnp.abs(returns), 0.0)) + 1e-6
-    return jnp.argmax(eligible & (returns >= best - tol)).astype(jnp.int32)
+    if per_start is not None:
+        tol = jnp.maximum(tol, paired_noise(per_start, best))
+    return jnp.argmax(eligible & (returns >= returns[best] - tol)).astype(jnp.int32)
 
 
-def choose(returns: Array, min_gain: float, teaches: Array | None = None
-           ) -> tuple[Array, Array]:
+def choose(returns: Array, min_gain: float, teaches: Array | None = None,
+           per_start: Array | None = None) -> tuple[Array, Array]:
     """(choice [] int32, rule [] int32): which candidate to keep, and what decided.
 
     Args:
@@ -39,12 +62,15 @@ def choose(returns: Array, min_gain: float, teaches: Array | None = None
           `min_gain * max|returns|`.
         teaches: [c] bool, the set holds a terminal row, a reward spread or a constant
           positive reward (`coverage`; None: all do).
+        per_start: [c, k] the returns behind `returns`, one per model start (None: no noise
+          test). A candidate whose difference from the best lies within its paired 95%
+          interval over the starts ties with it, however narrow `min_gain` is.
 
     Eligible are the compared candidates that teach, if any does, else all compared (so a set
     that cannot teach is kept only when none can). Among them the first (ties go to the
     earlier, more source-informed candidate) whose return is within the tolerance of the best
-    eligible return. `rule` is 1 where the teaching rule changed the choice of the returns
-    alone, else 0.
+    eligible return (within `min_gain`, or within the noise of the difference). `rule` is 1
+    where the teaching rule changed the choice of the returns alone, else 0.
 
     Worked by hand: returns 26, 190, 200 keep the second (within 20 of 200); 195, -, 200 keep
     the first; a tie -1, -1, -1 where the first set teaches nothing keeps the second (rule 1).
@@ -55,10 +81,14 @@ def choose(returns: Array, min_gain: float, teaches: Array | None = None
     [(1, 0), (0, 0), (1, 1)]
     """
     used = ~jnp.isnan(returns)
-    plain = _first_within(returns, used, min_gain)
+    plain = _first_within(returns, used, min_gain, per_start)
     if teaches is None:
         return plain, jnp.int32(0)
-    good = used & teaches
-    eligible = jnp.where(jnp.any(good), good, used)
-    choice = _first_within(returns, eligible, min_gain)
+    choice = _first_within(returns, eligible_of(used, teaches), min_gain, per_start)
     return choice, (choice != plain).astype(jnp.int32)
+
+
+def eligible_of(used: Array, teaches: Array) -> Array:
+    """[c] bool: the compared candidates that teach, if any does, else all compared."""
+    good = used & teaches
+    return jnp.where(jnp.any(good), good, used)

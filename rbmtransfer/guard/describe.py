@@ -21,12 +21,19 @@ def _verdict(d: GuardDecision, used: list[int], no_failure: bool) -> str:
                f"in a tie of the model returns (within min_gain) the guard passed it over")
         return (f"guard kept the transferred set {why}" if c == 0 else
                 f"guard REFUSED the transferred set and used the {CANDIDATES[c]} set {why}")
+    eligible = [i for i in used if bool(d.teaches[i])] or used  # as `choose` takes them
+    best = max(eligible, key=lambda i: float(d.model_returns[i]))
+    gap = (f"{float(d.model_returns[0]):.3g} against {CANDIDATES[best]}'s "
+           f"{float(d.model_returns[best]):.3g}, paired 95% noise +-"
+           f"{float(d.model_return_noise[0]):.2g}")
     if c != 0:
         return (f"guard REFUSED the transferred set and used the {CANDIDATES[c]} set by the "
                 f"model returns: in the fitted target model the transferred set's policy "
-                f"does worse")
+                f"does worse, by more than min_gain and than the noise ({gap})")
     verdict = ("guard kept the transferred set by the model returns: in the fitted target "
-               "model its policy does as well as any candidate's")
+               "model its policy does best" if best == 0 else
+               f"guard kept the transferred set by the model returns: in the fitted target "
+               f"model its policy ties with the best, within min_gain or the noise ({gap})")
     if no_failure and bool(d.teaches[0]) and float(d.reward_std[0]) > SPREAD_RTOL:
         verdict += (f"; it shows no failure, but its rewards spread (std "
                     f"{float(d.reward_std[0]):.3g}), so LSPI can still rank its states")

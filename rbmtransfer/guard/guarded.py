@@ -13,7 +13,7 @@ from rbmtransfer._checks import check_array, check_key, check_params, check_task
 from rbmtransfer.align import statemap as sm
 from rbmtransfer.align.adapter import min_target_rows
 from rbmtransfer.align.dynamics import DynamicsModel, ridge_dynamics
-from rbmtransfer.guard.choice import choose, coverage
+from rbmtransfer.guard.choice import best_of, choose, coverage, eligible_of, paired_noise
 from rbmtransfer.guard.episodes import model_episodes
 from rbmtransfer.guard.judge import judge
 from rbmtransfer.guard.settings import (
@@ -60,7 +60,7 @@ def _decide(g: GuardStatic, key: Array, state: GuardState, out: Array,
         teaches = jnp.zeros((len(CANDIDATES),), bool).at[0].set(teach)
         return out, GuardDecision(jnp.int32(0), jnp.int32(0), jnp.array(False), nan, nan, nan,
                                   nan.at[0].set(term), nan.at[0].set(std), teaches, real_term,
-                                  real_std)
+                                  real_std, nan)
     cands = _candidates(g, key, state, out, target_samples)
     n, m = out.shape[0], state.target_data.shape[0]
     k_rows, k_starts = jax.random.split(jax.random.fold_in(key, 1), 2)
@@ -73,11 +73,15 @@ def _decide(g: GuardStatic, key: Array, state: GuardState, out: Array,
         sub = jax.tree.map(lambda x: x[:, rows], sub)
     pick = jax.random.choice(k_starts, m, (st.n_starts,), replace=m < st.n_starts)
     starts = state.target_data[pick, :g.target.state_dim]
-    returns, steps, in_box = (nan.at[used].set(x) for x in judge(g, sub, state.model, starts))
+    per_start, steps, in_box = judge(g, sub, state.model, starts)
+    per_start = jnp.full((len(CANDIDATES), st.n_starts), jnp.nan).at[used].set(per_start)
+    returns, steps, in_box = jnp.mean(per_start, axis=1), nan.at[used].set(steps), nan.at[
+        used].set(in_box)
     # Coverage is measured on the whole set, which is what the learner is handed.
-    choice, rule = choose(returns, st.min_gain, teaches)
+    choice, rule = choose(returns, st.min_gain, teaches, per_start)
+    noise = paired_noise(per_start, best_of(returns, eligible_of(~jnp.isnan(returns), teaches)))
     return cands[choice], GuardDecision(choice, rule, jnp.array(True), returns, steps, in_box,
-                                        term, std, teaches, real_term, real_std)
+                                        term, std, teaches, real_term, real_std, noise)
 
 
 def _check_state(state) -> None:
@@ -164,7 +168,9 @@ def guarded_mapping(mapping, target, target_params, learner: GuardLearner,
     away from a failure) leaves the weights exactly 0 and r < 0 makes the policy shun the set's
     actions. The eligible candidates are the compared ones that teach, if any does, else all
     compared; among them the first in `CANDIDATES` order whose mean return is within
-    `min_gain` (relative) of the best eligible return is kept (ties go to the source). So a tie
+    `min_gain` (relative) of the best eligible return, or within the paired 95% interval of
+    its difference from it over the `n_starts` model starts (the model returns' own noise), is
+    kept (ties go to the source). So a tie
     of the model returns never keeps a set that cannot teach when another candidate can,
     whichever candidate it is ("model_episodes" included). `GuardDecision.rule` says whether the
     teaching rule changed the choice.

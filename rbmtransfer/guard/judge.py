@@ -14,8 +14,8 @@ Array = jax.Array
 
 
 def rollout(g: GuardStatic, weights: Array, mstate: RidgeDynamics, starts: Array):
-    """(mean return [], mean steps [], share of steps in the box []) of the greedy policy of
-    `weights` run in the model from `starts` [k, dt]."""
+    """(returns [k], mean steps [], share of steps in the box []) of the greedy policy of
+    `weights` run in the model from each of `starts` [k, dt]."""
     policy = greedy_policy(g.learner.basis, g.num_actions)
     lo, hi = mstate.low, mstate.high
 
@@ -35,11 +35,11 @@ def rollout(g: GuardStatic, weights: Array, mstate: RidgeDynamics, starts: Array
     zeros = jnp.zeros((n,), jnp.float32)
     init = (starts, jnp.ones((n,), bool), zeros, zeros, zeros)
     (_, _, ret, steps, inside), _ = jax.lax.scan(body, init, None, length=g.settings.horizon)
-    return jnp.mean(ret), jnp.mean(steps), jnp.sum(inside) / jnp.maximum(jnp.sum(steps), 1)
+    return ret, jnp.mean(steps), jnp.sum(inside) / jnp.maximum(jnp.sum(steps), 1)
 
 
 def judge(g: GuardStatic, sets, mstate: RidgeDynamics, starts: Array):
-    """(returns [c], steps [c], in_box [c]) of the c labelled candidate sets (leaves
+    """(returns [c, k], steps [c], in_box [c]) of the c labelled candidate sets (leaves
     [c, rows]): LSPI on each, its greedy policy rolled out in the model."""
     config = g.learner.config._replace(max_iterations=g.settings.lspi_iterations)
 

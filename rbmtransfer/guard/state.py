@@ -45,6 +45,9 @@ class GuardDecision(NamedTuple):
           positive reward (`choose`).
         real_terminal_fraction: [] the same for the real target triplets ("target_data").
         real_reward_std: [] likewise.
+        model_return_noise: [4] half-width of the paired 95% interval of each candidate's
+          mean model return minus the best eligible candidate's, over the same starts (a
+          candidate within it ties with the best; NaN when the guard is off).
     """
     choice: Array
     rule: Array
@@ -57,6 +60,7 @@ class GuardDecision(NamedTuple):
     teaches: Array
     real_terminal_fraction: Array
     real_reward_std: Array
+    model_return_noise: Array
 
 
 class GuardedMapping(NamedTuple):
