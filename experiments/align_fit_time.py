@@ -18,8 +18,8 @@ import time
 import jax
 
 from rbmtransfer import align
-from rbmtransfer.experiments import offline
-from rbmtransfer.experiments.preset import cached_setup, preset
+from rbmtransfer.jobs import offline
+from rbmtransfer.jobs.preset import cached_setup, preset
 from rbmtransfer.rbm import TrainConfig, ftrrbm
 
 

@@ -23,9 +23,9 @@ import numpy as np
 
 from rbmtransfer import sweep, transfer
 from rbmtransfer.align import search as search_module
-from rbmtransfer.experiments import aligned, offline
-from rbmtransfer.experiments.preset import cached_setup, preset
-from rbmtransfer.experiments.report import clean, stat
+from rbmtransfer.jobs import aligned, offline
+from rbmtransfer.jobs.preset import cached_setup, preset
+from rbmtransfer.jobs.report import clean, stat
 from rbmtransfer.rl.lspi import lspi
 
 N_TOP, N_RANDOM, N_SAMPLES = 8, 8, 5000

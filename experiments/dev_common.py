@@ -8,7 +8,7 @@ import jax
 import numpy as np
 
 from rbmtransfer import sweep
-from rbmtransfer.experiments.preset import cached_setup, preset
+from rbmtransfer.jobs.preset import cached_setup, preset
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results" / "ip_cp"
 

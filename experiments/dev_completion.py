@@ -27,7 +27,7 @@ import jax.numpy as jnp
 from rbmtransfer import transfer
 from rbmtransfer.align import search as search_module
 from rbmtransfer.align import statemap as sm
-from rbmtransfer.experiments import offline
+from rbmtransfer.jobs import offline
 
 SIZES = (2000, 5000, 10000)
 WAYS = ("model_1", "model_k", "data_fill")

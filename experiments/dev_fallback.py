@@ -21,7 +21,7 @@ import jax.numpy as jnp
 from rbmtransfer import tasks, transfer
 from rbmtransfer.align import model_task
 from rbmtransfer.align import statemap as sm
-from rbmtransfer.experiments import offline
+from rbmtransfer.jobs import offline
 
 SIZES = (1000, 2000, 5000, 10000)
 TARGET_ROWS = (500, 1000, 2000)

@@ -24,7 +24,7 @@ import numpy as np
 
 from rbmtransfer import environment_info, tasks, transfer
 from rbmtransfer.align import guard
-from rbmtransfer.experiments import matrix
+from rbmtransfer.jobs import matrix
 from rbmtransfer.rl.evaluation import evaluate
 from rbmtransfer.rl.lspi import lspi
 from rbmtransfer.rl.policy import greedy_policy

@@ -22,7 +22,7 @@ import numpy as np
 
 from rbmtransfer import tasks, transfer
 from rbmtransfer.align import search as search_module
-from rbmtransfer.experiments import offline
+from rbmtransfer.jobs import offline
 
 SIZES = (2000, 5000, 10000)
 

@@ -2,7 +2,7 @@
 
     python experiments/robustness.py [--source ip|mc] [--seeds N] [--json] [--out DIR] [--small]
 
-Same as `rbmtransfer run robustness ...` (see `rbmtransfer.experiments.robustness`); without
+Same as `rbmtransfer run robustness ...` (see `rbmtransfer.jobs.robustness`); without
 `--source` both sources run one after the other. Results: experiments/results/robustness_<source>/.
 """
 import sys

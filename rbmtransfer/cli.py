@@ -42,12 +42,12 @@ JOBS: dict[tuple[str, str], str] = {
     ("bench", "rbm"): "rbmtransfer.bench.rbm:job",
     ("bench", "lspi"): "rbmtransfer.bench.lspi:job",
     ("bench", "sweep"): "rbmtransfer.bench.sweep:job",
-    ("validate", "lspi"): "rbmtransfer.experiments.validate:lspi_job",
-    ("validate", "sarsa"): "rbmtransfer.experiments.validate:sarsa_job",
-    ("run", "ip-cp"): "rbmtransfer.experiments:ip_cp_job",
-    ("run", "mc-cp"): "rbmtransfer.experiments:mc_cp_job",
-    ("run", "robustness"): "rbmtransfer.experiments:robustness_job",
-    ("run", "matrix"): "rbmtransfer.experiments:matrix_job",
+    ("validate", "lspi"): "rbmtransfer.jobs.validate:lspi_job",
+    ("validate", "sarsa"): "rbmtransfer.jobs.validate:sarsa_job",
+    ("run", "ip-cp"): "rbmtransfer.jobs:ip_cp_job",
+    ("run", "mc-cp"): "rbmtransfer.jobs:mc_cp_job",
+    ("run", "robustness"): "rbmtransfer.jobs:robustness_job",
+    ("run", "matrix"): "rbmtransfer.jobs:matrix_job",
 }
 
 # One-word commands: name -> "module:function".

@@ -25,7 +25,7 @@ them, and every process gets the full results back as host arrays.
 `run(fn, seeds, chunk=c)` runs the seeds `c` at a time (one compiled call, reused for every
 chunk), so a sweep's memory is bounded by one chunk; `chunk_for_memory` picks `c` from a
 per-seed footprint and the host's memory, and a per-chunk callback can report progress and
-save partial results (`rbmtransfer.experiments.checkpoint`).
+save partial results (`rbmtransfer.jobs.checkpoint`).
 
 On a multi-core CPU, XLA runs one sweep's small batched products on about one core, so
 several host devices (one per core) speed a sweep up: the 32-seed RBM training sweep of

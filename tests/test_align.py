@@ -672,7 +672,7 @@ def test_no_function_in_align_is_longer_than_50_lines():
 
 def test_the_experiments_fit_and_apply_with_one_settings_object(pair):
     from rbmtransfer.align import search as search_module
-    from rbmtransfer.experiments import aligned
+    from rbmtransfer.jobs import aligned
 
     base, bp, st_task, sp, src, tgt = pair
     aset = aligned.make_align_setup(st_task, sp, base, bp, 8, 4, 2, search_settings=SearchSettings(

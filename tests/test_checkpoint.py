@@ -1,4 +1,4 @@
-"""Tests for rbmtransfer.experiments.checkpoint: per-seed records, partial files, resume."""
+"""Tests for rbmtransfer.jobs.checkpoint: per-seed records, partial files, resume."""
 import json
 import os
 from typing import NamedTuple
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import tolerance as tol
 
-from rbmtransfer.experiments import checkpoint
+from rbmtransfer.jobs import checkpoint
 
 
 class Res(NamedTuple):

@@ -9,7 +9,7 @@ import pytest
 import tolerance as tol
 
 from rbmtransfer import cli, compare, sweep
-from rbmtransfer.experiments import report
+from rbmtransfer.jobs import report
 
 RESULTS = pathlib.Path(__file__).parent.parent / "experiments" / "results"
 METHODS = ("ftrrbm", "random", "search")

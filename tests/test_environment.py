@@ -14,7 +14,7 @@ import tolerance as tol
 
 import rbmtransfer
 from rbmtransfer import _runtime, bench, cli, environment
-from rbmtransfer.experiments import validate
+from rbmtransfer.jobs import validate
 
 REQUIRED = ("python", "rbmtransfer", "jax", "jaxlib", "numpy", "optax", "chex", "gymnasium")
 STATES = {"flag set", "user", "off", "not needed"}

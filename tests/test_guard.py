@@ -12,7 +12,7 @@ import tolerance as tol
 
 from rbmtransfer import tasks, transfer
 from rbmtransfer.align import guard
-from rbmtransfer.experiments.validate import LP_CONFIG
+from rbmtransfer.jobs.validate import LP_CONFIG
 from rbmtransfer.mapping import Mapping
 from rbmtransfer.rl.basis import cartpole_basis, lp_pendulum_basis
 from rbmtransfer.rl.lspi import LSPIConfig

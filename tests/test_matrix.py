@@ -11,7 +11,7 @@ import tolerance as tol
 
 from rbmtransfer import cli
 from rbmtransfer.align import guard
-from rbmtransfer.experiments import checkpoint, matrix
+from rbmtransfer.jobs import checkpoint, matrix
 
 SMOKE_PAIR = "lp-cp"  # the LSPI-learnt source, a hand-coded map with the force sign kept
 

@@ -3,7 +3,7 @@ import io
 import threading
 import time
 
-from rbmtransfer.experiments import progress
+from rbmtransfer.jobs import progress
 
 
 def _bar(enabled=True):

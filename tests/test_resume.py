@@ -9,11 +9,11 @@ import json
 import jax
 import pytest
 
-from rbmtransfer import _runtime, cli, experiments
-from rbmtransfer.experiments import checkpoint
+from rbmtransfer import _runtime, cli, jobs
+from rbmtransfer.jobs import checkpoint
 
-JOBS = {"ip_cp": (experiments.ip_cp_job, "ip_cp.json"),
-        "robustness": (experiments.robustness_job, "robustness_ip.json")}
+JOBS = {"ip_cp": (jobs.ip_cp_job, "ip_cp.json"),
+        "robustness": (jobs.robustness_job, "robustness_ip.json")}
 # Report blocks that are functions of the per-seed values alone (not of wall times).
 SUMMARY = {"ip_cp": ("lspi_iterations", "control_steps", "converged_fraction",
                      "transition_fidelity", "online", "mappings", "source_policy"),
@@ -106,7 +106,7 @@ def test_bad_chunk_exits_2_naming_the_option(capsys, argv, bad):
 
 def test_default_chunks_come_from_the_memory_budget():
     from rbmtransfer import sweep
-    from rbmtransfer.experiments import figures, robustness
+    from rbmtransfer.jobs import figures, robustness
 
     for name in ("ip_cp", "mc_cp"):
         c = figures.default_chunk(name)

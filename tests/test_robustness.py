@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import tolerance as tol
 
-from rbmtransfer.experiments import robustness as rob
+from rbmtransfer.jobs import robustness as rob
 
 # On the xdist worker of the resume test's robustness runs (the same compiled sweep).
 pytestmark = pytest.mark.xdist_group("robustness_small")

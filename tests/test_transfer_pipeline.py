@@ -9,8 +9,8 @@ import pytest
 import tolerance as tol
 
 from rbmtransfer import sweep, tasks
-from rbmtransfer.experiments import figures, offline, progress
-from rbmtransfer.experiments import preset as fig_preset
+from rbmtransfer.jobs import figures, offline, progress
+from rbmtransfer.jobs import preset as fig_preset
 from rbmtransfer.rl.lspi import lspi
 from rbmtransfer.rl.policy import greedy_action
 

@@ -1,7 +1,7 @@
 """`rbmtransfer bench sweep`: peak memory and wall time of a chunked IP->CP seed sweep.
 
 Runs a reduced IP->CP experiment (`PRESET`: the `--small` sizes of
-`rbmtransfer.experiments.figures` with 1000/2000 transferred samples and 1000 random source
+`rbmtransfer.jobs.figures` with 1000/2000 transferred samples and 1000 random source
 and target triplets, so that a seed's memory is visible; the whole per-seed pipeline:
 mappings, SARSA, transfer, LSPI, evaluation, online LSPI) for `COUNTS` seeds in chunks of
 `CHUNK`, each count in a fresh Python process, so its peak resident set size
@@ -36,7 +36,7 @@ PRESET = dict(sizes=(1000, 2000), n_source_random=1000, n_target_random=1000,
 
 _CHILD = textwrap.dedent("""
     import json, resource, sys, time
-    from rbmtransfer.experiments import figures
+    from rbmtransfer.jobs import figures
     n, chunk, preset = int(sys.argv[1]), int(sys.argv[2]), json.loads(sys.argv[3])
     p = figures.preset("ip_cp", small=True)._replace(
         **{k: tuple(v) if isinstance(v, list) else v for k, v in preset.items()})

@@ -1,15 +1,17 @@
-"""The paper's experiments as CLI jobs (`rbmtransfer run ...`).
+"""The old name of `rbmtransfer.jobs`: its modules, the very same objects, under the old names."""
+import importlib
+import sys
 
-- `ip_cp_job`, `mc_cp_job` (`rbmtransfer.experiments.figures`): paper Figures 3 and 4,
-  Inverted Pendulum -> Cart-Pole and Mountain Car -> Cart-Pole, with their controls; their
-  sizes in `preset`, the per-seed code in `offline` and `online`.
-- `robustness_job` (`rbmtransfer.experiments.robustness`): Figures 5 and 6.
-- `matrix_job` (`rbmtransfer.experiments.matrix`): the guarded search on every built-in pair.
-- `report`: the summary statistics and JSON writing the jobs share.
-- `checkpoint`: the jobs' per-seed partial results after every chunk and `--resume`.
-"""
-from rbmtransfer.experiments.figures import ip_cp_job, mc_cp_job
-from rbmtransfer.experiments.matrix import matrix_job
-from rbmtransfer.experiments.robustness import robustness_job
+from rbmtransfer.jobs import ip_cp_job, matrix_job, mc_cp_job, robustness_job
 
-__all__ = ["ip_cp_job", "mc_cp_job", "matrix_job", "robustness_job"]
+# The modules the package held under this name.
+_MODULES = ("aligned", "checkpoint", "figures", "matrix", "offline", "online", "preset",
+            "progress", "report", "robustness", "validate")
+
+for _name in _MODULES:
+    _module = importlib.import_module(f"rbmtransfer.jobs.{_name}")
+    sys.modules[f"{__name__}.{_name}"] = _module
+    globals()[_name] = _module
+del _name, _module
+
+__all__ = ["ip_cp_job", "mc_cp_job", "matrix_job", "robustness_job", *_MODULES]

@@ -36,7 +36,7 @@ import jax
 import numpy as np
 
 from rbmtransfer.environment import environment_info
-from rbmtransfer.experiments import progress
+from rbmtransfer.jobs import progress
 
 __all__ = ["Plan", "add_wall", "check_fresh", "dumps", "finish", "partial_path", "plan",
            "progress_bar", "record", "results", "load", "save_partial", "split", "stack", "todo",

@@ -51,12 +51,12 @@ import numpy as np
 from rbmtransfer import sweep, tasks, transfer
 from rbmtransfer.align import paired, refine
 from rbmtransfer.baselines.sparse_mapping import sparse_coded_mapping
-from rbmtransfer.experiments import checkpoint
-from rbmtransfer.experiments import preset as figures_preset
-from rbmtransfer.experiments.offline import solve_sets
-from rbmtransfer.experiments.progress import ChunkClock, heartbeat
-from rbmtransfer.experiments.progress import bar as progress_bar
-from rbmtransfer.experiments.report import clean, fmt, read_reference, stat, write_results
+from rbmtransfer.jobs import checkpoint
+from rbmtransfer.jobs import preset as figures_preset
+from rbmtransfer.jobs.offline import solve_sets
+from rbmtransfer.jobs.progress import ChunkClock, heartbeat
+from rbmtransfer.jobs.progress import bar as progress_bar
+from rbmtransfer.jobs.report import clean, fmt, read_reference, stat, write_results
 from rbmtransfer.rl import sarsa
 
 Array = jax.Array
@@ -87,7 +87,7 @@ class Preset(NamedTuple):
 
     Attributes:
         source: "ip" or "mc".
-        figures: the Figures 3/4 preset (`rbmtransfer.experiments.preset.Preset`) this study
+        figures: the Figures 3/4 preset (`rbmtransfer.jobs.preset.Preset`) this study
           reuses: tasks, FTrRBM sizes, random source count, evaluation cap and starts, LSPI and
           RBM caps; its `sizes` are replaced by this study's transferred sample counts.
         target_counts: random target samples each mapping learns from.
@@ -469,7 +469,7 @@ def robustness_job(args: argparse.Namespace) -> dict:
     per-seed difference; `ftrrbm_training`; `source_policy`; `paper`; `wall_s` (summed over
     resumed runs); `machine`; `environment` (as `figures.ip_cp_job`); `plots`; `json`;
     `config`, `chunk`, `partial` (false), `dtypes` and `per_seed` (the raw per-seed results;
-    `rbmtransfer.experiments.checkpoint`).
+    `rbmtransfer.jobs.checkpoint`).
     """
     source = getattr(args, "source", None) or "ip"
     if source not in _SOURCES:

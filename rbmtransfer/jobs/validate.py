@@ -34,8 +34,8 @@ import numpy as np
 
 from rbmtransfer import _runtime
 from rbmtransfer.environment import environment_info
-from rbmtransfer.experiments import progress
-from rbmtransfer.experiments.progress import heartbeat
+from rbmtransfer.jobs import progress
+from rbmtransfer.jobs.progress import heartbeat
 from rbmtransfer.rl.basis import lp_pendulum_basis
 from rbmtransfer.rl.evaluation import evaluate
 from rbmtransfer.rl.lspi import LSPIConfig, lspi

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import jax
 
-from rbmtransfer.experiments.preset import Setup
+from rbmtransfer.jobs.preset import Setup
 from rbmtransfer.rl.online import OnlineLSPIResult, online_lspi
 from rbmtransfer.tasks import Transitions
 

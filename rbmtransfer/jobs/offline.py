@@ -1,7 +1,7 @@
 """The offline experiment of paper Figures 3 and 4 for one seed (jittable, vmappable).
 
 For every seed (one jittable function of the key, `offline_seed`, vmapped over seeds by
-`rbmtransfer.sweep.run`; sizes from `rbmtransfer.experiments.preset`):
+`rbmtransfer.sweep.run`; sizes from `rbmtransfer.jobs.preset`):
 
 1. random source and target triplets (IP->CP: 3000 / 2000; MC->CP: 4000 / 2000);
 2. the FTrRBM mapping (IP->CP: 80 hidden, 25 factors; MC->CP: 120 / 33) and the full TrRBM
@@ -34,7 +34,7 @@ For every seed (one jittable function of the key, `offline_seed`, vmapped over s
 6. transition fidelity of every set (diagnostic, never used for learning).
 
 `offline_seed` also returns the first `online_init` FTrRBM-transferred samples: the start of
-the online learner (`rbmtransfer.experiments.online`).
+the online learner (`rbmtransfer.jobs.online`).
 
 `offline_seed` is three stages: `fit_stage` (steps 1-2; `data_stage` with loaded mappings),
 `sets_stage` (3-4) and `results_stage` (5-6). The jobs jit each stage on its own, so that a
@@ -49,8 +49,8 @@ import jax
 import jax.numpy as jnp
 
 from rbmtransfer import tasks, transfer
-from rbmtransfer.experiments import aligned
-from rbmtransfer.experiments.preset import Setup
+from rbmtransfer.jobs import aligned
+from rbmtransfer.jobs.preset import Setup
 from rbmtransfer.rl import sarsa
 from rbmtransfer.rl.evaluation import evaluate
 from rbmtransfer.rl.lspi import lspi
@@ -331,7 +331,7 @@ def offline_seed(key: Array, setup: Setup, maps: Mappings | None = None) -> tupl
     """The offline experiment for one seed (Figures 3/4 and the controls); jittable.
 
     The three stages (`fit_stage` or `data_stage`, `sets_stage`, `results_stage`) in one
-    function; the jobs jit each stage on its own (`rbmtransfer.experiments.figures.run`),
+    function; the jobs jit each stage on its own (`rbmtransfer.jobs.figures.run`),
     with the same results.
 
     Args:

@@ -2,7 +2,7 @@
 
 `preset("ip_cp")` (Inverted Pendulum -> Cart-Pole) and `preset("mc_cp")` (Mountain Car ->
 Cart-Pole) hold the paper's sizes; `make_setup` builds, once on the host, what the per-seed
-code (`rbmtransfer.experiments.offline`, `rbmtransfer.experiments.online`) closes over.
+code (`rbmtransfer.jobs.offline`, `rbmtransfer.jobs.online`) closes over.
 """
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from typing import Any, NamedTuple
 
 from rbmtransfer import tasks
 from rbmtransfer.baselines.hand_coded import hand_coded_mapping
-from rbmtransfer.experiments.aligned import METHODS as ALIGN_METHODS
-from rbmtransfer.experiments.aligned import AlignSetup, make_align_setup
+from rbmtransfer.jobs.aligned import METHODS as ALIGN_METHODS
+from rbmtransfer.jobs.aligned import AlignSetup, make_align_setup
 from rbmtransfer.rbm import TrainConfig, ftrrbm, rbm_mapping, trrbm
 from rbmtransfer.rl.basis import cartpole_basis
 from rbmtransfer.rl.lspi import LSPIConfig
@@ -19,7 +19,7 @@ from rbmtransfer.rl.lspi import LSPIConfig
 PAPER_METHODS = ("ftrrbm", "random", "hand_coded", "ftrrbm_random_source",
                  "ftrrbm_shuffled_source", "trrbm")
 # The paper's rows, then the learned-correspondence rows and their controls
-# (`rbmtransfer.experiments.aligned`).
+# (`rbmtransfer.jobs.aligned`).
 METHODS = PAPER_METHODS + ALIGN_METHODS
 
 # The paper's reported numbers (for the report beside ours).

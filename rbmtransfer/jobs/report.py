@@ -21,7 +21,7 @@ import numpy as np
 
 from rbmtransfer import compare, sweep
 from rbmtransfer.environment import environment_info
-from rbmtransfer.experiments import checkpoint
+from rbmtransfer.jobs import checkpoint
 
 
 def clean(x):
@@ -93,7 +93,7 @@ def write_results(res: dict, path: pathlib.Path, report: Callable[[dict], str],
     --json, and returns `res` with its "json" path and "environment" (`environment_info()`,
     this process's; shared by every `run` job).
 
-    With the run's `plan` (`rbmtransfer.experiments.checkpoint`), the file also holds the
+    With the run's `plan` (`rbmtransfer.jobs.checkpoint`), the file also holds the
     per-seed results and replaces the run's partial file; either way it is written to a
     temporary file and renamed, so a previous result is replaced only by a complete one.
 

@@ -1,12 +1,12 @@
 """Paper Figures 3 and 4 as CLI jobs: IP -> CP and MC -> CP transfer with LSPI, and controls.
 
 `rbmtransfer run ip-cp|mc-cp` runs, for every seed, the offline experiment
-(`rbmtransfer.experiments.offline`: mappings, transferred sets per method, LSPI on each,
+(`rbmtransfer.jobs.offline`: mappings, transferred sets per method, LSPI on each,
 transition fidelity) and then online LSPI in the real target task from the first
 `online_init` FTrRBM-transferred samples versus from nothing
-(`rbmtransfer.experiments.online`): learning curves of control steps against real target
+(`rbmtransfer.jobs.online`): learning curves of control steps against real target
 samples used, the wall time per round, and Taylor & Stone's transfer metrics on them. Sizes
-are in `rbmtransfer.experiments.preset`; this module sweeps the seeds, summarises them into
+are in `rbmtransfer.jobs.preset`; this module sweeps the seeds, summarises them into
 the JSON report and draws the plots.
 """
 from __future__ import annotations
@@ -22,8 +22,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from rbmtransfer import _runtime, io, metrics, sweep
-from rbmtransfer.experiments import aligned, checkpoint
-from rbmtransfer.experiments.offline import (
+from rbmtransfer.jobs import aligned, checkpoint
+from rbmtransfer.jobs.offline import (
     Mappings,
     OfflineResult,
     control_steps,
@@ -37,8 +37,8 @@ from rbmtransfer.experiments.offline import (
     source_policy,
     transfer_sets,
 )
-from rbmtransfer.experiments.online import online_seed
-from rbmtransfer.experiments.preset import (
+from rbmtransfer.jobs.online import online_seed
+from rbmtransfer.jobs.preset import (
     METHODS,
     PAPER,
     Preset,
@@ -47,9 +47,9 @@ from rbmtransfer.experiments.preset import (
     make_setup,
     preset,
 )
-from rbmtransfer.experiments.progress import ChunkClock, heartbeat
-from rbmtransfer.experiments.progress import bar as progress_bar
-from rbmtransfer.experiments.report import clean, fmt, read_reference, stat, write_results
+from rbmtransfer.jobs.progress import ChunkClock, heartbeat
+from rbmtransfer.jobs.progress import bar as progress_bar
+from rbmtransfer.jobs.report import clean, fmt, read_reference, stat, write_results
 from rbmtransfer.rl.online import OnlineLSPIResult
 
 # Re-exported: the experiment's pieces stay reachable from the job module.
@@ -587,7 +587,7 @@ def ip_cp_job(args: argparse.Namespace) -> dict:
     (`rbmtransfer.environment_info()` of the run that wrote the file; `earlier_environments`
     lists the resumed runs' where they differ); `config`, `chunk`, `partial` (false),
     `dtypes` and `per_seed` (seed -> the raw per-seed results, what `--resume` reads;
-    `rbmtransfer.experiments.checkpoint`).
+    `rbmtransfer.jobs.checkpoint`).
     """
     return job("ip_cp", args)
 

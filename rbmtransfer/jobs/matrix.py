@@ -47,10 +47,10 @@ from rbmtransfer import sweep, tasks, transfer
 from rbmtransfer.align import guard as _guard
 from rbmtransfer.align.search import SearchSettings, search_mapping
 from rbmtransfer.baselines.hand_coded import hand_coded_mapping
-from rbmtransfer.experiments import checkpoint
-from rbmtransfer.experiments.progress import ChunkClock, heartbeat
-from rbmtransfer.experiments.report import fmt, read_reference, stat, write_results
-from rbmtransfer.experiments.validate import LP_CONFIG, LP_MAX_LEN
+from rbmtransfer.jobs import checkpoint
+from rbmtransfer.jobs.progress import ChunkClock, heartbeat
+from rbmtransfer.jobs.report import fmt, read_reference, stat, write_results
+from rbmtransfer.jobs.validate import LP_CONFIG, LP_MAX_LEN
 from rbmtransfer.rl import sarsa
 from rbmtransfer.rl.basis import cartpole_basis, lp_pendulum_basis
 from rbmtransfer.rl.evaluation import evaluate
@@ -615,7 +615,7 @@ def matrix_job(args: argparse.Namespace) -> dict:
     `seeds` of its per-seed values); `goals`; `first_seed` and `seeds`;
     `development` (the pairs and seeds the guard was tuned on); `n_seeds`; `preset`;
     `wall_s` (per pair and total); `environment`; `plots`. Each pair's own
-    `matrix_<pair>.json` holds its per-seed raw results (`rbmtransfer.experiments.checkpoint`).
+    `matrix_<pair>.json` holds its per-seed raw results (`rbmtransfer.jobs.checkpoint`).
     """
     pairs = check_pairs(getattr(args, "pairs", None))
     if args.seeds is not None and args.seeds < 2:
