@@ -1,6 +1,7 @@
 """`rbmtransfer run matrix`: its pairs, its smoke run, its resume, its goals and its errors."""
 import argparse
 import contextlib
+import importlib.util
 import io
 import json
 import shutil
@@ -117,8 +118,8 @@ def test_pairs_given_to_another_job_is_an_error(capsys):
 
 
 def test_without_gymnax_the_default_pairs_leave_the_gymnax_pair_out(monkeypatch):
-    real = matrix.importlib.util.find_spec
-    monkeypatch.setattr(matrix.importlib.util, "find_spec",
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
                         lambda name: None if name == "gymnax" else real(name))
     assert matrix.check_pairs(None) == tuple(p for p in matrix.PAIRS if p != "ip-gxcp")
     assert matrix.missing_package("ip-gxcp") == "gymnax"

@@ -106,16 +106,11 @@ def test_bad_chunk_exits_2_naming_the_option(capsys, argv, bad):
 
 def test_default_chunks_come_from_the_memory_budget():
     from rbmtransfer import sweep
-    from rbmtransfer.jobs import figures, robustness
+    from rbmtransfer.jobs import figures, job, robustness
 
-    for name in ("ip_cp", "mc_cp"):
-        c = figures.default_chunk(name)
-        assert c >= 1
-        peak = figures.FIXED_BYTES + c * figures.SEED_BYTES[name]
-        assert peak <= 0.5 * sweep.physical_memory_bytes() or c == 1
-    for source in ("ip", "mc"):
-        c = robustness.default_chunk(source)
-        peak = robustness.FIXED_BYTES + c * robustness.SEED_BYTES[source]
+    for seed_bytes in (*figures.SEED_BYTES.values(), *robustness.SEED_BYTES.values()):
+        c = job.default_chunk(seed_bytes)
+        peak = job.FIXED_BYTES + c * seed_bytes
         assert c >= 1 and (peak <= 0.5 * sweep.physical_memory_bytes() or c == 1)
 
 

@@ -1,12 +1,9 @@
-"""The paper's experiments as CLI jobs (`rbmtransfer run ...`).
+"""The `rbmtransfer run` and `validate` jobs: the paper's experiments and the transfer matrix.
 
-- `ip_cp_job`, `mc_cp_job` (`rbmtransfer.jobs.figures`): paper Figures 3 and 4,
-  Inverted Pendulum -> Cart-Pole and Mountain Car -> Cart-Pole, with their controls; their
-  sizes in `preset`, the per-seed code in `offline` and `online`.
-- `robustness_job` (`rbmtransfer.jobs.robustness`): Figures 5 and 6.
-- `matrix_job` (`rbmtransfer.jobs.matrix`): the guarded search on every built-in pair.
-- `report`: the summary statistics and JSON writing the jobs share.
-- `checkpoint`: the jobs' per-seed partial results after every chunk and `--resume`.
+Each `run` job is a `job.JobSpec` run by `job.run_job` (planning, chunks, resume, progress,
+records, summary, plots, writing): `ip_cp_job`, `mc_cp_job` (`figures`: paper Figures 3
+and 4), `robustness_job` (`robustness`: Figures 5 and 6), `matrix_job` (`matrix`: the guarded
+search on every built-in pair). `validate` holds the solvers' external checks.
 """
 from rbmtransfer.jobs.figures import ip_cp_job, mc_cp_job
 from rbmtransfer.jobs.matrix import matrix_job

@@ -32,7 +32,7 @@ PAPER = {
 }
 
 
-class Preset(NamedTuple):
+class FigurePreset(NamedTuple):
     """Sizes of one experiment (hashable, static under jit).
 
     Attributes:
@@ -90,16 +90,16 @@ _SMALL = dict(n_source_random=300, n_target_random=200, n_hidden=16, n_factors=8
               threshold=90.0, sarsa_episodes=3, sarsa_episode_steps=100)
 
 
-def preset(experiment: str, small: bool = False) -> Preset:
+def preset(experiment: str, small: bool = False) -> FigurePreset:
     """The paper's sizes for "ip_cp" / "mc_cp" (or tiny ones for smoke tests).
 
     >>> preset("mc_cp").n_hidden, preset("ip_cp", small=True).sizes
     (120, (100, 200))
     """
     if experiment == "ip_cp":
-        p = Preset("ip_cp", "pendulum", 3000, 2000, 80, 25)
+        p = FigurePreset("ip_cp", "pendulum", 3000, 2000, 80, 25)
     elif experiment == "mc_cp":
-        p = Preset("mc_cp", "mountain_car", 4000, 2000, 120, 33, hand_coded=False)
+        p = FigurePreset("mc_cp", "mountain_car", 4000, 2000, 120, 33, hand_coded=False)
     else:
         raise ValueError(f"unknown experiment {experiment!r}; expected 'ip_cp' or 'mc_cp'")
     return p._replace(**_SMALL) if small else p
@@ -107,7 +107,7 @@ def preset(experiment: str, small: bool = False) -> Preset:
 
 class Setup(NamedTuple):
     """The static objects of one experiment: tasks, mappings, basis, solver settings."""
-    preset: Preset
+    preset: FigurePreset
     source: Any
     source_params: Any
     target: Any
@@ -121,7 +121,7 @@ class Setup(NamedTuple):
     align: AlignSetup
 
 
-def make_setup(p: Preset) -> Setup:
+def make_setup(p: FigurePreset) -> Setup:
     """Builds the tasks, mappings and solver settings of a preset (host side, once)."""
     source, source_params = tasks.make(p.source)
     target, target_params = tasks.make("cartpole")
@@ -144,7 +144,7 @@ def make_setup(p: Preset) -> Setup:
 _SETUPS: dict = {}
 
 
-def cached_setup(p: Preset) -> Setup:
+def cached_setup(p: FigurePreset) -> Setup:
     """`make_setup(p)`, built once per preset (its functions key the compile caches)."""
     if p not in _SETUPS:
         _SETUPS[p] = make_setup(p)

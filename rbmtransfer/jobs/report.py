@@ -13,10 +13,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import pathlib
 import sys
+import time
 from typing import Callable
 
+import jax
 import numpy as np
 
 from rbmtransfer import compare, sweep
@@ -55,6 +58,22 @@ def fmt(mean, ci95) -> str:
     if mean is None:
         return "-"
     return f"{mean:.1f}" + ("" if ci95 is None else f"+-{ci95:.1f}")
+
+
+def rounded_wall(wall_s: dict) -> dict:
+    """A result's `wall_s`: every time in seconds, to the millisecond.
+
+    >>> rounded_wall({"total": 1.23456})
+    {'total': 1.235}
+    """
+    return {k: round(float(v), 3) for k, v in wall_s.items()}
+
+
+def machine(load: dict) -> dict:
+    """A result's `machine`: the JAX devices, the CPU count, `load` (the job's load-average
+    entry) and the time (UTC) at the end of the run."""
+    return {"devices": [str(d) for d in jax.devices()], "cpu_count": os.cpu_count(), **load,
+            "utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
 
 
 def read_reference(args: argparse.Namespace, experiment: str) -> dict | None:

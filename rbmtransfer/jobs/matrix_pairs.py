@@ -1,0 +1,200 @@
+"""The transfer matrix's pairs of tasks: sources, targets, sizes (`MatrixPreset`) and each
+pair's static objects (`make_pair_setup`)."""
+from __future__ import annotations
+
+import importlib.util
+from typing import Any, Callable, NamedTuple
+
+from rbmtransfer import tasks
+from rbmtransfer.align import guard as _guard
+from rbmtransfer.align.search import SearchSettings, search_mapping
+from rbmtransfer.baselines.hand_coded import hand_coded_mapping
+from rbmtransfer.jobs.validate import LP_CONFIG
+from rbmtransfer.rl.basis import cartpole_basis, lp_pendulum_basis
+from rbmtransfer.rl.lspi import LSPIConfig
+
+__all__ = ["DEVELOPMENT", "PAIRS", "ROWS", "SMALL", "SOURCES", "TARGETS", "MatrixPreset",
+           "PairSetup", "SourceSpec", "TargetSpec", "check_pairs", "learner", "make_pair_setup",
+           "missing_package", "scaled"]
+
+ROWS = ("random", "guarded", "unguarded", "search_plus_target", "hand_coded")
+
+
+class SourceSpec(NamedTuple):
+    """A source task and how its near-optimal policy is learnt.
+
+    Attributes:
+        task: `tasks.make` name; preset "paper".
+        policy: "sarsa" (`rl.sarsa.source_policy`, validated by `rbmtransfer validate sarsa`)
+          or "lspi_random" (LSPI on `lspi_episodes` random episodes, the setting validated by
+          `rbmtransfer validate lspi`: about 2850 balancing steps at 1000 episodes).
+        n_random: random source triplets the search learns from.
+    """
+    task: str
+    policy: str
+    n_random: int
+    lspi_episodes: int = 1000
+
+
+class TargetSpec(NamedTuple):
+    """A target task and its validated learner.
+
+    Attributes:
+        label: the name in pair names and reports.
+        make: `make() -> (task, params)` (host side, once).
+        learner: "cartpole" (Cart-Pole's RBF basis, ridge 1e-3, Cholesky, as in `run ip-cp`)
+          or "lp" (`validate.LP_CONFIG`: the L&P basis, ridge 1e-8, QR; the default ridge
+          leaves 1500 random samples near 50 steps).
+        n_samples: samples per row (transferred or random).
+        n_random: random target triplets the search and the guard learn from.
+        num_envs: environments the random target samples are drawn from (L&P: 16, since
+          256 environments of a few steps each stop before the pendulum falls).
+        needs: an optional package the target needs (None: none).
+        bimodal: its runs end at the cap or within a few steps (L&P), so a mean hides what
+          matters: the reports give the success rate (seeds at the cap) beside it.
+    """
+    label: str
+    make: Callable[[], tuple]
+    learner: str
+    n_samples: int
+    n_random: int
+    num_envs: int
+    needs: str | None = None
+    bimodal: bool = False
+
+
+def _gymnax_cartpole():
+    try:
+        import gymnax
+    except ImportError as err:
+        raise ValueError("the pair needs gymnax (pip install 'rbmtransfer[gymnax]'); "
+                         "choose other pairs with --pairs") from err
+    env, env_params = gymnax.make("CartPole-v1")
+    return tasks.from_gymnax(env, env_params, action_values=[-10.0, 10.0])
+
+
+SOURCES = {
+    "ip": SourceSpec("pendulum", "sarsa", 3000),
+    "mc": SourceSpec("mountain_car", "sarsa", 4000),
+    "lp": SourceSpec("lp_pendulum", "lspi_random", 3000),
+}
+TARGETS = {
+    "cp": TargetSpec("cp", lambda: tasks.make("cartpole"), "cartpole", 5000, 2000, 256),
+    "cpgym": TargetSpec("cpgym", lambda: tasks.make("cartpole", "gymnasium"), "cartpole",
+                        5000, 2000, 256),
+    "gxcp": TargetSpec("gxcp", _gymnax_cartpole, "cartpole", 5000, 2000, 256, "gymnax"),
+    "lp": TargetSpec("lp", lambda: tasks.make("lp_pendulum"), "lp", 1500, 1500, 16,
+                     bimodal=True),
+}
+# pair -> (source, target, hand-coded action sign or None). The hand-coded map copies the
+# angle and angular velocity and sets the cart at rest; its sign maps an action to the one
+# with the same effect on the pole (a pendulum torque raises theta_ddot, an L&P or Cart-Pole
+# force lowers it; `baselines.hand_coded`).
+PAIRS = {
+    "ip-cp": ("ip", "cp", -1.0),
+    "mc-cp": ("mc", "cp", None),
+    "lp-cp": ("lp", "cp", 1.0),
+    "ip-cpgym": ("ip", "cpgym", -1.0),
+    "lp-cpgym": ("lp", "cpgym", 1.0),
+    "ip-gxcp": ("ip", "gxcp", -1.0),
+    "ip-lp": ("ip", "lp", None),
+    "mc-lp": ("mc", "lp", None),
+}
+# The pairs and seeds the guard's settings were chosen on (experiments/dev_guard.py).
+DEVELOPMENT = {"pairs": ("ip-cp", "lp-cp", "ip-lp"), "seeds": (500, 501, 502)}
+
+
+class MatrixPreset(NamedTuple):
+    """Sizes of the matrix (hashable, static under jit); `small` shrinks them for a smoke run.
+
+    Attributes:
+        n_eval_starts: real target starts each greedy policy is evaluated from.
+        cap: evaluation step cap.
+        lspi_max_iterations: the Cart-Pole learner's LSPI iteration cap (the `run ip-cp`
+          experiments'); the L&P learner keeps its validated 20 (`validate.LP_CONFIG`)
+          below it.
+        scale: sample counts are multiplied by it (1 for the real run).
+        sarsa_episodes: SARSA episodes (None: the validated default).
+    """
+    n_eval_starts: int = 10
+    cap: int = 3000
+    lspi_max_iterations: int = 40
+    scale: float = 1.0
+    sarsa_episodes: int | None = None
+
+
+def scaled(n: int, p: MatrixPreset, least: int = 40) -> int:
+    """A sample count at the preset's scale (at least `least`)."""
+    return max(int(round(n * p.scale)), least)
+
+
+SMALL = MatrixPreset(n_eval_starts=2, cap=100, lspi_max_iterations=4, scale=0.08, sarsa_episodes=3)
+
+
+def missing_package(pair: str) -> str | None:
+    """The package a pair needs and this environment lacks (None: it can run)."""
+    needs = TARGETS[PAIRS[pair][1]].needs
+    return needs if needs and importlib.util.find_spec(needs) is None else None
+
+
+def check_pairs(pairs) -> tuple[str, ...]:
+    """The asked pairs (None: every pair whose packages are installed), in `PAIRS` order; an
+    unknown one names the valid ones."""
+    if pairs is None:
+        return tuple(p for p in PAIRS if missing_package(p) is None)
+    asked = [p.strip() for p in (pairs.split(",") if isinstance(pairs, str) else pairs)]
+    unknown = [p for p in asked if p not in PAIRS]
+    if unknown or not asked:
+        raise ValueError(f"--pairs: unknown pair(s) {unknown or asked}; valid pairs: "
+                         f"{', '.join(PAIRS)}")
+    return tuple(p for p in PAIRS if p in asked)
+
+
+class PairSetup(NamedTuple):
+    """The static objects of one pair (host side, once; keys the compile cache)."""
+    pair: str
+    preset: MatrixPreset
+    source_spec: SourceSpec
+    target_spec: TargetSpec
+    source: Any
+    source_params: Any
+    target: Any
+    target_params: Any
+    basis: Any
+    lspi_config: LSPIConfig
+    guarded: _guard.GuardedMapping
+    unguarded: Any
+    search: Any
+    hand_coded: Any
+    rows: tuple
+
+    def size(self, n: int) -> int:
+        return scaled(n, self.preset)
+
+
+def learner(kind: str, p: MatrixPreset) -> tuple[Any, LSPIConfig]:
+    """(basis, config) of a validated learner, its iterations capped by the preset."""
+    if kind == "lp":
+        cap = min(LP_CONFIG.max_iterations, p.lspi_max_iterations)
+        return lp_pendulum_basis(), LP_CONFIG._replace(max_iterations=cap)
+    return cartpole_basis(), LSPIConfig(gamma=0.95, max_iterations=p.lspi_max_iterations,
+                                        solver="cholesky")
+
+
+def make_pair_setup(pair: str, p: MatrixPreset = MatrixPreset()) -> PairSetup:
+    """Builds a pair's tasks, learner and mappings (host side)."""
+    s_name, t_name, sign = PAIRS[pair]
+    sspec, tspec = SOURCES[s_name], TARGETS[t_name]
+    source, sp = tasks.make(sspec.task)
+    target, tp = tspec.make()
+    basis, config = learner(tspec.learner, p)
+    search = search_mapping(source, sp, target, tp, SearchSettings())
+    unguarded = search_mapping(source, sp, target, tp, SearchSettings(fallback="off"),
+                               name="unguarded")
+    # The guard solves on at most n_solve rows of a set (fewer when the set is smaller).
+    guarded = _guard.guarded_mapping(search, target, tp, _guard.GuardLearner(basis, config),
+                                     _guard.GuardSettings())
+    hand = None if sign is None else hand_coded_mapping(action_sign=sign)
+    rows = tuple(r for r in ROWS if r != "hand_coded" or hand is not None)
+    return PairSetup(pair, p, sspec, tspec, source, sp, target, tp, basis, config, guarded,
+                     unguarded, search, hand, rows)
