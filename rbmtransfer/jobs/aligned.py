@@ -1,37 +1,5 @@
-"""The learned-correspondence rows of the experiments (`rbmtransfer.align`) and their controls.
-
-For one seed, from the same random source and target triplets the RBMs learn from and the
-same greedy source triplets they transfer:
-
-- `search`: `search_mapping` (reward-aware, `s'` mapped from the source and completed by the
-  target model where unmapped; when it is no better than its null it falls back to random
-  episodes in the target model);
-- `search_model`: the same search, `s'` from the target model;
-- `search_filtered`: `search`'s samples without those the target model, inside its data
-  box, cannot explain (normalised residual above 1: an error as large as a typical change);
-- `master`: MASTER's own form, scale 1, dynamics error alone;
-- `refined`: `refined_mapping` from the search's best candidates;
-- `ftrrbm_paired`: the paper's FTrRBM trained on the search's proposed pairs;
-- `search_plus_target`: the real target triplets the mapping used, then `search`'s
-  transferred samples (at a count `n`: the `n_target_random` real ones and `n -
-  n_target_random` transferred ones; below `n_target_random`, real ones only);
-
-and the controls that would expose a fake gain:
-
-- `search_shuffled_source`: the fitted search applied to column-shuffled greedy triplets;
-- `search_no_dynamics`: the search fitted on source triplets whose `s'` is permuted across
-  rows (no dynamics left to match), applied to the greedy triplets;
-- `search_random_candidate`: a uniformly random member of the candidate family (slots,
-  signs and actions uniform, each scale uniform on the coarse grid, steps uniform);
-- `model_only`: random target `(s, a)` with `s'` from the same target model, the
-  augmentation a model alone gives without any mapping.
-
-Every mapping is built once (`make_align_setup`) from one `SearchSettings`, one
-`RefineSettings` and one target model, and the fits and the transfers read those same
-objects. Every set is labelled with Cart-Pole's own reward and termination functions. The search is
-also run without its reward agreement (dynamics error alone): what it chooses, and whether
-it passes its null, is recorded per seed (`AlignDiagnostics`), not solved by LSPI.
-"""
+"""The learned-correspondence rows of the experiments (`rbmtransfer.align`) and their
+controls, for one seed (`aligned_sets`)."""
 from __future__ import annotations
 
 from typing import Any, NamedTuple
@@ -59,7 +27,7 @@ METHODS = ("search", "search_model", "search_filtered", "master",
 CONTROLS = ("search_shuffled_source", "search_no_dynamics", "search_random_candidate",
             "model_only")
 
-# A filtered sample's normalised residual bound (see the module docstring).
+# A filtered sample's normalised residual bound (see `aligned_sets`).
 MAX_RESIDUAL = 1.0
 
 
@@ -152,7 +120,7 @@ def residuals(model: DynamicsModel, state, triplets: Array,
 
 def random_candidate(key: Array, family: _search.Correspondence,
                      coarse: tuple) -> _search.Correspondence:
-    """A uniformly random member of the candidate family (see the module docstring)."""
+    """A uniformly random member of the candidate family (see `aligned_sets`)."""
     k_d, k_s, k_k = jax.random.split(key, 3)
     i = jax.random.randint(k_d, (), 0, family.slots.shape[0])
     c = jax.tree.map(lambda x: jnp.asarray(x)[i], family)
@@ -277,6 +245,39 @@ def aligned_sets(key: Array, setup, aset: AlignSetup, src: Array, tgt: Array,
                  greedy_tr: Array, n: int) -> tuple[dict, dict, AlignDiagnostics]:
     """The seed's sample sets of `METHODS` (Transitions [n]), their valid-row masks and the
     diagnostics.
+
+    For one seed, from the same random source and target triplets the RBMs learn from and the
+    same greedy source triplets they transfer:
+
+    - `search`: `search_mapping` (reward-aware, `s'` mapped from the source and completed by the
+      target model where unmapped; when it is no better than its null it falls back to random
+      episodes in the target model);
+    - `search_model`: the same search, `s'` from the target model;
+    - `search_filtered`: `search`'s samples without those the target model, inside its data
+      box, cannot explain (normalised residual above 1: an error as large as a typical change);
+    - `master`: MASTER's own form, scale 1, dynamics error alone;
+    - `refined`: `refined_mapping` from the search's best candidates;
+    - `ftrrbm_paired`: the paper's FTrRBM trained on the search's proposed pairs;
+    - `search_plus_target`: the real target triplets the mapping used, then `search`'s
+      transferred samples (at a count `n`: the `n_target_random` real ones and `n -
+      n_target_random` transferred ones; below `n_target_random`, real ones only);
+
+    and the controls that would expose a fake gain:
+
+    - `search_shuffled_source`: the fitted search applied to column-shuffled greedy triplets;
+    - `search_no_dynamics`: the search fitted on source triplets whose `s'` is permuted across
+      rows (no dynamics left to match), applied to the greedy triplets;
+    - `search_random_candidate`: a uniformly random member of the candidate family (slots,
+      signs and actions uniform, each scale uniform on the coarse grid, steps uniform);
+    - `model_only`: random target `(s, a)` with `s'` from the same target model, the
+      augmentation a model alone gives without any mapping.
+
+    Every mapping is built once (`make_align_setup`) from one `SearchSettings`, one
+    `RefineSettings` and one target model, and the fits and the transfers read those same
+    objects. Every set is labelled with Cart-Pole's own reward and termination functions.
+    The search is also run without its reward agreement (dynamics error alone): what it
+    chooses, and whether it passes its null, is recorded per seed (`AlignDiagnostics`), not
+    solved by LSPI.
 
     Args:
         key: PRNG key.

@@ -1,46 +1,5 @@
-"""The offline experiment of paper Figures 3 and 4 for one seed (jittable, vmappable).
-
-For every seed (one jittable function of the key, `offline_seed`, vmapped over seeds by
-`rbmtransfer.sweep.run`; sizes from `rbmtransfer.jobs.preset`):
-
-1. random source and target triplets (IP->CP: 3000 / 2000; MC->CP: 4000 / 2000);
-2. the FTrRBM mapping (IP->CP: 80 hidden, 25 factors; MC->CP: 120 / 33) and the full TrRBM
-   (same hidden size) learnt from them;
-3. a near-optimal source policy by SARSA and `n_transfer` (10000) source transitions sampled
-   greedily with it;
-4. one padded set of `n_transfer` target transitions per method:
-
-   - `ftrrbm`: the greedy source samples through the FTrRBM (the paper's method);
-   - `random`: random Cart-Pole transitions (no transfer, the paper's baseline);
-   - `hand_coded`: the greedy source samples through the hand-coded mapping
-     (`rbmtransfer.baselines.hand_coded`; IP->CP only: there is no meaningful hand mapping
-     from Mountain Car to Cart-Pole, so MC->CP reports it as not applicable);
-   - `ftrrbm_random_source`: random source samples (not near-optimal) through the FTrRBM:
-     does the source policy's knowledge matter?
-   - `ftrrbm_shuffled_source`: the greedy source samples with every column permuted
-     independently across samples (`transfer.shuffle_columns`), through the FTrRBM: each
-     source dimension keeps its marginal distribution but the joint structure (which action
-     the policy takes in which state, which next state follows) is destroyed. If the mapping
-     carried no information from its source layer this control would match `ftrrbm`.
-     (Shuffling the source rows while the mapping is learnt would be a no-op: parallel CD
-     already re-pairs source and target samples at random every epoch.)
-   - `trrbm`: the greedy source samples through the full (unfactored) TrRBM;
-
-   all labelled with Cart-Pole's own reward and termination functions, rows in random order;
-5. LSPI on the first {1000, 2000, 5000, 8000, 10000} rows of every set (`solve_sets`: each
-   count on its own slice, seed by seed), from zero weights; iterations to converge and the
-   control steps of the greedy policy (mean balancing steps over `n_eval_starts` Cart-Pole
-   reset states, 3000-step cap; the same start states for every method of a seed);
-6. transition fidelity of every set (diagnostic, never used for learning).
-
-`offline_seed` also returns the first `online_init` FTrRBM-transferred samples: the start of
-the online learner (`rbmtransfer.jobs.online`).
-
-`offline_seed` is three stages: `fit_stage` (steps 1-2; `data_stage` with loaded mappings),
-`sets_stage` (3-4) and `results_stage` (5-6). The jobs jit each stage on its own, so that a
-`--load` run, a resumed run and the tests reuse the compiled stages they share with the
-job; the results are the same as under one jit (the README gives the check).
-"""
+"""The offline experiment of paper Figures 3 and 4 for one seed (`offline_seed`, jittable,
+vmappable) and its three stages: the mappings, the sample sets, the LSPI solves."""
 from __future__ import annotations
 
 from typing import Any, NamedTuple
@@ -330,8 +289,49 @@ def results_stage(key: Array, setup: Setup, histories: tuple, stage: SetsStage
 def offline_seed(key: Array, setup: Setup, maps: Mappings | None = None) -> tuple:
     """The offline experiment for one seed (Figures 3/4 and the controls); jittable.
 
+    For every seed (one jittable function of the key, `offline_seed`, vmapped over seeds by
+    `rbmtransfer.sweep.run`; sizes from `rbmtransfer.jobs.preset`):
+
+    1. random source and target triplets (IP->CP: 3000 / 2000; MC->CP: 4000 / 2000);
+    2. the FTrRBM mapping (IP->CP: 80 hidden, 25 factors; MC->CP: 120 / 33) and the full TrRBM
+       (same hidden size) learnt from them;
+    3. a near-optimal source policy by SARSA and `n_transfer` (10000) source transitions sampled
+       greedily with it;
+    4. one padded set of `n_transfer` target transitions per method:
+
+       - `ftrrbm`: the greedy source samples through the FTrRBM (the paper's method);
+       - `random`: random Cart-Pole transitions (no transfer, the paper's baseline);
+       - `hand_coded`: the greedy source samples through the hand-coded mapping
+         (`rbmtransfer.baselines.hand_coded`; IP->CP only: there is no meaningful hand mapping
+         from Mountain Car to Cart-Pole, so MC->CP reports it as not applicable);
+       - `ftrrbm_random_source`: random source samples (not near-optimal) through the FTrRBM:
+         does the source policy's knowledge matter?
+       - `ftrrbm_shuffled_source`: the greedy source samples with every column permuted
+         independently across samples (`transfer.shuffle_columns`), through the FTrRBM: each
+         source dimension keeps its marginal distribution but the joint structure (which action
+         the policy takes in which state, which next state follows) is destroyed. If the mapping
+         carried no information from its source layer this control would match `ftrrbm`.
+         (Shuffling the source rows while the mapping is learnt would be a no-op: parallel CD
+         already re-pairs source and target samples at random every epoch.)
+       - `trrbm`: the greedy source samples through the full (unfactored) TrRBM;
+
+       all labelled with Cart-Pole's own reward and termination functions, rows in random order;
+    5. LSPI on the first {1000, 2000, 5000, 8000, 10000} rows of every set (`solve_sets`: each
+       count on its own slice, seed by seed), from zero weights; iterations to converge and the
+       control steps of the greedy policy (mean balancing steps over `n_eval_starts` Cart-Pole
+       reset states, 3000-step cap; the same start states for every method of a seed);
+    6. transition fidelity of every set (diagnostic, never used for learning).
+
+    `offline_seed` also returns the first `online_init` FTrRBM-transferred samples: the start of
+    the online learner (`rbmtransfer.jobs.online`).
+
+    `offline_seed` is three stages: `fit_stage` (steps 1-2; `data_stage` with loaded mappings),
+    `sets_stage` (3-4) and `results_stage` (5-6). The jobs jit each stage on its own, so that a
+    `--load` run, a resumed run and the tests reuse the compiled stages they share with the
+    job; the results are the same as under one jit (the README gives the check).
+
     The three stages (`fit_stage` or `data_stage`, `sets_stage`, `results_stage`) in one
-    function; the jobs jit each stage on its own (`rbmtransfer.jobs.figures.run`),
+    function; the jobs jit each stage on its own (`rbmtransfer.jobs.figures_sweep.run`),
     with the same results.
 
     Args:

@@ -1,27 +1,6 @@
-"""External checks of the RL solvers: `rbmtransfer validate lspi` and `validate sarsa`.
-
-`lspi_job` reproduces Lagoudakis & Parr's (JMLR 2003, section 9.2) inverted-pendulum study:
-training sets of {50, 100, 200, 400, 700, 1000} random-action episodes (the largest set is
-drawn once per repetition, padded to 50 steps per episode, and the smaller sets are masks over
-it, so one compile serves every size), one LSPI solve per set (the paper's basis: a constant
-and 9 RBFs per action), each greedy policy evaluated from 100 starts near upright with a
-3000-step cap; all repetitions and sizes run as one vmapped jit. Published: about 2850 mean
-balancing steps at 1000 episodes. The ridge here is 1e-8 (not the library default 1e-3):
-this task's Q-values differ between actions only by a few thousandths along nearly collinear
-RBF directions, and a ridge of 1e-6 or more visibly biases the policies (measured: mean
-~2400 at 1000 episodes with 1e-6), whereas Cart-Pole with the experiments' basis prefers
-1e-4..1e-3. At this ridge the normal equations lose the small eigenvalues in float32, so
-the study uses `solver="qr"` (measured to match float64 LSPI run by run at ridge 1e-7).
-
-`sarsa_job` trains the paper's two source policies with the validated defaults of
-`rbmtransfer.rl.sarsa.SOURCE_SETUPS` over several seeds and evaluates their greedy policies:
-the pendulum's fraction of steps with |theta| < pi/12 over 1000-step episodes from the task's
-random starts (target >= 0.95), and Mountain Car's mean steps to the goal from the standard
-starts (target <= 150).
-
-Both write their result JSON with `_write`, which adds the process's `environment`
-(`rbmtransfer.environment_info`).
-"""
+"""External checks of the RL solvers: `rbmtransfer validate lspi` (Lagoudakis & Parr's
+inverted-pendulum study) and `validate sarsa` (the paper's two source policies). Both write
+their result JSON with `_write`, which adds the process's `environment`."""
 from __future__ import annotations
 
 import json
@@ -161,7 +140,21 @@ def _run_stage(args, name: str, default_seeds: int, run, stage: str) -> tuple[di
 
 
 def lspi_job(args) -> dict:
-    """CLI: `rbmtransfer validate lspi [--seeds N] [--out DIR] [--json]`."""
+    """CLI: `rbmtransfer validate lspi [--seeds N] [--out DIR] [--json]`.
+
+    Reproduces Lagoudakis & Parr's (JMLR 2003, section 9.2) inverted-pendulum study:
+    training sets of {50, 100, 200, 400, 700, 1000} random-action episodes (the largest set is
+    drawn once per repetition, padded to 50 steps per episode, and the smaller sets are masks over
+    it, so one compile serves every size), one LSPI solve per set (the paper's basis: a constant
+    and 9 RBFs per action), each greedy policy evaluated from 100 starts near upright with a
+    3000-step cap; all repetitions and sizes run as one vmapped jit. Published: about 2850 mean
+    balancing steps at 1000 episodes. The ridge here is 1e-8 (not the library default 1e-3):
+    this task's Q-values differ between actions only by a few thousandths along nearly collinear
+    RBF directions, and a ridge of 1e-6 or more visibly biases the policies (measured: mean
+    ~2400 at 1000 episodes with 1e-6), whereas Cart-Pole with the experiments' basis prefers
+    1e-4..1e-3. At this ridge the normal equations lose the small eigenvalues in float32, so
+    the study uses `solver="qr"` (measured to match float64 LSPI run by run at ridge 1e-7).
+    """
     res, out = _run_stage(args, "lspi", 20, run_lspi,
                           "L&P pendulum, {} repetitions (compiles first)")
     png = os.path.join(out, "validate_lspi.png")
@@ -231,7 +224,14 @@ def run_sarsa(seeds: int = 8, n_starts: int = 100, seed: int = 0) -> dict:
 
 
 def sarsa_job(args) -> dict:
-    """CLI: `rbmtransfer validate sarsa [--seeds N] [--json]`."""
+    """CLI: `rbmtransfer validate sarsa [--seeds N] [--json]`.
+
+    Trains the paper's two source policies with the validated defaults of
+    `rbmtransfer.rl.sarsa.SOURCE_SETUPS` over several seeds and evaluates their greedy policies:
+    the pendulum's fraction of steps with |theta| < pi/12 over 1000-step episodes from the task's
+    random starts (target >= 0.95), and Mountain Car's mean steps to the goal from the standard
+    starts (target <= 150).
+    """
     res, out = _run_stage(args, "sarsa", 8, run_sarsa, "pendulum and mountain car, {} seeds each")
     _write(res, out, "validate_sarsa")
     if not (args.quiet or args.json):
