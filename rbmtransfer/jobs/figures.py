@@ -60,7 +60,7 @@ class _FiguresJob:
 
     def __init__(self, experiment: str):
         self.experiment = experiment
-        self.maps = self.new_maps = self.config = None
+        self.maps = self.new_maps = self.maps_config = None
 
     def spec(self) -> JobSpec:
         return JobSpec(name=self.experiment, command=self.experiment.replace("_", "-"),
@@ -68,6 +68,7 @@ class _FiguresJob:
                        seed_bytes=SEED_BYTES[self.experiment], finish=self.finish)
 
     def sweeps(self, a: JobArgs) -> list[Sweep]:
+        """The job's one sweep, once `--save` is checked."""
         self.a, self.p = a, preset(self.experiment, small=a.small)
         if a.save and os.path.exists(a.save):
             raise ValueError(f"--save {a.save!r} already exists; choose a new path")
@@ -80,25 +81,27 @@ class _FiguresJob:
                   "preset": {k: (list(v) if isinstance(v, tuple) else v)
                              for k, v in self.p._asdict().items()}}
         return [Sweep(name=self.experiment, desc=self.p.experiment, config=config,
-                      run=self.run, like=RESULT_LIKE, summarise=self.summary,
+                      run=self.run_seeds, like=RESULT_LIKE, summarise=self.summary,
                       start=self.start)]
 
     def start(self, plan) -> None:
         """The mappings' file config for the planned seeds; `--load`'s mappings, checked."""
         p = self.p
-        self.config = {"experiment": self.experiment, "small": self.a.small,
+        self.maps_config = {"experiment": self.experiment, "small": self.a.small,
                        "n_seeds": len(plan.seeds), "n_hidden": p.n_hidden,
                        "n_factors": p.n_factors}
         if self.a.load:
-            self.maps = _load_mappings(self.a.load, p, self.config)
+            self.maps = _load_mappings(self.a.load, p, self.maps_config)
 
-    def run(self, todo, *, chunk: int, bar, on_chunk) -> dict:
+    def run_seeds(self, todo, *, chunk: int, bar, on_chunk) -> dict:
+        """`figures_sweep.run` of the seeds `todo` (with their `--load`ed mappings)."""
         maps = None if self.maps is None else jax.tree.map(lambda x: x[todo], self.maps)
         new = run(self.p, todo, maps=maps, chunk=chunk, bar=bar, on_chunk=on_chunk)
         self.new_maps = new["maps"]
         return new["wall_s"]
 
     def summary(self, raw: dict) -> dict:
+        """`figures_summary.summarise` of the sweep, with its chunk and resumed seeds."""
         res = summarise(self.p, {**raw["result"], "seeds": raw["seeds"],
                                  "wall_s": raw["wall_s"]})
         res["machine"]["seed_chunk"] = raw["chunk"]
@@ -106,8 +109,10 @@ class _FiguresJob:
         return res
 
     def finish(self, res: dict) -> None:
+        """Writes `--save`'s mappings; the result names them and `--load`'s."""
         if self.a.save:
-            io.save(self.a.save, self.new_maps, kind="transfer_mappings", config=self.config)
+            io.save(self.a.save, self.new_maps, kind="transfer_mappings",
+                    config=self.maps_config)
             res["saved"] = str(self.a.save)
         res["loaded"] = self.a.load
 
