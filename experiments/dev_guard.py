@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rbmtransfer import environment_info, guard, tasks, transfer
-from rbmtransfer.experiments import matrix
+from rbmtransfer.jobs import matrix
 from rbmtransfer.rl.evaluation import evaluate
 from rbmtransfer.rl.lspi import lspi
 from rbmtransfer.rl.policy import greedy_policy

@@ -22,7 +22,7 @@ Algorithm 1 as it is). `transition_fidelity` is a diagnostic only (never used fo
 learning): how far each transferred `s'` lies from the target task's true dynamics applied to
 the transferred `(s, a)`.
 
-Controls (`rbmtransfer.experiments`) reuse these pieces: `shuffle_columns` builds the
+Controls (`rbmtransfer.jobs`) reuse these pieces: `shuffle_columns` builds the
 "shuffled source" control.
 """
 from __future__ import annotations

@@ -11,7 +11,7 @@ import pytest
 import tolerance as tol
 
 from rbmtransfer import guard, tasks, transfer
-from rbmtransfer.experiments.validate import LP_CONFIG
+from rbmtransfer.jobs.validate import LP_CONFIG
 from rbmtransfer.mapping import Mapping
 from rbmtransfer.rl.basis import cartpole_basis, lp_pendulum_basis
 from rbmtransfer.rl.lspi import LSPIConfig

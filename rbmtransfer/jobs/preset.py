@@ -2,7 +2,7 @@
 
 `preset("ip_cp")` (Inverted Pendulum -> Cart-Pole) and `preset("mc_cp")` (Mountain Car ->
 Cart-Pole) hold the paper's sizes; `make_setup` builds, once on the host, what the per-seed
-code (`rbmtransfer.experiments.offline`, `rbmtransfer.experiments.online`) closes over.
+code (`rbmtransfer.jobs.offline`, `rbmtransfer.jobs.online`) closes over.
 """
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from typing import Any, NamedTuple
 
 from rbmtransfer import tasks
 from rbmtransfer.baselines.hand_coded import hand_coded_mapping
-from rbmtransfer.experiments.aligned import METHODS as ALIGN_METHODS
-from rbmtransfer.experiments.aligned import AlignSetup, make_align_setup
+from rbmtransfer.jobs.aligned import METHODS as ALIGN_METHODS
+from rbmtransfer.jobs.aligned import AlignSetup, make_align_setup
 from rbmtransfer.rbm import TrainConfig, ftrrbm, rbm_mapping, trrbm
 from rbmtransfer.rl.basis import cartpole_basis
 from rbmtransfer.rl.lspi import LSPIConfig
@@ -19,7 +19,7 @@ from rbmtransfer.rl.lspi import LSPIConfig
 PAPER_METHODS = ("ftrrbm", "random", "hand_coded", "ftrrbm_random_source",
                  "ftrrbm_shuffled_source", "trrbm")
 # The paper's rows, then the learned-correspondence rows and their controls
-# (`rbmtransfer.experiments.aligned`).
+# (`rbmtransfer.jobs.aligned`).
 METHODS = PAPER_METHODS + ALIGN_METHODS
 
 # The paper's reported numbers (for the report beside ours).
@@ -32,7 +32,7 @@ PAPER = {
 }
 
 
-class Preset(NamedTuple):
+class FigurePreset(NamedTuple):
     """Sizes of one experiment (hashable, static under jit).
 
     Attributes:
@@ -90,16 +90,16 @@ _SMALL = dict(n_source_random=300, n_target_random=200, n_hidden=16, n_factors=8
               threshold=90.0, sarsa_episodes=3, sarsa_episode_steps=100)
 
 
-def preset(experiment: str, small: bool = False) -> Preset:
+def preset(experiment: str, small: bool = False) -> FigurePreset:
     """The paper's sizes for "ip_cp" / "mc_cp" (or tiny ones for smoke tests).
 
     >>> preset("mc_cp").n_hidden, preset("ip_cp", small=True).sizes
     (120, (100, 200))
     """
     if experiment == "ip_cp":
-        p = Preset("ip_cp", "pendulum", 3000, 2000, 80, 25)
+        p = FigurePreset("ip_cp", "pendulum", 3000, 2000, 80, 25)
     elif experiment == "mc_cp":
-        p = Preset("mc_cp", "mountain_car", 4000, 2000, 120, 33, hand_coded=False)
+        p = FigurePreset("mc_cp", "mountain_car", 4000, 2000, 120, 33, hand_coded=False)
     else:
         raise ValueError(f"unknown experiment {experiment!r}; expected 'ip_cp' or 'mc_cp'")
     return p._replace(**_SMALL) if small else p
@@ -107,7 +107,7 @@ def preset(experiment: str, small: bool = False) -> Preset:
 
 class Setup(NamedTuple):
     """The static objects of one experiment: tasks, mappings, basis, solver settings."""
-    preset: Preset
+    preset: FigurePreset
     source: Any
     source_params: Any
     target: Any
@@ -121,7 +121,7 @@ class Setup(NamedTuple):
     align: AlignSetup
 
 
-def make_setup(p: Preset) -> Setup:
+def make_setup(p: FigurePreset) -> Setup:
     """Builds the tasks, mappings and solver settings of a preset (host side, once)."""
     source, source_params = tasks.make(p.source)
     target, target_params = tasks.make("cartpole")
@@ -144,7 +144,7 @@ def make_setup(p: Preset) -> Setup:
 _SETUPS: dict = {}
 
 
-def cached_setup(p: Preset) -> Setup:
+def cached_setup(p: FigurePreset) -> Setup:
     """`make_setup(p)`, built once per preset (its functions key the compile caches)."""
     if p not in _SETUPS:
         _SETUPS[p] = make_setup(p)
