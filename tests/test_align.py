@@ -132,7 +132,16 @@ def test_search_recovers_the_inverse_transform_exactly(pair):
     # The scale's roundings, the map's product (a 2-term dot) and the reference's division.
     tol.same_math(out[:, :d], jax.vmap(lambda x: (x / (SIGNS * SCALES))[
         np.argsort(PERM)])(src[:50, :d]), terms=scale_roundings + 3)
-    assert "far better than its null" in align.describe(st)
+    words = align.describe(st)
+    assert "far better than its null" in words
+    # The rule that decided, with the ratio to 2 significant digits, sides named, and what
+    # apply does under the default verdict.
+    assert (f"score {float(st.score):.3g} / null {float(st.null_score):.3g} = "
+            f"{float(st.ratio):.2g}, below the 0.5 needed") in words
+    assert "target.t" in words and "* source.s" in words and " x s" not in words
+    assert words.endswith("apply transfers it (verdict='informative').")
+    off = align.describe(st, settings=align.SearchSettings(fallback="off"))
+    assert off.endswith("there is no fallback (fallback='off'): apply transfers it as it is.")
 
 
 def test_reward_aware_search_agrees_on_the_synthetic_pair(pair):
@@ -315,7 +324,10 @@ def test_fallback_returns_the_real_target_samples(pair):
     perm = jax.random.permutation(jax.random.key(9), src.shape[0])
     st = m.fit(jax.random.key(0), src.at[:, d + 1:].set(src[perm, d + 1:]), tgt)
     assert not bool(st.informative)
-    assert "NO better than its null" in align.describe(st)
+    words = align.describe(st, settings=FAST._replace(fallback="real"))
+    assert "no better than its null" in words and "not below the 0.5 needed" in words
+    assert words.endswith("apply hands the fallback's samples instead (fallback='real', "
+                          "verdict='informative').")
     out = m.apply(jax.random.key(1), st, jnp.concatenate([src, src])[:2000])
     tol.exact(out, tgt[jnp.arange(2000) % tgt.shape[0]])
 

@@ -289,7 +289,7 @@ def test_a_wider_source_maps_each_target_variable_from_one_source_variable():
                     [np.array([-1, 0, 1]), tr.signs[1:], tr.action_perm],
                     best=st.top_scores[0], runner_up=st.top_scores[1],
                     terms=_test_align().score_terms(1500, 300, 2))
-    assert bool(st.informative) and " x s0" not in align.describe(st)
+    assert bool(st.informative) and " * source.s0" not in align.describe(st)
     assert m.apply(jax.random.key(6), st, src[:7]).shape == (7, 5)
 
 

@@ -216,36 +216,60 @@ def with_choice(state: SearchState, choice: Correspondence) -> SearchState:
 
 
 def _words(c: Correspondence, sn, tn) -> str:
-    """One hard candidate in words: "t2 <- +0.771 x s0; ...; actions a0 -> a2, ..."
-    (source variables without a slot are left out)."""
-    parts = [f"{tn[int(j)]} <- {'+' if g > 0 else '-'}{k:.3g} x {sn[i]}"
+    """One hard candidate in words: "target.t2 <- +0.771 * source.s0; ...; actions source.a0
+    -> target.a2, ..." (source variables without a slot are left out)."""
+    parts = [f"target.{tn[int(j)]} <- {'+' if g > 0 else '-'}{k:.3g} * source.{sn[i]}"
              for i, (j, g, k) in enumerate(zip(c.slots, c.signs, c.scales)) if j >= 0]
-    acts = ", ".join(f"a{i} -> a{int(j)}" for i, j in enumerate(c.actions))
+    acts = ", ".join(f"source.a{i} -> target.a{int(j)}" for i, j in enumerate(c.actions))
     return f"{'; '.join(parts)}; actions {acts}"
 
 
-def describe(state: SearchState, source_names=None, target_names=None) -> str:
-    """The chosen correspondence and its verdict in plain words (host side, one seed), e.g.
-    "t2 <- +0.771 x s0; t3 <- +0.5 x s1; actions a0 -> a2, a1 -> a0; ... far better than
-    its null (...)" or "... it is NO better than its null (...)", and, when the fit is
-    ambiguous, "ambiguous: the runner-up ... scores within X% of it"."""
+def _null_verdict(state: SearchState, threshold: float) -> str:
+    """The null test's sentence, with the rule that decided it."""
+    rule = (f"score {float(state.score):.3g} / null {float(state.null_score):.3g} = "
+            f"{float(state.ratio):.2g}")
+    if bool(state.informative):
+        return (f"it explains the mapped source transitions far better than its null "
+                f"({rule}, below the {threshold:.2g} needed)")
+    return (f"it is no better than its null ({rule}, not below the {threshold:.2g} needed): "
+            "the source's dynamics do not match the target's under any candidate; "
+            "transferred samples would be noise")
+
+
+def _fallback_words(state: SearchState, settings: SearchSettings) -> str:
+    """What `apply` does with this fit under `settings` (`fallback.VERDICTS`)."""
+    if settings.fallback == "off":
+        return "there is no fallback (fallback='off'): apply transfers it as it is"
+    distrusted = not bool(state.informative) or (
+        settings.verdict == "trusted" and bool(state.ambiguous))
+    if distrusted:
+        return (f"apply hands the fallback's samples instead (fallback={settings.fallback!r}, "
+                f"verdict={settings.verdict!r})")
+    return f"apply transfers it (verdict={settings.verdict!r})"
+
+
+def describe(state: SearchState, source_names=None, target_names=None,
+             settings: SearchSettings | None = None) -> str:
+    """The chosen correspondence, its verdict and what `apply` does with it, in plain words
+    (host side, one seed), e.g. "target.t2 <- +0.771 * source.s0; ...; it explains the mapped
+    source transitions far better than its null (score 0.05 / null 0.41 = 0.12, below the
+    0.5 needed); apply transfers it (verdict='informative')".
+
+    Args:
+        state: one seed's `SearchState`.
+        source_names, target_names: the state variables' names (default s0.., t0..).
+        settings: the `SearchSettings` the search ran with (default `SearchSettings()`): its
+          `max_null_ratio`, `fallback` and `verdict` are stated.
+    """
+    st = SearchSettings() if settings is None else check_settings(settings)
     c, ru = (jax.tree.map(np.asarray, x) for x in (state.choice, state.runner_up))
     sn = source_names or [f"s{i}" for i in range(len(c.slots))]
     tn = target_names or [f"t{j}" for j in range(state.statemap.matrix.shape[0])]
-    ratio = float(state.ratio)
-    verdict = (f"it explains the mapped source transitions far better than its null "
-               f"(score {float(state.score):.3g} vs {float(state.null_score):.3g}, ratio "
-               f"{ratio:.2f})" if bool(state.informative) else
-               f"it is NO better than its null (score {float(state.score):.3g} vs "
-               f"{float(state.null_score):.3g}, ratio {ratio:.2f}): the source's dynamics do "
-               "not match the target's under any candidate; transferred samples would be "
-               "noise")
-    text = f"{_words(c, sn, tn)}; reward agreement {float(state.reward_agreement):.2f}; " \
-           f"{verdict}"
+    text = (f"{_words(c, sn, tn)}; reward agreement {float(state.reward_agreement):.2f}; "
+            f"{_null_verdict(state, st.max_null_ratio)}")
     if bool(state.ambiguous):
         best = float(state.top_scores[0])
         gap = 100.0 * (float(state.runner_up_score) - best) / max(abs(best), 1e-12)
         text += (f"; ambiguous: the runner-up ({_words(ru, sn, tn)}) scores within "
-                 f"{gap:.1f}% of it, so the data cannot tell the two apart and the "
-                 "fallback does not trust it")
-    return text + "."
+                 f"{gap:.2g}% of it, so the data cannot tell the two apart")
+    return f"{text}; {_fallback_words(state, st)}."
