@@ -95,38 +95,65 @@ def _chunk_size(text: str) -> int:
     return value
 
 
-def _add_common(p: argparse.ArgumentParser, group: str) -> None:
+def _option_adders() -> dict[str, Any]:
+    """Every job option: name -> `add(parser)`."""
+    def flag(name, **kw):
+        return lambda p: p.add_argument(f"--{name.replace('_', '-')}", **kw)
+
+    return {
+        "out": flag("out", default=None, help="directory for JSON and PNG results"),
+        "seeds": flag("seeds", type=int, default=None,
+                      help="number of seeds (repetitions); default per job"),
+        "save": flag("save", default=None, help="save the learnt mapping(s) to this path"),
+        "load": flag("load", default=None, help="reuse a mapping saved with --save"),
+        "source": flag("source", choices=("ip", "mc"), default="ip",
+                       help="source task of the robustness study"),
+        "pairs": flag("pairs", default=None, metavar="A,B",
+                      help="pairs of the transfer matrix (default all; the job lists them)"),
+        "first_seed": flag("first_seed", type=int, default=None, metavar="N",
+                           help="run seeds N..N+seeds-1 (default 0)"),
+        "small": flag("small", action="store_true",
+                      help="tiny sizes (smoke run); not the paper's experiment"),
+        "chunk": flag("chunk", type=_chunk_size, default=None, metavar="K",
+                      help="seeds per compiled call (bounds memory; progress and partial "
+                           "results are saved per chunk); default from the job's per-seed "
+                           "memory estimate and half of physical memory"),
+        "resume": flag("resume", action="store_true",
+                       help="continue an interrupted run from its partial results "
+                            "(<out>/<name>.partial.json), or add seeds to a finished one"),
+        "compare": flag("compare", default=None, metavar="REFERENCE.json",
+                        help="read this result first, then end with whether the run agrees "
+                             "with it as statistics (exit 1 when not; rbmtransfer.compare)"),
+    }
+
+
+# The options of each job beyond --json, --quiet and --no-compile-cache: a job shows and
+# accepts only its own (argparse then names any other as unrecognised).
+_RUN = ("seeds", "out", "chunk", "resume", "compare", "small")
+JOB_OPTIONS: dict[tuple[str, str], tuple[str, ...]] = {
+    ("bench", "tasks"): ("out",),
+    ("bench", "rbm"): ("out",),
+    ("bench", "lspi"): ("out",),
+    ("bench", "sweep"): ("out",),
+    ("validate", "lspi"): ("seeds", "out"),
+    ("validate", "sarsa"): ("seeds", "out"),
+    ("run", "ip-cp"): _RUN + ("save", "load"),
+    ("run", "mc-cp"): _RUN + ("save", "load"),
+    ("run", "robustness"): _RUN + ("source",),
+    ("run", "matrix"): _RUN + ("pairs", "first_seed"),
+}
+
+
+def _add_options(p: argparse.ArgumentParser, job: tuple[str, str]) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bars or report")
-    p.add_argument("--out", default=None, help="directory for JSON and PNG results")
     p.add_argument("--no-compile-cache", action="store_true",
                    help="do not keep compiled programs for the next run (JAX's persistent "
                         "compilation cache; default folder: "
                         "$XDG_CACHE_HOME/rbmtransfer/jax)")
-    if group in ("run", "validate"):
-        p.add_argument("--seeds", type=int, default=None,
-                       help="number of seeds (repetitions); default per job")
-    if group == "run":
-        p.add_argument("--save", default=None, help="save the learnt mapping(s) to this path")
-        p.add_argument("--load", default=None, help="reuse a mapping saved with --save")
-        p.add_argument("--source", choices=("ip", "mc"), default="ip",
-                       help="source task of the robustness study")
-        p.add_argument("--pairs", default=None, metavar="A,B",
-                       help="pairs of the transfer matrix (default all; the job lists them)")
-        p.add_argument("--first-seed", type=int, default=None, metavar="N",
-                       help="run seeds N..N+seeds-1 (run matrix only; default 0)")
-        p.add_argument("--small", action="store_true",
-                       help="tiny sizes (smoke run); not the paper's experiment")
-        p.add_argument("--chunk", type=_chunk_size, default=None, metavar="K",
-                       help="seeds per compiled call (bounds memory; progress and partial "
-                            "results are saved per chunk); default from the job's per-seed "
-                            "memory estimate and half of physical memory")
-        p.add_argument("--resume", action="store_true",
-                       help="continue an interrupted run from its partial results "
-                            "(<out>/<name>.partial.json), or add seeds to a finished one")
-        p.add_argument("--compare", default=None, metavar="REFERENCE.json",
-                       help="read this result first, then end with whether the run agrees "
-                            "with it as statistics (exit 1 when not; rbmtransfer.compare)")
+    adders = _option_adders()
+    for name in JOB_OPTIONS[job]:
+        adders[name](p)
 
 
 def _add_compare(p: argparse.ArgumentParser) -> None:
@@ -153,7 +180,7 @@ def build_parser() -> argparse.ArgumentParser:
             sub[group] = g.add_subparsers(dest="name", required=True)
         p = sub[group].add_parser(name, help=_JOB_HELP[(group, name)],
                                   description=_JOB_HELP[(group, name)])
-        _add_common(p, group)
+        _add_options(p, (group, name))
     for command in COMMANDS:
         p = groups.add_parser(command, help=_HELP[command])
         p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
@@ -173,19 +200,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not argv:  # bare: what there is to run, not argparse's "arguments are required"
         parser.print_help(sys.stderr)
         return 2
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as stop:  # argparse's one-line error (status 2), --help or --version
+        return int(stop.code or 0)
     seeds = getattr(args, "seeds", None)
     if seeds is not None and seeds < 1:
         print(f"rbmtransfer: error: --seeds must be a positive integer, got {seeds}",
               file=sys.stderr)
         return 2
-    if getattr(args, "first_seed", None) is not None and args.name != "matrix":
-        print(f"rbmtransfer: error: --first-seed is an option of 'run matrix', not of "
-              f"'run {args.name}'", file=sys.stderr)
-        return 2
-    if getattr(args, "pairs", None) is not None and args.name != "matrix":
-        print(f"rbmtransfer: error: --pairs is an option of 'run matrix', not of "
-              f"'run {args.name}'", file=sys.stderr)
+    out = getattr(args, "out", None)
+    if out is not None and os.path.exists(out) and not os.path.isdir(out):
+        print(f"rbmtransfer: error: --out must be a folder for the results, got the file "
+              f"{out!r}", file=sys.stderr)
         return 2
     if not getattr(args, "no_compile_cache", False):
         _runtime.enable_compilation_cache()

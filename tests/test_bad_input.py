@@ -596,9 +596,7 @@ def test_cli_rejects_non_positive_seeds(seeds, capsys):
                                   ["run", "ip-cp", "--seeds", "abc"], ["bench", "tasks", "--bogus"],
                                   ["run", "robustness", "--source", "xx"]])
 def test_cli_argparse_errors_exit_2(argv, capsys):
-    with pytest.raises(SystemExit) as exc:
-        cli.main(argv)
-    assert exc.value.code == 2
+    assert cli.main(argv) == 2
     assert "error" in capsys.readouterr().err
 
 

@@ -6,9 +6,7 @@ from rbmtransfer import cli
 
 
 def test_version_prints_the_package_version(capsys):
-    with pytest.raises(SystemExit) as done:
-        cli.main(["--version"])
-    assert done.value.code == 0
+    assert cli.main(["--version"]) == 0
     assert capsys.readouterr().out.strip() == f"rbmtransfer {rbmtransfer.__version__}"
 
 
@@ -22,10 +20,51 @@ def test_a_bare_call_prints_what_there_is_to_run(capsys):
 
 @pytest.mark.parametrize("group", ["bench", "validate", "run"])
 def test_each_job_has_one_help_line(group, capsys):
-    with pytest.raises(SystemExit):
-        cli.main([group, "--help"])
+    assert cli.main([group, "--help"]) == 0
     out = capsys.readouterr().out
     for (g, name), line in cli._JOB_HELP.items():
         if g == group:
             assert name in out and line.split()[0] in out
     assert set(cli._JOB_HELP) == set(cli.JOBS)
+
+
+def _help(capsys, *job) -> str:
+    assert cli.main([*job, "--help"]) == 0
+    return capsys.readouterr().out
+
+
+def test_each_job_shows_only_its_own_options(capsys):
+    for job, options in cli.JOB_OPTIONS.items():
+        shown = _help(capsys, *job)
+        for name in ("out", "seeds", "save", "load", "source", "pairs", "first_seed", "small",
+                     "chunk", "resume", "compare"):
+            flag = "--" + name.replace("_", "-")
+            assert (flag in shown) == (name in options), (job, flag)
+    assert "--pairs" not in _help(capsys, "run", "ip-cp")
+    assert "--save" not in _help(capsys, "run", "matrix")
+
+
+def test_another_jobs_option_is_a_one_line_error(capsys):
+    assert cli.main(["run", "matrix", "--save", "m.npz"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == "rbmtransfer: error: unrecognized arguments: --save m.npz"
+
+
+@pytest.mark.parametrize("job", [("run", "ip-cp"), ("run", "matrix"), ("validate", "lspi"),
+                                 ("bench", "sweep")])
+def test_out_naming_a_file_fails_before_any_work(job, tmp_path, capsys):
+    path = tmp_path / "taken.json"
+    path.write_text("{}")
+    assert cli.main([*job, "--out", str(path), "--no-compile-cache"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"rbmtransfer: error: --out must be a folder for the results, got the " \
+                  f"file {str(path)!r}"
+    assert path.read_text() == "{}"
+
+
+@pytest.mark.parametrize("job", ["ip-cp", "matrix"])
+def test_resume_with_nothing_to_resume_fails_before_any_work(job, tmp_path, capsys):
+    assert cli.main(["run", job, "--small", "--resume", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("rbmtransfer: error: --resume:") and "\n" not in err
+    assert list(tmp_path.iterdir()) == []

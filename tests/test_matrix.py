@@ -111,9 +111,9 @@ def test_an_unknown_pair_names_the_valid_ones(capsys):
 
 def test_pairs_given_to_another_job_is_an_error(capsys):
     assert cli.main(["run", "ip-cp", "--pairs", "ip-cp", "--small"]) == 2
-    assert "--pairs is an option of 'run matrix'" in capsys.readouterr().err
+    assert "unrecognized arguments: --pairs" in capsys.readouterr().err
     assert cli.main(["run", "ip-cp", "--first-seed", "1000", "--small"]) == 2
-    assert "--first-seed is an option of 'run matrix'" in capsys.readouterr().err
+    assert "unrecognized arguments: --first-seed" in capsys.readouterr().err
 
 
 def test_without_gymnax_the_default_pairs_leave_the_gymnax_pair_out(monkeypatch):

@@ -97,9 +97,7 @@ def test_resume_refuses_another_configuration(tmp_path):
                                   ["run", "robustness", "--source", "mc"]])
 @pytest.mark.parametrize("bad", ["0", "-3", "2.5", "many", "True"])
 def test_bad_chunk_exits_2_naming_the_option(capsys, argv, bad):
-    with pytest.raises(SystemExit) as err:
-        cli.main([*argv, "--small", "--chunk", bad])
-    assert err.value.code == 2
+    assert cli.main([*argv, "--small", "--chunk", bad]) == 2
     msg = capsys.readouterr().err
     assert "argument --chunk" in msg and "positive integer" in msg
 

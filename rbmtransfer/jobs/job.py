@@ -150,14 +150,44 @@ def check_args(spec: JobSpec, args: argparse.Namespace) -> JobArgs:
         show=not (args.quiet or args.json), reference=reference)
 
 
-def run_sweep(spec: JobSpec, sweep: Sweep, a: JobArgs) -> tuple[checkpoint.Plan, dict]:
+def _resumes(a: JobArgs, sweep: Sweep, several: bool) -> bool:
+    """Whether this sweep resumes: with `--resume`, always for a job of one sweep (so that
+    nothing to resume is an error); in a job of several, where it has a file (a sweep the
+    interrupted run never reached starts fresh)."""
+    path = a.out_dir / f"{sweep.name}.json"
+    return a.resume and (not several or path.exists() or checkpoint.partial_path(path).exists())
+
+
+def check_files(a: JobArgs, sweeps: Sequence[Sweep]) -> None:
+    """Before any work: `--out` is a folder (or not there yet), and every sweep's file can be
+    resumed (its partial file or result holds this configuration's seeds) or started fresh
+    (no interrupted run's partial file would be overwritten). Raises ValueError."""
+    if a.out_dir.exists() and not a.out_dir.is_dir():
+        raise ValueError(f"--out must be a folder for the results, got the file "
+                         f"{str(a.out_dir)!r}")
+    several = len(sweeps) > 1
+    resumed = [_resumes(a, sweep, several) for sweep in sweeps]
+    if a.resume and not any(resumed):
+        raise ValueError(f"--resume: nothing to resume in {str(a.out_dir)!r} (no partial "
+                         f"results or result of {', '.join(s.name for s in sweeps)})")
+    for sweep, resume in zip(sweeps, resumed):
+        path = a.out_dir / f"{sweep.name}.json"
+        if resume:
+            checkpoint.load(path, sweep.config)
+        else:
+            checkpoint.check_fresh(path)
+
+
+def run_sweep(spec: JobSpec, sweep: Sweep, a: JobArgs, resume: bool | None = None
+              ) -> tuple[checkpoint.Plan, dict]:
     """One sweep: planned (fresh, or resumed from its partial file), the seeds still to do
     run in chunks, each chunk recorded on disk, then summarised. Returns `(plan, summary)`."""
     default = (spec.chunk if spec.seed_bytes is None
                else lambda n: default_chunk(spec.seed_bytes, n))
     plan = checkpoint.plan(a.out_dir / f"{sweep.name}.json", sweep.config, seeds=a.seeds,
                            default_seeds=DEFAULT_SEEDS, chunk=a.chunk, default_chunk=default,
-                           resume=a.resume, first_seed=a.first_seed)
+                           resume=a.resume if resume is None else resume,
+                           first_seed=a.first_seed)
     if sweep.start is not None:
         sweep.start(plan)
     todo = checkpoint.todo(plan)
@@ -183,10 +213,11 @@ def run_job(spec: JobSpec, args: argparse.Namespace) -> dict:
     """
     a = check_args(spec, args)
     sweeps = spec.sweeps(a)  # the job's own checks and setup: errors before any seed runs
+    check_files(a, sweeps)
     t0 = time.perf_counter()
     plan, summaries = None, []
     for sweep in sweeps:
-        plan, summary = run_sweep(spec, sweep, a)
+        plan, summary = run_sweep(spec, sweep, a, _resumes(a, sweep, len(sweeps) > 1))
         if spec.gather is not None:  # each sweep's own result, as soon as it is done
             a.out_dir.mkdir(parents=True, exist_ok=True)
             checkpoint.write_final(plan, summary)
