@@ -165,12 +165,7 @@ def from_gymnax(env, env_params=None, action_values=None) -> tuple[Task, GymnaxP
     _check_env(env)
     if env_params is None:
         env_params = env.default_params
-    space = env.action_space(env_params)
-    n = getattr(space, "n", None)
-    if isinstance(n, (bool, np.bool_)) or not isinstance(n, (int, np.integer)) or n < 1:
-        raise ValueError(f"env must have a discrete action space (with an integer n >= 1), "
-                         f"got {space!r}; wrap a continuous one to pick from a few actions")
-    n = int(n)
+    space, n = _discrete_action_space(env, env_params)
     if action_values is None:
         action_values = np.arange(n, dtype=np.float32)
     values = check_array("action_values", action_values, ndim=1)
@@ -181,6 +176,26 @@ def from_gymnax(env, env_params=None, action_values=None) -> tuple[Task, GymnaxP
     if horizon is None or np.ndim(horizon) != 0:
         raise ValueError(f"env_params must have a scalar max_steps_in_episode, got "
                          f"{type(env_params).__name__}")
+    layout = _state_layout(env, env_params)
+    name = env.name if isinstance(getattr(env, "name", None), str) else type(env).__name__
+    params = GymnaxParams(env_params=env_params, action_values=jnp.asarray(values, jnp.float32),
+                          max_steps=int(horizon))
+    return _gymnax_task(env, layout, name), params
+
+
+def _discrete_action_space(env, env_params):
+    """The env's action space and its number of actions n; refuses a continuous space."""
+    space = env.action_space(env_params)
+    n = getattr(space, "n", None)
+    if isinstance(n, (bool, np.bool_)) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"env must have a discrete action space (with an integer n >= 1), "
+                         f"got {space!r}; wrap a continuous one to pick from a few actions")
+    return space, int(n)
+
+
+def _state_layout(env, env_params) -> _Layout:
+    """The layout of the env's state, read with `jax.eval_shape` (nothing is computed);
+    refuses an env without `is_terminal`."""
     template = jax.eval_shape(env.reset_env, jax.random.key(0), env_params)[1]
     layout = _layout(template)
     try:
@@ -188,8 +203,12 @@ def from_gymnax(env, env_params=None, action_values=None) -> tuple[Task, GymnaxP
     except NotImplementedError as err:
         raise ValueError(f"env must implement is_terminal (or is_terminated): the task's "
                          f"terminated(s_t) needs it; {type(env).__name__} does not") from err
+    return layout
+
+
+def _gymnax_task(env, layout: _Layout, name: str) -> Task:
+    """The task whose functions call `env` on states laid out as `layout` says."""
     d = layout.state_dim
-    name = env.name if isinstance(getattr(env, "name", None), str) else type(env).__name__
 
     def reset(key, params: GymnaxParams):
         _, state = env.reset_env(check_key("key", key), params.env_params)
@@ -225,7 +244,5 @@ def from_gymnax(env, env_params=None, action_values=None) -> tuple[Task, GymnaxP
         truncated_t = jnp.logical_and(t >= params.max_steps, jnp.logical_not(terminated_t))
         return TaskState(s=s_t, t=t), s_t, r_t, terminated_t, truncated_t
 
-    params = GymnaxParams(env_params=env_params, action_values=jnp.asarray(values, jnp.float32),
-                          max_steps=int(horizon))
     return Task(name=name, state_dim=d, reset=reset, step=step, reward=reward,
-                terminated=terminated, dynamics=dynamics), params
+                terminated=terminated, dynamics=dynamics)
