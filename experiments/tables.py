@@ -1,6 +1,11 @@
 """Prints the README's result tables (Markdown) from the JSON files under experiments/results/.
 
-    python experiments/tables.py [validate|figures|align|matrix|robustness|bench] > /tmp/tables.md
+    python experiments/tables.py [validate|figures|align|identify|matrix|robustness|bench|headline]
+
+`headline` prints the README's table: IP->CP control steps of the paper's rows, the
+baselines and the learned correspondence (`HEADLINE`); `tests/test_readme.py` checks that
+the README holds exactly this output. The documentation's results pages are built from the
+other sections (`docs/hooks.py`).
 
 `matrix` prints the committed matrix (experiments/results/matrix/) and, where it exists, the
 fresh-seed one (experiments/results/matrix_fresh/, `run matrix --first-seed 1000`).
@@ -31,18 +36,38 @@ def _header(first, sizes):
     print("---|" + "---|" * len(sizes))
 
 
+# The README's rows of the IP->CP table (`headline`): the paper's RBMs and their control,
+# the two baselines, and the learned correspondence (the search and MASTER's scale-1 form).
+HEADLINE = ("ftrrbm", "trrbm", "ftrrbm_shuffled_source", "random", "hand_coded", "search",
+            "master")
+
+
+def _method_table(d, metric, digits, methods=None):
+    """One row per method (all, or `methods` in their order), one column per sample count:
+    mean ± 95% CI of `metric`."""
+    sizes = d["samples"]
+    _header(metric.replace("_", " "), sizes)
+    for method in d[metric] if methods is None else methods:
+        v = d[metric][method]
+        cells = (["n/a"] * len(sizes) if v is None else
+                 [_pm(m, c, digits) for m, c in zip(v["mean"], v["ci95"])])
+        print(f"{method} | " + " | ".join(cells))
+
+
+def headline():
+    """The README's IP->CP table: control steps of the `HEADLINE` rows."""
+    d = _load("ip_cp/ip_cp.json")
+    if d is not None:
+        _method_table(d, "control_steps", 0, HEADLINE)
+
+
 def figures(name):
     d = _load(f"{name}/{name}.json")
     if d is None:
         return
-    sizes = d["samples"]
     print(f"\n#### {name.replace('_', '->').upper()} ({d['n_seeds']} seeds, mean ± 95% CI)\n")
     for metric, digits in (("lspi_iterations", 1), ("control_steps", 0)):
-        _header(metric.replace("_", " "), sizes)
-        for method, v in d[metric].items():
-            cells = (["n/a"] * len(sizes) if v is None else
-                     [_pm(m, c, digits) for m, c in zip(v["mean"], v["ci95"])])
-            print(f"{method} | " + " | ".join(cells))
+        _method_table(d, metric, digits)
         print()
     paper = d.get("paper", {})
     if "lspi_iterations" in paper:
@@ -302,6 +327,34 @@ def matrix(folder="matrix", what="Transfer matrix"):
     print(f"goals: {d['goals']}")
 
 
+def identify():
+    """`experiments/identify.py` on the reported seeds: does the search recover a secret
+    transform of the cart-pole (4 variables) and of the twin cart-pole (8)?"""
+    rows = []
+    for rel, what in (("identify/identify_0_10.json", "cart-pole, 4 variables"),
+                      ("identify/identify_twin_0_10.json", "twin cart-pole, 8 variables")):
+        d = _load(rel)
+        if d is None:
+            continue
+        v = d["variants"]["default"]
+        per, n = v["per_seed"], len(v["per_seed"])
+        exact = [r for r in per if r["exact"]]
+        err = max((abs(x - 1) for r in exact for x in r["scale_over_truth"]), default=None)
+        ratios = [r["ratio"] for r in per]
+        rows.append(f"{what} | {d['seeds'][0]}-{d['seeds'][-1]} | {len(exact)}/{n} | "
+                    f"{v['summary']['scales_within_10pct']}/{n} | "
+                    + ("n/a" if err is None else f"{err:.1%}") + " | "
+                    f"{sum(r['ambiguous'] for r in per)}/{n} | "
+                    f"{v['summary']['confidently_wrong']}/{n} | "
+                    f"{min(ratios):.2g}-{max(ratios):.2g} | {v['summary']['fit_s_per_seed']:.1f} s")
+    if rows:
+        print("pair | seeds | slots, signs, actions exact | every scale within 10% | "
+              "largest scale error (exact fits) | flagged ambiguous | confidently wrong | "
+              "score / null | fit time per seed, compile included")
+        print("---|" * 9)
+        print("\n".join(rows))
+
+
 def main(section="all"):
     if section in ("all", "validate"):
         validate()
@@ -314,12 +367,16 @@ def main(section="all"):
     if section in ("all", "matrix"):
         matrix()
         matrix("matrix_fresh", "Transfer matrix on fresh seeds")
+    if section in ("all", "identify"):
+        identify()
     if section in ("all", "robustness"):
         robustness("ip")
         robustness("mc")
     if section in ("all", "bench"):
         bench()
         bench_spread()
+    if section == "headline":
+        headline()
 
 
 if __name__ == "__main__":
