@@ -1,10 +1,11 @@
-# Two set-up commands (README): `make run` (the main job) and `make test` (the test suite).
-# Both create .venv with plain venv + pip from the package registries.
+# Two set-up commands (README): `make run` (the main job) and `make test` (the test suite);
+# `make docs` builds the documentation site. All create .venv with plain venv + pip from the
+# package registries.
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: run test test-rounding test-min install-run install-test clean
+.PHONY: run test test-rounding test-min docs install-run install-test install-docs clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -15,6 +16,9 @@ install-run: $(BIN)/python
 
 install-test: $(BIN)/python
 	$(BIN)/python -m pip install -q -e ".[test,plot,gymnax]"
+
+install-docs: $(BIN)/python
+	$(BIN)/python -m pip install -q -e ".[docs]"
 
 run: install-run
 	$(BIN)/rbmtransfer run ip-cp --compare experiments/results/ip_cp/ip_cp.json
@@ -41,6 +45,12 @@ test-rounding: install-test
 	XLA_FLAGS="$(ROUNDING_FLAGS) $$XLA_FLAGS" $(BIN)/python -m pytest -n 2 --dist loadgroup \
 		$(ROUNDING_TESTS) $(PYTEST_ARGS)
 
+# The documentation site, into site/ (docs/hooks.py generates its results, performance and
+# CLI pages at build time). --strict: any warning, a broken link or reference among them,
+# fails the build.
+docs: install-docs
+	NO_MKDOCS_2_WARNING=1 $(BIN)/python -m mkdocs build --strict
+
 # The declared lower bounds of pyproject.toml, installed exactly in a fresh venv, with the
 # test tools at their own lower bounds. Keep in step with pyproject.toml.
 MIN_VENV ?= .venv-min
@@ -61,4 +71,4 @@ test-min:
 		--ignore=tests/test_transfer_pipeline.py --ignore=tests/test_robustness.py
 
 clean:
-	rm -rf $(VENV) $(MIN_VENV) *.egg-info
+	rm -rf $(VENV) $(MIN_VENV) *.egg-info site
