@@ -1,4 +1,4 @@
-"""Prints the README's result tables (Markdown) from the JSON files under experiments/results/.
+"""Prints the result tables (Markdown) of the README and the docs from experiments/results/*.json.
 
     python experiments/tables.py [validate|figures|align|identify|matrix|robustness|bench|headline]
 
