@@ -21,7 +21,7 @@ install-docs: $(BIN)/python
 	$(BIN)/python -m pip install -q -e ".[docs]"
 
 run: install-run
-	$(BIN)/rbmtransfer run ip-cp --compare experiments/results/ip_cp/ip_cp.json
+	$(BIN)/rbmtransfer run ip-cp --out runs/ip_cp --compare experiments/results/ip_cp/ip_cp.json
 
 # PYTEST_ARGS: more pytest options, e.g. PYTEST_ARGS="--test-order reversed".
 test: install-test
