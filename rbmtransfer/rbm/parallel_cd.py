@@ -38,26 +38,10 @@ whose parameters or reconstruction error are non-finite, keeps the best finite p
 reports `history.finite = False` and `history.epochs_run`; the wrapper `train` then raises a
 `ValueError` naming the epoch and what to lower. NaN parameters are never returned.
 
-Defaults, measured at the paper's IP->CP size (3000x5 source, 2000x9 target, synthetic
-standardised triplets, 80 hidden, 25 factors, batch 100, CD-1, default stopping rule):
-
-    factor_std  lr    grad clip  epochs  recon error first -> best
-    0.01        1e-2  10         21      14.03 -> 14.03  (barely moves; the plateau rule stops it)
-    0.05        1e-2  10         21      14.03 -> 14.02  (same)
-    0.1         1e-3  10         181     13.92 -> 6.95
-    0.1         1e-2  10         117     13.90 -> 6.20   <- defaults
-    0.1         3e-2  10         92      13.62 -> 6.23
-    0.3         1e-2  none       1       NaN in epoch 0 (mean-field reconstructions explode)
-    0.3         1e-2  10         186     185   -> 6.48
-
-Hence `factor_std=0.1` (`ftrrbm.init`), `learning_rate=1e-2`, and two cheap stabilisers on
-by default: the averaged CD gradient is clipped to global norm 10 (`max_grad_norm`) and the
-mean-field reconstructions to +-20 standardised units (`recon_clip`); neither is active in a
-healthy run at the defaults, they only stop a bad initial scale from diverging. (Memisevic's
-per-factor filter-norm normalisation was not needed with these and is not implemented.)
-A small initial scale learns slowly at first: with `factor_std <= 0.05` raise `patience`.
+The settings (`TrainConfig`), their defaults and how they were measured are in
+`rbmtransfer.rbm.train_config`.
 """
-from typing import Any, NamedTuple, Optional
+from typing import Any, NamedTuple
 
 import chex
 import jax
@@ -66,56 +50,14 @@ import numpy as np
 import optax
 
 from rbmtransfer import _checks, _prng, _runtime
-from rbmtransfer._config import settings
 from rbmtransfer.rbm import _gaussian, gibbs
+from rbmtransfer.rbm.train_config import TrainConfig, check_config, make_optimizer
 
 # The functions a three-way model module must provide (`check_model`).
 MODEL_INTERFACE = ("init", "energy", "free_energy", "hidden_probs", "source_mean", "target_mean")
 
 # epoch_pairs packs row indices into sort keys up to 2^12 rows (see there), else argsorts.
 _PACKED_INDEX_BITS = 12
-
-
-@settings(static=("k", "batch_size", "max_epochs", "optimizer", "patience", "learn_variance",
-                  "paired"))
-class TrainConfig:
-    """Training settings: a pytree whose numbers may be traced.
-
-    The counts, the flags and a custom `optimizer` are its static structure; the numbers
-    (`learning_rate`, `momentum`, `weight_decay`, `min_rel_improvement`, `recon_clip`,
-    `max_grad_norm`) are its leaves, so `jax.jit` takes the config as an ordinary argument
-    and a learning-rate sweep vmapped over seeds compiles once. (`None` for `recon_clip` or
-    `max_grad_norm` changes the structure, hence the program.)
-
-    Attributes:
-        k: CD-k Gibbs steps per learning step.
-        batch_size: chains per learning step (clipped to the number of pairs).
-        max_epochs: hard limit on epochs.
-        learning_rate, momentum, weight_decay: the default optimiser's settings.
-        optimizer: an optax GradientTransformation replacing the default (then
-            learning_rate/momentum/weight_decay are ignored).
-        patience: epochs without improvement that count as a plateau.
-        min_rel_improvement: relative decrease of the reconstruction error that counts.
-        learn_variance: also learn the visible log-variances (clamped).
-        paired: keep source row i with target row i (requires equal lengths).
-        recon_clip: clip mean-field reconstructions to [-recon_clip, recon_clip] (standardised
-            units); None disables it.
-        max_grad_norm: the default optimiser first clips the averaged CD gradient to this
-            global norm (None disables it).
-    """
-    k: int = 1
-    batch_size: int = 100
-    max_epochs: int = 500
-    learning_rate: float = 1e-2
-    momentum: float = 0.9
-    weight_decay: float = 1e-4
-    optimizer: Optional[optax.GradientTransformation] = None
-    patience: int = 20
-    min_rel_improvement: float = 1e-3
-    learn_variance: bool = False
-    paired: bool = False
-    recon_clip: Optional[float] = 20.0
-    max_grad_norm: Optional[float] = 10.0
 
 
 class History(NamedTuple):
@@ -127,21 +69,6 @@ class History(NamedTuple):
     best_epoch: chex.Array       # [] int, epoch (0-based) whose parameters are returned
     finite: chex.Array           # [] bool, False if training hit a non-finite value
     plateaued: chex.Array        # [] bool, True if stopped on a plateau
-
-
-def weight_mask(params):
-    """True for the weight tensors (leaves with ndim >= 2), False for biases/log-variances."""
-    return jax.tree.map(lambda x: x.ndim >= 2, params)
-
-
-def make_optimizer(config: TrainConfig) -> optax.GradientTransformation:
-    """The optimiser `train` uses: `config.optimizer` or SGD+momentum with masked decay."""
-    if config.optimizer is not None:
-        return config.optimizer
-    clip = ([optax.clip_by_global_norm(config.max_grad_norm)]
-            if config.max_grad_norm is not None else [])
-    return optax.chain(*clip, optax.add_decayed_weights(config.weight_decay, mask=weight_mask),
-                       optax.sgd(config.learning_rate, momentum=config.momentum))
 
 
 def _fields(params, fn):
@@ -212,6 +139,88 @@ def epoch_pairs(key, m: int, n: int, paired: bool = False):
     return perm_s % m, perm_t % n
 
 
+class _Loop(NamedTuple):
+    """The epoch loop's carry."""
+    epoch: Any
+    key: Any
+    params: Any
+    opt_state: Any
+    best_params: Any
+    best: Any
+    best_epoch: Any
+    since: Any
+    finite: Any
+    recon: Any
+    gap: Any
+
+
+class _Run(NamedTuple):
+    """What one training run's epochs close over: the model, the data, the settings, the
+    optimiser and the static sizes (chains per batch, batches per epoch, hidden units)."""
+    model: Any
+    source: Any
+    target: Any
+    config: TrainConfig
+    opt: optax.GradientTransformation
+    batch: int
+    n_batches: int
+    nh: int
+
+
+def _freeze(learn_var: bool, f: str, g):
+    return g if learn_var or not f.endswith("log_var") else jnp.zeros_like(g)
+
+
+def _clamp(f: str, x):
+    return _gaussian.clamp_log_var(x) if f.endswith("log_var") else x
+
+
+def _batch_step(run: _Run, carry, inputs):
+    """One CD-k learning step on one batch of pairs (a `lax.scan` step)."""
+    params, opt_state = carry
+    words, idx_s, idx_t = inputs
+    noise = gibbs.words_to_uniform16(words, (run.config.k, run.batch, run.nh))
+    vs0, vt0 = run.source[idx_s], run.target[idx_t]
+    chain = gibbs.run_chains_with_noise(noise, run.model, params, vs0, vt0,
+                                        clip=run.config.recon_clip)
+    grads = _fields(cd_gradient(run.model, params, vs0, vt0, chain),
+                    lambda f, g: _freeze(run.config.learn_variance, f, g))
+    recon = jnp.mean(jnp.sum(jnp.square(vs0 - chain.vs), -1)
+                     + jnp.sum(jnp.square(vt0 - chain.vt), -1))
+    updates, opt_state = run.opt.update(grads, opt_state, params)
+    params = _fields(optax.apply_updates(params, updates), _clamp)
+    return (params, opt_state), (recon, chain.vs, chain.vt)
+
+
+def _epoch(run: _Run, s: _Loop) -> _Loop:
+    """One epoch: a fresh pairing, its batches' learning steps, and the stopping rule's
+    bookkeeping (the `lax.while_loop` body)."""
+    config, batch, n_batches = run.config, run.batch, run.n_batches
+    free_energy = jax.vmap(run.model.free_energy, (None, 0, 0))
+    key, pair_key, chain_key = jax.random.split(s.key, 3)
+    idx_s, idx_t = epoch_pairs(pair_key, run.source.shape[0], run.target.shape[0],
+                               config.paired)
+    cut = n_batches * batch
+    xs = (_prng.bits(chain_key, (n_batches, gibbs.n_words16((config.k, batch, run.nh)))),
+          idx_s[:cut].reshape(n_batches, batch), idx_t[:cut].reshape(n_batches, batch))
+    (params, opt_state), (recons, chain_vs, chain_vt) = jax.lax.scan(
+        lambda carry, inputs: _batch_step(run, carry, inputs), (s.params, s.opt_state), xs)
+    recon = jnp.mean(recons)
+    # Free-energy gap on the epoch's first batch only (a diagnostic; computing it for
+    # every batch cost ~10-20% of the epoch).
+    first_s, first_t = run.source[xs[1][0]], run.target[xs[2][0]]
+    gap = (jnp.mean(free_energy(params, first_s, first_t))
+           - jnp.mean(free_energy(params, chain_vs[0], chain_vt[0])))
+    leaves_ok = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(params)]
+    finite = jnp.isfinite(recon) & jnp.all(jnp.stack(leaves_ok))
+    better = finite & (recon < s.best * (1.0 - config.min_rel_improvement))
+    best_params = jax.tree.map(lambda a, b: jnp.where(better, a, b), params, s.best_params)
+    return _Loop(s.epoch + 1, key, params, opt_state, best_params,
+                 jnp.where(better, recon, s.best), jnp.where(better, s.epoch, s.best_epoch),
+                 jnp.where(better, 0, s.since + 1), finite,
+                 s.recon.at[s.epoch].set(recon), s.gap.at[s.epoch].set(gap))
+
+
 def train_core(key, model: Any, params, source, target, config: TrainConfig = TrainConfig()):
     """Pure, jittable Parallel CD training (no host checks; see `train`).
 
@@ -233,77 +242,17 @@ def train_core(key, model: Any, params, source, target, config: TrainConfig = Tr
     m, n = source.shape[0], target.shape[0]
     n_pairs = m if config.paired else max(m, n)
     batch = min(config.batch_size, n_pairs)
-    n_batches = n_pairs // batch
     opt = make_optimizer(config)
-    learn_var = config.learn_variance
-
-    def freeze(f, g):
-        return g if learn_var or not f.endswith("log_var") else jnp.zeros_like(g)
-
-    def clamp(f, x):
-        return _gaussian.clamp_log_var(x) if f.endswith("log_var") else x
-
-    free_energy = jax.vmap(model.free_energy, (None, 0, 0))
-
     nh = gibbs.n_hidden(model, params, source.shape[1], target.shape[1])
+    run = _Run(model, source, target, config, opt, batch, n_pairs // batch, nh)
 
-    def batch_step(carry, inputs):
-        params, opt_state = carry
-        words, idx_s, idx_t = inputs
-        noise = gibbs.words_to_uniform16(words, (config.k, batch, nh))
-        vs0, vt0 = source[idx_s], target[idx_t]
-        chain = gibbs.run_chains_with_noise(noise, model, params, vs0, vt0,
-                                            clip=config.recon_clip)
-        grads = _fields(cd_gradient(model, params, vs0, vt0, chain), freeze)
-        recon = jnp.mean(jnp.sum(jnp.square(vs0 - chain.vs), -1)
-                         + jnp.sum(jnp.square(vt0 - chain.vt), -1))
-        updates, opt_state = opt.update(grads, opt_state, params)
-        params = _fields(optax.apply_updates(params, updates), clamp)
-        return (params, opt_state), (recon, chain.vs, chain.vt)
-
-    class Loop(NamedTuple):
-        epoch: Any
-        key: Any
-        params: Any
-        opt_state: Any
-        best_params: Any
-        best: Any
-        best_epoch: Any
-        since: Any
-        finite: Any
-        recon: Any
-        gap: Any
-
-    def cond(s: Loop):
+    def cond(s: _Loop):
         return (s.epoch < config.max_epochs) & (s.since < config.patience) & s.finite
 
-    def body(s: Loop):
-        key, pair_key, chain_key = jax.random.split(s.key, 3)
-        idx_s, idx_t = epoch_pairs(pair_key, m, n, config.paired)
-        cut = n_batches * batch
-        xs = (_prng.bits(chain_key, (n_batches, gibbs.n_words16((config.k, batch, nh)))),
-              idx_s[:cut].reshape(n_batches, batch), idx_t[:cut].reshape(n_batches, batch))
-        (params, opt_state), (recons, chain_vs, chain_vt) = jax.lax.scan(
-            batch_step, (s.params, s.opt_state), xs)
-        recon = jnp.mean(recons)
-        # Free-energy gap on the epoch's first batch only (a diagnostic; computing it for
-        # every batch cost ~10-20% of the epoch).
-        first_s, first_t = source[xs[1][0]], target[xs[2][0]]
-        gap = (jnp.mean(free_energy(params, first_s, first_t))
-               - jnp.mean(free_energy(params, chain_vs[0], chain_vt[0])))
-        leaves_ok = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(params)]
-        finite = jnp.isfinite(recon) & jnp.all(jnp.stack(leaves_ok))
-        better = finite & (recon < s.best * (1.0 - config.min_rel_improvement))
-        best_params = jax.tree.map(lambda a, b: jnp.where(better, a, b), params, s.best_params)
-        return Loop(s.epoch + 1, key, params, opt_state, best_params,
-                    jnp.where(better, recon, s.best), jnp.where(better, s.epoch, s.best_epoch),
-                    jnp.where(better, 0, s.since + 1), finite,
-                    s.recon.at[s.epoch].set(recon), s.gap.at[s.epoch].set(gap))
-
     nan = jnp.full((config.max_epochs,), jnp.nan)
-    init = Loop(jnp.int32(0), key, params, opt.init(params), params, jnp.float32(jnp.inf),
-                jnp.int32(-1), jnp.int32(0), jnp.bool_(True), nan, nan)
-    s = jax.lax.while_loop(cond, body, init)
+    init = _Loop(jnp.int32(0), key, params, opt.init(params), params, jnp.float32(jnp.inf),
+                 jnp.int32(-1), jnp.int32(0), jnp.bool_(True), nan, nan)
+    s = jax.lax.while_loop(cond, lambda s: _epoch(run, s), init)
     history = History(s.recon, s.gap, s.epoch, s.best_epoch, s.finite,
                       s.finite & (s.since >= config.patience))
     return s.best_params, history
@@ -325,41 +274,6 @@ def check_model(model: Any, name: str = "model") -> Any:
                          f"rbmtransfer.rbm.trrbm (with {', '.join(MODEL_INTERFACE)}), got "
                          f"{model!r} (lacks {', '.join(missing)})")
     return model
-
-
-def check_config(config: TrainConfig) -> TrainConfig:
-    """Checks a `TrainConfig`'s settings (no data needed); raises ValueError naming the field.
-
-    The default optimiser's settings (learning_rate, momentum, weight_decay, max_grad_norm)
-    are checked only when `config.optimizer` is None (otherwise they are unused).
-
-    >>> check_config(TrainConfig()).k
-    1
-    """
-    if not isinstance(config, TrainConfig):
-        raise ValueError(f"config must be a TrainConfig, got {type(config).__name__}")
-    for name in ("k", "batch_size", "max_epochs", "patience"):
-        _checks.check_positive(f"config.{name}", getattr(config, name), integer=True)
-    if config.optimizer is None:
-        _checks.check_positive("config.learning_rate", config.learning_rate)
-        _checks.check_in_range("config.momentum", config.momentum, 0.0)
-        _checks.check_in_range("config.weight_decay", config.weight_decay, 0.0)
-        if config.max_grad_norm is not None:
-            _checks.check_positive("config.max_grad_norm", config.max_grad_norm)
-    elif not (callable(getattr(config.optimizer, "init", None))
-              and callable(getattr(config.optimizer, "update", None))):
-        raise ValueError(f"config.optimizer must be an optax GradientTransformation or None, "
-                         f"got {type(config.optimizer).__name__}")
-    if config.recon_clip is not None:
-        _checks.check_positive("config.recon_clip", config.recon_clip)
-    # A relative improvement of 1 or more can never be reached (the first epoch included).
-    mri = config.min_rel_improvement
-    if isinstance(mri, jax.core.Tracer):
-        return config
-    if (isinstance(mri, (bool, np.bool_)) or not isinstance(mri, (int, float, np.number))
-            or not 0.0 <= float(mri) < 1.0):
-        raise ValueError(f"config.min_rel_improvement must be a number in [0, 1), got {mri!r}")
-    return config
 
 
 def check_inputs(model: Any, params, source, target, config: TrainConfig):

@@ -46,14 +46,17 @@ import jax.numpy as jnp
 
 from rbmtransfer import _checks, _linalg
 from rbmtransfer._checks import check_array, check_choice, check_positive
-from rbmtransfer._config import settings
+from rbmtransfer._config import check, field, in_range, one_of, positive_int, record
 from rbmtransfer._types import Transitions
 from rbmtransfer.rl.basis import Basis
 
 Array = jax.Array
 
 
-@settings(static=("max_iterations", "chunk", "solver"))
+_SOLVERS = ("cholesky", "qr")
+
+
+@record
 class LSPIConfig:
     """LSPI settings: a pytree whose numbers (`gamma`, `epsilon`, `ridge`) may be traced.
 
@@ -74,12 +77,12 @@ class LSPIConfig:
           the same bench, but XLA's CPU QR made the solve ~20x slower there; needed for the
           nearly singular L&P pendulum system at ridge 1e-8).
     """
-    gamma: float = 0.95
-    max_iterations: int = 20
-    epsilon: float = 1e-3
-    ridge: float = 1e-3
-    chunk: int = 128
-    solver: str = "cholesky"
+    gamma: float = field(0.95, in_range(0.0, 1.0))
+    max_iterations: int = field(20, positive_int, static=True)
+    epsilon: float = field(1e-3, in_range(0.0))
+    ridge: float = field(1e-3, in_range(0.0))
+    chunk: int = field(128, positive_int, static=True)
+    solver: str = field("cholesky", one_of(*_SOLVERS), static=True)
 
 
 class LSPIResult(NamedTuple):
@@ -96,9 +99,6 @@ class LSPIResult(NamedTuple):
     iterations: Array
     converged: Array
     weight_deltas: Array
-
-
-_SOLVERS = ("cholesky", "qr")
 
 
 def check_basis(basis, state_dim: int) -> None:
@@ -309,15 +309,9 @@ def lstdq(transitions: Transitions, mask: Array, weights_policy: Array, basis: B
     return _solve(stats, weights_policy, num_actions, gamma, chunk)
 
 
-def check_config(config) -> None:
-    if not isinstance(config, LSPIConfig):
-        raise ValueError(f"config must be an LSPIConfig, got {type(config).__name__}")
-    _checks.check_in_range("config.gamma", config.gamma, 0.0, 1.0)
-    check_positive("config.max_iterations", config.max_iterations, integer=True)
-    _checks.check_in_range("config.epsilon", config.epsilon, 0.0)
-    _checks.check_in_range("config.ridge", config.ridge, 0.0)
-    check_positive("config.chunk", config.chunk, integer=True)
-    check_choice("config.solver", config.solver, _SOLVERS)
+def check_config(cfg) -> LSPIConfig:
+    """`cfg` checked by its fields' rules (`rbmtransfer._config.check`)."""
+    return check(cfg, LSPIConfig, "config")
 
 
 def lspi(transitions: Transitions, basis: Basis, num_actions: int, config: LSPIConfig,

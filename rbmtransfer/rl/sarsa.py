@@ -25,7 +25,7 @@ import jax.numpy as jnp
 
 from rbmtransfer import _checks, _runtime
 from rbmtransfer._checks import check_choice, check_positive
-from rbmtransfer._config import settings
+from rbmtransfer._config import check, field, in_range, positive, positive_int, record
 from rbmtransfer._types import Task
 from rbmtransfer.rl.basis import Basis, tile_coding
 from rbmtransfer.rl.policy import GreedyPolicy, greedy_policy
@@ -34,7 +34,7 @@ from rbmtransfer.tasks import make
 Array = jax.Array
 
 
-@settings(static=("num_episodes", "max_episode_steps"))
+@record
 class SarsaConfig:
     """SARSA(lambda) settings: a pytree whose numbers (`alpha`, `lam`, `epsilon`, `gamma`)
     may be traced; the two loop counts are its static structure.
@@ -48,12 +48,12 @@ class SarsaConfig:
         gamma: discount (0.95, the paper's value for its pendulum source; its Mountain Car
           source uses 0.99, see `SOURCE_SETUPS`).
     """
-    num_episodes: int = 200
-    max_episode_steps: int = 1000
-    alpha: float = 0.5
-    lam: float = 0.9
-    epsilon: float = 0.0
-    gamma: float = 0.95
+    num_episodes: int = field(200, positive_int, static=True)
+    max_episode_steps: int = field(1000, positive_int, static=True)
+    alpha: float = field(0.5, positive)
+    lam: float = field(0.9, in_range(0.0, 1.0))
+    epsilon: float = field(0.0, in_range(0.0, 1.0))
+    gamma: float = field(0.95, in_range(0.0, 1.0))
 
 
 class SarsaHistory(NamedTuple):
@@ -78,17 +78,6 @@ def _egreedy(key: Array, q: Array, epsilon) -> Array:
     random_a = jax.random.randint(k_action, (), 0, q.shape[0])
     explore = jax.random.uniform(k_explore) < epsilon
     return jnp.where(explore, random_a, jnp.argmax(q)).astype(jnp.int32)
-
-
-def _check_config(config) -> None:
-    if not isinstance(config, SarsaConfig):
-        raise ValueError(f"config must be a SarsaConfig, got {type(config).__name__}")
-    check_positive("config.num_episodes", config.num_episodes, integer=True)
-    check_positive("config.max_episode_steps", config.max_episode_steps, integer=True)
-    check_positive("config.alpha", config.alpha)
-    _checks.check_in_range("config.lam", config.lam, 0.0, 1.0)
-    _checks.check_in_range("config.epsilon", config.epsilon, 0.0, 1.0)
-    _checks.check_in_range("config.gamma", config.gamma, 0.0, 1.0)
 
 
 def train_sarsa(key: Array, task: Task, params, features: Basis,
@@ -128,7 +117,7 @@ def train_sarsa(key: Array, task: Task, params, features: Basis,
         raise ValueError(f"features must be a Basis (e.g. tile_coding(...)), got "
                          f"{type(features).__name__}")
     _checks.check_features("features.features", features.features, task.state_dim)
-    _check_config(config)
+    check(config, SarsaConfig, "config")
     k = features.num_features
     gamma = jnp.asarray(config.gamma, jnp.float32)
     lam = jnp.asarray(config.lam, jnp.float32)
