@@ -14,7 +14,7 @@ from __future__ import annotations
 import jax
 
 from rbmtransfer.jobs.preset import Setup
-from rbmtransfer.rl.online import OnlineLSPIResult, online_lspi
+from rbmtransfer.rl.online import OnlineLSPIConfig, OnlineLSPIResult, online_lspi
 from rbmtransfer.tasks import Transitions
 
 Array = jax.Array
@@ -34,8 +34,9 @@ def online_seed(key: Array, setup: Setup, init: Transitions, init_mask: Array) -
         the initial batch alone).
     """
     p = setup.preset
+    online = OnlineLSPIConfig(num_rounds=p.online_rounds, samples_per_round=p.online_batch,
+                              num_envs=min(10, p.online_batch),
+                              explore_epsilon=p.online_epsilon, n_eval_starts=p.n_eval_starts,
+                              eval_cap=p.cap, explore_uniform_until_data=True)
     return online_lspi(key, setup.target, setup.target_params, setup.basis, setup.lspi_config,
-                       (init, init_mask), num_rounds=p.online_rounds,
-                       samples_per_round=p.online_batch, num_envs=min(10, p.online_batch),
-                       explore_epsilon=p.online_epsilon, n_eval_starts=p.n_eval_starts,
-                       eval_cap=p.cap, explore_uniform_until_data=True)
+                       (init, init_mask), online)

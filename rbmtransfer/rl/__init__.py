@@ -2,7 +2,8 @@
 
 Public API (re-exported by name): `Basis`, `rbf_basis`, `grid_centres`,
 `state_action_features`, `tile_coding`, `lp_pendulum_basis`, `cartpole_basis`;
-`LSPIConfig`, `LSPIResult`, `lstdq`, `lspi`, `online_lspi`, `OnlineLSPIResult`;
+`LSPIConfig`, `LSPIResult`, `lstdq`, `lspi`, `online_lspi`, `OnlineLSPIConfig`,
+`OnlineLSPIResult`;
 `q_values`, `greedy_action`, `GreedyPolicy`, `greedy_policy` (one weight layout,
 `[num_actions * k]`, for LSPI and SARSA); `EvalResult`, `evaluate`; `SarsaConfig`,
 `SarsaHistory`, `train_sarsa`, `source_setup`, `train_source`, `source_policy`.
@@ -22,7 +23,7 @@ from rbmtransfer.rl.basis import (
 )
 from rbmtransfer.rl.evaluation import EvalResult, evaluate
 from rbmtransfer.rl.lspi import LSPIConfig, LSPIResult, lspi, lstdq
-from rbmtransfer.rl.online import OnlineLSPIResult, online_lspi
+from rbmtransfer.rl.online import OnlineLSPIConfig, OnlineLSPIResult, online_lspi
 from rbmtransfer.rl.policy import GreedyPolicy, greedy_action, greedy_policy, q_values
 from rbmtransfer.rl.sarsa import (
     SarsaConfig,
@@ -35,8 +36,8 @@ from rbmtransfer.rl.sarsa import (
 )
 
 __all__ = [
-    "Basis", "EvalResult", "GreedyPolicy", "LSPIConfig", "LSPIResult", "OnlineLSPIResult",
-    "SarsaConfig", "SarsaHistory", "SourceSetup", "cartpole_basis", "evaluate",
+    "Basis", "EvalResult", "GreedyPolicy", "LSPIConfig", "LSPIResult", "OnlineLSPIConfig",
+    "OnlineLSPIResult", "SarsaConfig", "SarsaHistory", "SourceSetup", "cartpole_basis", "evaluate",
     "greedy_action", "greedy_policy", "grid_centres", "lp_pendulum_basis", "lspi", "lstdq",
     "online_lspi", "q_values", "rbf_basis", "source_policy", "source_setup",
     "state_action_features", "tile_coding", "train_sarsa", "train_source",
