@@ -41,7 +41,8 @@ import jax
 import jax.numpy as jnp
 
 from rbmtransfer import _runtime
-from rbmtransfer._checks import check_array, check_choice, check_key, check_positive
+from rbmtransfer._checks import check_array, check_key, check_positive
+from rbmtransfer._config import check, count, field, flag, one_of, positive, positive_int, record
 from rbmtransfer.baselines.sparse_coding import learn_dictionary, sparse_codes
 from rbmtransfer.baselines.sparse_gp import GPState, fit_sparse_gp, predict
 from rbmtransfer.mapping import Mapping
@@ -54,20 +55,36 @@ _ALIGN = ("usage", "none")
 _APPROXIMATIONS = ("fitc", "dtc")
 
 
-class SparseMappingConfig(NamedTuple):
-    """Static settings of the sparse-coded mapping (hashable: one compile per config)."""
-    n_atoms: int = 16
-    lam: float = 0.1
-    n_dict_iter: int = 30
-    n_code_iter: int = 50
-    n_inducing: int = 32
-    n_gp_steps: int = 30
-    gp_learning_rate: float = 0.05
-    n_gp_opt: int = 500
-    optimise_inducing: bool = True
-    approximation: str = "fitc"
-    align: str = "usage"
-    chunk_size: int = 1024
+@record
+class SparseMappingConfig:
+    """Static settings of the sparse-coded mapping (hashable: one compile per config).
+
+    Attributes:
+        n_atoms: atoms of both dictionaries (the shared code size).
+        lam: L1 weight of the codes (on standardised triplets).
+        n_dict_iter: coding/dictionary-update alternations.
+        n_code_iter: FISTA iterations per coding.
+        n_inducing: inducing inputs of the sparse GP (at most the number of source triplets).
+        n_gp_steps: Adam steps on the GP marginal likelihood (0: median heuristic only).
+        gp_learning_rate: their learning rate.
+        n_gp_opt: random subset of pairs the GP hyperparameters are fitted on.
+        optimise_inducing: optimise the inducing inputs too (SPGP) or keep a random subset.
+        approximation: "fitc" (SPGP) or "dtc".
+        align: "usage" (canonical atom order, default) or "none".
+        chunk_size: source rows per chunk in the nearest-code search.
+    """
+    n_atoms: int = field(16, positive_int, static=True, convert=int)
+    lam: float = field(0.1, positive, static=True, convert=float)
+    n_dict_iter: int = field(30, positive_int, static=True, convert=int)
+    n_code_iter: int = field(50, positive_int, static=True, convert=int)
+    n_inducing: int = field(32, positive_int, static=True, convert=int)
+    n_gp_steps: int = field(30, count, static=True, convert=int)
+    gp_learning_rate: float = field(0.05, positive, static=True, convert=float)
+    n_gp_opt: int = field(500, positive_int, static=True, convert=int)
+    optimise_inducing: bool = field(True, flag, static=True, convert=bool)
+    approximation: str = field("fitc", one_of(*_APPROXIMATIONS), static=True)
+    align: str = field("usage", one_of(*_ALIGN), static=True)
+    chunk_size: int = field(1024, positive_int, static=True, convert=int)
 
 
 class SparseMappingState(NamedTuple):
@@ -184,26 +201,13 @@ _fit_jit = _runtime.jit(_fit, static_argnums=0)
 _apply_jit = _runtime.jit(_apply)
 
 
-def sparse_coded_mapping(n_atoms: int = 16, lam: float = 0.1, n_inducing: int = 32, *,
-                         n_dict_iter: int = 30, n_code_iter: int = 50, n_gp_steps: int = 30,
-                         gp_learning_rate: float = 0.05, n_gp_opt: int = 500,
-                         optimise_inducing: bool = True, approximation: str = "fitc",
-                         align: str = "usage", chunk_size: int = 1024) -> Mapping:
+def sparse_coded_mapping(config: SparseMappingConfig | None = None, **settings) -> Mapping:
     """The sparse-coded inter-task mapping (AAMAS 2012, reconstructed; see the module doc).
 
     Args:
-        n_atoms: atoms of both dictionaries (the shared code size).
-        lam: L1 weight of the codes (on standardised triplets).
-        n_inducing: inducing inputs of the sparse GP (at most the number of source triplets).
-        n_dict_iter: coding/dictionary-update alternations.
-        n_code_iter: FISTA iterations per coding.
-        n_gp_steps: Adam steps on the GP marginal likelihood (0: median heuristic only).
-        gp_learning_rate: their learning rate.
-        n_gp_opt: random subset of pairs the GP hyperparameters are fitted on.
-        optimise_inducing: optimise the inducing inputs too (SPGP) or keep a random subset.
-        approximation: "fitc" (SPGP) or "dtc".
-        align: "usage" (canonical atom order, default) or "none".
-        chunk_size: source rows per chunk in the nearest-code search.
+        config: `SparseMappingConfig` (default `SparseMappingConfig()`).
+        **settings: its fields as keywords instead (`n_atoms=4, n_inducing=8`; the errors
+          then name the bare keyword).
 
     The defaults are sized for the paper's problem (3000 source x 5, 1000 target x 9): one fit
     takes about 1.2-2.8 s of CPU time on the shared 2-core development machine after a compile
@@ -217,27 +221,20 @@ def sparse_coded_mapping(n_atoms: int = 16, lam: float = 0.1, n_inducing: int = 
         checks only under a trace, so they also work inside the caller's `jit`/`vmap`) and
         call a jitted core that is compiled once per settings and shapes.
 
-    >>> mapping = sparse_coded_mapping(n_atoms=4, n_inducing=8, n_dict_iter=2, n_gp_steps=0)
+    >>> mapping = sparse_coded_mapping(SparseMappingConfig(n_atoms=4, n_inducing=8,
+    ...                                                    n_dict_iter=2, n_gp_steps=0))
     >>> src = jax.random.normal(jax.random.key(0), (40, 5))
     >>> tgt = jax.random.normal(jax.random.key(1), (30, 9))
     >>> state = mapping.fit(jax.random.key(2), src, tgt)
     >>> mapping.apply(jax.random.key(3), state, src[:3]).shape
     (3, 9)
     """
-    for name, value in (("n_atoms", n_atoms), ("n_inducing", n_inducing),
-                        ("n_dict_iter", n_dict_iter), ("n_code_iter", n_code_iter),
-                        ("n_gp_opt", n_gp_opt), ("chunk_size", chunk_size)):
-        check_positive(name, value, integer=True)
-    check_positive("lam", lam)
-    check_positive("gp_learning_rate", gp_learning_rate)
-    if isinstance(n_gp_steps, bool) or not isinstance(n_gp_steps, int) or n_gp_steps < 0:
-        raise ValueError(f"n_gp_steps must be a non-negative integer, got {n_gp_steps!r}")
-    check_choice("approximation", approximation, _APPROXIMATIONS)
-    check_choice("align", align, _ALIGN)
-    config = SparseMappingConfig(int(n_atoms), float(lam), int(n_dict_iter), int(n_code_iter),
-                                 int(n_inducing), int(n_gp_steps), float(gp_learning_rate),
-                                 int(n_gp_opt), bool(optimise_inducing), approximation, align,
-                                 int(chunk_size))
+    if settings and config is not None:
+        raise TypeError(f"sparse_coded_mapping takes config or its fields as keywords, not "
+                        f"both (got config and {sorted(settings)})")
+    config = check(SparseMappingConfig(**settings) if settings else (
+        SparseMappingConfig() if config is None else config), SparseMappingConfig,
+        "" if settings else "config")
 
     def fit(key, source, target) -> SparseMappingState:
         key = check_key("key", key)  # before the jit: one compile for both key kinds

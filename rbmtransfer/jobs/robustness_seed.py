@@ -9,7 +9,7 @@ import jax.numpy as jnp
 
 from rbmtransfer import tasks, transfer
 from rbmtransfer.align import paired, refine
-from rbmtransfer.baselines.sparse_mapping import sparse_coded_mapping
+from rbmtransfer.baselines.sparse_mapping import SparseMappingConfig, sparse_coded_mapping
 from rbmtransfer.jobs import preset as figures_preset
 from rbmtransfer.jobs.offline import solve_sets
 from rbmtransfer.rl import sarsa
@@ -34,7 +34,7 @@ class RobustnessPreset(NamedTuple):
           reuses: tasks, FTrRBM sizes, random source count, evaluation cap and starts, LSPI and
           RBM caps; its `sizes` are replaced by this study's transferred sample counts.
         target_counts: random target samples each mapping learns from.
-        sparse: keyword arguments of `sparse_coded_mapping` (as a tuple of pairs).
+        sparse: `SparseMappingConfig` fields (as a tuple of pairs).
         sarsa_episodes: SARSA episodes of the source policy (None: the validated default).
     """
     source: str
@@ -95,7 +95,8 @@ class Setup(NamedTuple):
 
 def make_setup(p: RobustnessPreset) -> Setup:
     """Builds the tasks, mappings and solver settings of a preset (host side, once)."""
-    return Setup(p, figures_preset.make_setup(p.figures), sparse_coded_mapping(**dict(p.sparse)))
+    return Setup(p, figures_preset.make_setup(p.figures), sparse_coded_mapping(
+        SparseMappingConfig(**dict(p.sparse))))
 
 
 class SeedResult(NamedTuple):
