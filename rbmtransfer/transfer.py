@@ -36,7 +36,7 @@ import numpy as np
 
 from rbmtransfer import _checks
 from rbmtransfer import tasks as _tasks
-from rbmtransfer.guard import GuardedMapping, GuardLearner, GuardSettings, guarded_mapping
+from rbmtransfer.guard import GuardConfig, GuardedMapping, GuardLearner, guarded_mapping
 from rbmtransfer.mapping import Mapping
 from rbmtransfer.rl.lspi import lspi
 from rbmtransfer.tasks import Task, Transitions, label
@@ -252,7 +252,7 @@ def algorithm1(key: Array, source: Task, source_params, target: Task, target_par
                basis, lspi_config, *,
                n_source_random: int = 3000, n_target_random: int = 2000,
                n_transfer: int = 5000,
-               guard: GuardSettings | None = GuardSettings()) -> Algorithm1Result:
+               guard: GuardConfig | None = GuardConfig()) -> Algorithm1Result:
     """Paper Algorithm 1 for one seed: one jittable function of `key` (vmap it over seeds).
 
     Random source/target triplets -> `mapping.fit` -> `n_transfer` source transitions under
@@ -279,7 +279,7 @@ def algorithm1(key: Array, source: Task, source_params, target: Task, target_par
         lspi_config: `rbmtransfer.rl.lspi.LSPIConfig`.
         n_source_random, n_target_random: random triplets the mapping learns from (static).
         n_transfer: transferred samples (static).
-        guard: `rbmtransfer.guard.GuardSettings` of the guard (static), or None: no guard.
+        guard: `rbmtransfer.guard.GuardConfig` of the guard (static), or None: no guard.
 
     Returns:
         `Algorithm1Result` (`decision`: the guard's, None when unguarded).
@@ -299,8 +299,8 @@ def algorithm1(key: Array, source: Task, source_params, target: Task, target_par
     """
     key = _checks.check_key("key", key)
     if guard is not None:
-        if not isinstance(guard, GuardSettings):
-            raise ValueError(f"guard must be a GuardSettings or None (unguarded), got "
+        if not isinstance(guard, GuardConfig):
+            raise ValueError(f"guard must be a GuardConfig or None (unguarded), got "
                              f"{type(guard).__name__}")
         if not isinstance(mapping, GuardedMapping):
             mapping = guarded_mapping(mapping, target, target_params,

@@ -10,7 +10,7 @@ import tolerance as tol
 from rbmtransfer import align, tasks, transfer
 from rbmtransfer.align import dynamics, model_task
 from rbmtransfer.align import statemap as sm
-from rbmtransfer.align.search import Correspondence, SearchSettings, to_statemap
+from rbmtransfer.align.search import Correspondence, SearchConfig, to_statemap
 from rbmtransfer.tasks.transformed import Transform, transformed
 
 # Source variable i = SIGNS[i] * SCALES[i] * base variable PERM[i]; source action a is base
@@ -24,7 +24,7 @@ ACTION_PERM = np.array([1, 0])
 # search the `pair` fixture's rows with these settings: one compiled search serves them all
 # (the session's compilation cache hands it on). No scale polish (about half of a search's
 # compile): the tests that check scales and jit/eager/vmap keep it.
-FAST = SearchSettings(reward_aware=False, n_score_rows=300, n_top=2, sweeps=1, polish_steps=0)
+FAST = SearchConfig(reward_aware=False, n_score_rows=300, n_top=2, sweeps=1, polish_steps=0)
 
 
 def transformed_copy(base, base_params, scales=SCALES, perm=PERM, signs=SIGNS,
@@ -115,7 +115,7 @@ def test_search_recovers_the_inverse_transform_exactly(pair):
     # The common-scale grid alone (no spread ratios, no polish) holds the true scales; the
     # cubic model's own minimum of the dynamics error lies about 2% from them, where the
     # polish goes.
-    m = align.search_mapping(st_task, sp, base, bp, SearchSettings(
+    m = align.search_mapping(st_task, sp, base, bp, SearchConfig(
         reward_aware=False, spread_scales=False, polish_steps=0))
     st = m.fit(jax.random.key(0), src, tgt)
     # Default settings: 600 scored rows.
@@ -153,9 +153,9 @@ def test_refined_recovers_off_grid_scales_within_a_few_percent(structure):
     src = transfer.random_triplets(k1, st_task, sp, 1500)
     tgt = transfer.random_triplets(k2, base, bp, 1500)
     m = align.refined_mapping(st_task, sp, base, bp,
-                              align.RefineSettings(mmd_weight=0.0, anchor_weight=0.0,
+                              align.RefineConfig(mmd_weight=0.0, anchor_weight=0.0,
                                                    n_gradient_steps=300, structure=structure),
-                              SearchSettings(reward_aware=False))
+                              SearchConfig(reward_aware=False))
     st = m.fit(jax.random.key(0), src, tgt)
     matrix = np.asarray(st.statemap.matrix)
     got = matrix[PERM, np.arange(2)] * SIGNS         # the recovered inverse scales
@@ -283,7 +283,7 @@ def test_transferred_next_states_follow_the_transferred_action(next_state):
 def test_same_key_same_result_jit_equals_eager_vmap_equals_loop(pair):
     base, bp, st_task, sp, src, tgt = pair
     m = align.search_mapping(st_task, sp, base, bp,
-                             SearchSettings(n_score_rows=300, n_top=2, sweeps=1))
+                             SearchConfig(n_score_rows=300, n_top=2, sweeps=1))
     keys = jax.random.split(jax.random.key(5), 2)
     a = m.fit(keys[0], src, tgt)
     b = m.fit(keys[0], src, tgt)
@@ -326,7 +326,7 @@ def test_fallback_runs_random_episodes_in_the_target_model():
     src = transfer.random_triplets(jax.random.key(0), ip, ipp, 600)
     tgt = transfer.random_triplets(jax.random.key(1), cp, cpp, 1000)   # 4 steps from upright
     m = align.search_mapping(ip, ipp, cp, cpp,
-                             SearchSettings(n_top=2, sweeps=1, polish_steps=0,
+                             SearchConfig(n_top=2, sweeps=1, polish_steps=0,
                                             max_null_ratio=1e-9))
     st = m.fit(jax.random.key(2), src, tgt)
     assert not bool(st.informative)
@@ -404,32 +404,36 @@ def test_bad_input_is_rejected_before_any_compile(pair, compiles):
         with pytest.raises(ValueError, match=msg):
             m.fit(key, s, t)
     with pytest.raises(ValueError, match="next_state"):
-        align.search_mapping(st_task, sp, base, bp, SearchSettings(next_state="oracle"))
+        align.search_mapping(st_task, sp, base, bp, SearchConfig(next_state="oracle"))
     with pytest.raises(ValueError, match="coarse_scales"):
-        align.search_mapping(st_task, sp, base, bp, SearchSettings(coarse_scales=(0.0,)))
+        align.search_mapping(st_task, sp, base, bp, SearchConfig(coarse_scales=(0.0,)))
     with pytest.raises(ValueError, match="anchor_weight"):
-        align.refined_mapping(st_task, sp, base, bp, align.RefineSettings(anchor_weight=-1.0))
+        align.refined_mapping(st_task, sp, base, bp, align.RefineConfig(anchor_weight=-1.0))
     # An impossible settings object: the error names the field and what it expects.
-    for bad, msg in ((SearchSettings(n_top=0), r"SearchSettings\.n_top must be a positive int"),
-                     (SearchSettings(tolerance=0.7), r"SearchSettings\.tolerance must be a "
-                                                     r"number in \[0, 0\.5\)"),
-                     (SearchSettings(reward_aware=1), r"SearchSettings\.reward_aware must be "
-                                                      "True or False"),
-                     (SearchSettings(spread_scales=1), r"SearchSettings\.spread_scales must be "
-                                                       "True or False"),
-                     (SearchSettings(polish_steps=-1), r"SearchSettings\.polish_steps must be "
-                                                       "a non-negative integer"),
-                     (SearchSettings(polish_steps=True), r"SearchSettings\.polish_steps"),
-                     (SearchSettings(polish_lr=0.0), r"SearchSettings\.polish_lr must be a "
-                                                     "positive number"),
-                     ({"n_top": 2}, "settings must be a SearchSettings, got dict")):
+    for bad, msg in ((SearchConfig(n_top=0), r"^settings\.n_top must be positive"),
+                     (SearchConfig(n_top=2.0), r"^settings\.n_top must be a positive int"),
+                     (SearchConfig(tolerance=0.7), r"^settings\.tolerance must be a "
+                                                   r"number in \[0, 0\.5\)"),
+                     (SearchConfig(reward_aware=1), r"^settings\.reward_aware must be "
+                                                    "True or False"),
+                     (SearchConfig(spread_scales=1), r"^settings\.spread_scales must be "
+                                                     "True or False"),
+                     (SearchConfig(polish_steps=-1), r"^settings\.polish_steps must be "
+                                                     "a non-negative integer"),
+                     (SearchConfig(polish_steps=True), r"^settings\.polish_steps"),
+                     (SearchConfig(polish_lr=0.0), r"^settings\.polish_lr must be "
+                                                   "positive"),
+                     (SearchConfig(coarse_scales=()), r"^settings\.coarse_scales must be a "
+                                                      "non-empty tuple of positive numbers"),
+                     ({"n_top": 2}, "^settings must be a SearchConfig, got dict")):
         with pytest.raises(ValueError, match=msg):
             align.search_mapping(st_task, sp, base, bp, bad)
-    with pytest.raises(ValueError, match=r"RefineSettings\.n_gradient_steps must be a positive"):
-        align.refined_mapping(st_task, sp, base, bp, align.RefineSettings(n_gradient_steps=1.5))
-    with pytest.raises(ValueError, match="settings must be a SearchSettings, got RefineSettings"):
-        align.refined_mapping(st_task, sp, base, bp, align.RefineSettings(),
-                              align.RefineSettings())
+    with pytest.raises(ValueError, match=r"^settings\.n_gradient_steps must be a positive"):
+        align.refined_mapping(st_task, sp, base, bp, align.RefineConfig(n_gradient_steps=1.5))
+    with pytest.raises(ValueError,
+                       match="^search_settings must be a SearchConfig, got RefineConfig"):
+        align.refined_mapping(st_task, sp, base, bp, align.RefineConfig(),
+                              align.RefineConfig())
     with pytest.raises(ValueError, match="fallback"):
         align.with_fallback(m, base, bp, "oracle")
     # Host checks only: XLA built nothing.
@@ -507,7 +511,7 @@ def _pair_scorer(pair, seed):
     from rbmtransfer.align import search as search_module
 
     base, bp, st_task, sp, src, tgt = pair
-    settings = search_module.check_settings(SearchSettings(n_score_rows=300))
+    settings = search_module.check_settings(SearchConfig(n_score_rows=300))
     return search_module._scoring_setup(jax.random.key(seed), src, tgt, st_task, sp, base, bp,
                                         settings, align.ridge_dynamics()).scorer
 
@@ -676,7 +680,7 @@ def test_the_experiments_fit_and_apply_with_one_settings_object(pair):
     from rbmtransfer.jobs import aligned
 
     base, bp, st_task, sp, src, tgt = pair
-    aset = aligned.make_align_setup(st_task, sp, base, bp, 8, 4, 2, search_settings=SearchSettings(
+    aset = aligned.make_align_setup(st_task, sp, base, bp, 8, 4, 2, search_settings=SearchConfig(
         n_score_rows=300, n_top=2, sweeps=1, coarse_scales=[0.5, 1, 2]))
     assert aset.search_settings.coarse_scales == (0.5, 1.0, 2.0)       # checked once
     key = jax.random.key(3)

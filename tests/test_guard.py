@@ -19,7 +19,7 @@ from rbmtransfer.rl.lspi import LSPIConfig
 CP, CPP = tasks.make("cartpole")
 LEARNER = guard.GuardLearner(cartpole_basis(), LSPIConfig(gamma=0.95, max_iterations=20))
 # Small sizes keep the file fast; the decision does not depend on them here.
-SETTINGS = guard.GuardSettings(n_solve=1000, lspi_iterations=8, n_starts=16, horizon=100)
+SETTINGS = guard.GuardConfig(n_solve=1000, lspi_iterations=8, n_starts=16, horizon=100)
 N = 1000
 # The model's returns are means over 16 starts of 100-step rollouts (100 x 16 rewards) of
 # the greedy policy of 8 LSPI iterations, each summing 1000 rows (8 x 1000).

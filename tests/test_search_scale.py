@@ -15,7 +15,7 @@ import tolerance as tol
 from rbmtransfer import align, tasks, transfer
 from rbmtransfer.align import search as search_module
 from rbmtransfer.align import statemap as sm
-from rbmtransfer.align.search import Correspondence, SearchSettings
+from rbmtransfer.align.search import Correspondence, SearchConfig
 from rbmtransfer.align.search import beam as beam_module
 from rbmtransfer.tasks import transformed as tf
 from rbmtransfer.tasks._base import make_task
@@ -41,7 +41,7 @@ def synthetic_pair(base, bp, tr: tf.Transform, seed: int, n_src: int, n_tgt: int
 
 # Small settings: the tests compare searches and check recovery, not the tuned defaults.
 # No scale polish (about half of a search's compile): the tests that check scales keep it.
-SMALL = SearchSettings(n_score_rows=300, n_top=4, sweeps=1, coarse_scales=(0.5, 1.0, 2.0),
+SMALL = SearchConfig(n_score_rows=300, n_top=4, sweeps=1, coarse_scales=(0.5, 1.0, 2.0),
                        fine_octaves=1.0, polish_steps=0)
 
 
@@ -117,7 +117,7 @@ def test_beam_and_matching_equal_the_enumeration_on_the_jobs_pairs(source):
 
 
 def test_auto_enumerates_small_families_and_matches_wide_ones():
-    st = search_module.check_settings(SearchSettings())
+    st = search_module.check_settings(SearchConfig())
     assert search_module.state_maps(2, 4) == 48                                # IP->CP
     assert search_module.state_maps(4, 4) == 384
     assert search_module.resolve_search(st, 2, 4) == "exhaustive"
@@ -129,10 +129,10 @@ def test_auto_enumerates_small_families_and_matches_wide_ones():
     assert search_module.resolve_search(st._replace(search="beam"), 4, 2) == "beam"
     assert search_module._beam_widths(2, 4, 16) == [8, 16]
     assert search_module._beam_widths(4, 2, 16) == [8, 16]
-    with pytest.raises(ValueError, match="unknown search .sinkhorn."):
-        search_module.check_settings(SearchSettings(search="sinkhorn"))
-    with pytest.raises(ValueError, match=r"SearchSettings\.beam_width must be a positive"):
-        search_module.check_settings(SearchSettings(beam_width=0))
+    with pytest.raises(ValueError, match=r"^unknown settings\.search .sinkhorn."):
+        search_module.check_settings(SearchConfig(search="sinkhorn"))
+    with pytest.raises(ValueError, match=r"^settings\.beam_width must be positive"):
+        search_module.check_settings(SearchConfig(beam_width=0))
 
 
 def _brute_force_beam_step(slots, signs, t, width, dt, score):
@@ -316,7 +316,7 @@ def test_cartpole_behind_a_secret_transform_is_recovered(search):
     base, bp = tf.asymmetric_cartpole()
     tr = tf.random_transform(1, 4, 3)
     src_task, sp, src, tgt = synthetic_pair(base, bp, tr, 1, 3000, 2000)
-    st = align.search_mapping(src_task, sp, base, bp, SearchSettings(search=search)).fit(
+    st = align.search_mapping(src_task, sp, base, bp, SearchConfig(search=search)).fit(
         jax.random.key(1), src, tgt)
     # Slots, signs and actions exact, every scale within 10% of the truth (2000 target
     # rows, the default 600 scored rows).

@@ -147,7 +147,7 @@ def test_algorithm1_is_guarded_by_default_and_unguarded_by_name():
     from rbmtransfer.rl.lspi import LSPIConfig
 
     basis, config = cartpole_basis(), LSPIConfig(gamma=0.95, max_iterations=5)
-    small = guard.GuardSettings(n_solve=200, lspi_iterations=3, n_starts=4, horizon=20)
+    small = guard.GuardConfig(n_solve=200, lspi_iterations=3, n_starts=4, horizon=20)
     run = lambda **kw: jax.jit(lambda k: transfer.algorithm1(
         k, IP, IPP, CP, CPP, kw.pop("mapping", HAND), balance, None, basis, config,
         n_source_random=50, n_target_random=80, n_transfer=200, **kw))(jax.random.key(3))
@@ -170,7 +170,7 @@ def test_algorithm1_is_guarded_by_default_and_unguarded_by_name():
     # The default is the guard's default settings.
     import inspect
     default = inspect.signature(transfer.algorithm1).parameters["guard"].default
-    assert default == guard.GuardSettings()
-    with pytest.raises(ValueError, match="guard must be a GuardSettings or None"):
+    assert default == guard.GuardConfig()
+    with pytest.raises(ValueError, match="guard must be a GuardConfig or None"):
         transfer.algorithm1(jax.random.key(0), IP, IPP, CP, CPP, HAND, balance, None, basis,
                             config, guard="on")

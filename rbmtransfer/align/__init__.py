@@ -36,10 +36,11 @@ from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics, ridge_dynam
 from rbmtransfer.align.fallback import FALLBACKS, with_fallback
 from rbmtransfer.align.model_task import ModelTaskParams
 from rbmtransfer.align.paired import PairedState, nearest_rows, paired_rbm_mapping
-from rbmtransfer.align.refine import RefinedState, RefineSettings, refined_mapping
+from rbmtransfer.align.refine import RefineConfig, RefinedState, RefineSettings, refined_mapping
 from rbmtransfer.align.search import (
     MASTER_SETTINGS,
     Correspondence,
+    SearchConfig,
     SearchSettings,
     SearchState,
     candidate_family,
@@ -50,9 +51,10 @@ from rbmtransfer.align.search import (
 from rbmtransfer.align.statemap import StateMap
 
 __all__ = [
-    "FALLBACKS", "MASTER_SETTINGS", "Correspondence", "DynamicsModel", "GuardDecision",
-    "GuardLearner", "GuardSettings", "GuardState", "ModelTaskParams", "PairedState",
-    "RefineSettings", "RefinedState", "RidgeDynamics", "SearchSettings", "SearchState",
+    "FALLBACKS", "MASTER_SETTINGS", "Correspondence", "DynamicsModel", "GuardConfig",
+    "GuardDecision", "GuardLearner", "GuardSettings", "GuardState", "ModelTaskParams",
+    "PairedState", "RefineConfig", "RefineSettings", "RefinedState", "RidgeDynamics",
+    "SearchConfig", "SearchSettings", "SearchState",
     "StateMap", "adapter", "candidate_family", "couplings", "describe", "describe_guard",
     "dynamics", "fallback", "guard", "guarded_mapping", "master_mapping", "model_task",
     "nearest_rows", "paired", "paired_rbm_mapping", "refine", "refined_mapping",
@@ -61,8 +63,8 @@ __all__ = [
 
 # The guard's names, as this package exported them, resolved on first use: `rbmtransfer.guard`
 # imports this package, so importing it here would close a cycle.
-_GUARD_NAMES = ("GuardDecision", "GuardLearner", "GuardSettings", "GuardState", "describe_guard",
-                "guarded_mapping")
+_GUARD_NAMES = ("GuardConfig", "GuardDecision", "GuardLearner", "GuardSettings", "GuardState",
+                "describe_guard", "guarded_mapping")
 
 
 def __getattr__(name):

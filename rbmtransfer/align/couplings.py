@@ -13,7 +13,7 @@ and the signs agree up to the variables' own signs (`match_signs`). `match` find
 (slots, action map) pairs whose invariants agree best with a beam over partial assignments:
 its cost grows polynomially in the state widths, where the candidate family grows
 factorially. It proposes; the search's dynamics score decides (`rbmtransfer.align.search`,
-`SearchSettings(search="matched")`).
+`SearchConfig(search="matched")`).
 """
 from __future__ import annotations
 

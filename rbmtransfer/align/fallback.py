@@ -43,7 +43,7 @@ def trusted(state: Any) -> Array:
     return state.informative & jnp.logical_not(state.ambiguous)
 
 
-# The verdicts `SearchSettings.verdict` names.
+# The verdicts `SearchConfig.verdict` names.
 VERDICTS = {"informative": informative, "trusted": trusted}
 
 

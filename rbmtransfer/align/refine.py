@@ -33,14 +33,15 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from rbmtransfer._checks import check_choice, check_fields, check_key, is_count, is_number
+from rbmtransfer._checks import check_key
+from rbmtransfer._config import check, field, in_range, one_of, positive, positive_int, record
 from rbmtransfer.align import statemap as sm
 from rbmtransfer.align.adapter import statemap_mapping
 from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics, ridge_dynamics
 from rbmtransfer.align.fallback import VERDICTS, with_fallback
 from rbmtransfer.align.search.candidates import Correspondence, to_statemap
 from rbmtransfer.align.search.search import SearchState, search_core
-from rbmtransfer.align.search.settings import SearchSettings, check_settings, check_widths
+from rbmtransfer.align.search.settings import SearchConfig, check_settings, check_widths
 from rbmtransfer.mapping import Mapping
 
 Array = jax.Array
@@ -71,7 +72,8 @@ class RefinedState(NamedTuple):
     target_data: Array
 
 
-class RefineSettings(NamedTuple):
+@record
+class RefineConfig:
     """Static settings of the refinement (hashable; the README says how they were chosen).
 
     Attributes:
@@ -85,35 +87,25 @@ class RefineSettings(NamedTuple):
           gave it, with a continuous signed scale and no offset; "full": every mapped target
           variable an affine function of all source variables, with an offset.
     """
-    n_restarts: int = 4
-    n_gradient_steps: int = 200
-    learning_rate: float = 1e-2
-    mmd_weight: float = 0.1
-    cycle_weight: float = 0.0
-    anchor_weight: float = 10.0
-    n_mmd_rows: int = 256
-    n_rows: int = 300
-    structure: str = "slots"
+    n_restarts: int = field(4, positive_int, static=True)
+    n_gradient_steps: int = field(200, positive_int, static=True)
+    learning_rate: float = field(1e-2, positive, static=True, convert=float)
+    mmd_weight: float = field(0.1, in_range(0.0), static=True, convert=float)
+    cycle_weight: float = field(0.0, in_range(0.0), static=True, convert=float)
+    anchor_weight: float = field(10.0, in_range(0.0), static=True, convert=float)
+    n_mmd_rows: int = field(256, positive_int, static=True)
+    n_rows: int = field(300, positive_int, static=True)
+    structure: str = field("slots", one_of("slots", "full"), static=True)
 
 
-def check_refine_settings(settings: RefineSettings) -> RefineSettings:
-    """The settings, checked whole (at factory time); the weights as floats. Raises a
-    ValueError naming the first bad field and what it expects."""
-    check_fields(settings, RefineSettings, _settings_rules)
-    check_choice("structure", settings.structure, ("slots", "full"))
-    st = settings
-    return st._replace(learning_rate=float(st.learning_rate), mmd_weight=float(st.mmd_weight),
-                       cycle_weight=float(st.cycle_weight),
-                       anchor_weight=float(st.anchor_weight))
+# The old name, which users' code and the README use.
+RefineSettings = RefineConfig
 
 
-def _settings_rules(st: RefineSettings):
-    rules = [(f, is_count(getattr(st, f)), "a positive integer")
-             for f in ("n_restarts", "n_gradient_steps", "n_mmd_rows", "n_rows")]
-    rules.append(("learning_rate", is_number(st.learning_rate)
-                  and 0 < st.learning_rate < float("inf"), "a positive finite number"))
-    return rules + [(f, is_number(getattr(st, f)) and getattr(st, f) >= 0, "a number >= 0")
-                    for f in ("mmd_weight", "cycle_weight", "anchor_weight")]
+def check_refine_settings(settings: RefineConfig, name: str = "settings") -> RefineConfig:
+    """The settings, checked whole by their rules (at factory time); the weights as floats.
+    Raises a ValueError naming the first bad field and what it expects."""
+    return check(settings, RefineConfig, name)
 
 
 def _mmd2(x: Array, y: Array) -> Array:
@@ -150,7 +142,7 @@ class Restart(NamedTuple):
     model_steps: Array  # [] int32
 
 
-def _refine_data(key, source, target_data, source_params, settings: RefineSettings,
+def _refine_data(key, source, target_data, source_params, settings: RefineConfig,
                  ds: int, dt: int) -> RefineData:
     """Draws the dynamics rows and the MMD samples; standardises by the data's spread."""
     k_rows, k_mmd = jax.random.split(check_key("key", key))
@@ -197,7 +189,7 @@ def _cycle(p: _Params, smap: sm.StateMap, m: Array, data: RefineData) -> Array:
             + jnp.mean(jnp.where(m[None], ((fwd - data.mmd_tgt) / data.t_std[None]) ** 2, 0.0)))
 
 
-def _loss(p: _Params, r: Restart, data: RefineData, settings: RefineSettings,
+def _loss(p: _Params, r: Restart, data: RefineData, settings: RefineConfig,
           model: DynamicsModel, mstate: RidgeDynamics) -> Array:
     """[] the training loss of one restart (module docstring)."""
     smap = _soft_map(p, r)
@@ -215,7 +207,7 @@ def _loss(p: _Params, r: Restart, data: RefineData, settings: RefineSettings,
     return loss
 
 
-def _run_restart(r: Restart, data: RefineData, settings: RefineSettings,
+def _run_restart(r: Restart, data: RefineData, settings: RefineConfig,
                  model: DynamicsModel, mstate: RidgeDynamics) -> tuple[_Params, Array]:
     """(final params, final loss, inf where not finite) of `n_gradient_steps` Adam steps."""
     opt = optax.adam(settings.learning_rate)
@@ -234,7 +226,7 @@ def _run_restart(r: Restart, data: RefineData, settings: RefineSettings,
 
 
 def refine_core(key, source, target_data, source_task, source_params, target, target_params,
-                settings: RefineSettings, search_settings: SearchSettings,
+                settings: RefineConfig, search_settings: SearchConfig,
                 model: DynamicsModel) -> RefinedState:
     """Pure, jittable `fit` of `refined_mapping` (no host checks)."""
     k_search, k_refine = jax.random.split(check_key("key", key))
@@ -246,7 +238,7 @@ def refine_core(key, source, target_data, source_task, source_params, target, ta
 
 def refine_from_search(key, st: SearchState, source, target_data, source_task,
                        source_params, target, target_params,
-                       settings: RefineSettings = RefineSettings(),
+                       settings: RefineConfig = RefineConfig(),
                        model: DynamicsModel | None = None) -> RefinedState:
     """The refinement of a fitted search's best candidates (pure, jittable): what
     `refined_mapping(...).fit` does after its search, for a search already run."""
@@ -269,15 +261,15 @@ def refine_from_search(key, st: SearchState, source, target_data, source_task,
 
 
 def refined_mapping(source, source_params, target, target_params,
-                    settings: RefineSettings = RefineSettings(),
-                    search_settings: SearchSettings = SearchSettings(), *,
+                    settings: RefineConfig = RefineConfig(),
+                    search_settings: SearchConfig = SearchConfig(), *,
                     model: DynamicsModel | None = None, name: str = "refined") -> Mapping:
     """A `Mapping` that refines the search's best candidates continuously (module docstring).
 
     Args:
         source, source_params, target, target_params: the tasks (as `search_mapping`).
-        settings: `RefineSettings`, checked whole here.
-        search_settings: `SearchSettings` of the search the restarts start from (its
+        settings: `RefineConfig`, checked whole here.
+        search_settings: `SearchConfig` of the search the restarts start from (its
           `next_state` and `fallback` are the refined mapping's too).
         model: the target dynamics model (default `ridge_dynamics()`).
         name: the mapping's name.
@@ -286,7 +278,7 @@ def refined_mapping(source, source_params, target, target_params,
         `Mapping` with `fit(key, source, target) -> RefinedState` and `apply`.
     """
     settings = check_refine_settings(settings)
-    search_settings = check_settings(search_settings)
+    search_settings = check_settings(search_settings, "search_settings")
     check_widths(source.state_dim, target.state_dim)
     model = ridge_dynamics() if model is None else model
 

@@ -14,6 +14,7 @@ from rbmtransfer.guard.episodes import model_episodes
 from rbmtransfer.guard.guarded import guarded_mapping
 from rbmtransfer.guard.settings import (
     CANDIDATES,
+    GuardConfig,
     GuardLearner,
     GuardSettings,
     check_learner,
@@ -22,7 +23,8 @@ from rbmtransfer.guard.settings import (
 from rbmtransfer.guard.state import GuardDecision, GuardedMapping, GuardState
 
 __all__ = [
-    "CANDIDATES", "SPREAD_RTOL", "GuardDecision", "GuardLearner", "GuardSettings",
-    "GuardState", "GuardedMapping", "check_learner", "check_settings", "choose", "coverage",
-    "describe_guard", "guarded_mapping", "model_episodes", "paired_noise",
+    "CANDIDATES", "SPREAD_RTOL", "GuardConfig", "GuardDecision", "GuardLearner",
+    "GuardSettings", "GuardState", "GuardedMapping", "check_learner", "check_settings",
+    "choose", "coverage", "describe_guard", "guarded_mapping", "model_episodes",
+    "paired_noise",
 ]

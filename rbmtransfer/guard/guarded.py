@@ -18,8 +18,8 @@ from rbmtransfer.guard.episodes import model_episodes
 from rbmtransfer.guard.judge import judge
 from rbmtransfer.guard.settings import (
     CANDIDATES,
+    GuardConfig,
     GuardLearner,
-    GuardSettings,
     check_learner,
     check_settings,
 )
@@ -136,7 +136,7 @@ def _fit(g: GuardStatic) -> Callable:
 
 
 def guarded_mapping(mapping, target, target_params, learner: GuardLearner,
-                    settings: GuardSettings = GuardSettings(),
+                    settings: GuardConfig = GuardConfig(),
                     model: DynamicsModel | None = None, name: str | None = None
                     ) -> GuardedMapping:
     """Wraps `mapping` with the guard.
@@ -196,7 +196,7 @@ def guarded_mapping(mapping, target, target_params, learner: GuardLearner,
         target, target_params: the target task (its `reward` and `terminated` label the sets
           and score the model rollouts).
         learner: `GuardLearner(basis, config)`, the target's own LSPI setting.
-        settings: `GuardSettings`.
+        settings: `GuardConfig`.
         model: the target dynamics model (default `ridge_dynamics()`).
         name: the mapping's name (default `"guarded_" + mapping.name`).
 

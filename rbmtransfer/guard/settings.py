@@ -1,10 +1,19 @@
 """The guard's settings, its target learner, and the candidate sets it compares."""
 from __future__ import annotations
 
-import math
 from typing import Any, NamedTuple
 
-from rbmtransfer._checks import check_positive
+from rbmtransfer._config import (
+    Rule,
+    check,
+    field,
+    flag,
+    in_interval,
+    in_range,
+    optional,
+    positive_int,
+    record,
+)
 from rbmtransfer.rl.lspi import LSPIConfig, check_basis, check_config
 
 # In order of preference on a tie: source-informed first, then real target data, then the
@@ -20,7 +29,22 @@ class GuardLearner(NamedTuple):
     config: LSPIConfig
 
 
-class GuardSettings(NamedTuple):
+def _candidates(name, value):
+    cands = tuple(value) if isinstance(value, (tuple, list)) else None
+    if (not cands or cands[0] != "transferred" or len(set(cands)) != len(cands)
+            or len(cands) < 2 or any(c not in CANDIDATES for c in cands)
+            or list(cands) != sorted(cands, key=CANDIDATES.index)):
+        raise ValueError(f"{name} must be 'transferred' and at least one of "
+                         f"{CANDIDATES[1:]}, in that order, got {value!r}")
+
+
+# "transferred" and at least one other candidate, in `CANDIDATES` order.
+candidate_set = Rule(_candidates, f"'transferred' and at least one of {CANDIDATES[1:]}, in "
+                     "that order", "candidate sets")
+
+
+@record
+class GuardConfig:
     """Static settings of `guarded_mapping` (hashable).
 
     Attributes:
@@ -45,41 +69,26 @@ class GuardSettings(NamedTuple):
           more than `min_gain` times the largest absolute return; among the candidates that
           teach (a terminal row or a reward spread) where any does (`guard.choose`).
     """
-    enabled: bool = True
-    n_solve: int | None = None
-    lspi_iterations: int = 10
-    n_starts: int = 32
-    horizon: int = 200
-    candidates: tuple = ("transferred", "target_data", "model_episodes")
-    model_envs: int = 16
-    mix_fraction: float = 0.5
-    min_gain: float = 0.1
+    enabled: bool = field(True, flag, static=True)
+    n_solve: int | None = field(None, optional(positive_int), static=True)
+    lspi_iterations: int = field(10, positive_int, static=True)
+    n_starts: int = field(32, positive_int, static=True)
+    horizon: int = field(200, positive_int, static=True)
+    candidates: tuple = field(("transferred", "target_data", "model_episodes"), candidate_set,
+                              static=True, convert=tuple)
+    model_envs: int = field(16, positive_int, static=True)
+    mix_fraction: float = field(0.5, in_interval(0.0, 1.0, "()"), static=True)
+    min_gain: float = field(0.1, in_range(0.0), static=True)
 
 
-def check_settings(st: GuardSettings) -> GuardSettings:
-    """Clear errors for bad settings (at factory time)."""
-    if not isinstance(st, GuardSettings):
-        raise ValueError(f"settings must be a GuardSettings, got {type(st).__name__}")
-    if not isinstance(st.enabled, bool):
-        raise ValueError(f"settings.enabled must be True or False, got {st.enabled!r}")
-    for f in ("lspi_iterations", "n_starts", "horizon", "model_envs"):
-        check_positive(f"settings.{f}", getattr(st, f), integer=True)
-    if st.n_solve is not None:
-        check_positive("settings.n_solve", st.n_solve, integer=True)
-    mix = st.mix_fraction
-    if isinstance(mix, bool) or not isinstance(mix, (int, float)) or not 0 < mix < 1:
-        raise ValueError(f"settings.mix_fraction must be a number in (0, 1), got {mix!r}")
-    gain = st.min_gain
-    if isinstance(gain, bool) or not isinstance(gain, (int, float)) or not (
-            0 <= gain < math.inf):
-        raise ValueError(f"settings.min_gain must be a finite number >= 0, got {gain!r}")
-    cands = tuple(st.candidates) if isinstance(st.candidates, (tuple, list)) else None
-    if (not cands or cands[0] != "transferred" or len(set(cands)) != len(cands)
-            or len(cands) < 2 or any(c not in CANDIDATES for c in cands)
-            or list(cands) != sorted(cands, key=CANDIDATES.index)):
-        raise ValueError(f"settings.candidates must be 'transferred' and at least one of "
-                         f"{CANDIDATES[1:]}, in that order, got {st.candidates!r}")
-    return st._replace(candidates=cands)
+# The old name, which users' code and the README use.
+GuardSettings = GuardConfig
+
+
+def check_settings(settings: GuardConfig, name: str = "settings") -> GuardConfig:
+    """Clear errors for bad settings (at factory time): `settings` checked by its fields'
+    rules, `candidates` as a tuple."""
+    return check(settings, GuardConfig, name)
 
 
 def check_learner(learner, target) -> None:

@@ -7,7 +7,7 @@ import jax
 
 from rbmtransfer import tasks
 from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics
-from rbmtransfer.guard.settings import GuardLearner, GuardSettings
+from rbmtransfer.guard.settings import GuardConfig, GuardLearner
 from rbmtransfer.mapping import Mapping
 
 Array = jax.Array
@@ -86,7 +86,7 @@ class GuardStatic(NamedTuple):
     target: Any
     target_params: Any
     learner: GuardLearner
-    settings: GuardSettings
+    settings: GuardConfig
     model: DynamicsModel
     num_actions: int
     name: str

@@ -12,7 +12,7 @@ from rbmtransfer import tasks, transfer
 from rbmtransfer.align import paired, refine
 from rbmtransfer.align import statemap as sm
 from rbmtransfer.align.dynamics import DynamicsModel, ridge_dynamics
-from rbmtransfer.align.refine import RefineSettings, refined_mapping
+from rbmtransfer.align.refine import RefineConfig, refined_mapping
 from rbmtransfer.align.search.candidates import Correspondence, candidate_family
 from rbmtransfer.align.search.search import (
     master_mapping,
@@ -20,7 +20,7 @@ from rbmtransfer.align.search.search import (
     search_mapping,
     with_choice,
 )
-from rbmtransfer.align.search.settings import SearchSettings, check_settings
+from rbmtransfer.align.search.settings import SearchConfig, check_settings
 from rbmtransfer.mapping import Mapping
 from rbmtransfer.rbm import TrainConfig, ftrrbm
 
@@ -40,8 +40,8 @@ MAX_RESIDUAL = 1.0
 class AlignSetup(NamedTuple):
     """The learned mappings of one experiment and the objects they are built from (host
     side, once): what fits a state and what applies it read the same settings and model."""
-    search_settings: SearchSettings
-    refine_settings: RefineSettings
+    search_settings: SearchConfig
+    refine_settings: RefineConfig
     model: DynamicsModel
     search: Mapping
     search_model: Mapping
@@ -53,14 +53,14 @@ class AlignSetup(NamedTuple):
 
 def make_align_setup(source, source_params, target, target_params, n_hidden: int,
                      n_factors: int, rbm_max_epochs: int,
-                     search_settings: SearchSettings = SearchSettings(),
-                     refine_settings: RefineSettings = RefineSettings(),
+                     search_settings: SearchConfig = SearchConfig(),
+                     refine_settings: RefineConfig = RefineConfig(),
                      model: DynamicsModel | None = None) -> AlignSetup:
     """The `align` mappings (the README says how their default settings were chosen), with
     the checked settings and the model they are built from."""
     model = ridge_dynamics() if model is None else model
-    search_settings = check_settings(search_settings)
-    refine_settings = refine.check_refine_settings(refine_settings)
+    search_settings = check_settings(search_settings, "search_settings")
+    refine_settings = refine.check_refine_settings(refine_settings, "refine_settings")
     tasks_ = (source, source_params, target, target_params)
     search = lambda st, name: search_mapping(*tasks_, st, model=model, name=name)
     return AlignSetup(
@@ -277,8 +277,8 @@ def aligned_sets(key: Array, setup, aset: AlignSetup, src: Array, tgt: Array,
     - `model_only`: random target `(s, a)` with `s'` from the same target model, the
       augmentation a model alone gives without any mapping.
 
-    Every mapping is built once (`make_align_setup`) from one `SearchSettings`, one
-    `RefineSettings` and one target model, and the fits and the transfers read those same
+    Every mapping is built once (`make_align_setup`) from one `SearchConfig`, one
+    `RefineConfig` and one target model, and the fits and the transfers read those same
     objects. Every set is labelled with Cart-Pole's own reward and termination functions.
     The search is also run without its reward agreement (dynamics error alone): what it
     chooses, and whether it passes its null, is recorded per seed (`AlignDiagnostics`), not

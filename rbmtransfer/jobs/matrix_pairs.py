@@ -8,7 +8,7 @@ from typing import Any, Callable, NamedTuple
 from rbmtransfer import guard as _guard
 from rbmtransfer import tasks
 from rbmtransfer.align.search.search import search_mapping
-from rbmtransfer.align.search.settings import SearchSettings
+from rbmtransfer.align.search.settings import SearchConfig
 from rbmtransfer.baselines.hand_coded import hand_coded_mapping
 from rbmtransfer.jobs.validate import LP_CONFIG
 from rbmtransfer.rl.basis import cartpole_basis, lp_pendulum_basis
@@ -189,11 +189,11 @@ def make_pair_setup(pair: str, p: MatrixPreset = MatrixPreset()) -> PairSetup:
     source, sp = tasks.make(sspec.task)
     target, tp = tspec.make()
     basis, config = learner(tspec.learner, p)
-    search = search_mapping(source, sp, target, tp, SearchSettings())
-    unguarded = search_mapping(source, sp, target, tp, SearchSettings(fallback="off"),
+    search = search_mapping(source, sp, target, tp, SearchConfig())
+    unguarded = search_mapping(source, sp, target, tp, SearchConfig(fallback="off"),
                                name="unguarded")
     guarded = _guard.guarded_mapping(search, target, tp, _guard.GuardLearner(basis, config),
-                                     _guard.GuardSettings())
+                                     _guard.GuardConfig())
     hand = None if sign is None else hand_coded_mapping(action_sign=sign)
     rows = tuple(r for r in ROWS if r != "hand_coded" or hand is not None)
     return PairSetup(pair, p, sspec, tspec, source, sp, target, tp, basis, config, guarded,

@@ -48,6 +48,7 @@ from rbmtransfer.align.search.search import (
 from rbmtransfer.align.search.settings import (
     MASTER_SETTINGS,
     SEARCHES,
+    SearchConfig,
     SearchSettings,
     check_settings,
     check_widths,
@@ -57,7 +58,8 @@ from rbmtransfer.align.search.settings import (
 
 __all__ = [
     "MASTER_SETTINGS", "NOISE_FLOOR", "SEARCHES", "Beam", "CoarseStage", "Correspondence",
-    "Finalists", "Matched", "ScoringSetup", "SearchResult", "SearchSettings", "SearchState",
+    "Finalists", "Matched", "ScoringSetup", "SearchConfig", "SearchResult", "SearchSettings",
+    "SearchState",
     "action_maps", "beam", "beam_search", "candidate_family", "candidates", "check_settings",
     "check_widths", "describe", "is_ambiguous", "master_mapping", "matched", "matched_family",
     "ranking", "resolve_search", "scale_fit", "score_candidates", "scoring", "search",

@@ -19,7 +19,7 @@ from rbmtransfer.align.search.scoring import (
     _lexicographic,
     _SharedRolloutScorer,
 )
-from rbmtransfer.align.search.settings import SearchSettings
+from rbmtransfer.align.search.settings import SearchConfig
 
 Array = jax.Array
 
@@ -32,7 +32,7 @@ class Beam(NamedTuple):
 
 
 def _partial_scores(scorer: _SharedRolloutScorer, slots: Array, signs: Array, amaps: Array,
-                    settings: SearchSettings) -> Array:
+                    settings: SearchConfig) -> Array:
     """[c] lexicographic score of partial maps `slots`, `signs` [c, ds]: the coarse stage's
     score (best coarse scale of `_coarse_grid` and action map) on the mapped variables
     only."""
@@ -47,7 +47,7 @@ def _partial_scores(scorer: _SharedRolloutScorer, slots: Array, signs: Array, am
 
 
 def _beam_step(scorer: _SharedRolloutScorer, beam: Beam, t: int, width: int, amaps: Array,
-               settings: SearchSettings) -> Beam:
+               settings: SearchConfig) -> Beam:
     """Step `t`: every member takes every free option with either sign, the best `width`
     survive. With ds <= dt, source variable t takes a free target slot; else target
     variable t takes a free source variable (MASTER's direction)."""
@@ -84,7 +84,7 @@ def _beam_widths(ds: int, dt: int, width: int) -> list:
 
 
 def beam_search(scorer: _SharedRolloutScorer, ds: int, n_sa: int,
-                settings: SearchSettings) -> Correspondence:
+                settings: SearchConfig) -> Correspondence:
     """The (slots, signs) survivors of a beam search over partial assignments, each with
     every action map: a family (leaves [beam * n_am, ...], action maps fastest) for the
     coarse stage. Its cost grows polynomially in the state widths."""

@@ -15,7 +15,7 @@ from rbmtransfer.align.search.candidates import (
     action_maps,
     with_every_action_map,
 )
-from rbmtransfer.align.search.settings import SearchSettings
+from rbmtransfer.align.search.settings import SearchConfig
 
 Array = jax.Array
 
@@ -28,7 +28,7 @@ class Matched(NamedTuple):
 
 
 def matched_family(source: Array, target_data: Array, source_params, target_params,
-                   settings: SearchSettings) -> Matched:
+                   settings: SearchConfig) -> Matched:
     """The `n_top` slot assignments whose coupling invariants agree best
     (`couplings.match`, a beam of `beam_width`), each with the signs the signed invariants
     vote for, and every action map: a family for the coarse stage, found from all source

@@ -14,7 +14,7 @@ from rbmtransfer._checks import check_key
 from rbmtransfer.align import statemap as sm
 from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics, ridge_dynamics
 from rbmtransfer.align.search.candidates import Correspondence, _num_actions, to_statemap
-from rbmtransfer.align.search.settings import SearchSettings
+from rbmtransfer.align.search.settings import SearchConfig
 
 Array = jax.Array
 
@@ -121,7 +121,7 @@ class ScoringSetup(NamedTuple):
 
 
 def _scoring_setup(key, source, target_data, source_task, source_params, target,
-                   target_params, settings: SearchSettings, model: DynamicsModel,
+                   target_params, settings: SearchConfig, model: DynamicsModel,
                    use_reward=None) -> ScoringSetup:
     """Fits the target model and draws the rows (their reward thresholds included)."""
     mstate = model.fit(target_data, jnp.asarray(target_params.action_values, jnp.float32))
@@ -148,7 +148,7 @@ def _thresholds(rows: sm.ScoredTransitions, target_rewards: Array, use_reward):
 
 def score_candidates(key: Array, source: Array, target_data: Array, candidates: Correspondence,
                      source_task, source_params, target, target_params,
-                     settings: SearchSettings = SearchSettings(),
+                     settings: SearchConfig = SearchConfig(),
                      model: DynamicsModel | None = None) -> tuple[Array, Array]:
     """(dynamics error [c], reward agreement [c]) of given candidates (leaves [c, ...]) on
     the rows `search_core` with the same key scores on (its `key` before the split: pass

@@ -35,7 +35,7 @@ from rbmtransfer.align.search.scale_fit import (
 from rbmtransfer.align.search.scoring import _null_rows, _scoring_setup, _SharedRolloutScorer
 from rbmtransfer.align.search.settings import (
     MASTER_SETTINGS,
-    SearchSettings,
+    SearchConfig,
     check_settings,
     check_widths,
     resolve_search,
@@ -57,7 +57,7 @@ class SearchState(NamedTuple):
         ratio: [] `score / null_score`.
         informative: [] bool, `ratio < max_null_ratio`.
         ambiguous: [] bool, a rival (`runner_up`) scores within
-          `SearchSettings.ambiguity_margin` of the choice: the data cannot tell them apart,
+          `SearchConfig.ambiguity_margin` of the choice: the data cannot tell them apart,
           so the `verdict="trusted"` fallback does not transfer it.
         runner_up: the best finalist that differs from the choice in slots, signs or
           actions and is not its mirror image (the choice itself when there is none).
@@ -90,14 +90,14 @@ class SearchState(NamedTuple):
 
 
 def _candidates(scorer: _SharedRolloutScorer, ds: int, n_sa: int,
-                settings: SearchSettings) -> Correspondence:
+                settings: SearchConfig) -> Correspondence:
     """The discrete family the coarse stage scores: enumerated, or a beam's survivors."""
     if resolve_search(settings, ds, scorer.dt) == "exhaustive":
         return candidate_family(ds, scorer.dt, n_sa, scorer.n_ta)
     return beam_search(scorer, ds, n_sa, settings)
 
 
-def _search(scorer: _SharedRolloutScorer, ds: int, n_sa: int, settings: SearchSettings,
+def _search(scorer: _SharedRolloutScorer, ds: int, n_sa: int, settings: SearchConfig,
             matched: Matched | None = None) -> SearchResult:
     """The search on one set of rows: the candidates (`matched`'s family, else
     `_candidates`), the coarse stage, then the scale fit."""
@@ -121,7 +121,7 @@ def _search(scorer: _SharedRolloutScorer, ds: int, n_sa: int, settings: SearchSe
 
 
 def search_core(key: Array, source: Array, target_data: Array, source_task, source_params,
-                target, target_params, settings: SearchSettings,
+                target, target_params, settings: SearchConfig,
                 model: DynamicsModel, use_reward: Array | None = None) -> SearchState:
     """Pure, jittable `fit` of `search_mapping` (no host checks).
 
@@ -157,7 +157,7 @@ def search_core(key: Array, source: Array, target_data: Array, source_task, sour
 
 
 def search_mapping(source, source_params, target, target_params,
-                   settings: SearchSettings = SearchSettings(), *,
+                   settings: SearchConfig = SearchConfig(), *,
                    model: DynamicsModel | None = None, name: str = "search") -> Mapping:
     """A `Mapping` that searches the candidate family for the source->target correspondence.
 
@@ -166,7 +166,7 @@ def search_mapping(source, source_params, target, target_params,
           `settings.reward_aware`, its `reward` function label the source triplets).
         target, target_params: the target task (`state_dim`, action values, `reward`,
           `terminated`).
-        settings: `SearchSettings`, checked whole here.
+        settings: `SearchConfig`, checked whole here.
         model: the target dynamics model (default `ridge_dynamics()`).
         name: the mapping's name.
 
@@ -196,7 +196,7 @@ def search_mapping(source, source_params, target, target_params,
 
 
 def master_mapping(source, source_params, target, target_params,
-                   settings: SearchSettings = MASTER_SETTINGS, *,
+                   settings: SearchConfig = MASTER_SETTINGS, *,
                    model: DynamicsModel | None = None, name: str = "master") -> Mapping:
     """MASTER's own form: variables copied with a sign and no rescaling (scale 1). `settings`
     give the rest (default `MASTER_SETTINGS`: dynamics error alone); its scale fields are

@@ -1,21 +1,34 @@
-"""`SearchSettings`: the static settings of the search, their checks, and what
+"""`SearchConfig`: the static settings of the search, their rules, and what
 `search="auto"` resolves to for given state widths."""
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
-from rbmtransfer._checks import (
-    check_choice,
-    check_fields,
-    is_count,
-    is_count_or_zero,
-    is_number,
+from rbmtransfer._config import (
+    check,
+    count,
+    field,
+    flag,
+    in_interval,
+    in_range,
+    one_of,
+    positive,
+    positive_int,
+    record,
+    tuple_of,
 )
 from rbmtransfer.align.fallback import FALLBACKS, VERDICTS
 
+# How the discrete candidates are found (`SearchConfig.search`).
+SEARCHES = ("auto", "exhaustive", "matched", "beam")
 
-class SearchSettings(NamedTuple):
+
+def _floats(scales) -> tuple:
+    return tuple(float(s) for s in scales)
+
+
+@record
+class SearchConfig:
     """The static settings of `search_mapping` (hashable; the README says how they were
     chosen).
 
@@ -64,74 +77,41 @@ class SearchSettings(NamedTuple):
           off; a polished scale is kept only where the lexicographic score improves.
         polish_lr: the polish's Adam learning rate (in log-scale units).
     """
-    reward_aware: bool = True
-    coarse_scales: tuple = (0.25, 0.5, 1.0, 2.0, 4.0)
-    fine_octaves: float = 2.0
-    sweeps: int = 3
-    n_top: int = 8
-    tolerance: float = 0.005
-    max_null_ratio: float = 0.5
-    n_score_rows: int = 600
-    next_state: str = "mapped"
-    fallback: str = "model_episodes"
-    target_outcome: str = "terminated"
-    ambiguity_margin: float = 0.1
-    verdict: str = "informative"
-    search: str = "auto"
-    beam_width: int = 64
-    max_exhaustive: int = 512
-    spread_scales: bool = True
-    polish_steps: int = 30
-    polish_lr: float = 0.05
+    reward_aware: bool = field(True, flag, static=True)
+    coarse_scales: tuple = field((0.25, 0.5, 1.0, 2.0, 4.0), tuple_of(positive), static=True,
+                                 convert=_floats)
+    fine_octaves: float = field(2.0, in_range(0.0), static=True)
+    sweeps: int = field(3, positive_int, static=True)
+    n_top: int = field(8, positive_int, static=True)
+    tolerance: float = field(0.005, in_interval(0.0, 0.5, "[)"), static=True)
+    max_null_ratio: float = field(0.5, positive, static=True)
+    n_score_rows: int = field(600, positive_int, static=True)
+    next_state: str = field("mapped", one_of("mapped", "model"), static=True)
+    fallback: str = field("model_episodes", one_of(*FALLBACKS), static=True)
+    target_outcome: str = field("terminated", one_of("terminated", "reward"), static=True)
+    ambiguity_margin: float = field(0.1, in_range(0.0), static=True)
+    verdict: str = field("informative", one_of(*VERDICTS), static=True)
+    search: str = field("auto", one_of(*SEARCHES), static=True)
+    beam_width: int = field(64, positive_int, static=True)
+    max_exhaustive: int = field(512, positive_int, static=True)
+    spread_scales: bool = field(True, flag, static=True)
+    polish_steps: int = field(30, count, static=True)
+    polish_lr: float = field(0.05, positive, static=True)
 
 
-# How the discrete candidates are found (`SearchSettings.search`).
-SEARCHES = ("auto", "exhaustive", "matched", "beam")
-
+# The old name, which users' code and the README use.
+SearchSettings = SearchConfig
 
 # MASTER's own form: scale 1, dynamics error alone (`master_mapping`).
-MASTER_SETTINGS = SearchSettings(reward_aware=False, coarse_scales=(1.0,), fine_octaves=0.0,
-                                 spread_scales=False, polish_steps=0)
+MASTER_SETTINGS = SearchConfig(reward_aware=False, coarse_scales=(1.0,), fine_octaves=0.0,
+                               spread_scales=False, polish_steps=0)
 
 
-def check_settings(settings: SearchSettings) -> SearchSettings:
-    """The settings, checked whole (at factory time, before any trace); `coarse_scales` as
-    floats. Raises a ValueError naming the first bad field and what it expects."""
-    check_fields(settings, SearchSettings, _settings_rules)
-    check_choice("next_state", settings.next_state, ("mapped", "model"))
-    check_choice("target_outcome", settings.target_outcome, ("terminated", "reward"))
-    check_choice("fallback", settings.fallback, FALLBACKS)
-    check_choice("search", settings.search, SEARCHES)
-    check_choice("verdict", settings.verdict, tuple(VERDICTS))
-    return settings._replace(coarse_scales=tuple(float(s) for s in settings.coarse_scales))
-
-
-def _scales(x) -> tuple:
-    return tuple(x) if isinstance(x, (tuple, list)) else ()
-
-
-def _settings_rules(st: SearchSettings):
-    return (
-        ("reward_aware", isinstance(st.reward_aware, bool), "True or False"),
-        ("spread_scales", isinstance(st.spread_scales, bool), "True or False"),
-        ("coarse_scales", bool(_scales(st.coarse_scales))
-         and all(is_number(s) and s > 0 for s in _scales(st.coarse_scales)),
-         "a non-empty tuple of positive numbers"),
-        ("fine_octaves", is_number(st.fine_octaves) and st.fine_octaves >= 0, "a number >= 0"),
-        ("sweeps", is_count(st.sweeps), "a positive integer"),
-        ("n_top", is_count(st.n_top), "a positive integer"),
-        ("tolerance", is_number(st.tolerance) and 0 <= st.tolerance < 0.5,
-         "a number in [0, 0.5)"),
-        ("max_null_ratio", is_number(st.max_null_ratio) and st.max_null_ratio > 0,
-         "a positive number"),
-        ("n_score_rows", is_count(st.n_score_rows), "a positive integer"),
-        ("ambiguity_margin", is_number(st.ambiguity_margin) and st.ambiguity_margin >= 0,
-         "a number >= 0"),
-        ("beam_width", is_count(st.beam_width), "a positive integer"),
-        ("max_exhaustive", is_count(st.max_exhaustive), "a positive integer"),
-        ("polish_steps", is_count_or_zero(st.polish_steps), "a non-negative integer"),
-        ("polish_lr", is_number(st.polish_lr) and st.polish_lr > 0, "a positive number"),
-    )
+def check_settings(settings: SearchConfig, name: str = "settings") -> SearchConfig:
+    """The settings, checked whole by their rules (at factory time, before any trace);
+    `coarse_scales` as floats. Raises a ValueError naming the first bad field
+    (`settings.n_top must be ...`) and what it expects."""
+    return check(settings, SearchConfig, name)
 
 
 def check_widths(ds: int, dt: int) -> None:
@@ -139,7 +119,7 @@ def check_widths(ds: int, dt: int) -> None:
     if ds > dt:
         raise ValueError(f"cannot map {ds} source state variables injectively into {dt} target "
                          "variables; the source must not have more state variables than the "
-                         "target, or use SearchSettings(search=\"beam\"), which maps each "
+                         "target, or use SearchConfig(search=\"beam\"), which maps each "
                          "target variable from one source variable and drops the rest")
 
 
@@ -149,7 +129,7 @@ def state_maps(ds: int, dt: int) -> int:
     return math.perm(dt, ds) * 2 ** ds if ds <= dt else 0
 
 
-def resolve_search(settings: SearchSettings, ds: int, dt: int) -> str:
+def resolve_search(settings: SearchConfig, ds: int, dt: int) -> str:
     """"exhaustive", "matched" or "beam": what `settings.search` means for these widths."""
     if settings.search != "auto":
         return settings.search
