@@ -209,3 +209,15 @@ def check(cfg, kind: type, name: str = "config"):
     if hook is not None:
         hook(cfg, label)
     return dataclasses.replace(cfg, **changes) if changes else cfg
+
+
+def check_given(cfg, kind: type, keywords: dict, name: str, caller: str):
+    """The record a factory was handed, checked: `cfg` (None: `kind()`) under `name`, or,
+    with `keywords` (its fields as loose keywords, the older spelling), `kind(**keywords)`
+    under the bare field names. Both at once is a TypeError."""
+    if keywords and cfg is not None:
+        raise TypeError(f"{caller} takes {name} or its fields as keywords, not both (got "
+                        f"{name} and {sorted(keywords)})")
+    if keywords:
+        return check(kind(**keywords), kind, "")
+    return check(kind() if cfg is None else cfg, kind, name)

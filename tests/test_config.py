@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from rbmtransfer import _config as cf
-from rbmtransfer import align, baselines, guard, rbm, rl
+from rbmtransfer import align, baselines, guard, rbm, rl, tasks
 
 
 @cf.record
@@ -172,3 +172,10 @@ def test_factories_take_their_record_whole_or_its_keywords():
         baselines.sparse_coded_mapping(baselines.SparseMappingConfig(), n_atoms=4)
     with pytest.raises(ValueError, match=r"^config must be a SparseMappingConfig, got int"):
         baselines.sparse_coded_mapping(16)
+    tasks_ = tasks.make("cartpole")
+    with pytest.raises(ValueError, match=r"^online\.num_envs must be positive"):
+        rl.online_lspi(jax.random.key(0), *tasks_, rl.cartpole_basis(), rl.LSPIConfig(),
+                       online=rl.OnlineLSPIConfig(num_envs=0))
+    with pytest.raises(TypeError, match="online_lspi takes online or its fields as keywords"):
+        rl.online_lspi(jax.random.key(0), *tasks_, rl.cartpole_basis(), rl.LSPIConfig(),
+                       online=rl.OnlineLSPIConfig(), num_envs=2)

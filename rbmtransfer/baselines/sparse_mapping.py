@@ -42,7 +42,16 @@ import jax.numpy as jnp
 
 from rbmtransfer import _runtime
 from rbmtransfer._checks import check_array, check_key, check_positive
-from rbmtransfer._config import check, count, field, flag, one_of, positive, positive_int, record
+from rbmtransfer._config import (
+    check_given,
+    count,
+    field,
+    flag,
+    one_of,
+    positive,
+    positive_int,
+    record,
+)
 from rbmtransfer.baselines.sparse_coding import learn_dictionary, sparse_codes
 from rbmtransfer.baselines.sparse_gp import GPState, fit_sparse_gp, predict
 from rbmtransfer.mapping import Mapping
@@ -229,12 +238,7 @@ def sparse_coded_mapping(config: SparseMappingConfig | None = None, **settings) 
     >>> mapping.apply(jax.random.key(3), state, src[:3]).shape
     (3, 9)
     """
-    if settings and config is not None:
-        raise TypeError(f"sparse_coded_mapping takes config or its fields as keywords, not "
-                        f"both (got config and {sorted(settings)})")
-    config = check(SparseMappingConfig(**settings) if settings else (
-        SparseMappingConfig() if config is None else config), SparseMappingConfig,
-        "" if settings else "config")
+    config = check_given(config, SparseMappingConfig, settings, "config", "sparse_coded_mapping")
 
     def fit(key, source, target) -> SparseMappingState:
         key = check_key("key", key)  # before the jit: one compile for both key kinds

@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 
 from rbmtransfer import _checks
-from rbmtransfer._config import check, count, field, flag, in_range, positive_int, record
+from rbmtransfer._config import check_given, count, field, flag, in_range, positive_int, record
 from rbmtransfer._types import Transitions
 from rbmtransfer.rl.basis import Basis
 from rbmtransfer.rl.evaluation import evaluate
@@ -148,12 +148,7 @@ def _check(key, task, params, basis, config, initial, online, settings):
     _checks.check_params("params", params)
     check_config(config)
     check_basis(basis, task.state_dim)
-    if settings and online is not None:
-        raise TypeError(f"online_lspi takes online or its fields as keywords, not both "
-                        f"(got online and {sorted(settings)})")
-    online = check(OnlineLSPIConfig(**settings) if settings else (
-        OnlineLSPIConfig() if online is None else online), OnlineLSPIConfig,
-        "" if settings else "online")
+    online = check_given(online, OnlineLSPIConfig, settings, "online", "online_lspi")
     if initial is not None:
         if not (isinstance(initial, tuple) and len(initial) == 2
                 and isinstance(initial[0], Transitions)):
