@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import tolerance as tol
 
 from rbmtransfer import _config as cf
 from rbmtransfer import align, baselines, guard, rbm, rl, tasks
@@ -114,8 +115,8 @@ def test_static_fields_are_structure_and_numbers_are_traced_leaves():
         traces.append(1)
         return c.rate * c.steps
 
-    assert float(f(Demo())) == pytest.approx(0.3)
-    assert float(f(Demo(rate=0.2))) == pytest.approx(0.6)
+    tol.same_math(f(Demo()), np.float32(0.3), terms=2)
+    tol.same_math(f(Demo(rate=0.2)), np.float32(0.6), terms=2)
     assert len(traces) == 1
     f(Demo(steps=4))
     assert len(traces) == 2
