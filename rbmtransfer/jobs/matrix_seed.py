@@ -82,7 +82,7 @@ def seed_result(key: Array, setup: PairSetup) -> SeedResult:
        would stop before the task fails: `TargetSpec.num_envs`), and `n` greedy source triplets
        of the seed's source policy;
     2. the search (`align.search_mapping`, default settings, its fallback on) wrapped by the
-       guard (`guard.guarded_mapping`, default `GuardSettings`), fitted once; the guard's
+       guard (`guard.guarded_mapping`, default `GuardConfig`), fitted once; the guard's
        target-data fallback is the `random` row's own samples (`target_samples`), so a refusal
        hands LSPI exactly what the no-transfer row gets at the same budget;
     3. the sets LSPI learns from, `n` rows each (`ROWS`):
