@@ -2,6 +2,8 @@
 reaching back into a package's `__init__` for a name it defines."""
 import ast
 import pathlib
+import subprocess
+import sys
 
 import rbmtransfer
 
@@ -68,3 +70,18 @@ def test_the_import_graph_has_no_cycle():
     for n in sorted(graph):
         if n not in state:
             visit(n)
+
+
+def test_every_subpackage_is_an_attribute_and_the_package_imports_in_under_2_s():
+    # A fresh process, as a user's: JAX first (its own import is JAX's cost, 2-3 s on a
+    # loaded 2-core VM), then the package on top of it.
+    code = ("import time, jax; t = time.perf_counter(); import rbmtransfer; "
+            "took = time.perf_counter() - t; "
+            "names = ['align', 'baselines', 'guard', 'io', 'mapping', 'memory', 'metrics', "
+            "'rbm', 'rl', 'stats', 'sweep', 'tasks', 'transfer']; "
+            "missing = [n for n in names if not hasattr(rbmtransfer, n)]; "
+            "print(f'{took:.3f}', missing)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.split()
+    assert out[1:] == ["[]"]
+    assert float(out[0]) < 2.0, f"import rbmtransfer took {out[0]} s after jax"

@@ -10,15 +10,6 @@ ROOT = pathlib.Path(rbmtransfer.__file__).parent
 MAX_FILE_LINES = 400
 MAX_FUNCTION_LINES = 60
 
-# Known offenders, each being reworked with the settings records: their own change brings
-# them under the limit and removes them from here. Anything else over a limit fails, and so
-# does an entry here that is no longer over it.
-PENDING = {
-    "rbm/parallel_cd.py",
-    "rbm/parallel_cd.py:train_core",
-    "rl/online.py:online_lspi",
-}
-
 
 def _docstring_lines(node) -> int:
     first = node.body[0]
@@ -57,14 +48,8 @@ def _offenders() -> dict[str, str]:
 
 
 def test_no_file_and_no_function_is_over_the_limits():
-    over = {k: v for k, v in _offenders().items() if k not in PENDING}
+    over = _offenders()
     assert not over, "over the size limits:\n" + "\n".join(f"  {k}: {v}" for k, v in over.items())
-
-
-def test_every_pending_entry_is_still_over_the_limits():
-    stale = sorted(PENDING - set(_offenders()))
-    assert not stale, ("PENDING entries no longer over the limits (or gone); remove them: "
-                       + ", ".join(stale))
 
 
 def test_the_measure_counts_nested_functions_and_skips_docstrings():
