@@ -132,7 +132,7 @@ def _rollout_features(z: Array, degree: int) -> Array:
     and rows, the gathers were most of a model step's time. Its derivative is
     `_features`' own, so gradients through the model are unchanged too. The fit keeps
     `_features`: XLA lays out its Gram product by its producer, and the weights would move
-    at rounding level. A wide state's many slices compile slower (the README's figures)."""
+    at rounding level. A wide state's many slices compile slower."""
     d = z.shape[0]
     feats = jnp.concatenate([jnp.ones((1,), z.dtype), z])
     for runs in _monomial_runs(d, degree):

@@ -74,7 +74,7 @@ class RefinedState(NamedTuple):
 
 @record
 class RefineConfig:
-    """Static settings of the refinement (hashable; the README says how they were chosen).
+    """Static settings of the refinement (hashable; docs/design.md says how they were chosen).
 
     Attributes:
         n_restarts: search candidates refined (vmapped restarts).
@@ -98,7 +98,7 @@ class RefineConfig:
     structure: str = field("slots", one_of("slots", "full"), static=True)
 
 
-# The old name, which users' code and the README use.
+# The old name, which users' code may use.
 RefineSettings = RefineConfig
 
 

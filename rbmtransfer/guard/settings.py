@@ -81,7 +81,7 @@ class GuardConfig:
     min_gain: float = field(0.1, in_range(0.0), static=True)
 
 
-# The old name, which users' code and the README use.
+# The old name, which users' code may use.
 GuardSettings = GuardConfig
 
 

@@ -56,7 +56,7 @@ def make_align_setup(source, source_params, target, target_params, n_hidden: int
                      search_settings: SearchConfig = SearchConfig(),
                      refine_settings: RefineConfig = RefineConfig(),
                      model: DynamicsModel | None = None) -> AlignSetup:
-    """The `align` mappings (the README says how their default settings were chosen), with
+    """The `align` mappings (docs/design.md says how their default settings were chosen), with
     the checked settings and the model they are built from."""
     model = ridge_dynamics() if model is None else model
     search_settings = check_settings(search_settings, "search_settings")

@@ -81,8 +81,7 @@ def _offline_chunk(setup: Setup, block: np.ndarray, chunk: int, maps: Mappings |
     (`stage_fns`), each padded to `chunk` seeds; `show(name)` names the stage that runs.
 
     Each stage compiles on its own: what a test or a `--load` run shares with the job is
-    compiled once, and a stage's results do not depend on the split (the README gives
-    the check)."""
+    compiled once; the stages compute what one jit of them would, up to XLA's rounding."""
     fns = stage_fns(setup)
 
     def run(name, *args):

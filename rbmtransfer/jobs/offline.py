@@ -328,7 +328,7 @@ def offline_seed(key: Array, setup: Setup, maps: Mappings | None = None) -> tupl
     `offline_seed` is three stages: `fit_stage` (steps 1-2; `data_stage` with loaded mappings),
     `sets_stage` (3-4) and `results_stage` (5-6). The jobs jit each stage on its own, so that a
     `--load` run, a resumed run and the tests reuse the compiled stages they share with the
-    job; the results are the same as under one jit (the README gives the check).
+    job; they compute what one jit of them would, up to XLA's rounding.
 
     The three stages (`fit_stage` or `data_stage`, `sets_stage`, `results_stage`) in one
     function; the jobs jit each stage on its own (`rbmtransfer.jobs.figures_sweep.run`),

@@ -29,7 +29,7 @@ def _floats(scales) -> tuple:
 
 @record
 class SearchConfig:
-    """The static settings of `search_mapping` (hashable; the README says how they were
+    """The static settings of `search_mapping` (hashable; docs/design.md says how they were
     chosen).
 
     Attributes:
@@ -99,7 +99,7 @@ class SearchConfig:
     polish_lr: float = field(0.05, positive, static=True)
 
 
-# The old name, which users' code and the README use.
+# The old name, which users' code may use.
 SearchSettings = SearchConfig
 
 # MASTER's own form: scale 1, dynamics error alone (`master_mapping`).
