@@ -65,6 +65,7 @@ def _decide(g: GuardStatic, key: Array, state: GuardState, out: Array,
     n, m = out.shape[0], state.target_data.shape[0]
     k_rows, k_starts = jax.random.split(jax.random.fold_in(key, 1), 2)
     sets = jax.vmap(g.label)(cands)
+    # Coverage is measured on the whole set, which is what the learner is handed.
     term, std, teaches = jax.vmap(coverage)(sets)
     used = np.flatnonzero([c in st.candidates for c in CANDIDATES])
     sub = jax.tree.map(lambda x: x[used], sets)
@@ -75,9 +76,8 @@ def _decide(g: GuardStatic, key: Array, state: GuardState, out: Array,
     starts = state.target_data[pick, :g.target.state_dim]
     per_start, steps, in_box = judge(g, sub, state.model, starts)
     per_start = jnp.full((len(CANDIDATES), st.n_starts), jnp.nan).at[used].set(per_start)
-    returns, steps, in_box = jnp.mean(per_start, axis=1), nan.at[used].set(steps), nan.at[
-        used].set(in_box)
-    # Coverage is measured on the whole set, which is what the learner is handed.
+    returns = jnp.mean(per_start, axis=1)
+    steps, in_box = nan.at[used].set(steps), nan.at[used].set(in_box)
     choice, rule = choose(returns, st.min_gain, teaches, per_start)
     noise = paired_noise(per_start, best_of(returns, eligible_of(~jnp.isnan(returns), teaches)))
     return cands[choice], GuardDecision(choice, rule, jnp.array(True), returns, steps, in_box,
