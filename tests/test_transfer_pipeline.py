@@ -61,13 +61,22 @@ def _check_layout(res, preset):
     json.dumps(res)  # JSON-able
 
 
+# The programs a `run ip-cp --small` builds in a fresh process: 43 for one seed on jax 0.10.2
+# (the test runs two). A ceiling, so that a change that multiplies the programs
+# (and the first run's compile time, issue 47) fails; programs this worker already built
+# earlier only lower the count.
+PROGRAM_CEILING = 50
+
+
 # On the xdist worker of the resume test's IP->CP runs: the same 2-seed compiled sweeps.
 @pytest.mark.xdist_group("ip_cp_small")
 def test_ip_cp_small_job_layout_files_and_loaded_mappings_give_the_same_numbers(
-        tmp_path, monkeypatch, capsys):
+        tmp_path, monkeypatch, capsys, compiles):
     preset = fig_preset.preset("ip_cp", small=True)
     maps = tmp_path / "maps.npz"
+    counter = compiles()
     res = figures.ip_cp_job(_args(tmp_path, save=str(maps)))
+    assert counter.count <= PROGRAM_CEILING, counter.count
     _check_layout(res, preset)
     assert (tmp_path / "ip_cp.json").exists() and (tmp_path / "ip_cp.png").exists()
     assert (tmp_path / "ip_cp_online.png").exists()
