@@ -52,8 +52,8 @@ def seed_fn(setup):
         # The key schedule of offline.offline_seed / transfer_sets / aligned.aligned_sets.
         src, tgt, greedy_tr, _, align_keys, k_solve = offline.seed_inputs(key, setup)
         k_fit, k_apply, k_rand = align_keys[0], align_keys[7], align_keys[9]
-        st = search_module.search_core(k_fit, src, tgt, setup.source, setup.source_params,
-                                       tt, tp, search_module.check_settings(settings),
+        st = search_module.search_core(k_fit, src, tgt, setup.pair,
+                                       search_module.check_settings(settings),
                                        setup.align.model, jnp.array(True))
         family = search_module.candidate_family(
             setup.source.state_dim, tt.state_dim,
@@ -62,8 +62,7 @@ def seed_fn(setup):
         rand = jax.vmap(lambda k: aligned.random_candidate(k, family, settings.coarse_scales))(
             jax.random.split(k_rand, N_RANDOM))
         cands = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), st.top, rand)
-        dyn, ba = search_module.score_candidates(k_fit, src, tgt, cands, setup.source,
-                                                 setup.source_params, tt, tp, settings)
+        dyn, ba = search_module.score_candidates(k_fit, src, tgt, cands, setup.pair, settings)
         mask = jnp.arange(setup.preset.n_transfer) < N_SAMPLES
 
         def steps_of(c):

@@ -40,8 +40,8 @@ def seed_fn(setup):
 
     def one(key):
         src, tgt, greedy_tr, _, ak, k_solve = offline.seed_inputs(key, setup)
-        st = search_module.search_core(ak[0], src, tgt, setup.source, setup.source_params,
-                                       tt, tp, setup.align.search_settings, setup.align.model)
+        st = search_module.search_core(ak[0], src, tgt, setup.pair,
+                                       setup.align.search_settings, setup.align.model)
         smap = st.statemap
         sp, model = setup.source_params, setup.align.model
         mapped = sm.transfer_triplets(ak[7], smap, model, st.model, tgt, greedy_tr, sp,

@@ -56,8 +56,8 @@ def seed_fn(setup, variants):
         sets, choices = [], []
         for v in variants:
             st = search_module.search_core(
-                ak[0], src, tgt, setup.source, setup.source_params, tt, tp,
-                search_module.SearchSettings(**parse(v)), setup.align.model)
+                ak[0], src, tgt, setup.pair, search_module.SearchSettings(**parse(v)),
+                setup.align.model)
             sets.append(transfer.label(setup.align.search.apply(ak[7], st, greedy_tr), tt, tp))
             choices.append((st.choice, st.ratio, st.informative))
         hand = setup.hand_coded.fit(None, greedy_tr, jnp.zeros((1, 2 * tt.state_dim + 1)))

@@ -247,9 +247,10 @@ class Algorithm1Result(NamedTuple):
     decision: Any = None
 
 
-def algorithm1(key: Array, source: Task, source_params, target: Task, target_params,
-               mapping: Mapping, policy: Callable[[Any, Array], Array], policy_params: Any,
-               basis, lspi_config, *,
+def algorithm1(key: Array, source: Task, source_params=None, target: Task | None = None,
+               target_params=None, mapping: Mapping | None = None,
+               policy: Callable[[Any, Array], Array] | None = None, policy_params: Any = None,
+               basis=None, lspi_config=None, *,
                n_source_random: int = 3000, n_target_random: int = 2000,
                n_transfer: int = 5000,
                guard: GuardConfig | None = GuardConfig()) -> Algorithm1Result:
@@ -270,7 +271,8 @@ def algorithm1(key: Array, source: Task, source_params, target: Task, target_par
     Args:
         key: PRNG key.
         source, source_params: the source task.
-        target, target_params: the target task.
+        target, target_params: the target task. Or a `TaskPair` as `source` in place of
+          the four (the rest then by keyword: `algorithm1(key, pair, mapping=..., ...)`).
         mapping: any `Mapping` (e.g. `rbmtransfer.rbm.rbm_mapping(ftrrbm, 80, 25)`).
         policy: near-optimal source policy `policy(policy_params, obs) -> [] int` (static).
         policy_params: its parameters (traced; e.g. weights learnt by SARSA in the same
@@ -297,6 +299,12 @@ def algorithm1(key: Array, source: Task, source_params, target: Task, target_par
     >>> res.transitions.s_t.shape, res.lspi.weights.shape, res.decision.choice.shape
     ((200, 4), (246,), ())
     """
+    source, source_params, target, target_params = _tasks.pair_of(
+        "algorithm1", source, source_params, target, target_params)
+    for n, v in (("mapping", mapping), ("policy", policy), ("basis", basis),
+                 ("lspi_config", lspi_config)):
+        if v is None:
+            raise ValueError(f"algorithm1 needs {n}")
     key = _checks.check_key("key", key)
     if guard is not None:
         if not isinstance(guard, GuardConfig):

@@ -11,6 +11,7 @@ from rbmtransfer import align, tasks, transfer
 from rbmtransfer.align import dynamics, model_task
 from rbmtransfer.align import statemap as sm
 from rbmtransfer.align.search import Correspondence, SearchConfig, to_statemap
+from rbmtransfer.tasks import TaskPair
 from rbmtransfer.tasks.transformed import Transform, transformed
 
 # Source variable i = SIGNS[i] * SCALES[i] * base variable PERM[i]; source action a is base
@@ -478,7 +479,7 @@ def test_switching_the_reward_off_gives_the_dynamics_only_search(pair):
     blind = align.search_mapping(st_task, sp, base, bp, FAST)
     a = blind.fit(jax.random.key(2), src, tgt)
     b = jax.jit(lambda k: search_module.search_core(
-        k, src, tgt, st_task, sp, base, bp, settings, align.ridge_dynamics(),
+        k, src, tgt, TaskPair(st_task, sp, base, bp), settings, align.ridge_dynamics(),
         jnp.array(False)))(jax.random.key(2))
     # Two programs (the fit's own jit and options, and the caller's jit of the core): 300
     # scored rows, no polish.
@@ -493,7 +494,7 @@ def test_score_candidates_reproduces_the_search_scores(pair):
     settings = search_module.check_settings(FAST)
     st = align.search_mapping(st_task, sp, base, bp, settings).fit(jax.random.key(4), src, tgt)
     dyn, ba = jax.jit(lambda k, c: search_module.score_candidates(
-        k, src, tgt, c, st_task, sp, base, bp, settings))(jax.random.key(4), st.top)
+        k, src, tgt, c, TaskPair(st_task, sp, base, bp), settings))(jax.random.key(4), st.top)
     # The plain path against the search's shared rollouts, each with its own model fit.
     terms = score_terms(1500, 300, 2)
     tol.same_math(dyn, st.top_scores, terms=terms)
@@ -524,8 +525,9 @@ def _pair_scorer(pair, seed):
 
     base, bp, st_task, sp, src, tgt = pair
     settings = search_module.check_settings(SearchConfig(n_score_rows=300))
-    return search_module._scoring_setup(jax.random.key(seed), src, tgt, st_task, sp, base, bp,
-                                        settings, align.ridge_dynamics()).scorer
+    return search_module._scoring_setup(jax.random.key(seed), src, tgt,
+                                        TaskPair(st_task, sp, base, bp), settings,
+                                        align.ridge_dynamics()).scorer
 
 
 def test_rollouts_under_each_maps_own_actions_score_as_the_shared_ones(pair):
@@ -699,8 +701,7 @@ def test_the_experiments_fit_and_apply_with_one_settings_object(pair):
     # What `aligned.fit_states` runs (the shared core, reward switched on) is the search
     # mapping's own fit.
     core = jax.jit(lambda k: search_module.search_core(
-        k, src, tgt, st_task, sp, base, bp, aset.search_settings, aset.model,
-        jnp.array(True)))(key)
+        k, src, tgt, aset.pair, aset.search_settings, aset.model, jnp.array(True)))(key)
     fit = aset.search.fit(key, src, tgt)
     # Two programs: 300 scored rows, the default polish of 30 steps.
     assert_same_choice(fit, core, terms=score_terms(1500, 300, 2),

@@ -27,6 +27,7 @@ from rbmtransfer._checks import check_array, check_key, is_hashable
 from rbmtransfer.align import statemap as sm
 from rbmtransfer.align.dynamics import DynamicsModel
 from rbmtransfer.mapping import Mapping
+from rbmtransfer.tasks.pair import TaskPair
 
 Array = jax.Array
 
@@ -71,8 +72,8 @@ class FitStatic(NamedTuple):
 def _fit_on_params(key, src, tgt, source_arrays, target_arrays, static: FitStatic):
     sp = _params.join(source_arrays, static.source_params)
     tp = _params.join(target_arrays, static.target_params)
-    return static.core(key, src, tgt, static.source, sp, static.target, tp, *static.settings,
-                       static.model)
+    pair = TaskPair(static.source, sp, static.target, tp)
+    return static.core(key, src, tgt, pair, *static.settings, static.model)
 
 
 @functools.cache
@@ -83,17 +84,17 @@ def _shared_fit() -> Callable:
                         options=_runtime.fit_compiler_options())
 
 
-def statemap_mapping(source, source_params, target, target_params, core: Callable,
-                     settings: tuple, next_state: str, model: DynamicsModel, name: str,
-                     min_source: int = 2) -> Mapping:
-    """A `Mapping` whose `fit` is `core(key, source [m, 2ds+1], target [n, 2dt+1], source,
-    source_params, target, target_params, *settings, model)` (at least `min_source` source
-    rows) and whose `apply` maps source triplets [p, 2ds+1] with the fitted state's
-    `statemap`.
+def statemap_mapping(pair: TaskPair, core: Callable, settings: tuple, next_state: str,
+                     model: DynamicsModel, name: str, min_source: int = 2) -> Mapping:
+    """A `Mapping` whose `fit` is `core(key, source [m, 2ds+1], target [n, 2dt+1], pair,
+    *settings, model)` (`pair`: the `TaskPair`, its params joined in the fit's program; at
+    least `min_source` source rows) and whose `apply` maps source triplets [p, 2ds+1] with
+    the fitted state's `statemap`.
 
     The state must carry `statemap` (`StateMap`), `choice.model_steps` ([] int), `model`
     (the fitted `RidgeDynamics` of `model`) and `target_data` ([n, 2dt+1]).
     """
+    source, source_params, target, target_params = pair
     ds, dt = source.state_dim, target.state_dim
     min_t = min_target_rows(dt)
     source_arrays, source_static = _params.split(source_params)

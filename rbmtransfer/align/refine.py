@@ -43,6 +43,7 @@ from rbmtransfer.align.search.candidates import Correspondence, to_statemap
 from rbmtransfer.align.search.search import SearchState, search_core
 from rbmtransfer.align.search.settings import SearchConfig, check_settings, check_widths
 from rbmtransfer.mapping import Mapping
+from rbmtransfer.tasks.pair import TaskPair, pair_of
 
 Array = jax.Array
 
@@ -225,23 +226,21 @@ def _run_restart(r: Restart, data: RefineData, settings: RefineConfig,
     return p, jnp.where(jnp.isfinite(final), final, jnp.inf)
 
 
-def refine_core(key, source, target_data, source_task, source_params, target, target_params,
-                settings: RefineConfig, search_settings: SearchConfig,
-                model: DynamicsModel) -> RefinedState:
-    """Pure, jittable `fit` of `refined_mapping` (no host checks)."""
+def refine_core(key, source, target_data, pair: TaskPair, settings: RefineConfig,
+                search_settings: SearchConfig, model: DynamicsModel) -> RefinedState:
+    """Pure, jittable `fit` of `refined_mapping` on the `TaskPair` `pair` (no host checks)."""
     k_search, k_refine = jax.random.split(check_key("key", key))
-    st = search_core(k_search, source, target_data, source_task, source_params,
-                     target, target_params, search_settings, model)
-    return refine_from_search(k_refine, st, source, target_data, source_task, source_params,
-                              target, target_params, settings, model)
+    st = search_core(k_search, source, target_data, pair, search_settings, model)
+    return refine_from_search(k_refine, st, source, target_data, pair, settings, model)
 
 
-def refine_from_search(key, st: SearchState, source, target_data, source_task,
-                       source_params, target, target_params,
+def refine_from_search(key, st: SearchState, source, target_data, pair: TaskPair,
                        settings: RefineConfig = RefineConfig(),
                        model: DynamicsModel | None = None) -> RefinedState:
-    """The refinement of a fitted search's best candidates (pure, jittable): what
-    `refined_mapping(...).fit` does after its search, for a search already run."""
+    """The refinement of a fitted search's best candidates (pure, jittable; `pair`: the
+    `TaskPair`): what `refined_mapping(...).fit` does after its search, for a search
+    already run."""
+    source_task, source_params, target, target_params = pair
     model = ridge_dynamics() if model is None else model
     dt = target.state_dim
     n_ta = int(np.shape(target_params.action_values)[0])
@@ -260,14 +259,15 @@ def refine_from_search(key, st: SearchState, source, target_data, source_task,
                         model=st.model, target_data=target_data)
 
 
-def refined_mapping(source, source_params, target, target_params,
+def refined_mapping(source, source_params=None, target=None, target_params=None,
                     settings: RefineConfig = RefineConfig(),
                     search_settings: SearchConfig = SearchConfig(), *,
                     model: DynamicsModel | None = None, name: str = "refined") -> Mapping:
     """A `Mapping` that refines the search's best candidates continuously (module docstring).
 
     Args:
-        source, source_params, target, target_params: the tasks (as `search_mapping`).
+        source, source_params, target, target_params: the tasks (as `search_mapping`), or a
+          `TaskPair` as `source` in place of the four (the rest then by keyword).
         settings: `RefineConfig`, checked whole here.
         search_settings: `SearchConfig` of the search the restarts start from (its
           `next_state` and `fallback` are the refined mapping's too).
@@ -277,13 +277,14 @@ def refined_mapping(source, source_params, target, target_params,
     Returns:
         `Mapping` with `fit(key, source, target) -> RefinedState` and `apply`.
     """
+    pair = pair_of("refined_mapping", source, source_params, target, target_params)
+    source, source_params, target, target_params = pair
     settings = check_refine_settings(settings)
     search_settings = check_settings(search_settings, "search_settings")
     check_widths(source.state_dim, target.state_dim)
     model = ridge_dynamics() if model is None else model
 
-    inner = statemap_mapping(source, source_params, target, target_params, refine_core,
-                             (settings, search_settings), search_settings.next_state, model,
-                             name)
+    inner = statemap_mapping(pair, refine_core, (settings, search_settings),
+                             search_settings.next_state, model, name)
     return with_fallback(inner, target, target_params, search_settings.fallback, model=model,
                          decide=VERDICTS[search_settings.verdict])

@@ -39,7 +39,8 @@ MAX_RESIDUAL = 1.0
 
 class AlignSetup(NamedTuple):
     """The learned mappings of one experiment and the objects they are built from (host
-    side, once): what fits a state and what applies it read the same settings and model."""
+    side, once): what fits a state and what applies it read the same settings and model,
+    on the one `TaskPair` they are built for."""
     search_settings: SearchConfig
     refine_settings: RefineConfig
     model: DynamicsModel
@@ -49,6 +50,7 @@ class AlignSetup(NamedTuple):
     master: Mapping
     refined: Mapping
     paired_rbm: Mapping
+    pair: tasks.TaskPair
 
 
 def make_align_setup(source, source_params, target, target_params, n_hidden: int,
@@ -61,18 +63,18 @@ def make_align_setup(source, source_params, target, target_params, n_hidden: int
     model = ridge_dynamics() if model is None else model
     search_settings = check_settings(search_settings, "search_settings")
     refine_settings = refine.check_refine_settings(refine_settings, "refine_settings")
-    tasks_ = (source, source_params, target, target_params)
-    search = lambda st, name: search_mapping(*tasks_, st, model=model, name=name)
+    pair = tasks.TaskPair(source, source_params, target, target_params)
+    search = lambda st, name: search_mapping(*pair, st, model=model, name=name)
     return AlignSetup(
         search_settings=search_settings, refine_settings=refine_settings, model=model,
         search=search(search_settings, "search"),
         search_model=search(search_settings._replace(next_state="model"), "search_model"),
         search_no_fallback=search(search_settings._replace(fallback="off"),
                                   "search_no_fallback"),
-        master=master_mapping(*tasks_, model=model),
-        refined=refined_mapping(*tasks_, refine_settings, search_settings, model=model),
+        master=master_mapping(*pair, model=model),
+        refined=refined_mapping(*pair, refine_settings, search_settings, model=model),
         paired_rbm=paired.paired_rbm(ftrrbm, n_hidden, n_factors,
-                                     TrainConfig(max_epochs=rbm_max_epochs)))
+                                     TrainConfig(max_epochs=rbm_max_epochs)), pair=pair)
 
 
 class AlignDiagnostics(NamedTuple):
@@ -168,15 +170,13 @@ def fit_states(ks: AlignKeys, setup, aset: AlignSetup, src: Array, tgt: Array) -
     src_nodyn = src.at[:, ds + 1:].set(src[perm, ds + 1:])
     # The search, its no-dynamics control and its dynamics-only variant (the reward agreement
     # switched off) in one vmapped call: one compiled search, with `aset.search`'s settings.
-    fit3 = jax.vmap(lambda k, s, use: search_core(
-        k, s, tgt, setup.source, setup.source_params, setup.target, setup.target_params,
-        aset.search_settings, aset.model, use))
+    fit3 = jax.vmap(lambda k, s, use: search_core(k, s, tgt, aset.pair, aset.search_settings,
+                                                  aset.model, use))
     three = fit3(jnp.stack([ks.fit, ks.fit_no_dynamics, ks.fit_dynamics_only]),
                  jnp.stack([src, src_nodyn, src]), jnp.array([True, True, False]))
     st, st_nodyn, st_dyn = (jax.tree.map(lambda x: x[i], three) for i in range(3))
     # The refined map and the paired FTrRBM start from this seed's search.
-    st_ref = refine.refine_from_search(ks.fit_refined, st, src, tgt, setup.source,
-                                       setup.source_params, setup.target, setup.target_params,
+    st_ref = refine.refine_from_search(ks.fit_refined, st, src, tgt, aset.pair,
                                        aset.refine_settings, aset.model)
     st_pair = paired.train_on_pairs(ks.fit_paired, aset.paired_rbm, aset.search, st, src, tgt)
     return AlignStates(st, st_dyn, aset.master.fit(ks.fit_master, src, tgt), st_nodyn, st_ref,

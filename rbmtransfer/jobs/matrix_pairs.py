@@ -169,6 +169,11 @@ class PairSetup(NamedTuple):
     hand_coded: Any
     rows: tuple
 
+    @property
+    def pair(self) -> tasks.TaskPair:
+        """The four task fields as one `TaskPair`."""
+        return tasks.TaskPair(self.source, self.source_params, self.target, self.target_params)
+
     def size(self, n: int) -> int:
         return scaled(n, self.preset)
 
@@ -186,12 +191,11 @@ def make_pair_setup(pair: str, p: MatrixPreset = MatrixPreset()) -> PairSetup:
     """Builds a pair's tasks, learner and mappings (host side)."""
     s_name, t_name, sign = PAIRS[pair]
     sspec, tspec = SOURCES[s_name], TARGETS[t_name]
-    source, sp = tasks.make(sspec.task)
-    target, tp = tspec.make()
+    pair = tasks.TaskPair(*tasks.make(sspec.task), *tspec.make())
+    source, sp, target, tp = pair
     basis, config = learner(tspec.learner, p)
-    search = search_mapping(source, sp, target, tp, SearchConfig())
-    unguarded = search_mapping(source, sp, target, tp, SearchConfig(fallback="off"),
-                               name="unguarded")
+    search = search_mapping(*pair, SearchConfig())
+    unguarded = search_mapping(*pair, SearchConfig(fallback="off"), name="unguarded")
     guarded = _guard.guarded_mapping(search, target, tp, _guard.GuardLearner(basis, config),
                                      _guard.GuardConfig())
     hand = None if sign is None else hand_coded_mapping(action_sign=sign)

@@ -120,6 +120,11 @@ class Setup(NamedTuple):
     lspi_config: Any
     align: AlignSetup
 
+    @property
+    def pair(self) -> tasks.TaskPair:
+        """The four task fields as one `TaskPair`."""
+        return tasks.TaskPair(self.source, self.source_params, self.target, self.target_params)
+
 
 def make_setup(p: FigurePreset) -> Setup:
     """Builds the tasks, mappings and solver settings of a preset (host side, once)."""

@@ -195,8 +195,8 @@ def seed_result(key: Array, setup: Setup) -> SeedResult:
         tgt_n = tgt_all[:n_t]
         aset = fig.align
         st = aset.search.fit(k_s, src, tgt_n)
-        st_ref = refine.refine_from_search(k_r, st, src, tgt_n, fig.source, fig.source_params,
-                                           tgt, tgtp, aset.refine_settings, aset.model)
+        st_ref = refine.refine_from_search(k_r, st, src, tgt_n, aset.pair,
+                                           aset.refine_settings, aset.model)
         st_pair = paired.train_on_pairs(k_p, aset.paired_rbm, aset.search, st, src, tgt_n)
         for name, mapping, state in (("search", aset.search, st),
                                      ("refined", aset.refined, st_ref),

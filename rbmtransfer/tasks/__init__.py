@@ -28,14 +28,16 @@ from rbmtransfer.tasks.gym_interop import (
     to_gymnasium,
 )
 from rbmtransfer.tasks.gymnax_interop import GymnaxParams, from_gymnax
+from rbmtransfer.tasks.pair import TaskPair, check_pair, pair_of
 from rbmtransfer.tasks.registry import NAMES, PRESETS, make
 from rbmtransfer.tasks.sampling import EpisodeStats, random_episodes, random_transitions, rollout
 from rbmtransfer.tasks.triplets import from_triplets, label, to_triplets
 
 __all__ = [
     "NAMES", "PRESETS", "EpisodeStats", "GymnasiumParams", "GymnaxParams", "JaxTaskEnv", "Task",
-    "TaskState", "Transitions", "angle_normalize", "cartpole", "collect_transitions",
-    "from_gymnax", "from_triplets", "gymnasium_params", "label", "lp_pendulum", "make",
-    "make_task", "mountain_car", "pendulum", "random_episodes", "random_transitions", "rollout",
-    "to_gymnasium", "to_triplets", "uniform_reset",
+    "TaskPair", "TaskState", "Transitions", "angle_normalize", "cartpole", "check_pair",
+    "collect_transitions", "from_gymnax", "from_triplets", "gymnasium_params", "label",
+    "lp_pendulum", "make", "make_task", "mountain_car", "pair_of", "pendulum",
+    "random_episodes", "random_transitions", "rollout", "to_gymnasium", "to_triplets",
+    "uniform_reset",
 ]

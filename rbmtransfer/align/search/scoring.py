@@ -15,6 +15,7 @@ from rbmtransfer.align import statemap as sm
 from rbmtransfer.align.dynamics import DynamicsModel, RidgeDynamics, ridge_dynamics
 from rbmtransfer.align.search.candidates import Correspondence, _num_actions, to_statemap
 from rbmtransfer.align.search.settings import SearchConfig
+from rbmtransfer.tasks.pair import TaskPair
 
 Array = jax.Array
 
@@ -120,10 +121,10 @@ class ScoringSetup(NamedTuple):
     target_rewards: Array     # [n] the real target triplets' rewards
 
 
-def _scoring_setup(key, source, target_data, source_task, source_params, target,
-                   target_params, settings: SearchConfig, model: DynamicsModel,
-                   use_reward=None) -> ScoringSetup:
+def _scoring_setup(key, source, target_data, pair: TaskPair, settings: SearchConfig,
+                   model: DynamicsModel, use_reward=None) -> ScoringSetup:
     """Fits the target model and draws the rows (their reward thresholds included)."""
+    source_task, source_params, target, target_params = pair
     mstate = model.fit(target_data, jnp.asarray(target_params.action_values, jnp.float32))
     reward = None
     if settings.reward_aware:
@@ -147,24 +148,24 @@ def _thresholds(rows: sm.ScoredTransitions, target_rewards: Array, use_reward):
 
 
 def score_candidates(key: Array, source: Array, target_data: Array, candidates: Correspondence,
-                     source_task, source_params, target, target_params,
-                     settings: SearchConfig = SearchConfig(),
+                     pair: TaskPair, settings: SearchConfig = SearchConfig(),
                      model: DynamicsModel | None = None) -> tuple[Array, Array]:
     """(dynamics error [c], reward agreement [c]) of given candidates (leaves [c, ...]) on
     the rows `search_core` with the same key scores on (its `key` before the split: pass
     the key `fit` got), by the plain path (`statemap.dynamics_error`). Each candidate's own
-    `model_steps` are used. A diagnostic: the search itself never calls it."""
+    `model_steps` are used (`pair`: the `TaskPair`). A diagnostic: the search itself never
+    calls it."""
     model = ridge_dynamics() if model is None else model
     k_rows, _ = jax.random.split(check_key("key", key))
-    sc = _scoring_setup(k_rows, source, target_data, source_task, source_params, target,
-                        target_params, settings, model).scorer
+    sc = _scoring_setup(k_rows, source, target_data, pair, settings, model).scorer
 
     def one(c):
         smap = to_statemap(c, sc.dt, sc.n_ta)
         dyn = sm.dynamics_error(model, sc.mstate, smap, sc.rows, c.model_steps)
         if not settings.reward_aware:
             return dyn, jnp.float32(0.5)
-        return dyn, sm.reward_agreement(smap, sc.rows, sc.thresholds, target, target_params,
+        return dyn, sm.reward_agreement(smap, sc.rows, sc.thresholds, pair.target,
+                                        pair.target_params,
                                         settings.target_outcome)
 
     return jax.vmap(one)(candidates)

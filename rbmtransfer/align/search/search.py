@@ -41,6 +41,7 @@ from rbmtransfer.align.search.settings import (
     resolve_search,
 )
 from rbmtransfer.mapping import Mapping
+from rbmtransfer.tasks.pair import TaskPair, pair_of
 
 Array = jax.Array
 
@@ -120,17 +121,17 @@ def _search(scorer: _SharedRolloutScorer, ds: int, n_sa: int, settings: SearchCo
                  settings.ambiguity_margin)
 
 
-def search_core(key: Array, source: Array, target_data: Array, source_task, source_params,
-                target, target_params, settings: SearchConfig,
-                model: DynamicsModel, use_reward: Array | None = None) -> SearchState:
-    """Pure, jittable `fit` of `search_mapping` (no host checks).
+def search_core(key: Array, source: Array, target_data: Array, pair: TaskPair,
+                settings: SearchConfig, model: DynamicsModel,
+                use_reward: Array | None = None) -> SearchState:
+    """Pure, jittable `fit` of `search_mapping` on the `TaskPair` `pair` (no host checks).
 
     `use_reward` ([] bool, may be traced) switches a reward-aware search's reward agreement
     off (False gives the dynamics-only choice), so that both variants can share one vmapped
     call."""
+    source_task, source_params, target, target_params = pair
     k_rows, k_null = jax.random.split(check_key("key", key))
-    setup = _scoring_setup(k_rows, source, target_data, source_task, source_params, target,
-                           target_params, settings, model, use_reward)
+    setup = _scoring_setup(k_rows, source, target_data, pair, settings, model, use_reward)
     scorer = setup.scorer
     matched = None
     if resolve_search(settings, source_task.state_dim, target.state_dim) == "matched":
@@ -156,7 +157,7 @@ def search_core(key: Array, source: Array, target_data: Array, source_task, sour
                        model=scorer.mstate, target_data=target_data)
 
 
-def search_mapping(source, source_params, target, target_params,
+def search_mapping(source, source_params=None, target=None, target_params=None,
                    settings: SearchConfig = SearchConfig(), *,
                    model: DynamicsModel | None = None, name: str = "search") -> Mapping:
     """A `Mapping` that searches the candidate family for the source->target correspondence.
@@ -166,6 +167,7 @@ def search_mapping(source, source_params, target, target_params,
           `settings.reward_aware`, its `reward` function label the source triplets).
         target, target_params: the target task (`state_dim`, action values, `reward`,
           `terminated`).
+          Or a `TaskPair` as `source` in place of the four (the rest then by keyword).
         settings: `SearchConfig`, checked whole here.
         model: the target dynamics model (default `ridge_dynamics()`).
         name: the mapping's name.
@@ -181,6 +183,8 @@ def search_mapping(source, source_params, target, target_params,
           wrong width, fewer than 2 source rows (matched: `couplings.min_rows`) or too few
           target rows for the model, non-finite values.
     """
+    pair = pair_of("search_mapping", source, source_params, target, target_params)
+    source, source_params, target, target_params = pair
     settings = check_settings(settings)
     how = resolve_search(settings, source.state_dim, target.state_dim)
     if how != "beam":
@@ -189,23 +193,23 @@ def search_mapping(source, source_params, target, target_params,
         how == "matched") else 2
     model = ridge_dynamics() if model is None else model
 
-    inner = statemap_mapping(source, source_params, target, target_params, search_core,
-                             (settings,), settings.next_state, model, name, min_source)
+    inner = statemap_mapping(pair, search_core, (settings,), settings.next_state, model, name,
+                             min_source)
     return with_fallback(inner, target, target_params, settings.fallback, model=model,
                          decide=VERDICTS[settings.verdict])
 
 
-def master_mapping(source, source_params, target, target_params,
+def master_mapping(source, source_params=None, target=None, target_params=None,
                    settings: SearchConfig = MASTER_SETTINGS, *,
                    model: DynamicsModel | None = None, name: str = "master") -> Mapping:
     """MASTER's own form: variables copied with a sign and no rescaling (scale 1). `settings`
     give the rest (default `MASTER_SETTINGS`: dynamics error alone); its scale fields are
     set to `coarse_scales=(1.0,)`, `fine_octaves=0`, `spread_scales=False`,
-    `polish_steps=0`."""
+    `polish_steps=0`. A `TaskPair` as `source` may replace the four task arguments."""
+    pair = pair_of("master_mapping", source, source_params, target, target_params)
     settings = check_settings(settings)._replace(coarse_scales=(1.0,), fine_octaves=0.0,
                                                  spread_scales=False, polish_steps=0)
-    return search_mapping(source, source_params, target, target_params, settings,
-                          model=model, name=name)
+    return search_mapping(*pair, settings, model=model, name=name)
 
 
 def with_choice(state: SearchState, choice: Correspondence) -> SearchState:
