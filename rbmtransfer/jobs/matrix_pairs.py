@@ -170,8 +170,8 @@ class PairSetup(NamedTuple):
     rows: tuple
 
     @property
-    def pair(self) -> tasks.TaskPair:
-        """The four task fields as one `TaskPair`."""
+    def task_pair(self) -> tasks.TaskPair:
+        """The four task fields as one `TaskPair` (`pair` is the pair's name)."""
         return tasks.TaskPair(self.source, self.source_params, self.target, self.target_params)
 
     def size(self, n: int) -> int:
