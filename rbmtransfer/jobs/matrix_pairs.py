@@ -191,11 +191,11 @@ def make_pair_setup(pair: str, p: MatrixPreset = MatrixPreset()) -> PairSetup:
     """Builds a pair's tasks, learner and mappings (host side)."""
     s_name, t_name, sign = PAIRS[pair]
     sspec, tspec = SOURCES[s_name], TARGETS[t_name]
-    pair = tasks.TaskPair(*tasks.make(sspec.task), *tspec.make())
-    source, sp, target, tp = pair
+    task_pair = tasks.TaskPair(*tasks.make(sspec.task), *tspec.make())
+    source, sp, target, tp = task_pair
     basis, config = learner(tspec.learner, p)
-    search = search_mapping(*pair, SearchConfig())
-    unguarded = search_mapping(*pair, SearchConfig(fallback="off"), name="unguarded")
+    search = search_mapping(*task_pair, SearchConfig())
+    unguarded = search_mapping(*task_pair, SearchConfig(fallback="off"), name="unguarded")
     guarded = _guard.guarded_mapping(search, target, tp, _guard.GuardLearner(basis, config),
                                      _guard.GuardConfig())
     hand = None if sign is None else hand_coded_mapping(action_sign=sign)
