@@ -3,6 +3,7 @@
 import jax
 import numpy as np
 import pytest
+import tolerance as tol
 
 from rbmtransfer import align, tasks, transfer
 from rbmtransfer.align.search import SearchConfig
@@ -29,15 +30,15 @@ def assert_bitwise(a, b):
     for x, y in zip(la, lb):
         if jax.dtypes.issubdtype(getattr(x, "dtype", np.float32), jax.dtypes.prng_key):
             x, y = jax.random.key_data(x), jax.random.key_data(y)
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        tol.same_program(np.asarray(x), np.asarray(y))
 
 
 def test_make_is_tasks_make_twice():
     pair = TaskPair.make("mountain_car", "cartpole", target_preset="gymnasium")
     assert pair.source == tasks.make("mountain_car")[0]
     assert pair.target == tasks.make("cartpole", "gymnasium")[0]
-    np.testing.assert_array_equal(pair.target_params.action_values,
-                                  tasks.make("cartpole", "gymnasium")[1].action_values)
+    tol.exact(pair.target_params.action_values,
+              tasks.make("cartpole", "gymnasium")[1].action_values)
     assert check_pair(pair) is pair
     with pytest.raises(ValueError):
         TaskPair.make("pendulum", "no_such_task")
