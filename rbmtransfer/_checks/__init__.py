@@ -5,22 +5,18 @@ returns the key typed, a legacy uint32[2] one wrapped: callers use its result). 
 shapes and (for concrete arrays) values, so they cost nothing inside `jax.jit`: on tracers the
 value checks (finiteness, ranges) are skipped and only the static shape checks run. `arrays`
 checks arrays, keys and seeds (`check_array`, `check_key`, `check_seeds`); `settings` scalar
-settings and settings records' fields (`check_positive`, `check_in_range`, `check_fields`,
-...); `tasks` tasks, params, actions, transition batches and basis functions (`check_task`,
-`check_params`, `check_transitions`, `check_features`). Every name is re-exported here.
+settings (`check_positive`, `check_in_range`, `check_choice`, ...); `tasks` tasks, params,
+actions, transition batches and basis functions (`check_task`, `check_params`,
+`check_transitions`, `check_features`). Every name is re-exported here.
 """
 from rbmtransfer._checks import arrays, settings, tasks
 from rbmtransfer._checks.arrays import _is_concrete as _is_concrete
 from rbmtransfer._checks.arrays import check_array, check_key, check_seeds, is_hashable, is_traced
 from rbmtransfer._checks.settings import (
     check_choice,
-    check_fields,
     check_in_range,
     check_nonnegative_int,
     check_positive,
-    is_count,
-    is_count_or_zero,
-    is_number,
 )
 from rbmtransfer._checks.tasks import _TASK_HINT as _TASK_HINT
 from rbmtransfer._checks.tasks import (
@@ -37,8 +33,7 @@ from rbmtransfer._checks.tasks import _check_hashable as _check_hashable
 
 __all__ = [
     "TASK_FIELDS", "arrays", "check_actions", "check_array", "check_choice", "check_features",
-    "check_fields", "check_in_range", "check_key", "check_nonnegative_int", "check_params",
-    "check_policy", "check_positive", "check_seeds", "check_task", "check_transitions",
-    "is_count", "is_count_or_zero", "is_hashable", "is_number", "is_traced", "num_actions_of",
-    "settings", "tasks",
+    "check_in_range", "check_key", "check_nonnegative_int", "check_params", "check_policy",
+    "check_positive", "check_seeds", "check_task", "check_transitions", "is_hashable",
+    "is_traced", "num_actions_of", "settings", "tasks",
 ]

@@ -1,5 +1,5 @@
-"""Checks of scalar settings (positive, in a range, one of a few choices) and of the fields
-of a settings record (`check_fields` with the predicates `is_number`, `is_count`, ...).
+"""Checks of scalar settings: positive, in a range, one of a few choices (the rules of the
+settings records, `rbmtransfer._config`, call them).
 
 Tracers (a setting passed through `jax.jit`) are returned unchecked.
 """
@@ -79,30 +79,3 @@ def check_choice(name: str, value, choices: Sequence[str]):
         raise ValueError(f"unknown {name} {value!r}; expected one of "
                          f"{', '.join(map(repr, choices))}{hint}")
     return value
-
-
-def is_number(x) -> bool:
-    """A real Python or NumPy number, not a bool."""
-    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, bool)
-
-
-def is_count_or_zero(x) -> bool:
-    """A non-negative Python or NumPy integer, not a bool."""
-    return isinstance(x, (int, np.integer)) and not isinstance(x, bool) and x >= 0
-
-
-def is_count(x) -> bool:
-    """A positive Python or NumPy integer, not a bool."""
-    return is_count_or_zero(x) and x >= 1
-
-
-def check_fields(settings, kind: type, rules) -> None:
-    """Raises a ValueError unless `settings` is a `kind` whose every `(field, ok, expected)`
-    of `rules` is `ok`; the error names the first bad field and what it expects."""
-    if not isinstance(settings, kind):
-        raise ValueError(f"settings must be a {kind.__name__}, got {type(settings).__name__}")
-    for name, ok, expected in rules(settings):
-        if not ok:
-            raise ValueError(f"{kind.__name__}.{name} must be {expected}, got "
-                             f"{getattr(settings, name)!r}")
-
