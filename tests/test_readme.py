@@ -1,9 +1,10 @@
 """The README and the documentation, as a user meets them.
 
 - **Every ```python block** of README.md and docs/**/*.md runs on its own, as a user pastes
-  it: in a fresh interpreter (`python -c`), in an empty temporary folder, twice in a row. So a
-  block must import what it uses, never lean on an earlier block, never write outside its
-  folder, and not fail when the files it wrote exist. Identical blocks (the README's first
+  it: in a fresh interpreter (`python -c`), in an empty temporary folder, and again in that
+  folder where its first run wrote files there. So a block must import what it uses, never
+  lean on an earlier block, never write outside its folder, and not fail when the files it
+  wrote exist. Identical blocks (the README's first
   example is also the getting-started page's) run once. Each block is its own test item,
   with no xdist group, so `make test`'s `-n 2 --dist loadgroup` spreads them over both
   workers; the subprocesses get the session's compilation cache, so a block's second run
@@ -115,7 +116,7 @@ def test_the_pages_have_python_blocks():
 
 
 @pytest.mark.parametrize("where", list(_python_blocks()))
-def test_each_python_block_runs_alone_twice(where, tmp_path):
+def test_each_python_block_runs_alone_and_again_over_its_files(where, tmp_path):
     code = _python_blocks()[where]
     if re.search(r"^import gymnax", code, re.M):
         pytest.importorskip("gymnax")  # an optional extra (`make test` installs it)
@@ -127,6 +128,8 @@ def test_each_python_block_runs_alone_twice(where, tmp_path):
             f"{attempt} run in a fresh process (in {tmp_path}):\n{proc.stderr[-3000:]}")
         if marked:  # the marked blocks also run with no warning
             assert "Warning" not in proc.stderr, f"{where}:\n{proc.stderr[-2000:]}"
+        if not any(tmp_path.iterdir()):
+            break  # it wrote nothing: a second run would start from the same empty folder
 
 
 # --- the command lines ----------------------------------------------------------------------
