@@ -49,6 +49,7 @@ from rbmtransfer import (  # noqa: E402
     tasks,
     transfer,
 )
+from rbmtransfer._prng import use_unrolled_threefry  # noqa: E402
 from rbmtransfer._version import __version__  # noqa: E402
 from rbmtransfer.environment import environment_info  # noqa: E402
 from rbmtransfer.mapping import Mapping  # noqa: E402
@@ -56,4 +57,5 @@ from rbmtransfer.mapping import Mapping  # noqa: E402
 __all__ = [
     "Mapping", "__version__", "align", "baselines", "environment_info", "guard", "io", "mapping",
     "memory", "metrics", "rbm", "rl", "stats", "sweep", "tasks", "transfer",
+    "use_unrolled_threefry",
 ]

@@ -14,6 +14,8 @@ key implementations fall back to the `jax.random` functions. Raw uint32 keys are
 legacy `jax.random.PRNGKey` would silently give other streams than the typed key with the
 same data. The public entry points wrap legacy keys first (`rbmtransfer._checks.check_key`).
 """
+import os
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -29,11 +31,7 @@ def _rotl(x, r):
     return (x << np.uint32(r)) | (x >> np.uint32(32 - r))
 
 
-# Jitted: a program that draws at many places (the job's sample-set stage has about 160
-# call sites) traces and lowers the 20 rounds once per shape instead of once per call; XLA
-# inlines the call, so the compiled code and its bits are the same.
-@_runtime.jit
-def threefry2x32(k1: Array, k2: Array, x1: Array, x2: Array) -> tuple[Array, Array]:
+def _hash(k1: Array, k2: Array, x1: Array, x2: Array) -> tuple[Array, Array]:
     """The Threefry-2x32 block function (20 rounds), elementwise over `x1`, `x2` (uint32)."""
     ks = (k1, k2, k1 ^ k2 ^ np.uint32(0x1BD11BDA))
     x1 = x1 + ks[0]
@@ -45,6 +43,50 @@ def threefry2x32(k1: Array, k2: Array, x1: Array, x2: Array) -> tuple[Array, Arr
         x1 = x1 + ks[(i + 1) % 3]
         x2 = x2 + ks[(i + 2) % 3] + np.uint32(i + 1)
     return x1, x2
+
+
+# Jitted: a program that draws at many places (the job's sample-set stage has about 160
+# call sites) traces and lowers the 20 rounds once per shape instead of once per call; XLA
+# inlines the call, so the compiled code and its bits are the same.
+threefry2x32 = _runtime.jit(_hash)
+
+ROLLED_VARIABLE = "RBMTRANSFER_ROLLED_THREEFRY"
+_lowering: list[str] = []
+
+
+def use_unrolled_threefry() -> str:
+    """Lowers JAX's own threefry hash (`jax.extend.random.threefry2x32_p`, behind every
+    `jax.random` draw, split and fold-in of a threefry key) on CPU with `threefry2x32`'s
+    unrolled rounds, as JAX lowers it on every other platform; JAX's CPU rule rolls them
+    into a 5-iteration loop.
+
+    The same integer ops in the same order, so every random bit is the same (a test checks
+    it against JAX's own lowering in a fresh process). XLA:CPU compiles the unrolled hash
+    into one fused elementwise kernel and the rolled one into a while loop of several
+    kernels per call site; the package's programs hash at hundreds of sites, and unrolled
+    they compile in about a fifth less time. Process-wide, for the user's draws too, so the
+    `rbmtransfer` command and the test suite call it and importing the package does not;
+    call it yourself before your first jit for the same saving. Idempotent.
+    `RBMTRANSFER_ROLLED_THREEFRY=1` in the environment leaves JAX's lowering as it is.
+
+    Returns "unrolled", or "jax default" (opted out, or a jax without the public
+    `jax.extend.random.threefry2x32_p` and `jax.interpreters.mlir.register_lowering`).
+    """
+    if _lowering:
+        return _lowering[0]
+    if os.environ.get(ROLLED_VARIABLE, "").lower() in ("1", "on", "true", "yes"):
+        _lowering.append("jax default")
+        return _lowering[0]
+    try:
+        from jax.extend.random import threefry2x32_p
+        from jax.interpreters import mlir
+    except ImportError:
+        _lowering.append("jax default")
+        return _lowering[0]
+    mlir.register_lowering(threefry2x32_p, mlir.lower_fun(_hash, multiple_results=True),
+                           platform="cpu")
+    _lowering.append("unrolled")
+    return _lowering[0]
 
 
 def _is_threefry(key: Array) -> bool:

@@ -22,6 +22,8 @@ in `XLA_FLAGS` is always left as it is.
 Every job keeps its compiled programs in JAX's persistent compilation cache
 (`rbmtransfer._runtime.enable_compilation_cache`), so that running it again skips most of
 its compile time; `--no-compile-cache` or `RBMTRANSFER_COMPILATION_CACHE=off` turn that off.
+It also lowers JAX's threefry hash unrolled (`rbmtransfer.use_unrolled_threefry`: the same
+random bits, about a fifth less compile time).
 """
 from __future__ import annotations
 
@@ -35,6 +37,7 @@ from typing import Any, Sequence
 import jax
 
 from rbmtransfer import _runtime
+from rbmtransfer._prng import use_unrolled_threefry
 from rbmtransfer._version import __version__
 
 # (group, name) -> "module:function". Imported lazily so `--help` stays fast.
@@ -227,6 +230,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     if not getattr(args, "no_compile_cache", False):
         _runtime.enable_compilation_cache()
+    use_unrolled_threefry()
     try:
         result = _resolve(args.group, getattr(args, "name", None))(args)
     except ValueError as err:

@@ -11,9 +11,12 @@ import tempfile
 import jax
 import pytest
 
+import rbmtransfer
 from rbmtransfer import _runtime
 
 jax.config.update("jax_numpy_rank_promotion", "raise")
+# As the `rbmtransfer` command does: the same random bits, less compile (tests/test_prng.py).
+rbmtransfer.use_unrolled_threefry()
 
 # The tests import their helper modules by name from this folder: the tolerance policy
 # (`tolerance`), the bad-input checks (`bad_input`), the compile counter (`compile_counter`)

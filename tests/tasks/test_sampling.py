@@ -185,14 +185,8 @@ def test_rollout_runs_a_policy_and_reports_episodes(key):
     tol.exact(tr.s_tm1[:, 1:][cont], tr.s_t[:, :-1][cont])
 
 
-def test_fast_threefry_is_jaxs_hash(key):
-    import jax.extend.random as jr
-    k1, k2 = jnp.uint32(0xDEADBEEF), jnp.uint32(42)
-    x1 = jnp.arange(257, dtype=jnp.uint32)
-    x2 = x1 * jnp.uint32(2654435761)
-    want = jr.threefry2x32_p.bind(k1, k2, x1, x2)
-    got = _prng.threefry2x32(k1, k2, x1, x2)
-    tol.exact(got, want)  # uint32 hashes
+def test_fast_threefry_draws_are_uniform_and_distinct(key):
+    # Its hash is JAX's (tests/test_prng.py).
     u = _prng.uniform(key, (20000,), -2.0, 3.0)
     assert float(u.min()) >= -2.0 and float(u.max()) < 3.0
     tol.within(u.mean(), 0.5, atol=0.05)  # the sample mean against its expectation
