@@ -403,6 +403,52 @@ def identify():
         print("\n".join(rows))
 
 
+def _runs(values, fmt="{:.0f}"):
+    """Each repetition's value, and the range where there are several."""
+    text = ", ".join(fmt.format(v) for v in values)
+    return text if len(values) < 2 else f"{text} (range {fmt.format(max(values) - min(values))})"
+
+
+def compile_time():
+    """`experiments/compile_time.py first-run`: `run ip-cp --seeds 1` on a cold compile cache
+    and again on the cache it filled, with JAX's threefry hash lowered unrolled (the
+    command's default) and rolled (JAX's own CPU lowering)."""
+    d = _load("compile_time.json")
+    if d is None:
+        return
+    print("mode | first run, wall s | first run, CPU s | second run, wall s | "
+          "second run, CPU s | load average before")
+    print("---|" * 6)
+    for mode in d["modes"]:
+        recs = [r[mode] for r in d["runs"]]
+        cell = lambda run, key: _runs([r[run][key] for r in recs])
+        loads = _runs([r[run]["load_before"] for r in recs for run in ("first", "second")],
+                      "{:.1f}")
+        print(f"{mode} | {cell('first', 'wall_s')} | {cell('first', 'cpu_s')} | "
+              f"{cell('second', 'wall_s')} | {cell('second', 'cpu_s')} | {loads}")
+    same = all(r["same_control_steps"] for r in d["runs"])
+    print(f"\n{d['repeats']} repetitions, taking turns; both modes gave the same control steps "
+          f"on every repetition: {'yes' if same else 'no'}")
+
+
+def chunk_time():
+    """`experiments/compile_time.py chunks`: `run ip-cp` (20 seeds) cold, in one chunk and in
+    chunks of 5: its wall time and when each chunk's partial results were written."""
+    d = _load("chunk_time.json")
+    if d is None:
+        return
+    print("chunking | wall s | CPU s | partial results written at (s) | agrees with the "
+          "committed run")
+    print("---|" * 5)
+    for mode in d["modes"]:
+        recs = [r[mode]["first"] for r in d["runs"]]
+        marks = "; ".join(", ".join(f"{t:.0f}" for t in r["partial_written_at_s"]) or "none"
+                          for r in recs)
+        agrees = ", ".join(str(r.get("agrees")) for r in recs)
+        print(f"{mode} | {_runs([r['wall_s'] for r in recs])} | "
+              f"{_runs([r['cpu_s'] for r in recs])} | {marks} | {agrees}")
+
+
 def main(section="all"):
     if section in ("all", "validate"):
         validate()
@@ -425,6 +471,13 @@ def main(section="all"):
     if section in ("all", "bench"):
         bench()
         bench_spread()
+    if section in ("all", "compile"):
+        compile_time()
+        chunk_time()
+    if section == "compile_time":
+        compile_time()
+    if section == "chunk_time":
+        chunk_time()
     if section == "validate_mc3d":
         validate_mc3d()
     if section in ("all", "select"):
