@@ -10,10 +10,10 @@ command's default, `rbmtransfer.use_unrolled_threefry`) and rolled
 between repetitions). The random bits are the same in both modes, so each pair's control
 steps must be identical; the file says whether they are.
 
-`chunks`: `run ip-cp` on its default 20 seeds, cold, in the default single chunk and in
-chunks of 5 (`--chunk 5`), taking turns; the seconds from the start at which each chunk's
-partial results reached the disk (when the seed counter moves), and whether the result agrees
-with the committed one (`--compare`).
+`chunks`: `run ip-cp` on its default 20 seeds, cold, in one chunk (`--chunk 20`) and in its
+default chunks of 4 (`rbmtransfer.jobs.figures.MAX_CHUNK`), taking turns; the seconds from
+the start at which each chunk's partial results reached the disk (when the seed counter
+moves), and whether the result agrees with the committed one (`--compare`).
 
 Records every process's wall time, its CPU seconds (user + system, from the kernel's
 accounting of the child), the load average before it, and the environment. Default: 3
@@ -35,7 +35,7 @@ COMMITTED_IP_CP = os.path.join("experiments", "results", "ip_cp", "ip_cp.json")
 MODES = {
     "first-run": {"unrolled": ([], {}),
                   "rolled": ([], {"RBMTRANSFER_ROLLED_THREEFRY": "1"})},
-    "chunks": {"one chunk": ([], {}), "chunks of 5": (["--chunk", "5"], {})},
+    "chunks": {"one chunk of 20": (["--chunk", "20"], {}), "chunks of 4 (the default)": ([], {})},
 }
 ARGV = {"first-run": ["run", "ip-cp", "--seeds", "1", "--json", "--quiet"],
         "chunks": ["run", "ip-cp", "--json", "--quiet", "--compare", COMMITTED_IP_CP]}

@@ -433,7 +433,7 @@ def compile_time():
 
 def chunk_time():
     """`experiments/compile_time.py chunks`: `run ip-cp` (20 seeds) cold, in one chunk and in
-    chunks of 5: its wall time and when each chunk's partial results were written."""
+    its default chunks of 4: its wall time and when each chunk's partial results were written."""
     d = _load("chunk_time.json")
     if d is None:
         return

@@ -38,7 +38,8 @@ from rbmtransfer.jobs.report import write_results
 
 # Re-exported: the experiment's pieces stay reachable from the job module.
 __all__ = [
-    "FIXED_BYTES", "METHODS", "PAPER", "RESULT_LIKE", "SEED_BYTES", "FigurePreset", "Mappings",
+    "FIXED_BYTES", "MAX_CHUNK", "METHODS", "PAPER", "RESULT_LIKE", "SEED_BYTES", "FigurePreset",
+    "Mappings",
     "OfflineResult", "Setup", "cached_setup", "control_steps", "fit_mappings", "ip_cp_job",
     "job", "make_setup", "mc_cp_job", "offline_seed", "online_seed", "plot", "preset",
     "report_text", "run", "solve_sets", "source_policy", "stage_fns", "summarise",
@@ -52,6 +53,11 @@ __all__ = [
 # grow with the seeds (`job.FIXED_BYTES`). The margin (x1.5, rounded up) leaves room for
 # more methods per seed; re-measure when the per-seed work grows a lot.
 SEED_BYTES = {"ip_cp": 0.40e9, "mc_cp": 0.60e9}
+# The largest default chunk: after the compile, a chunk of IP->CP's 20 seeds ends about once
+# a minute on a 2-core CPU in chunks of 4 (`experiments/compile_time.py chunks`; a seed
+# takes 13-25 s there, quiet to loaded), at no cost in wall time against one chunk of 20.
+# MC->CP was not measured: its chunk is the memory budget's.
+MAX_CHUNK = {"ip_cp": 4, "mc_cp": None}
 
 
 class _FiguresJob:
@@ -65,7 +71,8 @@ class _FiguresJob:
     def spec(self) -> JobSpec:
         return JobSpec(name=self.experiment, command=self.experiment.replace("_", "-"),
                        sweeps=self.sweeps, plot=plot, report=report_text,
-                       seed_bytes=SEED_BYTES[self.experiment], finish=self.finish)
+                       seed_bytes=SEED_BYTES[self.experiment],
+                       max_chunk=MAX_CHUNK[self.experiment], finish=self.finish)
 
     def sweeps(self, a: JobArgs) -> list[Sweep]:
         """The job's one sweep, once `--save` is checked."""
@@ -153,11 +160,11 @@ def ip_cp_job(args: argparse.Namespace) -> dict:
     `--quiet`, `--small` (tiny sizes, a smoke run), `--save PATH.npz` (the fitted FTrRBM and
     TrRBM mappings of every seed), `--load PATH.npz` (reuse them; same --seeds and --small),
     `--chunk K` (seeds per compiled call; default `job.default_chunk`: within half of
-    physical memory by `SEED_BYTES`), `--resume` (continue from `<out>/ip_cp.partial.json`, written
-    after every chunk, or add seeds to a finished `ip_cp.json`; seed count and chunk from the
-    file unless given; not with `--save`), `--compare REFERENCE.json` (read first; the run
-    ends with whether it agrees with that result as statistics, stored under `comparison`;
-    `rbmtransfer.compare`).
+    physical memory by `SEED_BYTES`, and at most `MAX_CHUNK`), `--resume` (continue from
+    `<out>/ip_cp.partial.json`, written after every chunk, or add seeds to a finished
+    `ip_cp.json`; seed count and chunk from the file unless given; not with `--save`),
+    `--compare REFERENCE.json` (read first; the run ends with whether it agrees with that
+    result as statistics, stored under `comparison`; `rbmtransfer.compare`).
 
     JSON layout: `samples` [n_sizes]; `lspi_iterations`, `control_steps`: method ->
     `{"mean": [n_sizes], "ci95": [n_sizes]}` (95% Student-t half-widths over seeds) or None

@@ -104,6 +104,8 @@ class JobSpec(NamedTuple):
         seed_bytes: peak memory per seed of a sweep call: the default chunk from the memory
           budget (`default_chunk`); None: `chunk`.
         chunk: the default chunk where there is no `seed_bytes`.
+        max_chunk: the largest default chunk (None: no limit), so that a chunk, and with it
+          the seed counter and the partial results, ends about once a minute.
         least_seeds: the fewest seeds a run may ask for.
         refuse: the options the job does not support (e.g. "save", "load").
         first_seed: whether the job offers `--first-seed`.
@@ -119,6 +121,7 @@ class JobSpec(NamedTuple):
     report: Callable[[dict], str]
     seed_bytes: float | None = None
     chunk: int | None = None
+    max_chunk: int | None = None
     least_seeds: int = 1
     refuse: tuple = ()
     first_seed: bool = False
@@ -183,7 +186,7 @@ def run_sweep(spec: JobSpec, sweep: Sweep, a: JobArgs, resume: bool | None = Non
     """One sweep: planned (fresh, or resumed from its partial file), the seeds still to do
     run in chunks, each chunk recorded on disk, then summarised. Returns `(plan, summary)`."""
     default = (spec.chunk if spec.seed_bytes is None
-               else lambda n: default_chunk(spec.seed_bytes, n))
+               else lambda n: min(default_chunk(spec.seed_bytes, n), spec.max_chunk or n))
     plan = checkpoint.plan(a.out_dir / f"{sweep.name}.json", sweep.config, seeds=a.seeds,
                            default_seeds=DEFAULT_SEEDS, chunk=a.chunk, default_chunk=default,
                            resume=a.resume if resume is None else resume,

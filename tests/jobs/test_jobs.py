@@ -71,6 +71,20 @@ def test_run_job_runs_plans_records_and_resumes_a_sweep(tmp_path):
     assert calls[2:] == [[3, 4]]
 
 
+def test_the_default_chunk_is_the_memory_budgets_at_most_max_chunk(tmp_path):
+    from rbmtransfer.jobs import figures
+
+    calls = []
+    tiny = 1e3  # bytes a seed: the memory budget alone would take every seed in one chunk
+    run_job(_toy_spec(calls, seed_bytes=tiny), _args(tmp_path / "a", seeds=7, chunk=None))
+    assert calls == [list(range(7))]
+    calls.clear()
+    run_job(_toy_spec(calls, seed_bytes=tiny, max_chunk=3),
+            _args(tmp_path / "b", seeds=7, chunk=None))
+    assert calls == [[0, 1, 2], [3, 4, 5], [6]]
+    assert figures.MAX_CHUNK["ip_cp"] == 4  # make run: 20 seeds in 5 chunks
+
+
 def test_run_job_gathers_several_sweeps(tmp_path):
     calls = []
     spec = _toy_spec(calls, names=("toy_a", "toy_b"), first_seed=True,
