@@ -53,10 +53,11 @@ __all__ = [
 # grow with the seeds (`job.FIXED_BYTES`). The margin (x1.5, rounded up) leaves room for
 # more methods per seed; re-measure when the per-seed work grows a lot.
 SEED_BYTES = {"ip_cp": 0.40e9, "mc_cp": 0.60e9}
-# The largest default chunk: after the compile, a chunk of IP->CP's 20 seeds ends about once
-# a minute on a 2-core CPU in chunks of 4 (`experiments/compile_time.py chunks`; a seed
-# takes 13-25 s there, quiet to loaded), at no cost in wall time against one chunk of 20.
-# MC->CP was not measured: its chunk is the memory budget's.
+# The largest default chunk: after the compile, a chunk of 4 IP->CP seeds ends about once a
+# minute on a 2-core CPU (a seed takes 13-25 s there, quiet to loaded). Measured under load
+# on the AVX2 EPYC, 20 seeds cold: chunks of 5 took 586 s and one chunk of 20 took 616 s,
+# both agreeing with the committed run. MC->CP was not measured: its chunk is the memory
+# budget's.
 MAX_CHUNK = {"ip_cp": 4, "mc_cp": None}
 
 
