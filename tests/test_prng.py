@@ -13,7 +13,7 @@ import tolerance as tol
 
 from rbmtransfer import _prng, use_unrolled_threefry
 
-# Hashes, draws, splits and fold-ins of typed and legacy keys, as hex words.
+# Hashes, draws, splits and fold-ins of typed and legacy keys, as uint32 words.
 _DRAWS = """
 import jax, jax.numpy as jnp, numpy as np
 from jax.extend.random import threefry2x32_p
