@@ -54,7 +54,7 @@ docs: install-docs
 # test tools at their own lower bounds. Keep in step with pyproject.toml.
 MIN_VENV ?= .venv-min
 MIN_DEPS := jax==0.8.0 jaxlib==0.8.0 optax==0.2.3 chex==0.1.87 gymnasium==1.0.0 \
-	numpy==2.2.0 tqdm==4.66.0
+	numpy==2.2.0 tqdm==4.66.0 flatbuffers==24.3.25
 MIN_TEST_DEPS := pytest==8.0.0 pytest-xdist==3.5.0 hypothesis==6.100.0 matplotlib==3.8.4
 
 # The fast tests on the floors: everything but the two end-to-end experiment smoke runs

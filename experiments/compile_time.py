@@ -1,14 +1,19 @@
 """What a user waits for: `run ip-cp` as fresh processes on a cold compile cache, timed.
 
     python experiments/compile_time.py first-run [repeats] [out.json]
+    python experiments/compile_time.py export [repeats] [out.json]
     python experiments/compile_time.py chunks [repeats] [out.json]
 
-`first-run`: `run ip-cp --seeds 1` twice in a row on a fresh compile-cache folder (the first
+`first-run`: `run ip-cp --seeds 1` twice in a row on fresh cache folders (the first
 run compiles, the second loads the cache), with JAX's threefry hash lowered unrolled (the
 command's default, `rbmtransfer.use_unrolled_threefry`) and rolled
 (`RBMTRANSFER_ROLLED_THREEFRY=1`, JAX's own CPU lowering), taking turns (the order alternates
 between repetitions). The random bits are the same in both modes, so each pair's control
 steps must be identical; the file says whether they are.
+
+`export`: the same first and second runs, with the jobs' traced programs saved and loaded
+(`rbmtransfer._exported`, the command's default) and traced again in every process
+(`RBMTRANSFER_EXPORT_CACHE=off`), taking turns; both must give identical control steps.
 
 `chunks`: `run ip-cp` on its default 20 seeds, cold, in one chunk (`--chunk 20`) and in its
 default chunks of 4 (`rbmtransfer.jobs.figures.MAX_CHUNK`), taking turns; the seconds from
@@ -35,11 +40,17 @@ COMMITTED_IP_CP = os.path.join("experiments", "results", "ip_cp", "ip_cp.json")
 MODES = {
     "first-run": {"unrolled": ([], {}),
                   "rolled": ([], {"RBMTRANSFER_ROLLED_THREEFRY": "1"})},
+    "export": {"saved programs": ([], {}),
+               "traced again": ([], {"RBMTRANSFER_EXPORT_CACHE": "off"})},
     "chunks": {"one chunk of 20": (["--chunk", "20"], {}), "chunks of 4 (the default)": ([], {})},
 }
+# The jobs whose two modes must give the same control steps, from a first and a second run.
+PAIRED = ("first-run", "export")
 ARGV = {"first-run": ["run", "ip-cp", "--seeds", "1", "--json", "--quiet"],
+        "export": ["run", "ip-cp", "--seeds", "1", "--json", "--quiet"],
         "chunks": ["run", "ip-cp", "--json", "--quiet", "--compare", COMMITTED_IP_CP]}
 DEFAULT_PATH = {"first-run": os.path.join("experiments", "results", "compile_time.json"),
+                "export": os.path.join("experiments", "results", "export_time.json"),
                 "chunks": os.path.join("experiments", "results", "chunk_time.json")}
 
 
@@ -55,9 +66,12 @@ def _watch(folder: pathlib.Path, start: float, stop: threading.Event, seen: list
 
 
 def run_once(argv: list, extra_env: dict, cache: str, out: str, keep_steps: bool) -> dict:
-    """One fresh `python -m rbmtransfer` process on the compile-cache folder `cache`."""
+    """One fresh `python -m rbmtransfer` process on the cache folder `cache` (compiled
+    programs in `cache/jax`, saved traced programs in `cache/export`)."""
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    env.update(extra_env, RBMTRANSFER_COMPILATION_CACHE=cache)
+    env.update(RBMTRANSFER_COMPILATION_CACHE=os.path.join(cache, "jax"),
+               RBMTRANSFER_EXPORT_CACHE=os.path.join(cache, "export"))
+    env.update(extra_env)
     load = os.getloadavg()[0]
     before = os.times()
     stop, partials = threading.Event(), []
@@ -94,19 +108,19 @@ def one_repetition(job: str, rep: int) -> dict:
     for mode in order:
         extra_argv, extra_env = MODES[job][mode]
         with tempfile.TemporaryDirectory() as cache:
-            runs = ("first", "second") if job == "first-run" else ("first",)
+            runs = ("first", "second") if job in PAIRED else ("first",)
             recs[mode] = {}
             for name in runs:
                 with tempfile.TemporaryDirectory() as out:
                     rec = run_once(ARGV[job] + extra_argv, extra_env, cache, out,
-                                   keep_steps=job == "first-run")
+                                   keep_steps=job in PAIRED)
                 recs[mode][name] = rec
                 print(f"{job} [{mode}] rep {rep} {name}: {rec['wall_s']} s wall, "
                       f"{rec['cpu_s']} s CPU, exit {rec['returncode']}", file=sys.stderr,
                       flush=True)
-    if job == "first-run":
-        steps = [recs[m]["first"].get("control_steps") for m in MODES[job]]
-        recs["same_control_steps"] = steps[0] is not None and steps[0] == steps[1]
+    if job in PAIRED:
+        steps = [recs[m][r].get("control_steps") for m in MODES[job] for r in recs[m]]
+        recs["same_control_steps"] = steps[0] is not None and all(x == steps[0] for x in steps)
     return recs
 
 
@@ -114,7 +128,7 @@ def main(argv):
     job = argv[1] if len(argv) > 1 else "first-run"
     if job not in MODES:
         sys.exit(f"the job must be one of {sorted(MODES)}, got {job!r}")
-    repeats = int(argv[2]) if len(argv) > 2 else (3 if job == "first-run" else 1)
+    repeats = int(argv[2]) if len(argv) > 2 else (3 if job in PAIRED else 1)
     path = argv[3] if len(argv) > 3 else DEFAULT_PATH[job]
     reps = [one_repetition(job, rep) for rep in range(repeats)]
     res = {"job": job, "argv": ARGV[job], "modes": {m: a for m, (a, _) in MODES[job].items()},

@@ -36,7 +36,7 @@ from typing import Any, Sequence
 
 import jax
 
-from rbmtransfer import _runtime
+from rbmtransfer import _exported, _runtime
 from rbmtransfer._prng import use_unrolled_threefry
 from rbmtransfer._version import __version__
 
@@ -230,6 +230,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     if not getattr(args, "no_compile_cache", False):
         _runtime.enable_compilation_cache()
+        _exported.enable_export_cache()
     use_unrolled_threefry()
     try:
         result = _resolve(args.group, getattr(args, "name", None))(args)

@@ -14,7 +14,7 @@ import platform
 import sys
 from typing import Any
 
-from rbmtransfer import _runtime
+from rbmtransfer import _exported, _runtime
 
 __all__ = ["CPUINFO", "SIMD_FLAGS", "environment_info", "format_environment", "info_job"]
 
@@ -119,12 +119,15 @@ def environment_info(*, start_backend: bool = False) -> dict[str, Any]:
             program of the package compiles with (the workaround's, where it is on);
         `fit_compiler_options`: `rbmtransfer._runtime.fit_compiler_options()`, the options
             the alignment fits' own jit adds;
-        `compilation_cache`: JAX's persistent compilation cache folder (None: off).
+        `compilation_cache`: JAX's persistent compilation cache folder (None: off);
+        `export_cache`: the folder of the jobs' saved traced programs
+            (`rbmtransfer._exported`; None: off).
 
     >>> info = environment_info()
     >>> sorted(info)  # doctest: +NORMALIZE_WHITESPACE
-    ['compilation_cache', 'compiler_options', 'cpu', 'fit_compiler_options', 'jax_backend',
-     'machine', 'platform', 'user_xla_flags', 'versions', 'xla_flags', 'xla_workaround']
+    ['compilation_cache', 'compiler_options', 'cpu', 'export_cache', 'fit_compiler_options',
+     'jax_backend', 'machine', 'platform', 'user_xla_flags', 'versions', 'xla_flags',
+     'xla_workaround']
     >>> sorted(info["cpu"]), sorted(info["xla_workaround"])
     (['cores', 'model', 'simd_flags', 'usable_cores'], ['reason', 'workaround'])
     """
@@ -141,6 +144,7 @@ def environment_info(*, start_backend: bool = False) -> dict[str, Any]:
         "compiler_options": _runtime.compiler_options(),
         "fit_compiler_options": _runtime.fit_compiler_options(),
         "compilation_cache": _compilation_cache(),
+        "export_cache": _exported.export_folder(),
     }
 
 

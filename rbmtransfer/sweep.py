@@ -18,7 +18,7 @@ import numpy as np
 from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from rbmtransfer import _runtime
+from rbmtransfer import _exported, _runtime
 from rbmtransfer._checks import check_seeds
 from rbmtransfer.memory import chunk_for_memory, physical_memory_bytes
 from rbmtransfer.stats import summarise, t_quantile_975
@@ -151,7 +151,8 @@ def _gather(x):
 
 def run(fn: Callable[..., Any], seeds: int | Sequence[int] | np.ndarray, *per_seed_args: Any,
         devices: Sequence[jax.Device] | None = None, chunk: int | None = None,
-        callback: Callable[[np.ndarray, Any], Any] | None = None) -> Any:
+        callback: Callable[[np.ndarray, Any], Any] | None = None,
+        program_key: str | None = None) -> Any:
     """Runs `fn(key, *args_i)` for every seed, vmapped and sharded over devices, in jitted calls.
 
     Without `chunk`, all seeds go in one call. The seed axis is padded (by repeating the
@@ -209,6 +210,11 @@ def run(fn: Callable[..., Any], seeds: int | Sequence[int] | np.ndarray, *per_se
         chunk: seeds per call (a positive int); None (default): all seeds in one call.
         callback: optional `callback(block_seeds [k] uint32, block_out)`, called after each
             call (once without chunking).
+        program_key: a name that, with the package's source and the call's shapes,
+            determines `fn`'s program (everything `fn` closes over). Where the export cache
+            is on (`rbmtransfer._exported`; the `rbmtransfer` command turns it on), the
+            traced sweep is saved under it and a later process loads it instead of tracing
+            `fn` again. None (default): `fn` is traced in every process.
 
     Returns:
         The pytree `fn` returns, each leaf with a new leading axis `[n_seeds, ...]` in the
@@ -262,7 +268,8 @@ def run(fn: Callable[..., Any], seeds: int | Sequence[int] | np.ndarray, *per_se
 
     def call(start, k):  # the k seeds from `start` on, in one call padded to `size`
         rows = jax.tree_util.tree_map(lambda x: put(_pad_rows(x[start:start + k], size)), args)
-        out = sweep(put(_pad_rows(seeds[start:start + k], size)), *rows)
+        out = _exported.call(sweep, program_key if local else None,
+                             put(_pad_rows(seeds[start:start + k], size)), *rows)
         if not local:
             out = jax.tree_util.tree_map(_gather, out)
         if size == k:

@@ -12,7 +12,7 @@ import jax
 import pytest
 
 import rbmtransfer
-from rbmtransfer import _runtime
+from rbmtransfer import _exported, _runtime
 
 jax.config.update("jax_numpy_rank_promotion", "raise")
 # As the `rbmtransfer` command does: the same random bits, less compile (tests/test_prng.py).
@@ -38,6 +38,7 @@ from compile_counter import CompileCounter  # noqa: E402
 # names the folder.
 _SESSION_CACHE = "RBMTRANSFER_TEST_CACHE"
 KEEP_BYTES = 2 * 2**30
+KEEP_EXPORT_BYTES = 2**28
 _OWNED: list[str] = []
 
 
@@ -48,18 +49,27 @@ def kept_cache_dir() -> str:
 
 def pytest_configure(config):
     # The controller (or a run without xdist) resolves the folder; the workers get its path.
+    # The jobs' saved programs (`rbmtransfer._exported`) go beside the compiled ones, in the
+    # folder's sibling `<folder>-export`, kept, trimmed and removed the same way.
     folder = os.environ.get(_SESSION_CACHE)
     if folder == "fresh":
         folder = tempfile.mkdtemp(prefix="rbmtransfer-test-cache-")
-        _OWNED.append(folder)
+        _OWNED.extend([folder, _exports_of(folder)])
     elif folder is None:
         folder = kept_cache_dir()
-        os.makedirs(folder, exist_ok=True)
+        os.makedirs(_exports_of(folder), exist_ok=True)
         _runtime.trim_cache(folder, KEEP_BYTES)
+        _runtime.trim_cache(_exports_of(folder), KEEP_EXPORT_BYTES)
     os.environ[_SESSION_CACHE] = folder
     os.environ[_runtime.CACHE_VARIABLE] = folder if folder != "off" else "off"
+    os.environ[_exported.EXPORT_VARIABLE] = _exports_of(folder) if folder != "off" else "off"
     if folder != "off":
         _runtime.enable_compilation_cache(folder)
+        _exported.enable_export_cache(_exports_of(folder))
+
+
+def _exports_of(folder: str) -> str:
+    return f"{folder.rstrip(os.sep)}-export"
 
 
 def pytest_addoption(parser):

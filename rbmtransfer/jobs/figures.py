@@ -12,7 +12,7 @@ import numpy as np
 from rbmtransfer import io
 from rbmtransfer.jobs.figures_plot import plot
 from rbmtransfer.jobs.figures_summary import report_text, summarise
-from rbmtransfer.jobs.figures_sweep import RESULT_LIKE, run, stage_fns
+from rbmtransfer.jobs.figures_sweep import RESULT_LIKE, run, run_stage, stage_fns
 from rbmtransfer.jobs.job import FIXED_BYTES, JobArgs, JobSpec, Sweep, run_job
 from rbmtransfer.jobs.offline import (
     Mappings,
@@ -42,7 +42,7 @@ __all__ = [
     "Mappings",
     "OfflineResult", "Setup", "cached_setup", "control_steps", "fit_mappings", "ip_cp_job",
     "job", "make_setup", "mc_cp_job", "offline_seed", "online_seed", "plot", "preset",
-    "report_text", "run", "solve_sets", "source_policy", "stage_fns", "summarise",
+    "report_text", "run", "run_stage", "solve_sets", "source_policy", "stage_fns", "summarise",
     "transfer_sets", "write_results",
 ]
 

@@ -71,6 +71,15 @@ def stage_fns(setup: Setup) -> dict:
     return _STAGE_FNS[setup.preset]
 
 
+def run_stage(setup: Setup, name: str, seeds, *args, chunk: int | None = None):
+    """`sweep.run` of the stage `name` of `stage_fns(setup)` on `seeds`, under the program
+    key `figures.<name>:<repr of the preset>` (the preset names every value the stage closes
+    over: `make_setup`), so that the export cache (`rbmtransfer._exported`) serves a later
+    process."""
+    return sweep.run(stage_fns(setup)[name], seeds, *args, chunk=chunk,
+                     program_key=f"figures.{name}:{setup.preset!r}")
+
+
 def _histories(maps: Mappings) -> tuple:
     return maps.ftrrbm.history, maps.trrbm.history
 
@@ -82,11 +91,9 @@ def _offline_chunk(setup: Setup, block: np.ndarray, chunk: int, maps: Mappings |
 
     Each stage compiles on its own: what a test or a `--load` run shares with the job is
     compiled once; the stages compute what one jit of them would, up to XLA's rounding."""
-    fns = stage_fns(setup)
-
     def run(name, *args):
         show(name)
-        return sweep.run(fns[name], block, *args, chunk=chunk)
+        return run_stage(setup, name, block, *args, chunk=chunk)
 
     if maps is None:
         maps, src, tgt = run("fit")

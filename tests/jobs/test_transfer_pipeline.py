@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import tolerance as tol
 
-from rbmtransfer import sweep, tasks
+from rbmtransfer import tasks
 from rbmtransfer.jobs import figures, offline, progress
 from rbmtransfer.jobs import preset as fig_preset
 from rbmtransfer.rl.lspi import lspi
@@ -112,10 +112,10 @@ def test_the_jobs_sample_sets_are_target_samples():
     """Every method's set, as the job's stages make it (the 2-seed sweeps of the small
     job), has Cart-Pole shapes, actions and rewards; the rows LSPI may use are marked."""
     p = fig_preset.preset("ip_cp", small=True)
-    fns = figures.stage_fns(fig_preset.cached_setup(p))
+    setup = fig_preset.cached_setup(p)
     seeds = np.arange(2)
-    maps, src, tgt = sweep.run(fns["fit"], seeds, chunk=2)
-    stage = sweep.run(fns["sets"], seeds, maps, src, tgt, chunk=2)
+    maps, src, tgt = figures.run_stage(setup, "fit", seeds, chunk=2)
+    stage = figures.run_stage(setup, "sets", seeds, maps, src, tgt, chunk=2)
     sets, n_m, n = stage.sets, len(p.methods), p.n_transfer
     assert sets.s_tm1.shape == (2, n_m, n, 4) and sets.s_t.shape == (2, n_m, n, 4)
     assert stage.valid.shape == (2, n_m, n) and stage.valid.dtype == bool
