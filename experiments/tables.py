@@ -409,11 +409,12 @@ def _runs(values, fmt="{:.0f}"):
     return text if len(values) < 2 else f"{text} (range {fmt.format(max(values) - min(values))})"
 
 
-def compile_time():
-    """`experiments/compile_time.py first-run`: `run ip-cp --seeds 1` on a cold compile cache
-    and again on the cache it filled, with JAX's threefry hash lowered unrolled (the
-    command's default) and rolled (JAX's own CPU lowering)."""
-    d = _load("compile_time.json")
+def compile_time(name="compile_time.json"):
+    """`experiments/compile_time.py first-run` (`compile_time.json`) or `export`
+    (`export_time.json`): `run ip-cp --seeds 1` on cold caches and again on the caches it
+    filled, in each of the job's two modes (threefry unrolled or rolled; traced programs
+    saved or traced again)."""
+    d = _load(name)
     if d is None:
         return
     print("mode | first run, wall s | first run, CPU s | second run, wall s | "
@@ -473,6 +474,7 @@ def main(section="all"):
         bench_spread()
     if section in ("all", "compile"):
         compile_time()
+        compile_time("export_time.json")
         chunk_time()
     if section == "compile_time":
         compile_time()

@@ -70,11 +70,6 @@ def enable_export_cache(path: str | None = None) -> str | None:
     return folder
 
 
-def disable_export_cache() -> None:
-    """Turns the cache off for this process (the programs already loaded stay loaded)."""
-    _folder.clear()
-
-
 def export_folder() -> str | None:
     return _folder[0] if _folder else None
 
@@ -166,10 +161,16 @@ def _save(path: str, exported) -> None:
         blob = exported.serialize()
     except Exception:  # noqa: BLE001 - a pytree node jax.export cannot serialise
         return
+    if any("<locals>" in name for name in types):  # a later process could not import it
+        return
     tmp = f"{path}.{os.getpid()}.tmp"
-    with open(tmp, "wb") as f:
-        f.write(json.dumps(sorted(types)).encode() + b"\n" + bytes(blob))
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as f:
+            f.write(json.dumps(sorted(types)).encode() + b"\n" + bytes(blob))
+        os.replace(tmp, path)
+    except OSError:  # a full or read-only folder: the run goes on without saving
+        if os.path.exists(tmp):
+            os.remove(tmp)
 
 
 def _load_or_export(jitted, key: str, args: tuple, options: dict) -> Callable | None:

@@ -155,3 +155,13 @@ def test_every_job_enables_the_export_cache_unless_told_not_to(monkeypatch, extr
     monkeypatch.setattr(cli, "_resolve", lambda group, name: lambda args: {})
     assert cli.main(["bench", "lspi", *extra]) == 0
     assert bool(calls) == enabled
+
+
+def test_a_folder_that_cannot_be_written_leaves_the_run_going(cache, monkeypatch):
+    def refuse(*args, **kwargs):
+        raise OSError("read-only file system")
+
+    monkeypatch.setattr(_exported.os, "replace", refuse)
+    out = sweep.run(per_seed, 3, XS, program_key="read-only")
+    assert not list(cache.glob("*"))
+    same_math(out.total, XS.sum(axis=1), terms=2)
