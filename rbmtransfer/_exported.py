@@ -9,7 +9,8 @@ call, and XLA's compile cache, which keys on that module, finds the compiled cod
 The saved program is found by a key that must determine the traced program: the caller's
 `name` (which must name everything the function closes over: the package's jobs use their
 preset's full `repr`), a hash of the package's own source files, the shapes, dtypes and
-shardings of the arguments, the jax and jaxlib versions, the devices, `XLA_FLAGS`, the
+shardings of the arguments, the versions of jax, jaxlib and the other packages a trace
+reads (numpy, optax, chex, gymnasium, gymnax), the devices, `XLA_FLAGS`, the
 threefry lowering and the jax settings that change a trace. A change to any of them is a
 new program; nothing is ever looked up by the function object alone. So only callers that
 can vouch for `name` use it: `sweep.run(..., program_key=...)`, which the package's jobs
@@ -26,6 +27,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import importlib
+import importlib.metadata
 import json
 import os
 import pathlib
@@ -41,6 +43,9 @@ _OFF = ("off", "0", "false", "no")
 _TRACE_SETTINGS = ("jax_enable_x64", "jax_default_prng_impl", "jax_threefry_partitionable",
                    "jax_numpy_rank_promotion", "jax_numpy_dtype_promotion",
                    "jax_default_matmul_precision")
+
+# The packages whose code a trace runs.
+_PACKAGES = ("jax", "jaxlib", "numpy", "optax", "chex", "gymnasium", "gymnax")
 
 _folder: list[str] = []
 # key -> the jitted call of the loaded program, or None where its export failed.
@@ -85,6 +90,18 @@ def package_fingerprint() -> str:
     return digest.hexdigest()
 
 
+@functools.lru_cache(maxsize=1)
+def _versions() -> tuple:
+    """The versions of the packages a trace may read (gymnasium's and gymnax's task
+    constants among them); None where one is not installed."""
+    def version(name):
+        try:
+            return importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            return None
+    return tuple(f"{n}={version(n)}" for n in _PACKAGES)
+
+
 def _spec(x) -> jax.ShapeDtypeStruct:
     return jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=getattr(x, "sharding", None))
 
@@ -93,8 +110,8 @@ def program_key(name: str, args: tuple) -> str:
     """The cache key of the program `name` called on `args` (module docstring)."""
     leaves, treedef = jax.tree.flatten(args)
     devices = jax.devices()
-    parts = [name, package_fingerprint(), jax.__version__, _runtime.jaxlib_version(),
-             str(treedef), os.environ.get("XLA_FLAGS", ""), _prng.use_unrolled_threefry(),
+    parts = [name, package_fingerprint(), *_versions(), str(treedef),
+             os.environ.get("XLA_FLAGS", ""), _prng.threefry_lowering(),
              f"{devices[0].platform}:{devices[0].device_kind}:{len(devices)}",
              *(f"{s}={getattr(jax.config, s, None)}" for s in _TRACE_SETTINGS),
              *(f"{x.shape}{x.dtype}{getattr(x, 'sharding', None)}" for x in leaves)]

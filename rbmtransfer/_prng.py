@@ -89,6 +89,12 @@ def use_unrolled_threefry() -> str:
     return _lowering[0]
 
 
+def threefry_lowering() -> str:
+    """"unrolled" where `use_unrolled_threefry` installed the unrolled hash in this process,
+    else "jax default" (without installing it)."""
+    return _lowering[0] if _lowering else "jax default"
+
+
 def _is_threefry(key: Array) -> bool:
     if not jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
         raise TypeError(f"rbmtransfer._prng takes typed keys, got {key.dtype}{list(key.shape)}: "

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from tolerance import same_math, same_program
 
-from rbmtransfer import _exported, cli, sweep
+from rbmtransfer import _exported, _prng, cli, sweep
 
 
 class Out(NamedTuple):
@@ -59,13 +59,18 @@ def test_a_saved_program_is_loaded_without_tracing_and_gives_the_same_numbers(
     same_math(again, plain, terms=2)
 
 
-def test_the_key_changes_with_the_name_the_shapes_and_the_package_source(monkeypatch):
+def test_the_key_changes_with_the_name_shapes_threefry_lowering_and_package_source(monkeypatch):
     args = (np.zeros(3, np.uint32), XS)
     key = _exported.program_key("t", args)
     assert key == _exported.program_key("t", args)
     assert key != _exported.program_key("u", args)
     assert key != _exported.program_key("t", (args[0], XS[:, :1]))
     assert key != _exported.program_key("t", (args[0], XS.astype(np.int32)))
+    monkeypatch.setattr(_prng, "_lowering", ["jax default"])  # reading it installs nothing
+    rolled = _exported.program_key("t", args)
+    assert _prng._lowering == ["jax default"]
+    monkeypatch.setattr(_prng, "_lowering", ["unrolled"])
+    assert _exported.program_key("t", args) != rolled
     monkeypatch.setattr(_exported, "package_fingerprint", lambda: "an edited package")
     assert key != _exported.program_key("t", args)
 

@@ -239,10 +239,13 @@ def run_job(spec: JobSpec, args: argparse.Namespace) -> dict:
 
 
 def run_chunks(fn: Callable, seeds, *, chunk: int, bar, on_chunk: Callable | None = None,
-               label: str = "", log: bool = False) -> tuple[Any, ChunkClock]:
-    """`sweep.run(fn, seeds, chunk=chunk)` (one compiled call per chunk) with the chunk's
-    results handed to `on_chunk(block, results, wall_s)`, `bar` advanced and the heartbeat
-    naming the chunk; `log`: a line per chunk with its time (not with a disabled bar).
+               label: str = "", log: bool = False,
+               program_key: str | None = None) -> tuple[Any, ChunkClock]:
+    """`sweep.run(fn, seeds, chunk=chunk, program_key=program_key)` (one compiled call per
+    chunk; `program_key` names what `fn` closes over, for the saved programs of
+    `rbmtransfer._exported`) with the chunk's results handed to `on_chunk(block, results,
+    wall_s)`, `bar` advanced and the heartbeat naming the chunk; `log`: a line per chunk
+    with its time (not with a disabled bar).
 
     Returns:
         `(results, clock)`: the per-seed results as NumPy (leaves `[n_seeds, ...]`) and the
@@ -260,6 +263,7 @@ def run_chunks(fn: Callable, seeds, *, chunk: int, bar, on_chunk: Callable | Non
         clock.restart()
 
     with heartbeat(bar, clock.stage):
-        result = _sweep.run(fn, seeds, chunk=chunk, callback=finish_chunk)
+        result = _sweep.run(fn, seeds, chunk=chunk, callback=finish_chunk,
+                            program_key=program_key)
     clock.stop()
     return jax.tree.map(np.asarray, result), clock

@@ -161,8 +161,10 @@ def run_pair(setup: PairSetup, seeds, *, chunk: int, bar, on_chunk=None, label: 
         dict with `result` (SeedResult of NumPy arrays `[n_seeds, ...]`) and `wall_s`
         (`first_chunk_incl_compile`, `total`).
     """
+    # The pair's name and preset determine its setup (`make_pair_setup`).
     result, clock = run_chunks(_seed_fn(setup), np.asarray(seeds), chunk=chunk, bar=bar,
-                               on_chunk=on_chunk, label=label, log=True)
+                               on_chunk=on_chunk, label=label, log=True,
+                               program_key=f"matrix.{setup.name}:{setup.preset!r}")
     return {"result": result, "wall_s": clock.wall}
 
 

@@ -82,7 +82,8 @@ def run(p: RobustnessPreset, seeds, *, chunk: int | None = None, progress: bool 
     own_bar = bar is None
     if own_bar:
         bar = progress_bar(f"robustness {p.source}->cp", len(seeds), progress)
-    result, clock = run_chunks(fn, seeds, chunk=chunk, bar=bar, on_chunk=on_chunk)
+    result, clock = run_chunks(fn, seeds, chunk=chunk, bar=bar, on_chunk=on_chunk,
+                               program_key=f"robustness:{p!r}")
     if own_bar:
         bar.close()
     return {"result": result, "seeds": seeds, "wall_s": clock.wall,

@@ -96,7 +96,8 @@ def _sweep(target: str, setups: tuple, steps: dict, a: JobArgs, i: int, n: int) 
 
     def run(todo, *, chunk, bar, on_chunk=None):
         _, clock = run_chunks(_seed_fn(setups), np.asarray(todo), chunk=chunk, bar=bar,
-                              on_chunk=on_chunk, label=f"select {target}: ", log=True)
+                              on_chunk=on_chunk, label=f"select {target}: ", log=True,
+                              program_key=f"select.{','.join(names)}:{setups[0].preset!r}")
         return clock.wall
 
     def summarise(raw: dict) -> dict:
