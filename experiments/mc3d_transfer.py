@@ -1,8 +1,8 @@
 """Mountain Car 2D -> 3D: LSPI on transferred samples against random target samples at the
 same budget (issue 48's first goal), with the measurements that explain the result.
 
-    python experiments/mc3d_transfer.py [--seeds 0-19] [--budgets 2000,5000,10000]
-                                        [--starts 30] [--out PATH]
+    python experiments/mc3d_transfer.py [--seeds 0-9] [--budgets 2000,5000,10000]
+                                       [--starts 30] [--out PATH]
 
 Per seed (`seed_result`; `jax.random.key(seed)` split into one stream per role, the same
 streams at every budget):
@@ -33,7 +33,9 @@ streams at every budget):
   one-step dynamics error (as dev_mc3d: RMS over rows and variables of transferred s' minus
   MC3D's own step from the transferred s and action, each variable over the spread of the
   change in the 3000 random MC3D triplets) and its error in the fitted target model; per
-  seed, the map set's choice and the guard's choice, rule and model returns.
+  seed, the map set's choice and the guard's choice, rule and model returns. Per set (every
+  arm): its goal share, the share of the 5^4 cells of the state box that hold a sample
+  state, its action counts and the greedy policy's first action at each evaluation start.
 
 Summaries per budget: mean steps with 95% t intervals, the paired difference of every arm
 against `random` and against `uniform` (arm minus control: negative is fewer steps, better)
@@ -41,16 +43,25 @@ with its 95% t interval, and the fraction of seeds solved (every start reaches t
 within the cap, as validate_mc3d counts it).
 
 Settings chosen on development seeds 500-504 at budget 2000 (`--seeds 500-504 --budgets
-2000`, never on the evaluation seeds):
-- `RANDOM_ENVS = 8`: the random arm's episodes from 8 environments; from 256 (the library's
-  default) each episode is a few steps from the valley bottom. Neither reaches the goal.
-- `GUARD`: `GuardConfig(horizon=4000)`, the task's own horizon, since no policy reaches the
-  MC3D goal in under about 170 steps, so the default 200-step model rollouts end before any
-  candidate can show a difference. Nothing else of the guard is changed.
+2000`, `experiments/results/mc3d_transfer_dev.json`; never on the evaluation seeds):
+- `RANDOM_ENVS = 8` (the source's own 8 environments): the random arm's episodes from 8
+  environments solved MC3D on 4 of the 5 development seeds at 2000 rows, with no goal row
+  among them (cells covered 0.8-1.8%); from 256 (the library's default) every episode stays
+  within a few steps of the valley bottom (0.16% of the cells) and solved none. 8 is the
+  stronger control, so it is kept.
+- `GUARD`: `GuardConfig(horizon=4000)`, the task's own horizon: no policy reaches MC3D's
+  goal in under about 170 steps, so with the default 200-step model rollouts every candidate
+  returns -200 and nothing can be told apart (seen on the development seeds: with 4000 the
+  model returns differ, with 200 they all tie). Nothing else of the guard is changed.
 Nothing else is chosen here: the learner, basis, cap and starts are validate_mc3d's, the
 mapping and its data dev_mc3d's. The target is `tasks.make("mountain_car_3d")` as validated
-(RL-Library's inelastic east wall; dev_mc3d turned it off for its exactness check: no mapped
-or fitted row of the map search reaches x = 0.6, where alone the two differ).
+(RL-Library's inelastic east wall; dev_mc3d turned it off for its exactness check. The two
+differ only at x or y = 0.6: MC2D's episodes end at x >= 0.5, and the map search's random
+MC3D rows stay near the valley bottom).
+
+Cost: about 7 minutes per seed for the three budgets on 2 shared cores (the guard's own LSPI
+solves are a third of it), so the evaluation runs seeds 0-9, not 0-19, to stay near an hour:
+`--seeds 0-9`. Budgets and the 30 starts are as planned.
 
 Writes `experiments/results/mc3d_transfer.json` (with its `environment`).
 """
@@ -79,7 +90,7 @@ from rbmtransfer.tasks import mountain_car_3d
 
 OUT = pathlib.Path(__file__).resolve().parent / "results" / "mc3d_transfer.json"
 BUDGETS = (2000, 5000, 10000)
-SEEDS = tuple(range(20))
+SEEDS = tuple(range(10))
 DEVELOPMENT_SEEDS = (500, 501, 502, 503, 504)
 N_STARTS, CAP = 30, 4000
 SOURCE_ENVS, RANDOM_ENVS = 8, 8
@@ -134,7 +145,14 @@ class Setup:
             flat = (cell * (CELLS ** jnp.arange(4))[None]).sum(1)
             cover = jnp.zeros(CELLS ** 4).at[flat].set(1.0).mean()
             goal = jnp.mean(tr.terminated_t.astype(jnp.float32))
-            return steps.mean(), steps.max(), res.iterations, res.converged, goal, cover
+            # The set's actions, and the greedy policy's first action at the evaluation
+            # starts (`evaluate` draws them from the first half of its key).
+            k_reset = jax.random.split(k_eval)[0]
+            s0 = jax.vmap(t3.reset, in_axes=(0, None))(jax.random.split(k_reset, n_starts),
+                                                       p3)[0].s
+            first = jax.vmap(policy, in_axes=(None, 0))(res.weights, s0).astype(jnp.int32)
+            return (steps.mean(), steps.max(), res.iterations, res.converged, goal, cover,
+                    jnp.bincount(tr.a_tm1, length=na), jnp.bincount(first, length=na))
         self.solve = solve
 
         @_runtime.jit
@@ -183,9 +201,10 @@ def fit(setup: Setup, seed: int):
 def _solved(setup: Setup, tr, k_eval) -> dict:
     """LSPI on `tr`, its greedy policy's mean steps from the evaluation starts, and the set's
     goal share and cell coverage."""
-    mean, most, it, conv, goal, cover = jax.device_get(setup.solve(tr, k_eval))
+    mean, most, it, conv, goal, cover, acts, first = jax.device_get(setup.solve(tr, k_eval))
     return {"steps": float(mean), "solved": bool(most < setup.cap), "iterations": int(it),
-            "converged": bool(conv), "goal_share": float(goal), "cell_coverage": float(cover)}
+            "converged": bool(conv), "goal_share": float(goal), "cell_coverage": float(cover),
+            "action_counts": acts.tolist(), "first_greedy_actions": first.tolist()}
 
 
 def draw_sets(setup: Setup, seed: int, n: int, fitted=None) -> dict:
@@ -255,6 +274,11 @@ def _interval(x: np.ndarray) -> dict:
             "interval": [float(mean - ci), float(mean + ci)]}
 
 
+def _unseen(arm: dict) -> bool:
+    """Every evaluation start's first greedy action is one the set holds no row of."""
+    return all(c == 0 for c, f in zip(arm["action_counts"], arm["first_greedy_actions"]) if f)
+
+
 def summary(rows: list[dict], budgets) -> dict:
     """Per budget: per-seed steps of every arm, means, paired differences, solved shares and
     the per-option measurements (seed order as `rows`)."""
@@ -274,6 +298,13 @@ def summary(rows: list[dict], budgets) -> dict:
                                 for a in ARMS},
             "mean_cell_coverage": {a: float(np.mean([r["arms"][a]["cell_coverage"]
                                                      for r in rs])) for a in ARMS},
+            # The share of seeds whose greedy policy starts, at every evaluation start, with
+            # an action of which the set holds no row (LSPI's ridge leaves its Q near 0,
+            # above the about -1 / (1 - gamma) of the actions the set holds).
+            "fraction_first_action_unseen": {a: float(np.mean([_unseen(r["arms"][a])
+                                                               for r in rs])) for a in ARMS},
+            "actions_missing": {a: [int(sum(c == 0 for c in r["arms"][a]["action_counts"]))
+                                    for r in rs] for a in ARMS},
             "mean_true_one_step_error": {o: float(np.mean(
                 [r["options"][o]["true_one_step_error"] for r in rs])) for o in OPTION_NAMES},
             "mean_model_dynamics_error": {o: float(np.mean(
@@ -295,7 +326,7 @@ def _seeds(text: str):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", default="0-19", type=_seeds)
+    ap.add_argument("--seeds", default="0-9", type=_seeds)
     ap.add_argument("--budgets", default=",".join(map(str, BUDGETS)),
                     type=lambda t: tuple(int(b) for b in t.split(",")))
     ap.add_argument("--starts", default=N_STARTS, type=int)

@@ -1,7 +1,7 @@
 """Prints the result tables (Markdown) of the README and the docs from experiments/results/*.json.
 
-    python experiments/tables.py [validate|validate_mc3d|figures|align|identify|matrix|
-                                  select|robustness|bench|headline]
+    python experiments/tables.py [validate|validate_mc3d|mc3d_transfer|figures|align|
+                                  identify|matrix|select|robustness|bench|headline]
 
 `headline` prints the README's table: IP->CP control steps of the paper's rows, the
 baselines and the learned correspondence (`HEADLINE`); `tests/test_readme.py` checks that
@@ -248,6 +248,63 @@ def validate_mc3d():
           f"development seeds {d['development_seeds']}")
 
 
+def mc3d_transfer(name="mc3d_transfer.json"):
+    """`experiments/mc3d_transfer.py`: LSPI's steps to Mountain Car 3D's goal from MC2D samples
+    mapped by each option of `map_set_mapping`, its choice and the guard, against random
+    target samples of the same budget on the same seeds; then what each set holds."""
+    d = _load(name)
+    if d is None:
+        return
+    seeds, budgets, s = d["seeds"], d["budgets"], d["summary"]
+    n = len(seeds)
+    print(f"#### MC2D -> MC3D ({n} seeds, {seeds[0]}-{seeds[-1]}): mean steps to the goal "
+          f"(cap {d['settings']['cap']}), the paired difference against random target samples "
+          "(arm minus random, mean ± 95% CI; negative is fewer steps) and the seeds solved "
+          "(every start reaches the goal)\n")
+    _header("samples", budgets)
+    for arm in d["arms"]:
+        cells = []
+        for b in budgets:
+            r = s[str(b)]
+            solved = f"{round(r['fraction_solved'][arm] * n)}/{n}"
+            m = r["mean_steps"][arm]
+            if arm == "random":
+                cells.append(f"{_pm(m['mean'], m['ci95'])}, {solved}")
+            else:
+                v = r["vs_random"][arm]
+                star = "**" if v["interval"][1] < 0 or v["interval"][0] > 0 else ""
+                cells.append(f"{m['mean']:.0f} ({star}{v['mean']:+.0f} ± {v['ci95']:.0f}{star}),"
+                             f" {solved}")
+        print(f"{arm.replace('_', ' ')} | " + " | ".join(cells))
+    rows = d["rows"]
+    mean = lambda f: sum(map(f, rows)) / len(rows)
+    print("\nset | goal rows | state-box cells covered (of 625) | one-step error | model error")
+    print("---|---|---|---|---")
+    for arm in d["arms"]:
+        if arm in ("map_set_choice", "guard"):
+            continue
+        opt = arm not in ("random", "uniform")
+        err = (f"{mean(lambda r: r['options'][arm]['true_one_step_error']):.2f} | "
+               f"{mean(lambda r: r['options'][arm]['model_dynamics_error']):.3f}"
+               if opt else "0 (real) | -")
+        print(f"{arm.replace('_', ' ')} | {mean(lambda r: r['arms'][arm]['goal_share']):.2%} | "
+              f"{mean(lambda r: r['arms'][arm]['cell_coverage']):.1%} | {err}")
+    kept = lambda key: ", ".join(f"{c.replace('_', ' ')} {k}" for c, k in sorted(
+        _counts(key(r) for r in rows).items(), key=lambda x: -x[1]))
+    print(f"\nmean over the {len(rows)} seed-budget runs; one-step error: RMS of the "
+          "transferred s' minus MC3D's own step, per variable over the spread of random "
+          f"MC3D changes. Map set kept: {kept(lambda r: r['map_set_choice'])}. Guard kept: "
+          f"{kept(lambda r: r['guard']['choice'])} (rules: "
+          f"{kept(lambda r: r['guard']['rule'])}). Wall: {d['time_s'] / 60:.0f} min.")
+
+
+def _counts(values):
+    out = {}
+    for v in values:
+        out[v] = out.get(v, 0) + 1
+    return out
+
+
 def select():
     """`rbmtransfer run select`: the source `rank_sources` picks per target, against the best
     source in hindsight (each option is its pair's guarded row of the matrix; "none" random)."""
@@ -427,6 +484,8 @@ def main(section="all"):
         bench_spread()
     if section == "validate_mc3d":
         validate_mc3d()
+    if section in ("all", "mc3d_transfer"):
+        mc3d_transfer()
     if section in ("all", "select"):
         select()
     if section == "headline":

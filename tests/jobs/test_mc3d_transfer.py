@@ -40,7 +40,8 @@ def test_one_seed_reports_every_arm_and_option(mc, small):
     assert tuple(r["arms"]) == mc.ARMS[:-2] + ("map_set_choice", "guard")
     for arm in r["arms"].values():
         assert set(arm) == {"steps", "solved", "iterations", "converged", "goal_share",
-                            "cell_coverage"}
+                            "cell_coverage", "action_counts", "first_greedy_actions"}
+        assert sum(arm["action_counts"]) == 120 and sum(arm["first_greedy_actions"]) == 2
         assert 0 < arm["steps"] <= 30 and 0.0 <= arm["goal_share"] <= 1.0
         assert 0.0 < arm["cell_coverage"] <= 1.0
     assert tuple(r["options"]) == mc.OPTION_NAMES and len(mc.OPTION_NAMES) == 7
