@@ -278,8 +278,13 @@ def mc3d_transfer(name="mc3d_transfer.json"):
         print(f"{arm.replace('_', ' ')} | " + " | ".join(cells))
     rows = d["rows"]
     mean = lambda f: sum(map(f, rows)) / len(rows)
-    print("\nset | goal rows | state-box cells covered (of 625) | one-step error | model error")
-    print("---|---|---|---|---")
+    unseen = lambda a: (sum(all(c == 0 for c, f in zip(r["arms"][a]["action_counts"],
+                                                          r["arms"][a]["first_greedy_actions"])
+                                if f) for r in rows) if "action_counts" in rows[0]["arms"][a]
+                        else None)
+    print("\nset | goal rows | state-box cells covered (of 625) | actions it lacks (of 5) | "
+          "greedy policy starts with a lacking action | one-step error | model error")
+    print("---|" * 7)
     for arm in d["arms"]:
         if arm in ("map_set_choice", "guard"):
             continue
@@ -287,8 +292,12 @@ def mc3d_transfer(name="mc3d_transfer.json"):
         err = (f"{mean(lambda r: r['options'][arm]['true_one_step_error']):.2f} | "
                f"{mean(lambda r: r['options'][arm]['model_dynamics_error']):.3f}"
                if opt else "0 (real) | -")
+        u = unseen(arm)
+        lacks = ("n/a" if u is None else _spread(
+            [sum(c == 0 for c in r["arms"][arm]["action_counts"]) for r in rows], "{:d}"))
         print(f"{arm.replace('_', ' ')} | {mean(lambda r: r['arms'][arm]['goal_share']):.2%} | "
-              f"{mean(lambda r: r['arms'][arm]['cell_coverage']):.1%} | {err}")
+              f"{mean(lambda r: r['arms'][arm]['cell_coverage']):.1%} | {lacks} | "
+              f"{'n/a' if u is None else f'{u}/{len(rows)}'} | {err}")
     kept = lambda key: ", ".join(f"{c.replace('_', ' ')} {k}" for c, k in sorted(
         _counts(key(r) for r in rows).items(), key=lambda x: -x[1]))
     print(f"\nmean over the {len(rows)} seed-budget runs; one-step error: RMS of the "
