@@ -324,32 +324,13 @@ def _seeds(text: str):
     return tuple(int(s) for s in text.split(","))
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", default="0-9", type=_seeds)
-    ap.add_argument("--budgets", default=",".join(map(str, BUDGETS)),
-                    type=lambda t: tuple(int(b) for b in t.split(",")))
-    ap.add_argument("--starts", default=N_STARTS, type=int)
-    ap.add_argument("--out", default=str(OUT))
-    args = ap.parse_args(argv)
-    setup = Setup(n_starts=args.starts)
-    t0 = time.perf_counter()
-    rows, per_seed_s = [], []
-    for seed in args.seeds:
-        t_seed = time.perf_counter()
-        fitted = fit(setup, seed)
-        for n in args.budgets:
-            r = seed_result(setup, seed, n, fitted)
-            rows.append(r)
-            print(f"seed {seed} n {n}: " + " ".join(
-                f"{a} {r['arms'][a]['steps']:.0f}" for a in ARMS)
-                + f" | kept {r['map_set_choice']}, guard {r['guard']['choice']} "
-                f"({r['guard']['rule']}) [{time.perf_counter() - t0:.0f} s]", flush=True)
-        per_seed_s.append(time.perf_counter() - t_seed)
-    res = {
+def _result(args, rows: list, time_s: float, per_seed_s: dict) -> dict:
+    done = sorted({r["seed"] for r in rows})
+    return {
         "what": "MC2D -> MC3D: LSPI steps to the goal on transferred samples against random "
                 "target samples at the same budget (experiments/mc3d_transfer.py)",
-        "seeds": list(args.seeds), "budgets": list(args.budgets), "arms": list(ARMS),
+        "seeds": done, "complete": done == sorted(args.seeds),
+        "budgets": list(args.budgets), "arms": list(ARMS),
         "development_seeds": list(DEVELOPMENT_SEEDS),
         "settings": {"n_starts": args.starts, "cap": CAP, "basis": "constant + 5^4 RBF",
                      "gamma": MC3D_CONFIG.gamma, "ridge": MC3D_CONFIG.ridge,
@@ -361,14 +342,53 @@ def main(argv=None):
                      "guard": {f: getattr(GUARD, f) for f in ("horizon", "n_starts",
                                                               "lspi_iterations", "min_gain",
                                                               "candidates")}},
-        "summary": summary(rows, args.budgets),
+        "summary": summary(rows, args.budgets) if rows else {},
         "rows": rows,
-        "time_s": time.perf_counter() - t0,
+        "time_s": time_s,
         "per_seed_s": per_seed_s,
         "environment": environment_info(),
     }
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", default="0-9", type=_seeds)
+    ap.add_argument("--budgets", default=",".join(map(str, BUDGETS)),
+                    type=lambda t: tuple(int(b) for b in t.split(",")))
+    ap.add_argument("--starts", default=N_STARTS, type=int)
+    ap.add_argument("--out", default=str(OUT))
+    ap.add_argument("--resume", action="store_true",
+                    help="keep the seeds --out already holds (same budgets and starts)")
+    args = ap.parse_args(argv)
     path = pathlib.Path(args.out)
     path.parent.mkdir(parents=True, exist_ok=True)
+    rows, per_seed_s, before = [], {}, 0.0
+    if args.resume and path.exists():
+        old = json.loads(path.read_text())
+        if old["budgets"] != list(args.budgets) or old["settings"]["n_starts"] != args.starts:
+            raise SystemExit(f"{path} has other budgets or starts: cannot resume")
+        rows = [r for r in old["rows"] if r["seed"] in args.seeds]
+        per_seed_s = {k: v for k, v in old["per_seed_s"].items() if int(k) in args.seeds}
+        before = old["time_s"]
+    setup = Setup(n_starts=args.starts)
+    t0 = time.perf_counter()
+    for seed in args.seeds:
+        if str(seed) in per_seed_s:
+            continue
+        t_seed = time.perf_counter()
+        fitted = fit(setup, seed)
+        for n in args.budgets:
+            r = seed_result(setup, seed, n, fitted)
+            rows.append(r)
+            print(f"seed {seed} n {n}: " + " ".join(
+                f"{a} {r['arms'][a]['steps']:.0f}" for a in ARMS)
+                + f" | kept {r['map_set_choice']}, guard {r['guard']['choice']} "
+                f"({r['guard']['rule']}) [{time.perf_counter() - t0:.0f} s]", flush=True)
+        per_seed_s[str(seed)] = time.perf_counter() - t_seed
+        # Written after every seed, so that a stopped run keeps what it measured.
+        res = _result(args, rows, before + time.perf_counter() - t0, per_seed_s)
+        path.write_text(json.dumps(res, indent=1))
+    res = _result(args, rows, before + time.perf_counter() - t0, per_seed_s)
     path.write_text(json.dumps(res, indent=1))
     print(f"wrote {path} ({res['time_s']:.0f} s)")
     return res
