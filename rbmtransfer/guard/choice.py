@@ -14,14 +14,35 @@ Array = jax.Array
 SPREAD_RTOL = 1e-6
 
 
-def coverage(tr) -> tuple[Array, Array, Array]:
-    """([] share of terminal rows, [] reward standard deviation, [] bool teaches) of labelled
-    `Transitions`: it teaches when it holds a terminal row, a reward spread, or a constant
-    positive reward (which LSPI imitates; `choose`)."""
+def coverage(tr, num_actions: int | None = None) -> tuple[Array, Array, Array, Array]:
+    """([] share of terminal rows, [] reward standard deviation, [] bool teaches, [] bool
+    holds every action) of labelled `Transitions` (`a_tm1`, `r_t`, `terminated_t` [n]).
+
+    A set that holds each of the target's `num_actions` actions (an `a_tm1` row of every index;
+    None: not checked, taken as held) teaches when it holds a terminal row, a reward spread,
+    or a constant positive reward (which LSPI imitates; `choose`). A set that lacks one
+    teaches only when every reward in it is positive: LSPI's ridge leaves the missing action
+    at Q ~ 0, above the held actions' Q wherever rewards are negative, so the greedy policy
+    would take it (Mountain Car 3D's -1 a step, goal rows or not).
+
+    >>> from rbmtransfer.tasks import Transitions
+    >>> tr = lambda a, r: Transitions(jnp.zeros((3, 1)), jnp.array(a), jnp.array(r),
+    ...                               jnp.zeros((3, 1)), jnp.array([False, False, True]),
+    ...                               jnp.zeros(3, bool))
+    >>> [[bool(x) for x in coverage(tr(a, r), 3)[2:]] for a, r in [
+    ...     ([0, 1, 2], [-1.0, -1.0, -1.0]), ([0, 1, 1], [-1.0, -1.0, -1.0]),
+    ...     ([0, 1, 1], [1.0, 1.0, 1.0])]]
+    [[True, True], [False, False], [True, False]]
+    """
     term = jnp.mean(tr.terminated_t.astype(jnp.float32))
     mean, std = jnp.mean(tr.r_t), jnp.std(tr.r_t)
     spread = std > SPREAD_RTOL * (1.0 + jnp.abs(mean))
-    return term, std, (term > 0) | spread | (mean > SPREAD_RTOL)
+    teaches = (term > 0) | spread | (mean > SPREAD_RTOL)
+    if num_actions is None:
+        return term, std, teaches, jnp.array(True)
+    held = jnp.zeros((num_actions,), bool).at[tr.a_tm1].set(True, mode="drop")
+    holds = jnp.all(held)
+    return term, std, jnp.where(holds, teaches, jnp.min(tr.r_t) > 0), holds
 
 
 def paired_noise(per_start: Array, ref: Array) -> Array:
@@ -60,42 +81,53 @@ def _first_within(returns: Array, eligible: Array, min_gain: float,
 
 
 def choose(returns: Array, min_gain: float, teaches: Array | None = None,
-           per_start: Array | None = None) -> tuple[Array, Array]:
+           per_start: Array | None = None, holds: Array | None = None
+           ) -> tuple[Array, Array]:
     """(choice [] int32, rule [] int32): which candidate to keep, and what decided.
 
     Args:
         returns: [c] model returns; NaN: not compared.
         min_gain: a later candidate replaces an earlier one only if it beats it by more than
           `min_gain * max|returns|`.
-        teaches: [c] bool, the set holds a terminal row, a reward spread or a constant
-          positive reward (`coverage`; None: all do).
+        teaches: [c] bool, the set can teach (`coverage`: a terminal row, a reward spread or
+          a constant positive reward, and every target action held unless every reward is
+          positive; None: all do).
         per_start: [c, k] the returns behind `returns`, one per model start (None: no noise
           test). A candidate whose difference from the best lies within its paired 95%
           interval over the starts ties with it, however narrow `min_gain` is.
+        holds: [c] bool, the set holds every target action (`coverage`; None: all do).
 
-    Eligible are the compared candidates that teach, if any does, else all compared (so a set
-    that cannot teach is kept only when none can). Among them the first (ties go to the
+    Eligible (`eligible_of`) are the compared candidates that teach, if any does; else those
+    that hold every action, if any does; else all compared (so a set that cannot teach is
+    kept only when none can, and one that lacks an action, whose missing action LSPI's ridge
+    leaves at Q ~ 0, only when every set lacks one). Among them the first (ties go to the
     earlier, more source-informed candidate) whose return is within the tolerance of the best
     eligible return (within `min_gain`, or within the noise of the difference). `rule` is 1
     where the teaching rule changed the choice of the returns alone, else 0.
 
     Worked by hand: returns 26, 190, 200 keep the second (within 20 of 200); 195, -, 200 keep
-    the first; a tie -1, -1, -1 where the first set teaches nothing keeps the second (rule 1).
+    the first; a tie -1, -1, -1 where the first set teaches nothing keeps the second (rule 1);
+    the same tie where none teaches and the first lacks an action keeps the second (rule 1).
 
-    >>> [tuple(map(int, choose(jnp.array(r), 0.1, t))) for r, t in [
-    ...     ([26.0, 190.0, 200.0], None), ([195.0, jnp.nan, 200.0], None),
-    ...     ([-1.0, -1.0, -1.0], jnp.array([False, True, True]))]]
-    [(1, 0), (0, 0), (1, 1)]
+    >>> [tuple(map(int, choose(jnp.array(r), 0.1, t, None, h))) for r, t, h in [
+    ...     ([26.0, 190.0, 200.0], None, None), ([195.0, jnp.nan, 200.0], None, None),
+    ...     ([-1.0, -1.0, -1.0], jnp.array([False, True, True]), None),
+    ...     ([-1.0, -1.0, -1.0], jnp.zeros(3, bool), jnp.array([False, True, True]))]]
+    [(1, 0), (0, 0), (1, 1), (1, 1)]
     """
     used = ~jnp.isnan(returns)
     plain = _first_within(returns, used, min_gain, per_start)
-    if teaches is None:
+    if teaches is None and holds is None:
         return plain, jnp.int32(0)
-    choice = _first_within(returns, eligible_of(used, teaches), min_gain, per_start)
+    choice = _first_within(returns, eligible_of(used, teaches, holds), min_gain, per_start)
     return choice, (choice != plain).astype(jnp.int32)
 
 
-def eligible_of(used: Array, teaches: Array) -> Array:
-    """[c] bool: the compared candidates that teach, if any does, else all compared."""
-    good = used & teaches
-    return jnp.where(jnp.any(good), good, used)
+def eligible_of(used: Array, teaches: Array | None, holds: Array | None = None) -> Array:
+    """[c] bool: the compared candidates (`used` [c]) that teach (`teaches` [c]), if any does;
+    else those that hold every action (`holds` [c]), if any does; else all compared (None:
+    every set teaches, or holds every action)."""
+    teaches = jnp.ones_like(used) if teaches is None else teaches
+    holds = jnp.ones_like(used) if holds is None else holds
+    good, full = used & teaches, used & holds
+    return jnp.where(jnp.any(good), good, jnp.where(jnp.any(full), full, used))

@@ -25,21 +25,39 @@ def _refused_by_mapping(d: GuardDecision, used: list[int]) -> str:
             + (" (a tie goes to the real target data)" if "target_data" in names else ""))
 
 
+def _eligible(d: GuardDecision, used: list[int]) -> list[int]:
+    """The candidates `choose` chose among (`eligible_of`): those that teach, else those that
+    hold every action, else all compared."""
+    return ([i for i in used if bool(d.teaches[i])]
+            or [i for i in used if bool(d.holds_actions[i])] or used)
+
+
+def _cannot_teach(d: GuardDecision, i: int) -> str:
+    """Why candidate `i`'s set cannot teach, in words."""
+    if not bool(d.holds_actions[i]):
+        return (f"the {CANDIDATES[i]} set lacks one of the target's actions and not every "
+                f"reward in it is positive (LSPI's ridge leaves a missing action at Q ~ 0, above "
+                f"the actions it holds, so the greedy policy takes it)")
+    return (f"the {CANDIDATES[i]} set never shows the learner a failure and has no reward "
+            f"spread or positive reward to imitate")
+
+
 def _verdict(d: GuardDecision, used: list[int], no_failure: bool) -> str:
     """The first clause of `describe_guard`: what the guard kept, and which rule decided."""
     c = int(d.choice)
     if int(d.rule) == BY_TEACHING:
-        mute = [CANDIDATES[i] for i in used if not bool(d.teaches[i])]
-        sets = " and ".join(f"the {m} set" for m in mute)
-        verb, have = ("never shows", "has") if len(mute) == 1 else ("never show", "have")
-        why = (f"by the teaching rule: {sets} {verb} the learner a failure and {have} no "
-               f"reward spread or positive reward to imitate, and another candidate does, so "
-               f"in a tie of the model returns (within min_gain) the guard passed it over")
+        eligible = _eligible(d, used)
+        out = [i for i in used if i not in eligible]
+        other = ("another candidate can" if any(bool(d.teaches[i]) for i in used) else
+                 "another holds every action (none can teach)")
+        why = (f"by the teaching rule: {'; '.join(_cannot_teach(d, i) for i in out)}; {other}, "
+               f"so in a tie of the model returns (within min_gain) the guard passed "
+               f"{'it' if len(out) == 1 else 'them'} over")
         return (f"guard kept the transferred set {why}" if c == 0 else
                 f"guard REFUSED the transferred set and used the {CANDIDATES[c]} set {why}")
     if int(d.rule) == REFUSED_BY_MAPPING:
         return _refused_by_mapping(d, used)
-    eligible = [i for i in used if bool(d.teaches[i])] or used  # as `choose` takes them
+    eligible = _eligible(d, used)
     best = max(eligible, key=lambda i: float(d.model_returns[i]))
     gap = (f"{float(d.model_returns[0]):.3g} against {CANDIDATES[best]}'s "
            f"{float(d.model_returns[best]):.3g}, paired 95% noise +-"
@@ -66,9 +84,10 @@ def _verdict(d: GuardDecision, used: list[int], no_failure: bool) -> str:
 def describe_guard(decision: GuardDecision) -> str:
     """The guard's decision and its reasons in plain words (host side, one seed).
 
-    It says which rule decided (`GuardDecision.rule`), and never says that the guard kept a
-    set together with "it never shows the learner a failure": a kept set with no terminal row
-    either has a reward spread or no candidate teaches, and is worded as such."""
+    It says which rule decided (`GuardDecision.rule`), whether the transferred set lacks one
+    of the target's actions (`GuardDecision.holds_actions`), and never says that the guard
+    kept a set together with "it never shows the learner a failure": a kept set with no
+    terminal row either has a reward spread or no candidate teaches, and is worded as such."""
     d = jax.tree.map(np.asarray, decision)
     if d.choice.ndim:
         raise ValueError(f"describe_guard takes one seed's decision, got a choice of shape "
@@ -84,6 +103,8 @@ def describe_guard(decision: GuardDecision) -> str:
     no_failure = float(d.terminal_fraction[0]) == 0 and can_fail
     if no_failure and not (bool(d.enabled) and int(d.choice) == 0):
         cover += ": it never shows the learner a failure"
+    if not bool(d.holds_actions[0]):
+        cover += "; it lacks one of the target's actions"
     if not bool(d.enabled):
         return f"guard off: the transferred set is used as it is ({cover})."
     used = [i for i in range(len(CANDIDATES)) if not np.isnan(d.model_returns[i])]
@@ -92,5 +113,9 @@ def describe_guard(decision: GuardDecision) -> str:
     trust = f"the rollouts' steps inside the model's data box (where it is trusted): {box}"
     verdict = _verdict(d, used, no_failure)
     if not any(bool(d.teaches[i]) for i in used):
-        verdict += " (no candidate teaches: the model returns alone decided)"
+        full = all(bool(d.holds_actions[i]) for i in used)
+        verdict += (" (no candidate teaches: the model returns alone decided)" if full or not
+                    any(bool(d.holds_actions[i]) for i in used) else
+                    " (no candidate teaches: the model returns decided among the sets that hold"
+                    " every action)")
     return f"{verdict} (mean model returns: {rets}); {cover}; {trust}."

@@ -56,20 +56,21 @@ def _decide(g: GuardStatic, key: Array, state: GuardState, out: Array,
             target_samples: Array | None = None):
     """(the kept set [n, width], `GuardDecision`) for the transferred `out` [n, width]."""
     st = g.settings
-    real_term, real_std, _ = coverage(g.label(_real(state, target_samples)))
+    real_term, real_std, _, _ = coverage(g.label(_real(state, target_samples)))
     nan = jnp.full((len(CANDIDATES),), jnp.nan, jnp.float32)
     if not st.enabled:
-        term, std, teach = coverage(g.label(out))
+        term, std, teach, hold = coverage(g.label(out), g.num_actions)
         teaches = jnp.zeros((len(CANDIDATES),), bool).at[0].set(teach)
+        holds = jnp.zeros((len(CANDIDATES),), bool).at[0].set(hold)
         return out, GuardDecision(jnp.int32(0), jnp.int32(0), jnp.array(False), nan, nan, nan,
-                                  nan.at[0].set(term), nan.at[0].set(std), teaches, real_term,
-                                  real_std, nan)
+                                  nan.at[0].set(term), nan.at[0].set(std), teaches, holds,
+                                  real_term, real_std, nan)
     cands = _candidates(g, key, state, out, target_samples)
     n, m = out.shape[0], state.target_data.shape[0]
     k_rows, k_starts = jax.random.split(jax.random.fold_in(key, 1), 2)
     sets = jax.vmap(g.label)(cands)
     # Coverage is measured on the whole set, which is what the learner is handed.
-    term, std, teaches = jax.vmap(coverage)(sets)
+    term, std, teaches, holds = jax.vmap(lambda s: coverage(s, g.num_actions))(sets)
     used = np.flatnonzero([c in st.candidates for c in CANDIDATES])
     sub = jax.tree.map(lambda x: x[used], sets)
     if st.n_solve is not None and st.n_solve < n:
@@ -90,12 +91,12 @@ def _decide(g: GuardStatic, key: Array, state: GuardState, out: Array,
     open_ = ~(excluded & informed)
     per_choice = jnp.where(open_[:, None], per_start, jnp.nan)
     returns_choice = jnp.mean(per_choice, axis=1)
-    choice, rule = choose(returns_choice, st.min_gain, teaches, per_choice)
+    choice, rule = choose(returns_choice, st.min_gain, teaches, per_choice, holds)
     rule = jnp.where(excluded, REFUSED_BY_MAPPING, rule).astype(jnp.int32)
     noise = paired_noise(per_start, best_of(returns_choice, eligible_of(
-        ~jnp.isnan(returns_choice), teaches)))
+        ~jnp.isnan(returns_choice), teaches, holds)))
     return cands[choice], GuardDecision(choice, rule, jnp.array(True), returns, steps, in_box,
-                                        term, std, teaches, real_term, real_std, noise)
+                                        term, std, teaches, holds, real_term, real_std, noise)
 
 
 def _check_state(state) -> None:
@@ -174,23 +175,29 @@ def guarded_mapping(mapping, target, target_params, learner: GuardLearner,
     reward and termination.
 
     The choice (`choose`) decides by what a set can teach first, then by the model returns. A
-    labelled set *teaches* when it holds a terminal row, a reward spread (`reward_std > 1e-6 *
-    (1 + |mean reward|)`), or a constant positive reward. LSPI's algebra says why: with a
-    constant reward r and no terminal row every action the set holds gets Q = r / (1 - gamma)
-    and the ridge pulls the actions it lacks to 0, so r > 0 makes the greedy policy imitate the
-    set's actions (gymnasium's and gymnax's Cart-Pole pay +1 a step), while r = 0 (L&P's reward
-    away from a failure) leaves the weights exactly 0 and r < 0 makes the policy shun the set's
-    actions. The eligible candidates are the compared ones that teach, if any does, else all
-    compared; among them the first in `CANDIDATES` order whose mean return is within
-    `min_gain` (relative) of the best eligible return, or within the paired 95% interval of
-    its difference from it over the `n_starts` model starts (the model returns' own noise), is
-    kept (ties go to the source). So a tie
-    of the model returns never keeps a set that cannot teach when another candidate can,
-    whichever candidate it is ("model_episodes" included). Where the inner mapping's own
-    verdict refuses the transfer (`Mapping.verdict`, e.g. the search's null test), its output
-    is its fallback's samples, which owe nothing to the source: "transferred" and "mixed" are
-    then not chosen from (their model returns are still recorded), and a tie goes to
-    "target_data". `GuardDecision.rule` says which rule decided (`RULES`).
+    labelled set *teaches* (`coverage`) when it holds a terminal row, a reward spread
+    (`reward_std > 1e-6 * (1 + |mean reward|)`), or a constant positive reward, and a row of
+    each of the target's `num_actions` actions unless every reward in it is positive. LSPI's
+    algebra says why: with a constant reward r and no terminal row every action the set holds
+    gets Q = r / (1 - gamma) and the ridge pulls the actions it lacks to 0, so r > 0 makes the
+    greedy policy imitate the set's actions (gymnasium's and gymnax's Cart-Pole pay +1 a
+    step), while r = 0 (L&P's reward away from a failure) leaves the weights exactly 0 and r <
+    0 makes the policy shun the set's actions. The same pull makes a set that lacks an action
+    useless wherever its held actions' Q is below 0: on Mountain Car 3D (-1 a step) the greedy
+    policy takes the missing action from the first step, goal rows or not. The eligible
+    candidates are the compared ones that teach, if any does; else those that hold every
+    action, if any does; else all compared; among them the first in `CANDIDATES` order whose
+    mean return is within `min_gain` (relative) of the best eligible return, or within the
+    paired 95% interval of its difference from it over the `n_starts` model starts (the model
+    returns' own noise), is kept (ties go to the source). So a tie of the model returns never
+    keeps a set that cannot teach when another candidate can, whichever candidate it is
+    ("model_episodes" included), nor one that lacks an action when another holds them all.
+    `GuardDecision.holds_actions` [4] records which sets hold every action. Where the inner
+    mapping's own verdict refuses the transfer (`Mapping.verdict`, e.g. the search's null
+    test), its output is its fallback's samples, which owe nothing to the source:
+    "transferred" and "mixed" are then not chosen from (their model returns are still
+    recorded), and a tie goes to "target_data". `GuardDecision.rule` says which rule decided
+    (`RULES`).
 
     The fallback is no worse than not transferring. With `target_samples` (the real target
     samples the user has at the transfer's budget, e.g. the random samples they would otherwise

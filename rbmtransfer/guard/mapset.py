@@ -158,7 +158,7 @@ def _decide(g, key: Array, state: MapSetState, src: Array):
     """(the kept set [p, 2dt+1], `MapSetDecision`)."""
     pair = g[0]
     sets = _option_sets(_transfers(g, key, state, src))
-    term, _, teaches = jax.vmap(lambda x: coverage(
+    term, _, teaches, _ = jax.vmap(lambda x: coverage(
         tasks.label(x, pair.target, pair.target_params)))(sets)
     masks = jnp.asarray(_masks())
     informative = jnp.all(jnp.where(masks > 0, state.map_informative[None], True), axis=1)

@@ -43,8 +43,11 @@ class GuardDecision(NamedTuple):
         rollout_in_box: [4] share of those steps inside the model's data box.
         terminal_fraction: [4] share of terminal rows in each candidate set.
         reward_std: [4] standard deviation of each set's rewards.
-        teaches: [4] bool, the set holds a terminal row, a reward spread or a constant
-          positive reward (`choose`).
+        teaches: [4] bool, the set can teach (`coverage`): it holds a terminal row, a reward
+          spread or a constant positive reward, and every target action unless every reward
+          is positive.
+        holds_actions: [4] bool, the set holds a row of each of the target's actions
+          (`coverage`; where the guard is off only the first is filled, the rest False).
         real_terminal_fraction: [] the same for the real target triplets ("target_data").
         real_reward_std: [] likewise.
         model_return_noise: [4] half-width of the paired 95% interval of each candidate's
@@ -60,6 +63,7 @@ class GuardDecision(NamedTuple):
     terminal_fraction: Array
     reward_std: Array
     teaches: Array
+    holds_actions: Array
     real_terminal_fraction: Array
     real_reward_std: Array
     model_return_noise: Array

@@ -97,6 +97,38 @@ def test_samples_that_cover_the_failures_are_used_as_they_are(data, guarded):
     assert "kept the transferred set" in words and "never shows" not in words
 
 
+def _without_action_1(covering_key):
+    """N random Cart-Pole triplets (16 environments, with failures) none of which pushes 0
+    (action 1 of 3): a set that lacks one of the target's actions."""
+    rows = tasks.to_triplets(tasks.random_transitions(covering_key, CP, CPP, 2 * N,
+                                                      num_envs=16), CPP)
+    keep = np.flatnonzero(np.asarray(rows[:, 4]) != 0.0)[:N]
+    assert keep.size == N
+    return rows[keep]
+
+
+def test_a_set_that_lacks_an_action_is_kept_only_where_every_reward_is_positive(data, guarded):
+    tgt = data[0]
+    lacking = _without_action_1(jax.random.key(12))
+    # Cart-Pole's cos(theta) > 0 on every row: the missing action stays below the held ones.
+    st = guarded.fit(jax.random.key(0), lacking, tgt)
+    _, dec = guarded.decide(jax.random.key(1), st, lacking)
+    tol.exact([bool(dec.holds_actions[0]), bool(dec.teaches[0])], [False, True])
+    assert bool(np.all(np.asarray(dec.holds_actions)[[2, 3]]))
+    # The same rows on a Cart-Pole that pays -1 a step: they cannot teach (whatever their
+    # failure rows), and the real target data holds every action, so they are never kept.
+    cost = tasks.make_task("cartpole_cost", 4, tasks.cartpole.dynamics,
+                           lambda s, a, s2, p: jnp.float32(-1.0), tasks.cartpole.terminated,
+                           CP.reset)
+    g = guard.guarded_mapping(IDENTITY, cost, CPP, LEARNER, SETTINGS)
+    _, dec = g.decide(jax.random.key(1), g.fit(jax.random.key(0), lacking, tgt), lacking)
+    words = guard.describe_guard(dec)
+    assert float(dec.terminal_fraction[0]) > 0
+    tol.exact([bool(dec.holds_actions[0]), bool(dec.teaches[0])], [False, False])
+    assert int(dec.choice) != 0, words
+    assert "lacks one of the target's actions" in words and "kept" not in words
+
+
 def test_a_transfer_the_mapping_refused_is_never_kept(data, guarded):
     tgt, _, covering = data
     st = guarded.fit(jax.random.key(0), covering, tgt)
@@ -200,17 +232,21 @@ def test_bad_inputs_are_named_before_any_compile(data, guarded, compiles):
     assert counter.count == 0
 
 
-def _decision(returns, terminal, spread, choice, rule, imitates=(False, False, False)):
+def _decision(returns, terminal, spread, choice, rule, imitates=(False, False, False),
+              holds=(True, True, True)):
     """A hand-built one-seed decision over the three default candidates (mixed not compared);
-    `imitates`: which sets hold a constant positive reward."""
+    `imitates`: which sets hold a constant positive reward; `holds`: which hold every action
+    (one that lacks one teaches only by a positive reward, as `coverage` says)."""
     nan = float("nan")
     ret = jnp.array([returns[0], nan, returns[1], returns[2]], jnp.float32)
     term = jnp.array([terminal[0], nan, terminal[1], terminal[2]], jnp.float32)
     std = jnp.array([spread[0], nan, spread[1], spread[2]], jnp.float32)
     positive = jnp.array([imitates[0], False, imitates[1], imitates[2]])
+    full = jnp.array([holds[0], True, holds[1], holds[2]])
     teaches = (jnp.nan_to_num(term) > 0) | (jnp.nan_to_num(std) > 1e-6) | positive
+    teaches = jnp.where(full, teaches, positive)
     return guard.GuardDecision(jnp.int32(choice), jnp.int32(rule), jnp.array(True), ret,
-                               ret, jnp.ones(4), term, std, teaches, jnp.float32(0.1),
+                               ret, jnp.ones(4), term, std, teaches, full, jnp.float32(0.1),
                                jnp.float32(0.3), jnp.where(jnp.isnan(ret), nan, 5.0))
 
 
@@ -258,6 +294,7 @@ def test_a_difference_within_the_model_returns_noise_is_a_tie_that_goes_to_the_s
 class _Labelled(NamedTuple):
     terminated_t: jax.Array
     r_t: jax.Array
+    a_tm1: jax.Array | None = None
 
 
 @pytest.mark.parametrize("reward, failure, teaches", [
@@ -272,6 +309,51 @@ def test_a_set_teaches_by_failures_spread_or_a_positive_reward_to_imitate(reward
     tol.exact(bool(guard.coverage(rows)[2]), teaches)
     spread = _Labelled(jnp.zeros(100, bool), jnp.linspace(-1.0, 0.0, 100))
     assert bool(guard.coverage(spread)[2])
+
+
+def _mc3d_like(actions, reward, goal):
+    """100 labelled rows over `actions` (cycled) at a constant `reward`, `goal` of them
+    terminal: Mountain Car 3D's -1 a step (5 actions), or a +1 a step."""
+    return _Labelled(jnp.arange(100) < goal, jnp.full(100, reward),
+                     jnp.arange(100) % actions)
+
+
+def test_a_set_that_lacks_an_action_teaches_only_by_positive_rewards():
+    # MC3D: the one-to-many map's set reaches the goal (3 terminal rows) but holds only 4 of
+    # the 5 actions; the random target data and the model episodes hold all 5 and no goal row.
+    sets = [_mc3d_like(4, -1.0, 3), _mc3d_like(5, -1.0, 0), _mc3d_like(5, -1.0, 0)]
+    cov = [guard.coverage(x, 5) for x in sets]
+    tol.exact([(bool(c[2]), bool(c[3])) for c in cov],
+              [(False, False), (False, True), (False, True)])
+    # Without the action test the goal rows alone made it teach (the rule before issue 48).
+    tol.exact([bool(guard.coverage(x)[2]) for x in sets], [True, False, False])
+    teaches = jnp.array([cov[0][2], False, cov[1][2], cov[2][2]])
+    holds = jnp.array([cov[0][3], True, cov[1][3], cov[2][3]])
+    # A tie of the model returns, and a better model return: neither keeps it.
+    for ret in ([-100.0, jnp.nan, -100.0, -100.0], [-50.0, jnp.nan, -100.0, -100.0]):
+        tol.exact([int(x) for x in guard.choose(jnp.array(ret), 0.1, teaches, None, holds)],
+                  [2, 1])
+        tol.exact([int(x) for x in guard.choose(jnp.array(ret), 0.1, teaches)], [0, 0])
+    # Every set lacks an action: the model returns alone decide.
+    tol.exact([int(x) for x in guard.choose(jnp.array([-50.0, jnp.nan, -100.0, -100.0]), 0.1,
+                                            teaches, None, jnp.zeros(4, bool))], [0, 0])
+    # Nor does a lacking set teach by its failure rows or its reward spread.
+    tol.exact(bool(guard.coverage(_Labelled(jnp.arange(100) < 3, jnp.linspace(-1, 0, 100),
+                                            jnp.arange(100) % 4), 5)[2]), False)
+
+
+def test_a_set_that_lacks_an_action_with_positive_rewards_is_kept():
+    # +1 a step: the held actions' Q is above the missing one's 0, so the set still teaches.
+    pos, full = _mc3d_like(4, 1.0, 0), _mc3d_like(5, -1.0, 0)
+    c_pos, c_full = guard.coverage(pos, 5), guard.coverage(full, 5)
+    tol.exact([bool(c_pos[2]), bool(c_pos[3]), bool(c_full[2])], [True, False, False])
+    teaches = jnp.array([c_pos[2], False, c_full[2], c_full[2]])
+    holds = jnp.array([c_pos[3], True, c_full[3], c_full[3]])
+    tol.exact([int(x) for x in guard.choose(jnp.array([-100.0, jnp.nan, -100.0, -100.0]), 0.1,
+                                            teaches, None, holds)], [0, 0])
+    # One negative reward among them and it no longer teaches.
+    mixed = pos._replace(r_t=pos.r_t.at[5].set(-1.0))
+    tol.exact(bool(guard.coverage(mixed, 5)[2]), False)
 
 
 def test_describe_guard_says_which_rule_decided_and_never_keeps_a_set_that_cannot_fail():
@@ -293,6 +375,14 @@ def test_describe_guard_says_which_rule_decided_and_never_keeps_a_set_that_canno
     none = guard.describe_guard(_decision((-1, -1, -1), (0, 0, 0), (0, 0, 0), 0, 0))
     assert "kept" in none and "no candidate teaches" in none
     assert "never shows the learner a failure" not in none
+    # MC3D: the transferred set reaches the goal but lacks an action; none teaches, the
+    # others hold every action: refused by the teaching rule, and said why.
+    lacks = guard.describe_guard(_decision((-50, -100, -100), (.03, 0, 0), (0, 0, 0), 2, 1,
+                                           holds=(False, True, True)))
+    assert "used the target_data set by the teaching rule" in lacks
+    assert "the transferred set lacks one of the target's actions" in lacks
+    assert "another holds every action" in lacks and "kept" not in lacks
+    assert "among the sets that hold every action" in lacks
 
 
 LP, LPP = tasks.make("lp_pendulum")

@@ -145,8 +145,8 @@ def test_the_ranking_orders_kept_sources_by_model_return_and_ties_by_the_ratio()
     def record(choice, ret, ratio, informative=True):
         returns = jnp.array([ret, jnp.nan, 10.0, 5.0], jnp.float32)
         dec = guard.GuardDecision(jnp.int32(choice), jnp.int32(0), jnp.bool_(True), returns,
-                                  *([jnp.zeros(4)] * 5), jnp.float32(0.0), jnp.float32(0.0),
-                                  jnp.zeros(4))
+                                  *([jnp.zeros(4)] * 5), jnp.ones(4, bool), jnp.float32(0.0),
+                                  jnp.float32(0.0), jnp.zeros(4))
         return guard.SourceRecord(jnp.bool_(informative), jnp.bool_(False),
                                   jnp.float32(ratio), jnp.float32(1.0), jnp.float32(ratio), dec)
 
