@@ -264,7 +264,9 @@ def seed_result(setup: Setup, seed: int, n: int, fitted=None) -> dict:
                   "model_returns": dict(zip(CANDIDATES, map(float, gd.model_returns))),
                   "model_steps": dict(zip(CANDIDATES, map(float, gd.model_steps))),
                   "rollout_in_box": dict(zip(CANDIDATES, map(float, gd.rollout_in_box))),
-                  "teaches": dict(zip(CANDIDATES, map(bool, gd.teaches)))},
+                  "teaches": dict(zip(CANDIDATES, map(bool, gd.teaches))),
+                  "holds_actions": dict(zip(CANDIDATES, map(bool, gd.holds_actions))),
+                  "why": guard.describe_guard(g_dec)},
     }
 
 

@@ -304,7 +304,8 @@ def mc3d_transfer(name="mc3d_transfer.json"):
           "transferred s' minus MC3D's own step, per variable over the spread of random "
           f"MC3D changes. Map set kept: {kept(lambda r: r['map_set_choice'])}. Guard kept: "
           f"{kept(lambda r: r['guard']['choice'])} (rules: "
-          f"{kept(lambda r: r['guard']['rule'])}). Wall: {d['time_s'] / 60:.0f} min.")
+          f"{kept(lambda r: r['guard']['rule'])})"
+          + ("" if d["complete"] else " (a partial run: not every asked seed done)") + ".")
 
 
 def _counts(values):

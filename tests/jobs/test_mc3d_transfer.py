@@ -48,6 +48,8 @@ def test_one_seed_reports_every_arm_and_option(mc, small):
     assert all(np.isfinite(o["true_one_step_error"]) for o in r["options"].values())
     assert r["arms"]["map_set_choice"] == r["arms"][r["map_set_choice"]]
     assert r["guard"]["choice"] in guard.CANDIDATES and r["map_set_why"].startswith("kept ")
+    assert set(r["guard"]["holds_actions"]) == set(guard.CANDIDATES)
+    assert r["guard"]["why"].startswith("guard ")
     s = mc.summary([r, {**copy.deepcopy(r), "seed": 8}], [120])["120"]
     assert s["seeds"] == [7, 8] and s["vs_random"]["random"]["mean"] == 0.0
     assert set(s["mean_steps"]) == set(mc.ARMS)
