@@ -1,7 +1,7 @@
 """Mountain Car 2D -> 3D: LSPI on transferred samples against random target samples at the
 same budget (issue 48's first goal), with the measurements that explain the result.
 
-    python experiments/mc3d_transfer.py [--seeds 0-9] [--budgets 2000,5000,10000]
+    python experiments/mc3d_transfer.py [--seeds 0-19] [--budgets 2000,5000,10000]
                                        [--starts 30] [--out PATH]
 
 Per seed (`seed_result`; `jax.random.key(seed)` split into one stream per role, the same
@@ -59,9 +59,8 @@ mapping and its data dev_mc3d's. The target is `tasks.make("mountain_car_3d")` a
 differ only at x or y = 0.6: MC2D's episodes end at x >= 0.5, and the map search's random
 MC3D rows stay near the valley bottom).
 
-Cost: about 7 minutes per seed for the three budgets on 2 shared cores (the guard's own LSPI
-solves are a third of it), so the evaluation runs seeds 0-9, not 0-19, to stay near an hour:
-`--seeds 0-9`. Budgets and the 30 starts are as planned.
+The evaluation runs seeds 0-19 (`--seeds 0-19`, the default); budgets and the 30 starts are
+as planned. A stopped run keeps the seeds it finished (`--resume` goes on from them).
 
 Writes `experiments/results/mc3d_transfer.json` (with its `environment`).
 """
@@ -90,7 +89,7 @@ from rbmtransfer.tasks import mountain_car_3d
 
 OUT = pathlib.Path(__file__).resolve().parent / "results" / "mc3d_transfer.json"
 BUDGETS = (2000, 5000, 10000)
-SEEDS = tuple(range(10))
+SEEDS = tuple(range(20))
 DEVELOPMENT_SEEDS = (500, 501, 502, 503, 504)
 N_STARTS, CAP = 30, 4000
 SOURCE_ENVS, RANDOM_ENVS = 8, 8
@@ -354,7 +353,7 @@ def _result(args, rows: list, time_s: float, per_seed_s: dict) -> dict:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", default="0-9", type=_seeds)
+    ap.add_argument("--seeds", default="0-19", type=_seeds)
     ap.add_argument("--budgets", default=",".join(map(str, BUDGETS)),
                     type=lambda t: tuple(int(b) for b in t.split(",")))
     ap.add_argument("--starts", default=N_STARTS, type=int)
