@@ -16,7 +16,7 @@ import numpy as np
 
 from rbmtransfer.environment import environment_info
 from rbmtransfer.jobs import progress
-from rbmtransfer.jobs.records import dumps, split, stack, write_json
+from rbmtransfer.jobs.records import dumps, leaf_names, split, stack, write_json
 
 __all__ = ["Plan", "add_wall", "check_fresh", "dumps", "finish", "partial_path", "plan",
            "progress_bar", "record", "results", "load", "save_partial", "split", "stack", "todo",
@@ -93,13 +93,15 @@ def _read(path: pathlib.Path) -> dict:
         raise ValueError(f"--resume: cannot read {str(path)!r}: {err}") from err
 
 
-def load(path: str | os.PathLike, config: Mapping[str, Any]
+def load(path: str | os.PathLike, config: Mapping[str, Any], like=None
            ) -> tuple[dict[int, dict[str, np.ndarray]], dict]:
     """The finished seeds to resume from: the partial file of `path`, else `path` itself.
 
     Args:
         path: the job's final result path (`.../ip_cp.json`).
         config: the run's configuration; the file's must be equal (as JSON).
+        like: the result's structure (`records.stack`'s); where given, every record must
+          hold its leaves (a file of another version of the package may not).
 
     Returns:
         `(done, saved)`: seed -> record (arrays of the stored dtypes), and the file's
@@ -129,6 +131,14 @@ def load(path: str | os.PathLike, config: Mapping[str, Any]
     dtypes = saved.get("dtypes", {})
     done = {int(s): {name: np.asarray(v, dtype=dtypes.get(name)) for name, v in rec.items()}
             for s, rec in saved["per_seed"].items()}
+    if like is not None:
+        want_leaves = set(leaf_names(like))
+        for s, rec in done.items():
+            if set(rec) != want_leaves:
+                diff = sorted(want_leaves ^ set(rec))
+                raise ValueError(f"--resume: {str(src)!r} holds records of another version "
+                                 f"of rbmtransfer (seed {s} differs in the leaves {diff}); "
+                                 "run without --resume")
     return done, saved
 
 

@@ -176,7 +176,7 @@ def check_files(a: JobArgs, sweeps: Sequence[Sweep]) -> None:
     for sweep, resume in zip(sweeps, resumed):
         path = a.out_dir / f"{sweep.name}.json"
         if resume:
-            checkpoint.load(path, sweep.config)
+            checkpoint.load(path, sweep.config, like=sweep.like)
         else:
             checkpoint.check_fresh(path)
 

@@ -16,7 +16,7 @@ from typing import Any, Iterable, Mapping
 import jax
 import numpy as np
 
-__all__ = ["dumps", "split", "stack", "write_json"]
+__all__ = ["dumps", "leaf_names", "split", "stack", "write_json"]
 
 
 def write_json(path: str | os.PathLike, text: str) -> pathlib.Path:
@@ -52,6 +52,11 @@ def write_json(path: str | os.PathLike, text: str) -> pathlib.Path:
 def _leaves(tree) -> list[tuple[str, Any]]:
     return [(jax.tree_util.keystr(p), x)
             for p, x in jax.tree_util.tree_flatten_with_path(tree)[0]]
+
+
+def leaf_names(like) -> list[str]:
+    """The leaf names of a result structure, as `split` names a record's leaves."""
+    return [name for name, _ in _leaves(like)]
 
 
 def split(seeds: Iterable[int], tree) -> dict[int, dict[str, np.ndarray]]:
@@ -92,7 +97,7 @@ def stack(seeds: Iterable[int], done: Mapping[int, Mapping[str, np.ndarray]], li
     >>> stack([7, 5], split([5, 7], {"x": np.array([1.0, 2.0])}), {"x": "x"})
     {'x': array([2., 1.])}
     """
-    names = [name for name, _ in _leaves(like)]
+    names = leaf_names(like)
     seeds = [int(s) for s in seeds]
     missing = [s for s in seeds if s not in done]
     if missing:

@@ -82,6 +82,18 @@ def test_resume_refuses_other_configuration_and_missing_files(tmp_path):
         checkpoint.load(path, {"a": 1, "small": True})
 
 
+def test_resume_refuses_records_of_another_version_before_any_work(tmp_path):
+    """A file whose records lack a leaf of this version's result (a field added since) is
+    refused when it is loaded, not when the new seeds are stacked after running."""
+    path = tmp_path / "job.json"
+    checkpoint.save_partial(path, {"a": 1}, [0, 1], checkpoint.split([0, 1], _batch([0, 1])))
+    done, _ = checkpoint.load(path, {"a": 1}, like=LIKE)
+    assert sorted(done) == [0, 1]
+    newer = {**LIKE, "added": "added"}
+    with pytest.raises(ValueError, match=r"another version .*differs in the leaves .*added"):
+        checkpoint.load(path, {"a": 1}, like=newer)
+
+
 def test_check_fresh_and_finish_never_lose_finished_results(tmp_path):
     path = tmp_path / "job.json"
     path.write_text('{"finished": "earlier run"}')
