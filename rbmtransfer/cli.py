@@ -21,7 +21,9 @@ in `XLA_FLAGS` is always left as it is.
 
 Every job keeps its compiled programs in JAX's persistent compilation cache
 (`rbmtransfer._runtime.enable_compilation_cache`), so that running it again skips most of
-its compile time; `--no-compile-cache` or `RBMTRANSFER_COMPILATION_CACHE=off` turn that off.
+its compile time, and the jobs' traced programs (`rbmtransfer._exported`), so that it skips
+their tracing too; `--no-compile-cache` turns both off, `RBMTRANSFER_COMPILATION_CACHE=off`
+and `RBMTRANSFER_EXPORT_CACHE=off` each one.
 It also lowers JAX's threefry hash unrolled (`rbmtransfer.use_unrolled_threefry`: the same
 random bits, about a fifth less compile time).
 """
@@ -162,9 +164,10 @@ def _add_options(p: argparse.ArgumentParser, job: tuple[str, str]) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bars or report")
     p.add_argument("--no-compile-cache", action="store_true",
-                   help="do not keep compiled programs for the next run (JAX's persistent "
-                        "compilation cache; default folder: "
-                        "$XDG_CACHE_HOME/rbmtransfer/jax)")
+                   help="do not keep compiled or traced programs for the next run (JAX's "
+                        "persistent compilation cache, default folder "
+                        "$XDG_CACHE_HOME/rbmtransfer/jax; the saved traced programs, "
+                        "$XDG_CACHE_HOME/rbmtransfer/export)")
     adders = _option_adders()
     for name in JOB_OPTIONS[job]:
         adders[name](p)

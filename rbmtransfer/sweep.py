@@ -227,7 +227,8 @@ def run(fn: Callable[..., Any], seeds: int | Sequence[int] | np.ndarray, *per_se
         ValueError: `seeds` empty, negative, non-integer, too large, or not 1-d; a
             per-seed argument's leaf not a numeric array with a leading axis of
             `n_seeds`; `chunk` not a positive integer; `fn` or `callback` not callable;
-            `devices` empty. Raised before any compilation.
+            `devices` empty; `program_key` not a non-empty string. Raised before any
+            compilation.
 
     >>> out = run(lambda key: jax.random.uniform(key, (2,)), 3)
     >>> out.shape
@@ -250,6 +251,9 @@ def run(fn: Callable[..., Any], seeds: int | Sequence[int] | np.ndarray, *per_se
                          f"got {type(fn).__name__}")
     if callback is not None and not callable(callback):
         raise ValueError(f"callback must be callable or None, got {type(callback).__name__}")
+    if program_key is not None and not (isinstance(program_key, str) and program_key):
+        raise ValueError(f"program_key must be a non-empty string or None, got "
+                         f"{program_key!r}")
     args = _check_per_seed_args(per_seed_args, len(seeds))
     if devices is None:
         devices = jax.devices() if jax.process_count() > 1 else jax.local_devices()

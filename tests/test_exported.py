@@ -170,3 +170,11 @@ def test_a_folder_that_cannot_be_written_leaves_the_run_going(cache, monkeypatch
     out = sweep.run(per_seed, 3, XS, program_key="read-only")
     assert not list(cache.glob("*"))
     same_math(out.total, XS.sum(axis=1), terms=2)
+
+
+@pytest.mark.parametrize("bad", ["", 3, b"key"])
+def test_a_bad_program_key_is_refused_before_any_trace(bad):
+    traced = len(TRACES)
+    with pytest.raises(ValueError, match="program_key must be a non-empty string"):
+        sweep.run(per_seed, 3, XS, program_key=bad)
+    assert len(TRACES) == traced
