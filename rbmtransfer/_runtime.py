@@ -225,7 +225,10 @@ def default_cache_dir() -> str:
 
 def trim_cache(folder: str, keep_bytes: int) -> int:
     """Removes the oldest files of a cache `folder` (by modification time) until at most
-    `keep_bytes` remain; returns the bytes left. Subfolders and links are left alone."""
+    `keep_bytes` remain; returns the bytes left (0 for a folder that does not exist yet).
+    Subfolders and links are left alone."""
+    if not os.path.isdir(folder):
+        return 0
     stats = [(e.path, e.stat()) for e in os.scandir(folder) if e.is_file(follow_symlinks=False)]
     files = sorted((st.st_mtime, st.st_size, path) for path, st in stats)
     total = sum(size for _, size, _ in files)

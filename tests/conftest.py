@@ -57,7 +57,8 @@ def pytest_configure(config):
         _OWNED.extend([folder, _exports_of(folder)])
     elif folder is None:
         folder = kept_cache_dir()
-        os.makedirs(_exports_of(folder), exist_ok=True)
+        for path in (folder, _exports_of(folder)):
+            os.makedirs(path, exist_ok=True)
         _runtime.trim_cache(folder, KEEP_BYTES)
         _runtime.trim_cache(_exports_of(folder), KEEP_EXPORT_BYTES)
     os.environ[_SESSION_CACHE] = folder

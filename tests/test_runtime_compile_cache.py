@@ -78,3 +78,9 @@ def test_trimming_removes_the_oldest_files_first(tmp_path):
     assert _runtime.trim_cache(str(tmp_path), 1000) == 200
     assert _runtime.trim_cache(str(tmp_path), 0) == 0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["sub"]
+
+
+def test_trimming_a_folder_not_made_yet_is_a_no_op(tmp_path):
+    # A first test session on a new machine trims its cache before anything was cached.
+    assert _runtime.trim_cache(str(tmp_path / "never-made"), 0) == 0
+    assert not (tmp_path / "never-made").exists()
