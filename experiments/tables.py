@@ -1,6 +1,6 @@
 """Prints the result tables (Markdown) of the README and the docs from experiments/results/*.json.
 
-    python experiments/tables.py [validate|validate_mc3d|mc3d_transfer|figures|align|
+    python experiments/tables.py [validate|validate_mc3d|mc3d_transfer|mc3d_online|figures|align|
                                   identify|matrix|select|robustness|bench|headline]
 
 `headline` prints the README's table: IP->CP control steps of the paper's rows, the
@@ -307,6 +307,40 @@ def mc3d_transfer(name="mc3d_transfer.json"):
           f"{kept(lambda r: r['guard']['rule'])})"
           + ("" if d["complete"] else " (a partial run: not every asked seed done)") + ".")
 
+def mc3d_online(name="mc3d_online.json"):
+    """`experiments/mc3d_online.py`: online LSPI in Mountain Car 3D seeded with the map set's
+    transferred MC2D samples, and as the guard seeds it, against online LSPI from nothing:
+    Taylor & Stone's metrics with paired intervals, then the mean curves."""
+    d = _load(name)
+    if d is None:
+        return
+    seeds, s, st = d["seeds"], d["summary"], d["settings"]
+    n, on = len(seeds), st["online"]
+    print(f"#### MC2D -> MC3D online ({n} seeds, {seeds[0]}-{seeds[-1]}): against online LSPI "
+          "from nothing (paired, mean ± 95% CI); performance is the steps saved below the "
+          f"{on['eval_cap']}-step cap, threshold {st['threshold']:.0f} (the goal in "
+          f"{on['eval_cap'] - st['threshold']:.0f} steps on average)\n")
+    print("start | jumpstart | area gain (steps x samples) | seeds reaching the threshold | "
+          "samples to threshold, difference")
+    print("---|---|---|---|---")
+    iv = lambda v: f"{v['mean']:+.0f} ± {v['ci95']:.0f}"
+    for arm in d["arms"]:
+        a = s[arm]
+        print(f"{arm} | {iv(a['jumpstart'])} | {iv(a['area_gain'])} | "
+              f"{round(a['fraction_reaching_threshold'] * n)}/{n} | "
+              + ("-" if arm == "none" else iv(a["threshold_difference"])))
+    used = d["rows"][0]["curves"]["none"]["samples_used"]
+    print("\nmean steps to the goal after | " + " | ".join(f"{u} samples" for u in used))
+    print("---|" + "---|" * len(used))
+    for arm in d["arms"]:
+        print(f"{arm} | " + " | ".join(f"{v:.0f}" for v in s[arm]["mean_curve"]))
+    print(f"\nthe guard kept the transferred samples on {s['guard_starts_from_transferred']} of "
+          f"{n} seeds (else it starts from nothing); a curve that never reaches the threshold "
+          f"counts at {s['never_counted_as']} samples; {on['num_rounds']} rounds of "
+          f"{on['samples_per_round']} epsilon-greedy samples ({on['explore_epsilon']}), "
+          f"{on['n_eval_starts']} evaluation starts"
+          + ("" if d["complete"] else " (a partial run: not every asked seed done)") + ".")
+
 
 def _counts(values):
     out = {}
@@ -551,6 +585,8 @@ def main(section="all"):
         validate_mc3d()
     if section in ("all", "mc3d_transfer"):
         mc3d_transfer()
+    if section in ("all", "mc3d_online"):
+        mc3d_online()
     if section in ("all", "select"):
         select()
     if section == "headline":
