@@ -163,17 +163,38 @@ class AlignStates(NamedTuple):
     paired: Any
 
 
+def search_fits(keys: Array, sources: Array, use_reward: Array, aset: AlignSetup,
+                tgt: Array):
+    """The search's fits on a method axis: one program for every row.
+
+    Rows that differ only in their inputs (the key, the source triplets, whether the reward
+    agreement counts) are data along a leading axis, not traced paths of their own, so the
+    search compiles once however many rows use it (`aset.search`'s settings and model).
+
+    Args:
+        keys: [k] PRNG keys.
+        sources: [k, m, 2ds+1] source triplets.
+        use_reward: [k] bool (False: the dynamics error alone).
+        aset: `make_align_setup(...)`.
+        tgt: [n, 2dt+1] the target triplets every row reads.
+
+    Returns:
+        `SearchState` with a leading [k] axis.
+    """
+    return jax.vmap(lambda k, s, use: search_core(k, s, tgt, aset.pair, aset.search_settings,
+                                                  aset.model, use))(keys, sources, use_reward)
+
+
 def fit_states(ks: AlignKeys, aset: AlignSetup, src: Array, tgt: Array) -> AlignStates:
     """Every learner's fit on the seed's random triplets."""
     ds = aset.pair.source.state_dim
     perm = jax.random.permutation(ks.no_dynamics_perm, src.shape[0])
     src_nodyn = src.at[:, ds + 1:].set(src[perm, ds + 1:])
     # The search, its no-dynamics control and its dynamics-only variant (the reward agreement
-    # switched off) in one vmapped call: one compiled search, with `aset.search`'s settings.
-    fit3 = jax.vmap(lambda k, s, use: search_core(k, s, tgt, aset.pair, aset.search_settings,
-                                                  aset.model, use))
-    three = fit3(jnp.stack([ks.fit, ks.fit_no_dynamics, ks.fit_dynamics_only]),
-                 jnp.stack([src, src_nodyn, src]), jnp.array([True, True, False]))
+    # switched off) on one method axis.
+    three = search_fits(jnp.stack([ks.fit, ks.fit_no_dynamics, ks.fit_dynamics_only]),
+                        jnp.stack([src, src_nodyn, src]), jnp.array([True, True, False]),
+                        aset, tgt)
     st, st_nodyn, st_dyn = (jax.tree.map(lambda x: x[i], three) for i in range(3))
     # The refined map and the paired FTrRBM start from this seed's search.
     st_ref = refine.refine_from_search(ks.fit_refined, st, src, tgt, aset.pair,

@@ -197,6 +197,36 @@ def test_the_experiments_fit_and_apply_with_one_settings_object(pair):
                      aset.search_no_fallback.apply(key, fit, src[:20]))
 
 
+def test_the_search_fits_on_a_method_axis_are_the_fits_one_by_one(pair):
+    # The experiments' three search rows (the search, its no-dynamics control, its
+    # dynamics-only variant) run as one program over a method axis (`aligned.search_fits`);
+    # each row is the search run by itself on that row's inputs.
+    from rbmtransfer.align import search as search_module
+    from rbmtransfer.jobs import aligned
+
+    base, bp, st_task, sp, src, tgt = pair
+    settings = SearchConfig(n_score_rows=300, n_top=2, sweeps=1, coarse_scales=[0.5, 1, 2],
+                            polish_steps=5)
+    aset = aligned.make_align_setup(TaskPair(st_task, sp, base, bp), 8, 4, 2,
+                                    search_settings=settings)
+    keys = jax.random.split(jax.random.key(5), 3)
+    ds = st_task.state_dim
+    perm = jax.random.permutation(jax.random.key(6), src.shape[0])
+    sources = jnp.stack([src, src.at[:, ds + 1:].set(src[perm, ds + 1:]), src])
+    use = jnp.array([True, True, False])
+    axis = jax.jit(lambda k, s, u: aligned.search_fits(k, s, u, aset, tgt))(keys, sources, use)
+    one = jax.jit(lambda k, s, u: search_module.search_core(
+        k, s, tgt, aset.pair, aset.search_settings, aset.model, u))
+    for i in range(3):
+        row = jax.tree.map(lambda x: x[i], axis)
+        alone = one(keys[i], sources[i], use[i])
+        assert_same_choice(row, alone, terms=score_terms(1500, 300, 2),
+                           scale_terms=scale_terms(1500, 300, 2, 5))
+        tol.same_math(row.null_score, alone.null_score, terms=score_terms(1500, 300, 2))
+    # The rows differ: the no-dynamics control's source has no dynamics left to match.
+    assert float(axis.ratio[1]) > float(axis.ratio[0])
+
+
 def test_bad_input_is_rejected_before_any_compile(pair, compiles):
     base, bp, st_task, sp, src, tgt = pair
     cp, cpp = tasks.make("cartpole")
