@@ -444,8 +444,9 @@ def matrix(folder="matrix", what="Transfer matrix"):
     cols = ("guarded", "unguarded", "search_plus_target", "hand_coded")
     seeds = d.get("seeds") or list(range(d["n_seeds"]))
     print(f"\n#### {what} ({d['n_seeds']} seeds, {seeds[0]}-{seeds[-1]}): mean control steps, "
-          "and the paired difference against random target samples (mean ± 95% CI); on the "
-          "L&P target also the seeds at the cap\n")
+          "and the paired difference against random target samples (mean ± 95% CI; in bold "
+          "where significantly worse than random); on the L&P target also the seeds at the "
+          "cap; on Mountain Car 3D (mc3d) the steps are steps to the goal, fewer is better\n")
     print("pair | random | " + " | ".join(cols) + " | search informative | guard kept (seeds)")
     print("---|" * (len(cols) + 4))
     for pair, r in d["pairs"].items():
@@ -457,7 +458,8 @@ def matrix(folder="matrix", what="Transfer matrix"):
             if diff is None:
                 cells.append("n/a")
                 continue
-            star = "**" if diff["significantly_below_random"] else ""
+            star = "**" if diff.get("significantly_worse_than_random",
+                                    diff["significantly_below_random"]) else ""
             cells.append(f"{r['control_steps'][m]['mean']:.0f} ({star}{diff['mean']:+.0f} ± "
                          f"{diff['ci95']:.0f}{star}){at(m)}")
         rand = r["control_steps"]["random"]

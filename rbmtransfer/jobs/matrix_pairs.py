@@ -11,7 +11,8 @@ from rbmtransfer.align.search.search import search_mapping
 from rbmtransfer.align.search.settings import SearchConfig
 from rbmtransfer.baselines.hand_coded import hand_coded_mapping
 from rbmtransfer.jobs.validate import LP_CONFIG
-from rbmtransfer.rl.basis import cartpole_basis, lp_pendulum_basis
+from rbmtransfer.jobs.validate_mc3d import MC3D_CONFIG
+from rbmtransfer.rl.basis import cartpole_basis, lp_pendulum_basis, mountain_car_3d_basis
 from rbmtransfer.rl.lspi import LSPIConfig
 
 __all__ = ["DEVELOPMENT", "PAIRS", "ROWS", "SMALL", "SOURCES", "TARGETS", "MatrixPreset",
@@ -43,9 +44,10 @@ class TargetSpec(NamedTuple):
     Attributes:
         label: the name in pair names and reports.
         make: `make() -> (task, params)` (host side, once).
-        learner: "cartpole" (Cart-Pole's RBF basis, ridge 1e-3, Cholesky, as in `run ip-cp`)
-          or "lp" (`validate.LP_CONFIG`: the L&P basis, ridge 1e-8, QR; the default ridge
-          leaves 1500 random samples near 50 steps).
+        learner: "cartpole" (Cart-Pole's RBF basis, ridge 1e-3, Cholesky, as in `run ip-cp`),
+          "lp" (`validate.LP_CONFIG`: the L&P basis, ridge 1e-8, QR; the default ridge
+          leaves 1500 random samples near 50 steps) or "mc3d" (`validate_mc3d.MC3D_CONFIG`
+          on `mountain_car_3d_basis()`, validated by `rbmtransfer validate mc3d`).
         n_samples: samples per row (transferred or random).
         n_random: random target triplets the search and the guard learn from.
         num_envs: environments the random target samples are drawn from (L&P: 16, since
@@ -53,6 +55,14 @@ class TargetSpec(NamedTuple):
         needs: an optional package the target needs (None: none).
         bimodal: its runs end at the cap or within a few steps (L&P), so a mean hides what
           matters: the reports give the success rate (seeds at the cap) beside it.
+        lower_is_better: its steps are steps to a goal (Mountain Car 3D), so fewer is
+          better; the others count steps balanced. The reports and goals read a row as
+          better or worse than random by it; the paired differences stay row minus random.
+        guard_horizon: the guard's model-rollout horizon where the default cannot tell the
+          candidates apart (None: `GuardConfig()`'s). Mountain Car 3D: 4000, its own
+          horizon, since no policy reaches its goal within the default 200 steps and every
+          candidate's model return would tie (seen on `experiments/mc3d_transfer.py`'s
+          development seeds).
     """
     label: str
     make: Callable[[], tuple]
@@ -62,6 +72,8 @@ class TargetSpec(NamedTuple):
     num_envs: int
     needs: str | None = None
     bimodal: bool = False
+    lower_is_better: bool = False
+    guard_horizon: int | None = None
 
 
 def _gymnax_cartpole():
@@ -86,6 +98,10 @@ TARGETS = {
     "gxcp": TargetSpec("gxcp", _gymnax_cartpole, "cartpole", 5000, 2000, 256, "gymnax"),
     "lp": TargetSpec("lp", lambda: tasks.make("lp_pendulum"), "lp", 1500, 1500, 16,
                      bimodal=True),
+    # 2000 samples: random episodes from 8 environments solve it on some seeds and not on
+    # others (experiments/mc3d_transfer.py); 3000 random rows for the search, as there.
+    "mc3d": TargetSpec("mc3d", lambda: tasks.make("mountain_car_3d"), "mc3d", 2000, 3000, 8,
+                       lower_is_better=True, guard_horizon=4000),
 }
 # pair -> (source, target, hand-coded action sign or None). The hand-coded map copies the
 # angle and angular velocity and sets the cart at rest; its sign maps an action to the one
@@ -100,6 +116,7 @@ PAIRS = {
     "ip-gxcp": ("ip", "gxcp", -1.0),
     "ip-lp": ("ip", "lp", None),
     "mc-lp": ("mc", "lp", None),
+    "mc-mc3d": ("mc", "mc3d", None),
 }
 # The pairs and seeds the guard's rules and settings were chosen on
 # (`experiments/dev_guard.py`); the matrix's own seeds are never among them.
@@ -181,6 +198,9 @@ def learner(kind: str, p: MatrixPreset) -> tuple[Any, LSPIConfig]:
     if kind == "lp":
         cap = min(LP_CONFIG.max_iterations, p.lspi_max_iterations)
         return lp_pendulum_basis(), LP_CONFIG._replace(max_iterations=cap)
+    if kind == "mc3d":
+        cap = min(MC3D_CONFIG.max_iterations, p.lspi_max_iterations)
+        return mountain_car_3d_basis(), MC3D_CONFIG._replace(max_iterations=cap)
     return cartpole_basis(), LSPIConfig(gamma=0.95, max_iterations=p.lspi_max_iterations,
                                         solver="cholesky")
 
@@ -194,8 +214,10 @@ def make_pair_setup(pair: str, p: MatrixPreset = MatrixPreset()) -> PairSetup:
     search = search_mapping(task_pair, settings=SearchConfig())
     unguarded = search_mapping(task_pair, settings=SearchConfig(fallback="off"),
                                name="unguarded")
+    gconfig = (_guard.GuardConfig() if tspec.guard_horizon is None
+               else _guard.GuardConfig(horizon=tspec.guard_horizon))
     guarded = _guard.guarded_mapping(search, task_pair.target, task_pair.target_params,
-                                     _guard.GuardLearner(basis, config), _guard.GuardConfig())
+                                     _guard.GuardLearner(basis, config), gconfig)
     hand = None if sign is None else hand_coded_mapping(action_sign=sign)
     rows = tuple(r for r in ROWS if r != "hand_coded" or hand is not None)
     return PairSetup(pair, p, sspec, tspec, task_pair, basis, config, guarded, unguarded,

@@ -17,19 +17,21 @@ _LABELS = {"guarded": "guarded search", "unguarded": "unguarded search",
 # What the heat map's pair codes stand for (its caption).
 _CODES = {"ip": "paper pendulum (SARSA policy)", "mc": "Mountain Car (SARSA policy)",
           "lp": "L&P pendulum (its LSPI policy as a source)", "cp": "paper Cart-Pole",
-          "cpgym": "gymnasium's Cart-Pole preset", "gxcp": "gymnax Cart-Pole"}
+          "cpgym": "gymnasium's Cart-Pole preset", "gxcp": "gymnax Cart-Pole",
+          "mc3d": "Mountain Car 3D (steps to the goal: fewer is better)"}
 
 
 def _cells(res: dict, pairs: list, cols: list) -> tuple[np.ndarray, list]:
-    """(the mean paired difference against random [pairs, cols], NaN where there is none;
-    each cell's text: mean, `*` if significant, interval, seeds at the cap if bimodal)."""
+    """(the mean improvement over random [pairs, cols]: the paired difference, its sign
+    turned where fewer steps are better, NaN where there is none; each cell's text: the
+    difference's mean, `*` if significant, interval, seeds at the cap if bimodal)."""
     mean = np.full((len(pairs), len(cols)), np.nan)
     text = [["n/a"] * len(cols) for _ in pairs]
     for i, p in enumerate(pairs):
         for j, m in enumerate(cols):
             d = res["pairs"][p]["paired_difference_vs_random"].get(m)
             if d is not None:
-                mean[i, j] = d["mean"]
+                mean[i, j] = -d["mean"] if res["pairs"][p].get("lower_is_better") else d["mean"]
                 star = "*" if d["significantly_below_random"] or d[
                     "significantly_above_random"] else ""
                 text[i][j] = f"{d['mean']:+.0f}{star}\n[{d['low']:+.0f}, {d['high']:+.0f}]"
@@ -54,7 +56,8 @@ def _caption(res: dict, pairs: list) -> str:
     cap = res.get("preset", {}).get("cap", "the cap")
     return ("Pairs: source-target; " + "; ".join(f"{c} = {_CODES[c]}" for c in used)
             + ".\n* the paired 95% interval excludes 0 (significantly above or below "
-            "random). Cells: guarded etc. minus random, control steps, [95% interval]"
+            "random). Cells: guarded etc. minus random, control steps, [95% interval]; "
+            "blue is better than random"
             + (f";\non L&P targets (bimodal) also the seeds whose every start reached the "
                f"cap of {cap} steps." if any(res["pairs"][p].get("bimodal") for p in pairs)
                else "."))
@@ -62,9 +65,9 @@ def _caption(res: dict, pairs: list) -> str:
 
 def plot(res: dict, out_dir: pathlib.Path) -> list[str]:
     """Writes `matrix.png`: pairs by rows, each cell the paired difference against random
-    (mean and 95% interval, control steps), coloured by the mean; on bimodal targets (L&P)
-    each cell and the random label also give the seeds at the cap. A caption below explains
-    the pair codes and the `*`."""
+    (mean and 95% interval, control steps), coloured by the improvement it means; on bimodal
+    targets (L&P) each cell and the random label also give the seeds at the cap. A caption
+    below explains the pair codes and the `*`."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -84,7 +87,7 @@ def plot(res: dict, out_dir: pathlib.Path) -> list[str]:
                     color="white" if dark else "black")
     ax.set_yticks(range(len(pairs)), [_ylabel(res["pairs"][p], p) for p in pairs])
     ax.set_xticks(range(len(cols)), [_LABELS[m] for m in cols], fontsize=8)
-    fig.colorbar(im, ax=ax, label="steps minus random")
+    fig.colorbar(im, ax=ax, label="improvement over random (steps)")
     seeds = res.get("seeds")
     which = f" ({seeds[0]}-{seeds[-1]})" if seeds else ""
     ax.set_title(f"Transfer matrix: paired difference against random target samples\n"

@@ -12,7 +12,7 @@ from rbmtransfer.jobs.matrix_pairs import ROWS, PairSetup
 from rbmtransfer.jobs.matrix_seed import SeedResult
 from rbmtransfer.jobs.report import fmt, stat
 
-__all__ = ["goals", "report_text", "success_rate", "summarise_pair", "wilson"]
+__all__ = ["better", "goals", "report_text", "success_rate", "summarise_pair", "wilson", "worse"]
 
 
 def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -49,21 +49,26 @@ def summarise_pair(setup: PairSetup, r: SeedResult) -> dict:
     steps = np.asarray(r.control_steps, np.float64)
     rows = setup.rows
     rand = steps[:, rows.index("random")]
+    lower = bool(setup.target_spec.lower_is_better)
     diff = {}
     for i, m in enumerate(rows):
         if m == "random":
             continue
         d = stat(steps[:, i] - rand)
         lo, hi = d["mean"] - (d["ci95"] or 0.0), d["mean"] + (d["ci95"] or 0.0)
+        below, above = bool(hi < 0), bool(lo > 0)
         diff[m] = {**d, "low": lo, "high": hi,
-                   "significantly_below_random": bool(hi < 0),
-                   "significantly_above_random": bool(lo > 0)}
+                   "significantly_below_random": below,
+                   "significantly_above_random": above,
+                   "significantly_worse_than_random": above if lower else below,
+                   "significantly_better_than_random": below if lower else above}
     choices = np.asarray(r.guard.choice)
     seeds_describe = [_guard.describe_guard(jax.tree.map(lambda x: x[i], r.guard))
                       for i in range(len(choices))]
     return {
         "source": setup.source_spec.task, "target": setup.target_spec.label,
-        "bimodal": bool(setup.target_spec.bimodal), "cap": setup.preset.cap,
+        "bimodal": bool(setup.target_spec.bimodal), "lower_is_better": lower,
+        "cap": setup.preset.cap,
         "success_rate": {m: success_rate(steps[:, i], setup.preset.cap)
                          for i, m in enumerate(rows)},
         "n_samples": setup.size(setup.target_spec.n_samples), "rows": list(rows),
@@ -89,26 +94,39 @@ def summarise_pair(setup: PairSetup, r: SeedResult) -> dict:
 _CONTRADICTION = ("kept", "it never shows the learner a failure")
 
 
+def worse(d: dict) -> bool:
+    """A paired difference (`summarise_pair`'s) is significantly worse than random (a summary
+    written before targets where fewer steps are better counts below random as worse)."""
+    return d.get("significantly_worse_than_random", d["significantly_below_random"])
+
+
+def better(d: dict) -> bool:
+    """The paired difference is significantly better than random (as `worse`)."""
+    return d.get("significantly_better_than_random", d["significantly_above_random"])
+
+
 def goals(pairs: dict) -> dict:
     """The matrix's goals, checked on its summaries (a goal whose pairs did not run: None).
+    Better and worse read each target's direction (`TargetSpec.lower_is_better`).
 
-    - `no_negative_transfer`: every pair's guarded interval reaches 0 or lies above it;
-    - `never_hurts`: per pair, the guarded mean is at least 90% of random's or its paired
-      interval lies above 0;
+    - `no_negative_transfer`: no pair's guarded interval lies wholly on the worse side of 0;
+    - `never_hurts`: per pair, the guarded mean is within 10% of random's (at least 90% of
+      its steps balanced; on a steps-to-goal target at most 110% of its steps) or its paired
+      interval lies on the better side of 0;
     - `gains_kept`: IP->CP and IP->CP-gym guarded at least 80% of hand-coded, above random;
-    - `guard_earns_its_place`: the pairs where the unguarded search is significantly below
-      random and the guarded one is not;
+    - `guard_earns_its_place`: the pairs where the unguarded search is significantly worse
+      than random and the guarded one is not;
     - `success_rate_kept`: per bimodal pair, guarded seeds at the cap >= random's;
     - `describe_consistent`: no seed's description says "kept" with "it never shows the
       learner a failure".
     """
     d = lambda p, m: pairs[p]["paired_difference_vs_random"].get(m)
-    no_negative = all(d(p, "guarded")["high"] >= 0 for p in pairs)
+    no_negative = not any(worse(d(p, "guarded")) for p in pairs)
 
     def never_hurts(p):
-        steps = pairs[p]["control_steps"]
-        return bool(steps["guarded"]["mean"] >= 0.9 * steps["random"]["mean"]
-                    or d(p, "guarded")["low"] > 0)
+        g, rand = (pairs[p]["control_steps"][m]["mean"] for m in ("guarded", "random"))
+        near = g <= 1.1 * rand if pairs[p].get("lower_is_better") else g >= 0.9 * rand
+        return bool(near or better(d(p, "guarded")))
 
     rate = lambda p, m: pairs[p]["success_rate"][m]["count"]
     words = [w for p in pairs for w in pairs[p].get("guard_describe_per_seed", ())]
@@ -119,8 +137,7 @@ def goals(pairs: dict) -> dict:
         g, h = pairs[p]["control_steps"]["guarded"]["mean"], pairs[p]["control_steps"]
         return bool(g >= 0.8 * h["hand_coded"]["mean"] and d(p, "guarded")["low"] > 0)
 
-    earns = [p for p in pairs if d(p, "unguarded")["significantly_below_random"]
-             and d(p, "guarded")["high"] >= 0]
+    earns = [p for p in pairs if worse(d(p, "unguarded")) and not worse(d(p, "guarded"))]
     return {"no_negative_transfer": no_negative,
             "never_hurts": {p: never_hurts(p) for p in pairs},
             "gains_kept": {p: kept(p) for p in ("ip-cp", "ip-cpgym")},

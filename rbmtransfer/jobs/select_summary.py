@@ -71,20 +71,23 @@ def _paired(d: np.ndarray) -> dict:
     return {**s, "low": s["mean"] - ci, "high": s["mean"] + ci}
 
 
-def hindsight(choices: list, steps: dict, options: list) -> dict:
+def hindsight(choices: list, steps: dict, options: list, lower_is_better: bool = False
+              ) -> dict:
     """What the per-seed `choices` were worth (host side).
 
     Args:
         choices: [n] per seed, a source name or "none".
         steps: option -> [n] control steps of its transfer ("none": the random row).
         options: the sources and "none".
+        lower_is_better: the steps are steps to a goal (`TargetSpec.lower_is_better`).
 
     Returns:
         dict: every option's and the choice's (each seed's chosen row) control steps and
         paired difference against random (mean, ci95, low, high); `best` (the option with
-        the most mean steps); `best_minus_chosen` (paired); `within_best` (the best's
-        interval overlaps the choice's); `helping_sources` (interval above 0); `none_is_right`
-        (no source helps) and `chose_none` (seeds that chose "none").
+        the most mean steps, the fewest where lower is better); `best_minus_chosen`
+        (paired); `within_best` (the best's interval overlaps the choice's);
+        `helping_sources` (interval on the better side of 0); `none_is_right` (no source
+        helps) and `chose_none` (seeds that chose "none").
 
     >>> h = hindsight(["a", "none"], {"none": np.array([1.0, 2.0]), "a": np.array([5.0, 6.0])},
     ...               ["a", "none"])
@@ -95,10 +98,12 @@ def hindsight(choices: list, steps: dict, options: list) -> dict:
     chosen = np.array([steps[c][i] for i, c in enumerate(choices)], np.float64)
     opts = {o: {"control_steps": stat(steps[o]), "vs_random": _paired(steps[o] - rand)}
             for o in options}
-    best = max(options, key=lambda o: float(np.mean(steps[o])))
+    sign = -1.0 if lower_is_better else 1.0
+    best = max(options, key=lambda o: sign * float(np.mean(steps[o])))
     mine = _paired(chosen - rand)
     b = opts[best]["vs_random"]
-    helps = [o for o in options if o != _guard.NONE and opts[o]["vs_random"]["low"] > 0]
+    side = (lambda v: v["high"] < 0) if lower_is_better else (lambda v: v["low"] > 0)
+    helps = [o for o in options if o != _guard.NONE and side(opts[o]["vs_random"])]
     return {"options": opts,
             "chosen": {"control_steps": stat(chosen), "vs_random": mine},
             "best": best, "best_minus_chosen": _paired(np.asarray(steps[best]) - chosen),
@@ -132,7 +137,8 @@ def summarise_target(target: str, setups, result, seeds, steps: dict) -> dict:
             "search_informative": {src: int(np.sum(result.informative[:, j]))
                                    for j, src in enumerate(sources)},
             "guard_agrees_with_matrix": agree,
-            "hindsight": hindsight(choices, steps, options)}
+            "hindsight": hindsight(choices, steps, options,
+                                   setups[0].target_spec.lower_is_better)}
 
 
 def report_text(res: dict) -> str:

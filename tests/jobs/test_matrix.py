@@ -167,6 +167,31 @@ def test_goals_worked_by_hand():
     assert matrix.goals(pairs)["gains_kept"]["ip-cp"] is False
 
 
+def test_goals_read_fewer_steps_as_better_on_a_steps_to_goal_target():
+    # Mountain Car 3D counts steps to the goal: a difference below 0 is a gain.
+    def lower(guarded, unguarded):
+        out = _summary(guarded, unguarded)
+        out["lower_is_better"] = True
+        for d in out["paired_difference_vs_random"].values():
+            d["significantly_worse_than_random"] = d["significantly_above_random"]
+            d["significantly_better_than_random"] = d["significantly_below_random"]
+        return out
+
+    pairs = {"mc-mc3d": lower((-300, -500, -100), (400, 200, 600))}
+    g = matrix.goals(pairs)
+    assert g["no_negative_transfer"] is True and g["never_hurts"] == {"mc-mc3d": True}
+    assert g["guard_earns_its_place"] == ["mc-mc3d"]
+    # 1150 steps against random's 1000: more than 10% more, its interval above 0 (worse).
+    pairs = {"mc-mc3d": lower((150, 50, 250), (150, 50, 250))}
+    g = matrix.goals(pairs)
+    assert g["no_negative_transfer"] is False and g["never_hurts"] == {"mc-mc3d": False}
+    assert g["guard_earns_its_place"] == []
+    setup = matrix.make_pair_setup("mc-mc3d", matrix.SMALL)
+    assert setup.target_spec.lower_is_better and setup.rows == (
+        "random", "guarded", "unguarded", "search_plus_target")
+    assert setup.guarded.fit is not None and setup.target_spec.guard_horizon == 4000
+
+
 def test_success_rate_worked_by_hand():
     # Per-seed means over the evaluation starts: a seed is at the cap only when every start
     # reached it (3000); 2999.9 had one start fall short.

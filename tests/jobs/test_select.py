@@ -42,6 +42,11 @@ def test_hindsight_worked_by_hand():
     assert wrong["best_minus_chosen"]["low"] > 0
     nothing = hindsight(["none"] * 3, {"none": steps["none"], "b": steps["b"]}, ["b", "none"])
     assert nothing["none_is_right"] and nothing["within_best"]
+    # Steps to a goal (Mountain Car 3D): the fewest are best, and a source helps below 0.
+    goal = hindsight(["b", "b", "b"], steps, ["a", "b", "none"], lower_is_better=True)
+    assert goal["best"] == "none" and goal["helping_sources"] == [] and goal["none_is_right"]
+    fewer = {"none": steps["a"], "a": steps["none"], "b": steps["b"]}
+    assert hindsight(["a"] * 3, fewer, ["a", "b", "none"], True)["helping_sources"] == ["a", "b"]
 
 
 def test_targets_group_the_pairs_in_matrix_order():
