@@ -349,14 +349,15 @@ def _counts(values):
     return out
 
 
-def select():
+def select(folder="select", what="Source selection"):
     """`rbmtransfer run select`: the source `rank_sources` picks per target, against the best
-    source in hindsight (each option is its pair's guarded row of the matrix; "none" random)."""
-    d = _load("select/select.json")
+    source in hindsight (each option is its pair's guarded row of the matrix; "none" random);
+    `folder` "select_heldout" for the held-out seeds' run."""
+    d = _load(f"{folder}/select.json")
     if d is None:
         return
     n = d["n_seeds"]
-    print(f"#### Source selection ({n} seeds, {d['first_seed']}-{d['first_seed'] + n - 1}): "
+    print(f"#### {what} ({n} seeds, {d['first_seed']}-{d['first_seed'] + n - 1}): "
           "mean control steps, and the paired difference against random target samples "
           "(mean ± 95% CI); * the best in hindsight\n")
     print("target | options | chosen (seeds) | chosen row | best minus chosen | within the "
@@ -591,6 +592,7 @@ def main(section="all"):
         mc3d_online()
     if section in ("all", "select"):
         select()
+        select("select_heldout")
     if section == "headline":
         headline()
 
