@@ -98,8 +98,9 @@ TARGETS = {
     "gxcp": TargetSpec("gxcp", _gymnax_cartpole, "cartpole", 5000, 2000, 256, "gymnax"),
     "lp": TargetSpec("lp", lambda: tasks.make("lp_pendulum"), "lp", 1500, 1500, 16,
                      bimodal=True),
-    # 2000 samples: random episodes from 8 environments solve it on some seeds and not on
-    # others (experiments/mc3d_transfer.py); 3000 random rows for the search, as there.
+    # As experiments/mc3d_transfer.py sets it up on its development seeds 500-504: 2000
+    # samples from 8 environments (random episodes solved 4 of those 5 seeds there, so the
+    # budget is neither hopeless nor saturated), 3000 random rows for the search.
     "mc3d": TargetSpec("mc3d", lambda: tasks.make("mountain_car_3d"), "mc3d", 2000, 3000, 8,
                        lower_is_better=True, guard_horizon=4000),
 }
