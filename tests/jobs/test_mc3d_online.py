@@ -5,6 +5,7 @@ import pathlib
 
 import numpy as np
 import pytest
+import tolerance as tol
 
 from rbmtransfer import guard
 from rbmtransfer.rl.online import OnlineLSPIConfig
@@ -43,7 +44,8 @@ def test_one_seed_online_curves_guard_and_metrics(mo):
     assert r["guard"]["choice"] in guard.CANDIDATES
     m = r["metrics"]["transferred"]
     y = lambda a: 30 - np.asarray(r["curves"][a]["mean_steps"])
-    np.testing.assert_allclose(m["jumpstart"], y("transferred")[0] - y("none")[0], rtol=1e-6)
+    # Two float32 subtractions from the cap, one of their results (the policy's tolerance).
+    tol.same_math(m["jumpstart"], y("transferred")[0] - y("none")[0], terms=3, scale=30.0)
     assert r["metrics"]["none"]["jumpstart"] == 0.0
     # A threshold above the cap's performance is never reached: null, not infinity.
     assert m["threshold_transfer"] is None and m["threshold_base"] is None
