@@ -104,13 +104,15 @@ def _brute_force_beam_step(slots, signs, t, width, dt, score):
 @pytest.mark.parametrize("ds,dt", [(3, 4), (4, 4), (4, 2)])
 def test_a_beam_step_scores_only_the_free_options_and_keeps_the_best(monkeypatch, ds, dt):
     # A stand-in score of the partial map with many ties, so that the test checks the
-    # enumeration and its order (ties go to the earlier candidate) alone.
-    score = lambda sl, si: float(np.sum(np.where(sl >= 0, (sl % 2) * si, 0.0)))
+    # enumeration and its order (ties go to the earlier candidate) alone. Never -0.0: top_k
+    # orders -0.0 below +0.0, and XLA's fast math (make test-rounding) may give either sign
+    # to a zero product, which would decide a tie.
+    score = lambda sl, si: float(np.sum(np.where(sl >= 0, (sl % 2) * (si + 2.0), 0.0)))
     seen = []
 
     def fake_scores(scorer, slots, signs, amaps, settings):
         seen.append(slots.shape[0])
-        return jnp.sum(jnp.where(slots >= 0, (slots % 2) * signs, 0.0), axis=1)
+        return jnp.sum(jnp.where(slots >= 0, (slots % 2) * (signs + 2.0), 0.0), axis=1)
 
     # `_beam_step` looks `_partial_scores` up in its own module, not in the package.
     monkeypatch.setattr(beam_module, "_partial_scores", fake_scores)
