@@ -22,7 +22,7 @@ import numpy as np
 
 from rbmtransfer import environment_info, guard, tasks, transfer
 from rbmtransfer.jobs.matrix_pairs import PAIRS, make_pair_setup
-from rbmtransfer.jobs.matrix_seed import source_policy
+from rbmtransfer.jobs.matrix_seed import seed_data
 
 OUT = pathlib.Path(__file__).resolve().parent / "results" / "guard_actions_check.json"
 
@@ -30,20 +30,11 @@ OUT = pathlib.Path(__file__).resolve().parent / "results" / "guard_actions_check
 def sets_coverage(key, setup):
     """Per candidate [4]: (holds every action, least reward, teaches, teaches without the
     action test) for one seed of `setup`'s pair."""
-    (k_src, k_tgt, k_pol, k_greedy, k_fit, k_apply, k_rand, k_order, _, _) = \
-        jax.random.split(key, 10)
-    tspec = setup.target_spec
-    S, sp, T, tp = setup.pair
-    n = setup.size(tspec.n_samples)
-    src = transfer.random_triplets(k_src, S, sp, setup.size(setup.source_spec.n_random))
-    tgt = tasks.to_triplets(tasks.random_transitions(
-        k_tgt, T, tp, setup.size(tspec.n_random), num_envs=tspec.num_envs), tp)
-    policy = source_policy(k_pol, setup)
-    greedy_tr = tasks.to_triplets(transfer.policy_transitions(k_greedy, S, sp, *policy, n), sp)
-    random = transfer.shuffle_rows(k_order, tasks.random_transitions(
-        k_rand, T, tp, n, num_envs=tspec.num_envs))
-    state = setup.guarded.fit(k_fit, src, tgt)
-    cands = setup.guarded.candidates(k_apply, state, greedy_tr, tasks.to_triplets(random, tp))
+    d = seed_data(key, setup)
+    _, _, T, tp = setup.pair
+    state = setup.guarded.fit(d.k_fit, d.src, d.tgt)
+    cands = setup.guarded.candidates(d.k_apply, state, d.greedy_tr,
+                                     tasks.to_triplets(d.random, tp))
     na = int(tp.action_values.shape[0])
     labelled = jax.vmap(lambda x: transfer.label(x, T, tp))(cands)
     _, _, teaches, holds = jax.vmap(lambda x: guard.coverage(x, na))(labelled)

@@ -167,10 +167,7 @@ def main(argv=None):
     path.parent.mkdir(parents=True, exist_ok=True)
     rows, per_seed_s, before = [], {}, 0.0
     if args.resume and path.exists():
-        old = json.loads(path.read_text())
-        rows = [r for r in old["rows"] if r["seed"] in args.seeds]
-        per_seed_s = {k: v for k, v in old["per_seed_s"].items() if int(k) in args.seeds}
-        before = old["time_s"]
+        rows, per_seed_s, before = mt.resumed(json.loads(path.read_text()), args.seeds)
     setup = mt.Setup()
     run = make_online(setup)
     t0 = time.perf_counter()

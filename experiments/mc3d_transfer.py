@@ -351,6 +351,13 @@ def _result(args, rows: list, time_s: float, per_seed_s: dict) -> dict:
     }
 
 
+def resumed(old: dict, seeds) -> tuple[list, dict, float]:
+    """`(rows, per_seed_s, time_s)` of an earlier run's result `old`, kept for `seeds`."""
+    rows = [r for r in old["rows"] if r["seed"] in seeds]
+    per_seed_s = {k: v for k, v in old["per_seed_s"].items() if int(k) in seeds}
+    return rows, per_seed_s, old["time_s"]
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="0-19", type=_seeds)
@@ -368,9 +375,7 @@ def main(argv=None):
         old = json.loads(path.read_text())
         if old["budgets"] != list(args.budgets) or old["settings"]["n_starts"] != args.starts:
             raise SystemExit(f"{path} has other budgets or starts: cannot resume")
-        rows = [r for r in old["rows"] if r["seed"] in args.seeds]
-        per_seed_s = {k: v for k, v in old["per_seed_s"].items() if int(k) in args.seeds}
-        before = old["time_s"]
+        rows, per_seed_s, before = resumed(old, args.seeds)
     setup = Setup(n_starts=args.starts)
     t0 = time.perf_counter()
     for seed in args.seeds:

@@ -2,7 +2,7 @@
 its chunked sweep over a pair's seeds (`run_pair`)."""
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -18,7 +18,8 @@ from rbmtransfer.rl.evaluation import evaluate
 from rbmtransfer.rl.lspi import lspi
 from rbmtransfer.rl.policy import greedy_policy
 
-__all__ = ["RESULT_LIKE", "SeedResult", "run_pair", "seed_result", "source_policy"]
+__all__ = ["RESULT_LIKE", "SeedData", "SeedResult", "run_pair", "seed_data", "seed_result",
+           "source_policy"]
 
 Array = jax.Array
 
@@ -71,6 +72,39 @@ def _solve(setup: PairSetup, sets):
     return solve(sets)
 
 
+class SeedData(NamedTuple):
+    """What one seed of one pair draws before anything is fitted (`seed_data`), with the
+    keys its later steps use."""
+    k_fit: Array
+    k_apply: Array
+    k_hand: Array
+    k_eval: Array
+    src: Array            # [m, 2ds+1] random source triplets
+    tgt: Array            # [n_random, 2dt+1] random target triplets
+    greedy: Any           # Transitions [n] of the seed's source policy
+    greedy_tr: Array      # [n, 2ds+1] the same as triplets
+    random: Any           # Transitions [n] random target samples, rows shuffled
+
+
+def seed_data(key: Array, setup: PairSetup) -> SeedData:
+    """The seed's random source and target triplets, its greedy source samples and the
+    random row's samples, from its key's slots (`seed_result` step 1)."""
+    (k_src, k_tgt, k_pol, k_greedy, k_fit, k_apply, k_rand, k_order, k_hand,
+     k_eval) = jax.random.split(key, 10)
+    tspec = setup.target_spec
+    S, sp, T, tp = setup.pair
+    n = setup.size(tspec.n_samples)
+    src = transfer.random_triplets(k_src, S, sp, setup.size(setup.source_spec.n_random))
+    tgt = tasks.to_triplets(tasks.random_transitions(
+        k_tgt, T, tp, setup.size(tspec.n_random), num_envs=tspec.num_envs), tp)
+    policy = source_policy(k_pol, setup)
+    greedy = transfer.policy_transitions(k_greedy, S, sp, *policy, n)
+    greedy_tr = tasks.to_triplets(greedy, sp)
+    random = transfer.shuffle_rows(k_order, tasks.random_transitions(
+        k_rand, T, tp, n, num_envs=tspec.num_envs))
+    return SeedData(k_fit, k_apply, k_hand, k_eval, src, tgt, greedy, greedy_tr, random)
+
+
 def seed_result(key: Array, setup: PairSetup) -> SeedResult:
     """The matrix's rows for one seed of one pair; jittable.
 
@@ -98,20 +132,11 @@ def seed_result(key: Array, setup: PairSetup) -> SeedResult:
     Only random target triplets and the fitted target model reach the guard; the real
     evaluation judges the rows, never chooses them.
     """
-    (k_src, k_tgt, k_pol, k_greedy, k_fit, k_apply, k_rand, k_order, k_hand,
-     k_eval) = jax.random.split(key, 10)
-    tspec = setup.target_spec
-    S, sp, T, tp = setup.pair
-    n = setup.size(tspec.n_samples)
-    src = transfer.random_triplets(k_src, S, sp, setup.size(setup.source_spec.n_random))
-    tgt = tasks.to_triplets(tasks.random_transitions(
-        k_tgt, T, tp, setup.size(tspec.n_random), num_envs=tspec.num_envs), tp)
-    policy = source_policy(k_pol, setup)
-    greedy = transfer.policy_transitions(k_greedy, S, sp, *policy, n)
-    greedy_tr = tasks.to_triplets(greedy, sp)
-
-    random = transfer.shuffle_rows(k_order, tasks.random_transitions(
-        k_rand, T, tp, n, num_envs=tspec.num_envs))
+    d = seed_data(key, setup)
+    k_fit, k_apply, k_hand, k_eval = d.k_fit, d.k_apply, d.k_hand, d.k_eval
+    src, tgt, greedy, greedy_tr, random = d.src, d.tgt, d.greedy, d.greedy_tr, d.random
+    _, _, T, tp = setup.pair
+    n = setup.size(setup.target_spec.n_samples)
     state = setup.guarded.fit(k_fit, src, tgt)
     # The guard's target-data fallback is the random row itself (n rows: no tiling), so a
     # refusal to target data gives the no-transfer result at the same budget.
