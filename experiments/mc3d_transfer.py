@@ -20,7 +20,7 @@ streams at every budget):
     `RANDOM_ENVS` environments): the samples a user without a source has; every arm is
     paired with it;
   - `uniform`: states uniform over MC3D's whole box, uniform actions
-    (`validate_mc3d.uniform_transitions`), for reference: a sampler that needs a simulator
+    (`validate_goal.uniform_transitions`), for reference: a sampler that needs a simulator
     that can be reset anywhere;
   - each of the 7 options of `map_set_mapping` (`guard.mapset.OPTIONS`: the injective
     search's one-axis map, the other axis, MASTER's one-to-many map, and their unions) applied
@@ -79,7 +79,8 @@ from rbmtransfer import _runtime, environment_info, guard, tasks, transfer
 from rbmtransfer.align.search.settings import MASTER_SETTINGS, SearchConfig
 from rbmtransfer.guard.mapset import OPTIONS, describe_map_set, map_set_mapping, option_name
 from rbmtransfer.guard.settings import CANDIDATES, RULES
-from rbmtransfer.jobs.validate_mc3d import MC3D_CONFIG, uniform_transitions
+from rbmtransfer.jobs.validate_goal import uniform_transitions
+from rbmtransfer.jobs.validate_mc3d import MC3D_CONFIG
 from rbmtransfer.rl.basis import mountain_car_3d_basis
 from rbmtransfer.rl.evaluation import evaluate
 from rbmtransfer.rl.lspi import lspi

@@ -1,7 +1,8 @@
 """Prints the result tables (Markdown) of the README and the docs from experiments/results/*.json.
 
-    python experiments/tables.py [validate|validate_mc3d|mc3d_transfer|mc3d_online|figures|align|
-                                  identify|matrix|select|robustness|bench|headline]
+    python experiments/tables.py [validate|validate_goal NAME|mc3d_transfer|mc3d_online|
+                                  figures|align|identify|matrix|select|robustness|bench|
+                                  headline]
 
 `headline` prints the README's table: IP->CP control steps of the paper's rows, the
 baselines and the learned correspondence (`HEADLINE`); `tests/test_readme.py` checks that
@@ -231,9 +232,10 @@ def validate():
               f"{s['mountain_car_reached_goal_fraction']:.1%} of evaluation rollouts)")
 
 
-def validate_mc3d():
-    """`rbmtransfer validate mc3d`: LSPI's steps to Mountain Car 3D's goal per sample budget."""
-    d = _load("validate_mc3d.json")
+def validate_goal(name="mc3d"):
+    """`rbmtransfer validate mc3d` / `validate mc` (`validate_goal`): LSPI's steps to the goal
+    per sample budget."""
+    d = _load(f"validate_{name}.json")
     if d is None:
         return
     n = d["repetitions"]
@@ -554,10 +556,11 @@ def chunk_time():
               f"{_runs([r['cpu_s'] for r in recs])} | {marks} | {agrees}")
 
 
-def main(section="all"):
+def main(section="all", *args):
     if section in ("all", "validate"):
         validate()
-        validate_mc3d()
+        validate_goal("mc3d")
+        validate_goal("mc")
     if section in ("all", "figures"):
         figures("ip_cp")
         figures("mc_cp")
@@ -584,8 +587,8 @@ def main(section="all"):
         compile_time()
     if section == "chunk_time":
         chunk_time()
-    if section == "validate_mc3d":
-        validate_mc3d()
+    if section == "validate_goal":
+        validate_goal(*args)
     if section in ("all", "mc3d_transfer"):
         mc3d_transfer()
     if section in ("all", "mc3d_online"):
@@ -600,4 +603,4 @@ def main(section="all"):
 if __name__ == "__main__":
     import sys
 
-    main(*sys.argv[1:2])
+    main(*sys.argv[1:])

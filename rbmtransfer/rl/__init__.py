@@ -2,7 +2,7 @@
 
 Public API (re-exported by name): `Basis`, `rbf_basis`, `grid_centres`,
 `state_action_features`, `tile_coding`, `lp_pendulum_basis`, `cartpole_basis`,
-`mountain_car_3d_basis`;
+`mountain_car_basis`, `mountain_car_3d_basis`;
 `LSPIConfig`, `LSPIResult`, `lstdq`, `lspi`, `online_lspi`, `OnlineLSPIConfig`,
 `OnlineLSPIResult`;
 `q_values`, `greedy_action`, `GreedyPolicy`, `greedy_policy` (one weight layout,
@@ -19,6 +19,7 @@ from rbmtransfer.rl.basis import (
     grid_centres,
     lp_pendulum_basis,
     mountain_car_3d_basis,
+    mountain_car_basis,
     rbf_basis,
     state_action_features,
     tile_coding,
@@ -41,6 +42,7 @@ __all__ = [
     "Basis", "EvalResult", "GreedyPolicy", "LSPIConfig", "LSPIResult", "OnlineLSPIConfig",
     "OnlineLSPIResult", "SarsaConfig", "SarsaHistory", "SourceSetup", "cartpole_basis", "evaluate",
     "greedy_action", "greedy_policy", "grid_centres", "lp_pendulum_basis", "lspi", "lstdq",
-    "mountain_car_3d_basis", "online_lspi", "q_values", "rbf_basis", "source_policy",
-    "source_setup", "state_action_features", "tile_coding", "train_sarsa", "train_source",
+    "mountain_car_3d_basis", "mountain_car_basis", "online_lspi", "q_values", "rbf_basis",
+    "source_policy", "source_setup", "state_action_features", "tile_coding", "train_sarsa",
+    "train_source",
 ]

@@ -219,6 +219,31 @@ def cartpole_basis() -> Basis:
     return rbf_basis(grid_centres(CARTPOLE_CENTRES), np.array(CARTPOLE_SIGMA2), constant=True)
 
 
+def _mountain_car_grid(per_dim: int, axes: int) -> Basis:
+    """A constant and a `per_dim`^(2 axes) Gaussian RBF grid over `axes` positions, then as
+    many velocities, evenly spaced over the whole state box (positions [-1.2, 0.6],
+    velocities [-0.07, 0.07], the walls included); per-dimension variances the squared
+    centre spacing (neighbours overlap at exp(-1/2) of their peak)."""
+    check_positive("per_dim", per_dim, integer=True)
+    if per_dim < 2:
+        raise ValueError(f"per_dim must be at least 2 (a grid with a spacing), got {per_dim}")
+    pos = np.linspace(-1.2, 0.6, per_dim)
+    vel = np.linspace(-0.07, 0.07, per_dim)
+    sigma2 = np.array([(pos[1] - pos[0]) ** 2] * axes + [(vel[1] - vel[0]) ** 2] * axes)
+    return rbf_basis(grid_centres([pos] * axes + [vel] * axes), sigma2, constant=True)
+
+
+def mountain_car_basis(per_dim: int = 8) -> Basis:
+    """The Mountain Car basis of `rbmtransfer validate mc`: a constant and a `per_dim`^2
+    Gaussian RBF grid over (position, velocity), spaced as `mountain_car_3d_basis`'s. The
+    default was chosen on development seeds (`rbmtransfer.jobs.validate_mc`).
+
+    >>> mountain_car_basis().num_features
+    65
+    """
+    return _mountain_car_grid(per_dim, 1)
+
+
 def mountain_car_3d_basis(per_dim: int = 5) -> Basis:
     """The Mountain Car 3D basis of `rbmtransfer validate mc3d`: a constant and a
     `per_dim`^4 Gaussian RBF grid over (x, y, x_dot, y_dot).
@@ -232,10 +257,4 @@ def mountain_car_3d_basis(per_dim: int = 5) -> Basis:
     >>> mountain_car_3d_basis().num_features
     626
     """
-    check_positive("per_dim", per_dim, integer=True)
-    if per_dim < 2:
-        raise ValueError(f"per_dim must be at least 2 (a grid with a spacing), got {per_dim}")
-    pos = np.linspace(-1.2, 0.6, per_dim)
-    vel = np.linspace(-0.07, 0.07, per_dim)
-    sigma2 = np.array([(pos[1] - pos[0]) ** 2] * 2 + [(vel[1] - vel[0]) ** 2] * 2)
-    return rbf_basis(grid_centres([pos, pos, vel, vel]), sigma2, constant=True)
+    return _mountain_car_grid(per_dim, 2)

@@ -139,4 +139,11 @@ def params(preset: str = "paper") -> MountainCarParams:
     raise ValueError(f"unknown preset {preset!r}; expected one of 'paper', 'gymnasium'")
 
 
+def state_box(p: MountainCarParams) -> tuple[Array, Array]:
+    """The whole state space, `(low [2], high [2])`: positions [min, max], velocities
+    +-max_speed (random samples that cover it: `validate_goal.uniform_transitions`)."""
+    return (jnp.array([p.min_position, -p.max_speed], jnp.float32),
+            jnp.array([p.max_position, p.max_speed], jnp.float32))
+
+
 TASK = make_task("mountain_car", 2, dynamics, reward, terminated)

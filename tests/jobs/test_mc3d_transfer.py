@@ -10,7 +10,7 @@ import pytest
 import tolerance as tol
 
 from rbmtransfer import guard, tasks
-from rbmtransfer.jobs.validate_mc3d import uniform_transitions
+from rbmtransfer.jobs.validate_goal import uniform_transitions
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 
