@@ -44,7 +44,7 @@ from rbmtransfer.tasks import Task, Transitions, label
 Array = jax.Array
 
 
-def random_triplets(key: Array, task: Task, params, n: int) -> Array:
+def random_triplets(key: Array, task: Task, params, n: int, num_envs: int = 256) -> Array:
     """`n` random-action triplets `[s, action_value, s']` of a task (auto-reset episodes).
 
     Args:
@@ -52,6 +52,7 @@ def random_triplets(key: Array, task: Task, params, n: int) -> Array:
         task: a `Task`.
         params: its params.
         n: number of triplets (static).
+        num_envs: parallel environments (static; `tasks.random_transitions`).
 
     Returns:
         [n, 2 d + 1] float32, physical units.
@@ -60,7 +61,8 @@ def random_triplets(key: Array, task: Task, params, n: int) -> Array:
     >>> random_triplets(jax.random.key(0), task, params, 7).shape
     (7, 5)
     """
-    return _tasks.to_triplets(_tasks.random_transitions(key, task, params, n), params)
+    return _tasks.to_triplets(_tasks.random_transitions(key, task, params, n, num_envs),
+                              params)
 
 
 def policy_transitions(key: Array, task: Task, params, policy: Callable[[Any, Array], Array],

@@ -60,9 +60,9 @@ def best_of(returns: Array, eligible: Array) -> Array:
     return jnp.argmax(jnp.where(eligible, returns, -jnp.inf)).astype(jnp.int32)
 
 
-def within(returns: Array, eligible: Array, min_gain: float,
-           noise: Array | None = None) -> Array:
-    """[] int32: the first eligible candidate within the tolerance of the best eligible return:
+def tied(returns: Array, eligible: Array, min_gain: float,
+         noise: Array | None = None) -> Array:
+    """[c] bool: the eligible candidates within the tolerance of the best eligible return:
     `min_gain * max|returns|` (the scale over every compared candidate), or `noise` [c] (the
     paired noise of each difference from that best, `paired_noise`) where that is wider."""
     used = ~jnp.isnan(returns)
@@ -70,14 +70,21 @@ def within(returns: Array, eligible: Array, min_gain: float,
     tol = min_gain * jnp.max(jnp.where(used, jnp.abs(returns), 0.0)) + 1e-6
     if noise is not None:
         tol = jnp.maximum(tol, noise)
-    return jnp.argmax(eligible & (returns >= returns[best] - tol)).astype(jnp.int32)
+    return eligible & (returns >= returns[best] - tol)
 
 
-def _first_within(returns: Array, eligible: Array, min_gain: float,
-                  per_start: Array | None) -> Array:
-    """`within`, with the noise of the returns over their `per_start` [c, k] (or none)."""
+def within(returns: Array, eligible: Array, min_gain: float,
+           noise: Array | None = None) -> Array:
+    """[] int32: the first eligible candidate within the tolerance of the best eligible return
+    (`tied`)."""
+    return jnp.argmax(tied(returns, eligible, min_gain, noise)).astype(jnp.int32)
+
+
+def _tied_over(returns: Array, eligible: Array, min_gain: float,
+               per_start: Array | None) -> Array:
+    """`tied`, with the noise of the returns over their `per_start` [c, k] (or none)."""
     noise = None if per_start is None else paired_noise(per_start, best_of(returns, eligible))
-    return within(returns, eligible, min_gain, noise)
+    return tied(returns, eligible, min_gain, noise)
 
 
 def choose(returns: Array, min_gain: float, teaches: Array | None = None,
@@ -97,37 +104,47 @@ def choose(returns: Array, min_gain: float, teaches: Array | None = None,
           interval over the starts ties with it, however narrow `min_gain` is.
         holds: [c] bool, the set holds every target action (`coverage`; None: all do).
 
-    Eligible (`eligible_of`) are the compared candidates that teach, if any does; else those
-    that hold every action, if any does; else all compared (so a set that cannot teach is
-    kept only when none can, and one that lacks an action, whose missing action LSPI's ridge
-    leaves at Q ~ 0, only when every set lacks one). Among them the first (ties go to the
-    earlier, more source-informed candidate) whose return is within the tolerance of the best
-    eligible return (within `min_gain`, or within the noise of the difference). `rule` is 1
-    where the teaching rule changed the choice of the returns alone, else 0.
+    Admissible are the compared candidates that hold every action or teach without (every
+    reward positive), if any does; else all compared (a set that lacks an action, whose
+    missing action LSPI's ridge leaves at Q ~ 0, is kept only when every set lacks one). Tied
+    are the admissible ones whose return is within the tolerance of the best admissible return
+    (within `min_gain`, or within the noise of the difference); among them the first (ties go
+    to the earlier, more source-informed candidate) that teaches, if any does, else the first.
+    So what a set can teach decides only among returns the model cannot tell apart: a set
+    with no terminal row and no reward spread can still teach through LSPI's optimism
+    (unvisited states keep Q ~ 0, above the -1 a step of the visited ones, which leads a
+    Mountain Car's policy out of its valley), and the model returns see that. `rule` is 1
+    where the teaching or the action rule changed the choice of the returns alone, else 0.
 
     Worked by hand: returns 26, 190, 200 keep the second (within 20 of 200); 195, -, 200 keep
     the first; a tie -1, -1, -1 where the first set teaches nothing keeps the second (rule 1);
-    the same tie where none teaches and the first lacks an action keeps the second (rule 1).
+    the same tie where none teaches and the first lacks an action keeps the second (rule 1);
+    returns -1000, -500, -150 where only the first teaches keep the third (the model tells
+    them apart).
 
     >>> [tuple(map(int, choose(jnp.array(r), 0.1, t, None, h))) for r, t, h in [
     ...     ([26.0, 190.0, 200.0], None, None), ([195.0, jnp.nan, 200.0], None, None),
     ...     ([-1.0, -1.0, -1.0], jnp.array([False, True, True]), None),
-    ...     ([-1.0, -1.0, -1.0], jnp.zeros(3, bool), jnp.array([False, True, True]))]]
-    [(1, 0), (0, 0), (1, 1), (1, 1)]
+    ...     ([-1.0, -1.0, -1.0], jnp.zeros(3, bool), jnp.array([False, True, True])),
+    ...     ([-1000.0, -500.0, -150.0], jnp.array([True, False, False]), None)]]
+    [(1, 0), (0, 0), (1, 1), (1, 1), (2, 0)]
     """
     used = ~jnp.isnan(returns)
-    plain = _first_within(returns, used, min_gain, per_start)
+    first = lambda m: jnp.argmax(m).astype(jnp.int32)
+    plain = first(_tied_over(returns, used, min_gain, per_start))
     if teaches is None and holds is None:
         return plain, jnp.int32(0)
-    choice = _first_within(returns, eligible_of(used, teaches, holds), min_gain, per_start)
+    teaches = jnp.ones_like(used) if teaches is None else teaches
+    close = _tied_over(returns, admissible(used, teaches, holds), min_gain, per_start)
+    choice = jnp.where(jnp.any(close & teaches), first(close & teaches), first(close))
     return choice, (choice != plain).astype(jnp.int32)
 
 
-def eligible_of(used: Array, teaches: Array | None, holds: Array | None = None) -> Array:
-    """[c] bool: the compared candidates (`used` [c]) that teach (`teaches` [c]), if any does;
-    else those that hold every action (`holds` [c]), if any does; else all compared (None:
-    every set teaches, or holds every action)."""
+def admissible(used: Array, teaches: Array | None, holds: Array | None = None) -> Array:
+    """[c] bool: the compared candidates (`used` [c]) that hold every action (`holds` [c]) or
+    teach without one (`teaches` [c]: every reward positive), if any does; else all compared
+    (None: every set teaches, or holds every action)."""
     teaches = jnp.ones_like(used) if teaches is None else teaches
     holds = jnp.ones_like(used) if holds is None else holds
-    good, full = used & teaches, used & holds
-    return jnp.where(jnp.any(good), good, jnp.where(jnp.any(full), full, used))
+    ok = used & (holds | teaches)
+    return jnp.where(jnp.any(ok), ok, used)

@@ -25,11 +25,17 @@ def _refused_by_mapping(d: GuardDecision, used: list[int]) -> str:
             + (" (a tie goes to the real target data)" if "target_data" in names else ""))
 
 
-def _eligible(d: GuardDecision, used: list[int]) -> list[int]:
-    """The candidates `choose` chose among (`eligible_of`): those that teach, else those that
-    hold every action, else all compared."""
+def _preferred(d: GuardDecision, used: list[int]) -> list[int]:
+    """The candidates `choose` prefers in a tie: those that teach, else those that hold every
+    action, else all compared."""
     return ([i for i in used if bool(d.teaches[i])]
             or [i for i in used if bool(d.holds_actions[i])] or used)
+
+
+def _admissible(d: GuardDecision, used: list[int]) -> list[int]:
+    """The candidates whose returns `choose` compares (`choice.admissible`): those that hold
+    every action or teach without one, else all compared."""
+    return [i for i in used if bool(d.holds_actions[i]) or bool(d.teaches[i])] or used
 
 
 def _cannot_teach(d: GuardDecision, i: int) -> str:
@@ -46,8 +52,8 @@ def _verdict(d: GuardDecision, used: list[int], no_failure: bool) -> str:
     """The first clause of `describe_guard`: what the guard kept, and which rule decided."""
     c = int(d.choice)
     if int(d.rule) == BY_TEACHING:
-        eligible = _eligible(d, used)
-        out = [i for i in used if i not in eligible]
+        preferred = _preferred(d, used)
+        out = [i for i in used if i not in preferred]
         other = ("another candidate can" if any(bool(d.teaches[i]) for i in used) else
                  "another holds every action (none can teach)")
         why = (f"by the teaching rule: {'; '.join(_cannot_teach(d, i) for i in out)}; {other}, "
@@ -57,8 +63,7 @@ def _verdict(d: GuardDecision, used: list[int], no_failure: bool) -> str:
                 f"guard REFUSED the transferred set and used the {CANDIDATES[c]} set {why}")
     if int(d.rule) == REFUSED_BY_MAPPING:
         return _refused_by_mapping(d, used)
-    eligible = _eligible(d, used)
-    best = max(eligible, key=lambda i: float(d.model_returns[i]))
+    best = max(_admissible(d, used), key=lambda i: float(d.model_returns[i]))
     gap = (f"{float(d.model_returns[0]):.3g} against {CANDIDATES[best]}'s "
            f"{float(d.model_returns[best]):.3g}, paired 95% noise +-"
            f"{float(d.model_return_noise[0]):.2g}")

@@ -13,7 +13,7 @@ from rbmtransfer._checks import check_array, check_key, check_params, check_task
 from rbmtransfer.align import statemap as sm
 from rbmtransfer.align.adapter import min_target_rows
 from rbmtransfer.align.dynamics import DynamicsModel, ridge_dynamics
-from rbmtransfer.guard.choice import best_of, choose, coverage, eligible_of, paired_noise
+from rbmtransfer.guard.choice import admissible, best_of, choose, coverage, paired_noise
 from rbmtransfer.guard.episodes import model_episodes
 from rbmtransfer.guard.judge import judge
 from rbmtransfer.guard.settings import (
@@ -93,7 +93,7 @@ def _decide(g: GuardStatic, key: Array, state: GuardState, out: Array,
     returns_choice = jnp.mean(per_choice, axis=1)
     choice, rule = choose(returns_choice, st.min_gain, teaches, per_choice, holds)
     rule = jnp.where(excluded, REFUSED_BY_MAPPING, rule).astype(jnp.int32)
-    noise = paired_noise(per_start, best_of(returns_choice, eligible_of(
+    noise = paired_noise(per_start, best_of(returns_choice, admissible(
         ~jnp.isnan(returns_choice), teaches, holds)))
     return cands[choice], GuardDecision(choice, rule, jnp.array(True), returns, steps, in_box,
                                         term, std, teaches, holds, real_term, real_std, noise)

@@ -9,6 +9,7 @@ from rbmtransfer.jobs.matrix_pairs import (
     DEVELOPMENT,
     PAIRS,
     ROWS,
+    SKIPPED,
     SMALL,
     SOURCES,
     TARGETS,
@@ -38,11 +39,11 @@ from rbmtransfer.jobs.matrix_summary import (
 )
 
 # Re-exported: the matrix's pieces stay reachable from the job module.
-__all__ = ["DEFAULT_CHUNK", "DEVELOPMENT", "PAIRS", "RESULT_LIKE", "ROWS", "SMALL", "SOURCES",
-           "TARGETS", "MatrixPreset", "PairSetup", "SeedResult", "SourceSpec", "TargetSpec",
-           "check_pairs", "goals", "make_pair_setup", "matrix_job", "missing_package", "plot",
-           "report_text", "run_pair", "scaled", "seed_result", "source_policy", "success_rate",
-           "summarise_pair", "wilson"]
+__all__ = ["DEFAULT_CHUNK", "DEVELOPMENT", "PAIRS", "RESULT_LIKE", "ROWS", "SKIPPED", "SMALL",
+           "SOURCES", "TARGETS", "MatrixPreset", "PairSetup", "SeedResult", "SourceSpec",
+           "TargetSpec", "check_pairs", "goals", "make_pair_setup", "matrix_job",
+           "missing_package", "plot", "report_text", "run_pair", "scaled", "seed_result",
+           "source_policy", "success_rate", "summarise_pair", "wilson"]
 
 # Seeds per compiled call: a pair's progress is reported (and saved) after each chunk.
 DEFAULT_CHUNK = 5
@@ -71,7 +72,7 @@ def _gather(pairs: tuple, a: JobArgs, summaries: list, this_run_s: float) -> dic
     walls = {pair: s["wall_s"].get("total", 0.0) for pair, s in by_pair.items()}
     seeds = summaries[-1]["seeds"] if summaries else []
     skipped = {q: f"needs {missing_package(q)}" for q in PAIRS
-               if q not in pairs and missing_package(q)}
+               if q not in pairs and missing_package(q)} | dict(SKIPPED)
     return {"experiment": "matrix", "small": a.small, "n_seeds": len(seeds),
             "first_seed": a.first_seed, "seeds": seeds,
             "preset": (SMALL if a.small else MatrixPreset())._asdict(),

@@ -10,14 +10,19 @@ from rbmtransfer import tasks
 from rbmtransfer.align.search.search import search_mapping
 from rbmtransfer.align.search.settings import SearchConfig
 from rbmtransfer.baselines.hand_coded import hand_coded_mapping
+from rbmtransfer.jobs import validate_mc, validate_mc3d
 from rbmtransfer.jobs.validate import LP_CONFIG
-from rbmtransfer.jobs.validate_mc3d import MC3D_CONFIG
-from rbmtransfer.rl.basis import cartpole_basis, lp_pendulum_basis, mountain_car_3d_basis
+from rbmtransfer.rl.basis import (
+    cartpole_basis,
+    lp_pendulum_basis,
+    mountain_car_3d_basis,
+    mountain_car_basis,
+)
 from rbmtransfer.rl.lspi import LSPIConfig
 
-__all__ = ["DEVELOPMENT", "PAIRS", "ROWS", "SMALL", "SOURCES", "TARGETS", "MatrixPreset",
-           "PairSetup", "SourceSpec", "TargetSpec", "check_pairs", "learner", "make_pair_setup",
-           "missing_package", "scaled"]
+__all__ = ["DEVELOPMENT", "PAIRS", "ROWS", "SKIPPED", "SMALL", "SOURCES", "TARGETS",
+           "MatrixPreset", "PairSetup", "SourceSpec", "TargetSpec", "check_pairs", "learner",
+           "make_pair_setup", "missing_package", "scaled"]
 
 ROWS = ("random", "guarded", "unguarded", "search_plus_target", "hand_coded")
 
@@ -27,15 +32,25 @@ class SourceSpec(NamedTuple):
 
     Attributes:
         task: `tasks.make` name; preset "paper".
-        policy: "sarsa" (`rl.sarsa.source_policy`, validated by `rbmtransfer validate sarsa`)
-          or "lspi_random" (LSPI on `lspi_episodes` random episodes, the setting validated by
-          `rbmtransfer validate lspi`: about 2850 balancing steps at 1000 episodes).
+        policy: "sarsa" (`rl.sarsa.source_policy`, validated by `rbmtransfer validate sarsa`),
+          "lspi_random" (LSPI on `lspi_episodes` random episodes, the setting validated by
+          `rbmtransfer validate lspi`: about 2850 balancing steps at 1000 episodes) or
+          "pump" (the hand-written `pump(_, s)`, the reference its `validate_goal` learner
+          is measured against).
         n_random: random source triplets the search learns from.
+        pump: the "pump" policy (None for the others).
+        num_envs: environments the random and the greedy source samples are drawn from
+          (None: the samplers' defaults, 256 and 100). A goal task's episodes last 100-260
+          steps, so its samples come from 8 environments, long enough to leave the start
+          and reach the goal (as `experiments/mc3d_transfer.py` draws Mountain Car 2D's);
+          100 environments of a few dozen steps each never leave the valley.
     """
     task: str
     policy: str
     n_random: int
     lspi_episodes: int = 1000
+    pump: Callable | None = None
+    num_envs: int | None = None
 
 
 class TargetSpec(NamedTuple):
@@ -46,8 +61,9 @@ class TargetSpec(NamedTuple):
         make: `make() -> (task, params)` (host side, once).
         learner: "cartpole" (Cart-Pole's RBF basis, ridge 1e-3, Cholesky, as in `run ip-cp`),
           "lp" (`validate.LP_CONFIG`: the L&P basis, ridge 1e-8, QR; the default ridge
-          leaves 1500 random samples near 50 steps) or "mc3d" (`validate_mc3d.MC3D_CONFIG`
-          on `mountain_car_3d_basis()`, validated by `rbmtransfer validate mc3d`).
+          leaves 1500 random samples near 50 steps), "mc3d" (`validate_mc3d.MC3D_CONFIG`
+          on `mountain_car_3d_basis()`, validated by `rbmtransfer validate mc3d`) or "mc"
+          (`validate_mc.MC_CONFIG` on `mountain_car_basis()`, `rbmtransfer validate mc`).
         n_samples: samples per row (transferred or random).
         n_random: random target triplets the search and the guard learn from.
         num_envs: environments the random target samples are drawn from (L&P: 16, since
@@ -55,14 +71,15 @@ class TargetSpec(NamedTuple):
         needs: an optional package the target needs (None: none).
         bimodal: its runs end at the cap or within a few steps (L&P), so a mean hides what
           matters: the reports give the success rate (seeds at the cap) beside it.
-        lower_is_better: its steps are steps to a goal (Mountain Car 3D), so fewer is
+        lower_is_better: its steps are steps to a goal (the Mountain Cars), so fewer is
           better; the others count steps balanced. The reports and goals read a row as
           better or worse than random by it; the paired differences stay row minus random.
         guard_horizon: the guard's model-rollout horizon where the default cannot tell the
           candidates apart (None: `GuardConfig()`'s). Mountain Car 3D: 4000, its own
           horizon, since no policy reaches its goal within the default 200 steps and every
           candidate's model return would tie (seen on `experiments/mc3d_transfer.py`'s
-          development seeds).
+          development seeds). Mountain Car: 1000, the cap it was validated at, since its
+          validated policies reach the goal in 110-520 steps.
     """
     label: str
     make: Callable[[], tuple]
@@ -88,8 +105,12 @@ def _gymnax_cartpole():
 
 SOURCES = {
     "ip": SourceSpec("pendulum", "sarsa", 3000),
-    "mc": SourceSpec("mountain_car", "sarsa", 4000),
+    "mc": SourceSpec("mountain_car", "sarsa", 4000, num_envs=8),
     "lp": SourceSpec("lp_pendulum", "lspi_random", 3000),
+    # RL-Library's Mountain Car 3D; its source policy pumps one axis, then the other (258
+    # steps to the goal, `rbmtransfer validate mc3d`).
+    "mc3d": SourceSpec("mountain_car_3d", "pump", 4000, pump=validate_mc3d.pump_policy,
+                       num_envs=8),
 }
 TARGETS = {
     "cp": TargetSpec("cp", lambda: tasks.make("cartpole"), "cartpole", 5000, 2000, 256),
@@ -103,6 +124,10 @@ TARGETS = {
     # budget is neither hopeless nor saturated), 3000 random rows for the search.
     "mc3d": TargetSpec("mc3d", lambda: tasks.make("mountain_car_3d"), "mc3d", 2000, 3000, 8,
                        lower_is_better=True, guard_horizon=4000),
+    # gymnasium's three-action Mountain Car, its episodes ended at its 200-step horizon;
+    # the sizes are Mountain Car 3D's (not chosen on this target).
+    "mcgym": TargetSpec("mcgym", lambda: tasks.make("mountain_car", "gymnasium"), "mc", 2000,
+                        3000, 8, lower_is_better=True, guard_horizon=1000),
 }
 # pair -> (source, target, hand-coded action sign or None). The hand-coded map copies the
 # angle and angular velocity and sets the cart at rest; its sign maps an action to the one
@@ -118,6 +143,24 @@ PAIRS = {
     "ip-lp": ("ip", "lp", None),
     "mc-lp": ("mc", "lp", None),
     "mc-mc3d": ("mc", "mc3d", None),
+    "mc3d-mcgym": ("mc3d", "mcgym", None),
+    "mc-mcgym": ("mc", "mcgym", None),
+    "ip-mcgym": ("ip", "mcgym", None),
+    "lp-mcgym": ("lp", "mcgym", None),
+    "mc3d-cp": ("mc3d", "cp", None),
+    "mc3d-lp": ("mc3d", "lp", None),
+    "mc-cpgym": ("mc", "cpgym", None),
+    "mc3d-cpgym": ("mc3d", "cpgym", None),
+    "lp-gxcp": ("lp", "gxcp", 1.0),
+    "mc-gxcp": ("mc", "gxcp", None),
+    "mc3d-gxcp": ("mc3d", "gxcp", None),
+    "ip-mc3d": ("ip", "mc3d", None),
+    "lp-mc3d": ("lp", "mc3d", None),
+}
+# The cells of SOURCES x TARGETS that are not pairs, and why.
+SKIPPED = {
+    "lp-lp": "the source is the target task: nothing to transfer",
+    "mc3d-mc3d": "the source is the target task: nothing to transfer",
 }
 # The pairs and seeds the guard's rules and settings were chosen on
 # (`experiments/dev_guard.py`); the matrix's own seeds are never among them.
@@ -199,9 +242,11 @@ def learner(kind: str, p: MatrixPreset) -> tuple[Any, LSPIConfig]:
     if kind == "lp":
         cap = min(LP_CONFIG.max_iterations, p.lspi_max_iterations)
         return lp_pendulum_basis(), LP_CONFIG._replace(max_iterations=cap)
-    if kind == "mc3d":
-        cap = min(MC3D_CONFIG.max_iterations, p.lspi_max_iterations)
-        return mountain_car_3d_basis(), MC3D_CONFIG._replace(max_iterations=cap)
+    if kind in ("mc3d", "mc"):
+        basis, config = ((mountain_car_3d_basis(), validate_mc3d.MC3D_CONFIG) if kind == "mc3d"
+                         else (mountain_car_basis(), validate_mc.MC_CONFIG))
+        cap = min(config.max_iterations, p.lspi_max_iterations)
+        return basis, config._replace(max_iterations=cap)
     return cartpole_basis(), LSPIConfig(gamma=0.95, max_iterations=p.lspi_max_iterations,
                                         solver="cholesky")
 
@@ -212,8 +257,12 @@ def make_pair_setup(pair: str, p: MatrixPreset = MatrixPreset()) -> PairSetup:
     sspec, tspec = SOURCES[s_name], TARGETS[t_name]
     task_pair = tasks.TaskPair(*tasks.make(sspec.task), *tspec.make())
     basis, config = learner(tspec.learner, p)
-    search = search_mapping(task_pair, settings=SearchConfig())
-    unguarded = search_mapping(task_pair, settings=SearchConfig(fallback="off"),
+    # A source wider than the target: the beam drops its extra variables ("auto" leaves
+    # that to the user, who here is the matrix).
+    wider = task_pair.source.state_dim > task_pair.target.state_dim
+    settings = SearchConfig(search="beam") if wider else SearchConfig()
+    search = search_mapping(task_pair, settings=settings)
+    unguarded = search_mapping(task_pair, settings=settings._replace(fallback="off"),
                                name="unguarded")
     gconfig = (_guard.GuardConfig() if tspec.guard_horizon is None
                else _guard.GuardConfig(horizon=tspec.guard_horizon))

@@ -18,7 +18,9 @@ _LABELS = {"guarded": "guarded search", "unguarded": "unguarded search",
 _CODES = {"ip": "paper pendulum (SARSA policy)", "mc": "Mountain Car (SARSA policy)",
           "lp": "L&P pendulum (its LSPI policy as a source)", "cp": "paper Cart-Pole",
           "cpgym": "gymnasium's Cart-Pole preset", "gxcp": "gymnax Cart-Pole",
-          "mc3d": "Mountain Car 3D (steps to the goal: fewer is better)"}
+          "mc3d": "Mountain Car 3D (as a source, its pump policy; as a target, steps to the "
+                  "goal: fewer is better)",
+          "mcgym": "gymnasium's three-action Mountain Car (steps to the goal: fewer is better)"}
 
 
 def _cells(res: dict, pairs: list, cols: list) -> tuple[np.ndarray, list]:

@@ -19,7 +19,7 @@ from rbmtransfer.rl.lspi import lspi
 from rbmtransfer.rl.policy import greedy_policy
 
 __all__ = ["RESULT_LIKE", "SeedData", "SeedResult", "run_pair", "seed_data", "seed_result",
-           "source_policy"]
+           "source_data", "source_policy"]
 
 Array = jax.Array
 
@@ -53,6 +53,8 @@ def source_policy(key: Array, setup: PairSetup):
     if spec.policy == "sarsa":
         policy, weights, _ = sarsa.source_policy(key, spec.task, num_episodes=p.sarsa_episodes)
         return policy, weights
+    if spec.policy == "pump":
+        return spec.pump, None
     basis, config = learner("lp", p)
     n_episodes = scaled(spec.lspi_episodes, p, least=10)
     source, source_params = setup.pair.source, setup.pair.source_params
@@ -86,6 +88,18 @@ class SeedData(NamedTuple):
     random: Any           # Transitions [n] random target samples, rows shuffled
 
 
+def source_data(k_src: Array, k_pol: Array, k_greedy: Array, setup: PairSetup, n: int):
+    """`(random source triplets [m, 2ds+1], n greedy source Transitions)` of one seed, from
+    `SourceSpec.num_envs` environments (the samplers' defaults where None); `seed_data` and
+    `select.select_seed` draw them alike."""
+    S, sp, spec = setup.pair.source, setup.pair.source_params, setup.source_spec
+    envs = {} if spec.num_envs is None else {"num_envs": spec.num_envs}
+    src = transfer.random_triplets(k_src, S, sp, setup.size(spec.n_random), **envs)
+    greedy = transfer.policy_transitions(k_greedy, S, sp, *source_policy(k_pol, setup), n,
+                                         **envs)
+    return src, greedy
+
+
 def seed_data(key: Array, setup: PairSetup) -> SeedData:
     """The seed's random source and target triplets, its greedy source samples and the
     random row's samples, from its key's slots (`seed_result` step 1)."""
@@ -94,11 +108,9 @@ def seed_data(key: Array, setup: PairSetup) -> SeedData:
     tspec = setup.target_spec
     S, sp, T, tp = setup.pair
     n = setup.size(tspec.n_samples)
-    src = transfer.random_triplets(k_src, S, sp, setup.size(setup.source_spec.n_random))
+    src, greedy = source_data(k_src, k_pol, k_greedy, setup, n)
     tgt = tasks.to_triplets(tasks.random_transitions(
         k_tgt, T, tp, setup.size(tspec.n_random), num_envs=tspec.num_envs), tp)
-    policy = source_policy(k_pol, setup)
-    greedy = transfer.policy_transitions(k_greedy, S, sp, *policy, n)
     greedy_tr = tasks.to_triplets(greedy, sp)
     random = transfer.shuffle_rows(k_order, tasks.random_transitions(
         k_rand, T, tp, n, num_envs=tspec.num_envs))

@@ -28,7 +28,7 @@ from rbmtransfer.jobs.matrix_pairs import (
     check_pairs,
     make_pair_setup,
 )
-from rbmtransfer.jobs.matrix_seed import source_policy
+from rbmtransfer.jobs.matrix_seed import source_data
 from rbmtransfer.jobs.select_summary import (
     load_matrix_steps,
     report_text,
@@ -69,11 +69,10 @@ def select_seed(key: jax.Array, setups: tuple[PairSetup, ...]) -> _guard.SourceR
         k_rand, T, tp, n, num_envs=tspec.num_envs)), tp)
     records = []
     for setup in setups:
-        S, sp = setup.pair.source, setup.pair.source_params
-        src = transfer.random_triplets(k_src, S, sp, setup.size(setup.source_spec.n_random))
-        greedy = transfer.policy_transitions(k_greedy, S, sp, *source_policy(k_pol, setup), n)
+        src, greedy = source_data(k_src, k_pol, k_greedy, setup, n)
         records.append(_guard.source_record(setup.guarded, k_fit, k_apply, src, tgt,
-                                            tasks.to_triplets(greedy, sp), random))
+                                            tasks.to_triplets(greedy, setup.pair.source_params),
+                                            random))
     return jax.tree.map(lambda *xs: jnp.stack(xs), *records)
 
 

@@ -260,7 +260,8 @@ def test_a_tie_goes_to_the_candidate_that_shows_failures():
     # Model episodes are kept only when they teach and the earlier ones do not.
     tol.exact([int(x) for x in guard.choose(ret, 0.1, jnp.array([False, False, False, True]))],
               [3, 1])
-    # A better-scoring set that cannot teach loses to one that can, even outside the tie.
+    # A set that teaches but scores outside the tie (target_data, -50) is not kept; the
+    # tied one that teaches is.
     tol.exact([int(x) for x in guard.choose(jnp.array([-1.0, jnp.nan, -50.0, -1.0]), 0.1,
                                             teaches)], [3, 1])
     # No candidate teaches: the model returns alone decide.
@@ -268,6 +269,24 @@ def test_a_tie_goes_to_the_candidate_that_shows_failures():
     # A set with a terminal row teaches; the rule leaves the returns' choice alone.
     tol.exact([int(x) for x in guard.choose(jnp.array([-1.0, jnp.nan, -1.0, -5.0]), 0.1,
                                             jnp.ones(4, bool))], [0, 0])
+
+
+def test_outside_a_tie_the_model_returns_decide_whatever_a_set_can_teach():
+    # Mountain Car 3D -> Mountain Car: the transferred set holds goal rows (it teaches), the
+    # random target data and the model episodes hold none, yet their policies reach the
+    # goal in the model (LSPI's optimism about unvisited states) and the transferred one's
+    # never does: -1000 against -180 and -130, far outside min_gain (100). The target data,
+    # within min_gain of the best, is kept, as the returns alone would keep it.
+    ret = jnp.array([-1000.0, jnp.nan, -180.0, -130.0])
+    teaches = jnp.array([True, False, False, False])
+    tol.exact([int(x) for x in guard.choose(ret, 0.1, teaches, None, jnp.ones(4, bool))],
+              [2, 0])
+    # Within the tie (-1000 moved to -140) the set that teaches is kept.
+    tol.exact([int(x) for x in guard.choose(ret.at[0].set(-140.0), 0.1, teaches, None,
+                                            jnp.ones(4, bool))], [0, 0])
+    tol.exact([int(x) for x in guard.choose(ret.at[0].set(-140.0), 0.1,
+                                            jnp.array([False, False, False, True]), None,
+                                            jnp.ones(4, bool))], [3, 1])
 
 
 def test_a_difference_within_the_model_returns_noise_is_a_tie_that_goes_to_the_source():

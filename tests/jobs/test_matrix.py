@@ -6,12 +6,13 @@ import io
 import json
 import shutil
 
+import jax
 import numpy as np
 import pytest
 import tolerance as tol
 
 from rbmtransfer import cli, guard
-from rbmtransfer.jobs import checkpoint, matrix
+from rbmtransfer.jobs import checkpoint, matrix, matrix_seed
 
 SMOKE_PAIR = "lp-cp"  # the LSPI-learnt source, a hand-coded map with the force sign kept
 
@@ -41,6 +42,34 @@ def test_the_matrix_covers_the_pairs_the_issue_names():
     assert {"ip-cp", "mc-cp", "lp-cp", "ip-cpgym", "ip-lp", "ip-gxcp"} <= set(matrix.PAIRS)
 
 
+def test_every_cell_of_sources_by_targets_is_a_pair_or_skipped_with_a_reason():
+    cells = {f"{s}-{t}" for s in matrix.SOURCES for t in matrix.TARGETS}
+    assert cells == set(matrix.PAIRS) | set(matrix.SKIPPED)
+    assert not set(matrix.PAIRS) & set(matrix.SKIPPED)
+    assert all(len(why) > 10 for why in matrix.SKIPPED.values())
+    assert len(matrix.SOURCES) >= 4 and len(matrix.TARGETS) >= 6
+    # A source wider than its target is searched by the beam, which drops variables.
+    setup = matrix.make_pair_setup("mc3d-mcgym", matrix.SMALL)
+    assert setup.pair.source.state_dim == 4 and setup.pair.target.state_dim == 2
+
+
+@pytest.mark.parametrize("source", ["mc", "mc3d"])
+def test_a_goal_sources_greedy_samples_run_long_enough_to_reach_the_goal(key, source):
+    # 2000 samples from 8 environments (250 steps each) reach the goal; from the default
+    # 100 environments (20 steps each) no episode leaves the valley.
+    setup = matrix.make_pair_setup(f"{source}-mc3d" if source == "mc" else "mc3d-mcgym")
+    assert setup.source_spec.num_envs == 8
+    k_src, k_pol, k_greedy = jax.random.split(key, 3)
+    if source == "mc":  # SARSA's policy: a short training run is enough to pump
+        setup = setup._replace(preset=setup.preset._replace(sarsa_episodes=100))
+    src, greedy = matrix_seed.source_data(k_src, k_pol, k_greedy, setup, 2000)
+    assert src.shape == (setup.source_spec.n_random, 2 * setup.pair.source.state_dim + 1)
+    assert int(greedy.terminated_t.sum()) >= 2
+    short = setup._replace(source_spec=setup.source_spec._replace(num_envs=None))
+    _, greedy_short = matrix_seed.source_data(k_src, k_pol, k_greedy, short, 2000)
+    assert int(greedy_short.terminated_t.sum()) == 0
+
+
 @pytest.mark.parametrize("pair", list(matrix.PAIRS))
 def test_every_pair_builds_with_its_rows(pair):
     if pair.endswith("gxcp"):
@@ -65,6 +94,7 @@ def test_the_smoke_run_writes_per_seed_rows_the_guard_and_the_heat_map(smoke):
     assert all(x in guard.RULES for x in r["guard_rule_per_seed"])
     assert r["bimodal"] is False and set(r["success_rate"]) == set(matrix.ROWS)
     assert res["first_seed"] == 0 and res["seeds"] == [0, 1]
+    assert all(res["skipped_pairs"][c] == why for c, why in matrix.SKIPPED.items())
     assert isinstance(res["goals"]["describe_consistent"], bool)
     assert set(r["paired_difference_vs_random"]) == set(matrix.ROWS) - {"random"}
     assert (out / "matrix.png").stat().st_size > 0
@@ -120,7 +150,7 @@ def test_without_gymnax_the_default_pairs_leave_the_gymnax_pair_out(monkeypatch)
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec",
                         lambda name: None if name == "gymnax" else real(name))
-    assert matrix.check_pairs(None) == tuple(p for p in matrix.PAIRS if p != "ip-gxcp")
+    assert matrix.check_pairs(None) == tuple(p for p in matrix.PAIRS if not p.endswith("gxcp"))
     assert matrix.missing_package("ip-gxcp") == "gymnax"
     assert matrix.check_pairs("ip-gxcp") == ("ip-gxcp",)  # asked for: its setup says why
 
