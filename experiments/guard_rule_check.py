@@ -1,0 +1,60 @@
+"""Does the guard's choice rule (`guard.choice.choose`) keep every stored decision?
+
+    python experiments/guard_rule_check.py [FOLDER ...]
+
+For every seed of every per-pair file `matrix_<pair>.json` in the folders (default: the
+committed matrices `experiments/results/matrix*`), the choice is recomputed from the stored
+model returns, `teaches`, `holds_actions` (all held where a file predates it) and
+`model_return_noise` by the rule `choose` applies: the admissible candidates
+(`choice.admissible`), those tied with the best (`choice.tied`, with the stored noise),
+then the first that teaches, else the first. A transfer the mapping refused (rule 2) leaves
+the source-informed candidates out. The stored noise is the noise of each difference from
+the best admissible return; where the best differs the check is approximate, so it reports
+the seeds that disagree rather than asserting.
+"""
+import glob
+import json
+import pathlib
+import sys
+
+import jax.numpy as jnp
+import numpy as np
+
+from rbmtransfer.guard.choice import admissible, tied
+from rbmtransfer.guard.settings import CANDIDATES, SOURCE_INFORMED
+
+RESULTS = pathlib.Path(__file__).resolve().parent / "results"
+
+
+def recomputed(seed: dict) -> int:
+    """The choice the rule makes from one seed's stored guard fields."""
+    g = lambda k: np.asarray(seed[".guard." + k], dtype=float)
+    ret = g("model_returns")
+    teaches = g("teaches").astype(bool)
+    holds = (g("holds_actions").astype(bool) if ".guard.holds_actions" in seed
+             else np.ones(len(CANDIDATES), bool))
+    if int(seed[".guard.rule"]) == 2:
+        ret = np.where([c in SOURCE_INFORMED for c in CANDIDATES], np.nan, ret)
+    used = ~np.isnan(ret)
+    pool = admissible(jnp.asarray(used), jnp.asarray(teaches), jnp.asarray(holds))
+    close = np.asarray(tied(jnp.asarray(ret), pool, 0.1,
+                            jnp.asarray(np.nan_to_num(g("model_return_noise")))))
+    return int(np.argmax(close & teaches) if np.any(close & teaches) else np.argmax(close))
+
+
+def main(folders) -> int:
+    total = differ = 0
+    for folder in folders:
+        for f in sorted(glob.glob(str(pathlib.Path(folder) / "matrix_*.json"))):
+            for s, seed in json.loads(pathlib.Path(f).read_text())["per_seed"].items():
+                total += 1
+                if recomputed(seed) != int(seed[".guard.choice"]):
+                    differ += 1
+                    print(f"{f} seed {s}: stored {CANDIDATES[int(seed['.guard.choice'])]}, "
+                          f"the rule gives {CANDIDATES[recomputed(seed)]}")
+    print(f"{total} stored decisions, {differ} differ from the rule")
+    return differ
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:] or sorted(glob.glob(str(RESULTS / "matrix*"))))
