@@ -163,12 +163,16 @@ SKIPPED = {
     "mc3d-mc3d": "the source is the target task: nothing to transfer",
 }
 # The pairs and seeds the guard's rules and settings were chosen on
-# (`experiments/dev_guard.py`); the matrix's own seeds are never among them.
-DEVELOPMENT = {"pairs": ("ip-cp", "lp-cp", "ip-lp", "ip-cpgym", "mc-cp", "mc-lp"),
+# (`experiments/dev_guard.py`; mc3d-mcgym's: the goal sources' 8 environments and the
+# teaching rule's tie, seen on its seeds 500-502); the matrix's own seeds are never among
+# them.
+DEVELOPMENT = {"pairs": ("ip-cp", "lp-cp", "ip-lp", "ip-cpgym", "mc-cp", "mc-lp",
+                         "mc3d-mcgym"),
                "seeds": {"ip-cp": (500, 501, 502), "lp-cp": (500, 501, 502),
                          "ip-lp": (500, 501, 502), "ip-cpgym": (500, 501, 502),
                          "mc-cp": (500, 501, 502, 503, 504),
-                         "mc-lp": (500, 501, 502, 503, 504)}}
+                         "mc-lp": (500, 501, 502, 503, 504),
+                         "mc3d-mcgym": (500, 501, 502)}}
 
 
 class MatrixPreset(NamedTuple):
