@@ -449,7 +449,8 @@ def matrix(folder="matrix", what="Transfer matrix"):
     print(f"\n#### {what} ({d['n_seeds']} seeds, {seeds[0]}-{seeds[-1]}): mean control steps, "
           "and the paired difference against random target samples (mean ± 95% CI; in bold "
           "where significantly worse than random); on the L&P target also the seeds at the "
-          "cap; on Mountain Car 3D (mc3d) the steps are steps to the goal, fewer is better\n")
+          "cap; on the Mountain Cars (mc3d, mcgym) the steps are steps to the goal, fewer is "
+          "better\n")
     print("pair | random | " + " | ".join(cols) + " | search informative | guard kept (seeds)")
     print("---|" * (len(cols) + 4))
     for pair, r in d["pairs"].items():
@@ -475,6 +476,11 @@ def matrix(folder="matrix", what="Transfer matrix"):
             kept += f" (the search's own verdict refused {rules.count('refused_by_mapping')})"
         print(f"{pair} | {_pm(rand['mean'], rand['ci95'])}{at('random')} | " + " | ".join(cells)
               + f" | {r['search_informative']}/{d['n_seeds']} | {kept}")
+    skipped = d.get("skipped_pairs") or {}
+    if skipped:
+        print("\nskipped: " + "; ".join(f"{p} ({why})" for p, why in skipped.items()))
+    if d.get("not_asked"):
+        print(f"\nnot in this run: {', '.join(d['not_asked'])}")
     w = d["wall_s"]
     print(f"\nwall: {w['total']:.0f} s in all; per pair "
           + ", ".join(f"{p} {t:.0f} s" for p, t in w["per_pair"].items()))

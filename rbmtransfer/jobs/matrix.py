@@ -66,8 +66,9 @@ def _sweep(setup: PairSetup, i: int, n: int, a: JobArgs) -> Sweep:
 
 
 def _gather(pairs: tuple, a: JobArgs, summaries: list, this_run_s: float) -> dict:
-    """`matrix.json`: the pairs' summaries, the pairs skipped for a missing package, the
-    goals and the wall times."""
+    """`matrix.json`: the pairs' summaries, the cells skipped with their reasons (a missing
+    package, `SKIPPED`), the pairs not asked for (`--pairs`), the goals and the wall
+    times."""
     by_pair = {s["pair"]: {k: v for k, v in s.items() if k != "pair"} for s in summaries}
     walls = {pair: s["wall_s"].get("total", 0.0) for pair, s in by_pair.items()}
     seeds = summaries[-1]["seeds"] if summaries else []
@@ -76,7 +77,9 @@ def _gather(pairs: tuple, a: JobArgs, summaries: list, this_run_s: float) -> dic
     return {"experiment": "matrix", "small": a.small, "n_seeds": len(seeds),
             "first_seed": a.first_seed, "seeds": seeds,
             "preset": (SMALL if a.small else MatrixPreset())._asdict(),
-            "pairs": by_pair, "skipped_pairs": skipped, "goals": goals(by_pair),
+            "pairs": by_pair, "skipped_pairs": skipped,
+            "not_asked": [q for q in PAIRS if q not in pairs and q not in skipped],
+            "goals": goals(by_pair),
             "development": DEVELOPMENT,
             "wall_s": {"per_pair": walls, "total": sum(walls.values()), "this_run": this_run_s}}
 

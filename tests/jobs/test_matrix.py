@@ -95,6 +95,7 @@ def test_the_smoke_run_writes_per_seed_rows_the_guard_and_the_heat_map(smoke):
     assert r["bimodal"] is False and set(r["success_rate"]) == set(matrix.ROWS)
     assert res["first_seed"] == 0 and res["seeds"] == [0, 1]
     assert all(res["skipped_pairs"][c] == why for c, why in matrix.SKIPPED.items())
+    assert SMOKE_PAIR not in res["not_asked"] and "ip-cp" in res["not_asked"]
     assert isinstance(res["goals"]["describe_consistent"], bool)
     assert set(r["paired_difference_vs_random"]) == set(matrix.ROWS) - {"random"}
     assert (out / "matrix.png").stat().st_size > 0
