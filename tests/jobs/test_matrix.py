@@ -244,7 +244,8 @@ def test_describe_consistent_catches_a_kept_set_that_never_fails():
     assert matrix.goals(pairs)["describe_consistent"] is False
 
 
-def test_only_the_lp_target_is_bimodal_and_only_mc3d_counts_steps_to_a_goal():
+def test_only_the_lp_target_is_bimodal_and_only_the_mountain_cars_count_steps_to_a_goal():
     tol.exact({t: s.bimodal for t, s in matrix.TARGETS.items()},
-              {"cp": False, "cpgym": False, "gxcp": False, "lp": True, "mc3d": False})
-    assert [t for t, s in matrix.TARGETS.items() if s.lower_is_better] == ["mc3d"]
+              {"cp": False, "cpgym": False, "gxcp": False, "lp": True, "mc3d": False,
+               "mcgym": False})
+    assert [t for t, s in matrix.TARGETS.items() if s.lower_is_better] == ["mc3d", "mcgym"]
