@@ -7,7 +7,8 @@ task's params has `action_values` (the physical value of each action index) and 
 
 Tasks are an open protocol: anything with the `Task` fields is a task (`check_task` looks at
 the fields, not the type). `make_task` builds one from the user's own dynamics, reward and
-termination; `from_gymnax` adapts a gymnax environment; `collect_transitions` and
+termination; `from_gymnax` adapts a gymnax environment (`acrobot.gymnax_acrobot()`:
+gymnax's Acrobot-v1, its reward read from `s_t`); `collect_transitions` and
 `gymnasium_params` bring transitions of any gymnasium environment (see `gym_interop`).
 
 >>> import jax
@@ -18,7 +19,14 @@ termination; `from_gymnax` adapts a gymnax environment; `collect_transitions` an
 ((4,), False)
 """
 from rbmtransfer._types import Task, TaskState, Transitions
-from rbmtransfer.tasks import cartpole, lp_pendulum, mountain_car, mountain_car_3d, pendulum
+from rbmtransfer.tasks import (
+    acrobot,
+    cartpole,
+    lp_pendulum,
+    mountain_car,
+    mountain_car_3d,
+    pendulum,
+)
 from rbmtransfer.tasks._base import angle_normalize, make_task, uniform_reset
 from rbmtransfer.tasks.gym_interop import (
     GymnasiumParams,
@@ -35,7 +43,7 @@ from rbmtransfer.tasks.triplets import from_triplets, label, to_triplets
 
 __all__ = [
     "NAMES", "PRESETS", "EpisodeStats", "GymnasiumParams", "GymnaxParams", "JaxTaskEnv", "Task",
-    "TaskPair", "TaskState", "Transitions", "angle_normalize", "cartpole", "check_pair",
+    "TaskPair", "TaskState", "Transitions", "acrobot", "angle_normalize", "cartpole", "check_pair",
     "collect_transitions", "from_gymnax", "from_triplets", "gymnasium_params", "label",
     "lp_pendulum", "make", "make_task", "mountain_car", "mountain_car_3d", "pair_of", "pendulum",
     "random_episodes", "random_transitions", "rollout", "to_gymnasium", "to_triplets",
