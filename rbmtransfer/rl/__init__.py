@@ -2,7 +2,7 @@
 
 Public API (re-exported by name): `Basis`, `rbf_basis`, `grid_centres`,
 `state_action_features`, `tile_coding`, `lp_pendulum_basis`, `cartpole_basis`,
-`mountain_car_basis`, `mountain_car_3d_basis`;
+`mountain_car_basis`, `mountain_car_3d_basis`, `acrobot_basis`;
 `LSPIConfig`, `LSPIResult`, `lstdq`, `lspi`, `online_lspi`, `OnlineLSPIConfig`,
 `OnlineLSPIResult`;
 `q_values`, `greedy_action`, `GreedyPolicy`, `greedy_policy` (one weight layout,
@@ -15,6 +15,7 @@ passed as `(policy, policy_params)` to `evaluate`, `rbmtransfer.tasks.rollout` a
 """
 from rbmtransfer.rl.basis import (
     Basis,
+    acrobot_basis,
     cartpole_basis,
     grid_centres,
     lp_pendulum_basis,
@@ -40,8 +41,9 @@ from rbmtransfer.rl.sarsa import (
 
 __all__ = [
     "Basis", "EvalResult", "GreedyPolicy", "LSPIConfig", "LSPIResult", "OnlineLSPIConfig",
-    "OnlineLSPIResult", "SarsaConfig", "SarsaHistory", "SourceSetup", "cartpole_basis", "evaluate",
-    "greedy_action", "greedy_policy", "grid_centres", "lp_pendulum_basis", "lspi", "lstdq",
+    "OnlineLSPIResult", "SarsaConfig", "SarsaHistory", "SourceSetup", "acrobot_basis",
+    "cartpole_basis", "evaluate", "greedy_action", "greedy_policy", "grid_centres",
+    "lp_pendulum_basis", "lspi", "lstdq",
     "mountain_car_3d_basis", "mountain_car_basis", "online_lspi", "q_values", "rbf_basis",
     "source_policy", "source_setup", "state_action_features", "tile_coding", "train_sarsa",
     "train_source",

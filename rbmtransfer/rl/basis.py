@@ -258,3 +258,49 @@ def mountain_car_3d_basis(per_dim: int = 5) -> Basis:
     626
     """
     return _mountain_car_grid(per_dim, 2)
+
+
+# gymnax's Acrobot-v1 velocity limits (EnvParams.max_vel_1, max_vel_2).
+ACROBOT_MAX_VEL = (4 * math.pi, 9 * math.pi)
+
+
+def acrobot_basis(per_dim: int = 5, velocity_fraction: float = 0.4) -> Basis:
+    """The Acrobot basis of `rbmtransfer validate acrobot`: a constant and a `per_dim`^4
+    Gaussian RBF grid over the angles on their circles and the two velocities.
+
+    A state `[theta1, theta2, theta1_dot, theta2_dot]` is embedded as `(cos theta1,
+    sin theta1, cos theta2, sin theta2, theta1_dot, theta2_dot)`, and the RBF centres of
+    each angle lie on its circle at `-pi + 2 pi j / per_dim`: a Gaussian of the chord
+    `|e^{i theta} - e^{i c}|^2 = 2 - 2 cos(theta - c)` is a von Mises bump, periodic in the
+    angle. The angles' variance is the squared chord between neighbouring centres,
+    `(2 sin(pi / per_dim))^2`; the velocity centres are evenly spaced over `velocity_fraction`
+    of gymnax's limits (`+-0.4 * 4 pi`, `+-0.4 * 9 pi` by default), their variances the
+    squared spacing, so neighbours overlap at exp(-1/2) of their peak. The defaults were
+    chosen on development seeds (`rbmtransfer.jobs.validate_acrobot`). With 3 actions LSPI
+    solves for 3 * 626 weights.
+
+    >>> acrobot_basis().num_features
+    626
+    """
+    check_positive("per_dim", per_dim, integer=True)
+    if per_dim < 2:
+        raise ValueError(f"per_dim must be at least 2 (a grid with a spacing), got {per_dim}")
+    if not 0 < velocity_fraction <= 1:
+        raise ValueError(f"velocity_fraction must be in (0, 1], got {velocity_fraction}")
+    angle = -math.pi + 2 * math.pi * np.arange(per_dim) / per_dim
+    circle = np.stack([np.cos(angle), np.sin(angle)], 1)           # [per_dim, 2]
+    vel = [np.linspace(-velocity_fraction * m, velocity_fraction * m, per_dim)
+           for m in ACROBOT_MAX_VEL]
+    grid = grid_centres([np.arange(per_dim)] * 2 + vel)            # [per_dim^4, 4]
+    i1, i2 = grid[:, 0].astype(int), grid[:, 1].astype(int)
+    centres = np.concatenate([circle[i1], circle[i2], grid[:, 2:]], 1)
+    chord2 = (2 * math.sin(math.pi / per_dim)) ** 2
+    sigma2 = np.array([chord2] * 4 + [(v[1] - v[0]) ** 2 for v in vel])
+    rbf = rbf_basis(centres, sigma2, constant=True)
+
+    def features(s: Array) -> Array:
+        chex.assert_shape(s, (4,))
+        return rbf.features(jnp.stack([jnp.cos(s[0]), jnp.sin(s[0]), jnp.cos(s[1]),
+                                       jnp.sin(s[1]), s[2], s[3]]))
+
+    return Basis(num_features=rbf.num_features, features=features)
