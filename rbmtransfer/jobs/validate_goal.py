@@ -4,12 +4,14 @@ policy's steps to the goal against the sample budget (`rbmtransfer validate mc3d
 
 A `GoalLearner` names the task, its basis, its LSPI settings, the box its random states are
 drawn from, a hand-written pumping policy (the scale of a good solution) and the
-evaluation's cap. `run_goal` draws, per seed and budget, `n` one-step samples with states
-uniform over the whole box and uniform actions (`uniform_transitions`), runs LSPI, and
-evaluates the greedy policy from the task's own starts up to the cap; a policy that never
-reaches the goal scores the cap. The reported seeds are `jax.random.split(jax.random.key(
-seed), seeds)` with `seed=0`; the learner's settings were chosen on its
-`development_seeds` (each `run_goal(seed=s, seeds=1)`), never on them.
+evaluation's cap. `run_goal` draws, per seed and budget, `n` random samples (by default
+one-step samples with states uniform over the whole box and uniform actions,
+`uniform_transitions`; a learner may name its own sampler, as Acrobot's random-action
+transitions from the task's starts), runs LSPI, and evaluates the greedy policy from the
+task's own starts up to the cap; a policy that never reaches the goal scores the cap. The
+reported seeds are `jax.random.split(jax.random.key(seed), seeds)` with `seed=0`; the
+learner's settings were chosen on its `development_seeds` (each `run_goal(seed=s,
+seeds=1)`), never on them.
 """
 from __future__ import annotations
 
@@ -49,6 +51,9 @@ class GoalLearner(NamedTuple):
         development_seeds: the seeds the settings were chosen on (`run_goal(seed=s,
           seeds=1)` for each).
         budgets: the sample budgets reported.
+        sample: `sample(key, task, params, n, box) -> Transitions`, the learner's random
+          samples (None: `uniform_transitions` over the box).
+        samples: how they are drawn, in words (the reports print it).
     """
     name: str
     title: str
@@ -62,6 +67,8 @@ class GoalLearner(NamedTuple):
     cap: int
     development_seeds: tuple
     budgets: tuple = BUDGETS
+    sample: Callable | None = None
+    samples: str = "uniform over the state box"
 
 
 def uniform_transitions(key, task, params, n: int, low, high) -> Transitions:
@@ -88,17 +95,23 @@ def uniform_transitions(key, task, params, n: int, low, high) -> Transitions:
                        jnp.zeros(n, bool))
 
 
-def _per_budget(n: int, keys, task, params, basis, config, n_starts: int, cap: int, box):
+def _uniform_box(key, task, params, n: int, box) -> Transitions:
+    """The default sampler: `uniform_transitions` over `box = (low, high)`."""
+    return uniform_transitions(key, task, params, n, *box)
+
+
+def _per_budget(n: int, keys, task, params, basis, config, n_starts: int, cap: int, box,
+                sample=None):
     """One budget over every seed: [seeds] arrays (mean steps over the starts, the most
     steps, iterations, converged, goal samples)."""
-    low, high = box
+    sample = _uniform_box if sample is None else sample
     num_actions = int(params.action_values.shape[0])
     policy = greedy_policy(basis, num_actions)
 
     @_runtime.jit
     def one(key):
         k_data, k_eval = jax.random.split(key)
-        tr = uniform_transitions(k_data, task, params, n, low, high)
+        tr = sample(k_data, task, params, n, box)
         res = lspi(tr, basis, num_actions, config)
         ev = evaluate(k_eval, task, params, policy, res.weights, n_starts, cap=cap)
         return (ev.steps.mean(), ev.steps.max(), res.iterations, res.converged,
@@ -125,13 +138,14 @@ def run_goal(learner: GoalLearner, seeds: int = 6, budgets=None, n_starts: int =
     box = learner.state_box(params)
     keys = jax.random.split(jax.random.key(seed), seeds)
     t0 = time.perf_counter()
-    rows = [_per_budget(int(n), keys, task, params, basis, config, n_starts, cap, box)
-            for n in budgets]
+    rows = [_per_budget(int(n), keys, task, params, basis, config, n_starts, cap, box,
+                        learner.sample) for n in budgets]
     steps = np.stack([r[0] for r in rows], 1)                  # [seeds, budgets]
     ref = evaluate(jax.random.key(seed), task, params, learner.pump, None, n_starts, cap=cap)
     mean, ci = _summarise(steps)
     return {
         "task": learner.title,
+        "samples": learner.samples,
         "budgets": list(map(int, budgets)),
         "mean_steps": mean.tolist(),
         "ci95": ci.tolist(),
@@ -151,24 +165,40 @@ def run_goal(learner: GoalLearner, seeds: int = 6, budgets=None, n_starts: int =
     }
 
 
-def goal_job(learner: GoalLearner) -> Callable[[Any], dict]:
+def _print(res: dict) -> None:
+    """The budget curve of one `run_goal` result, as the CLI prints it."""
+    print(f"LSPI on {res['task']}, random samples {res['samples']} "
+          f"({res['repetitions']} seeds, {res['n_starts']} starts, cap {res['cap']}, "
+          f"{res['basis']}, {res['time_s']:.0f} s)")
+    print("  samples  mean steps  95% CI  solved  goal samples  per seed")
+    for i, n in enumerate(res["budgets"]):
+        per = " ".join(f"{v:.0f}" for v in res["steps_per_seed"][i])
+        print(f" {n:8d} {res['mean_steps'][i]:10.0f} {res['ci95'][i]:7.0f} "
+              f"{100 * res['fraction_solved'][i]:6.0f}% "
+              f"{res['mean_goal_samples'][i]:12.0f}  {per}")
+    print(f" hand-written pumping policy: {res['pump_policy_mean_steps']:.0f} steps")
+
+
+def goal_job(learner: GoalLearner, also: tuple = ()) -> Callable[[Any], dict]:
     """The CLI job `rbmtransfer validate <name> [--seeds N] [--out DIR] [--json]` of a
-    learner; it writes `<out>/validate_<name>.json`."""
+    learner; it writes `<out>/validate_<name>.json`.
+
+    `also`: more `GoalLearner`s run on the same seeds after it (another sampler for the same
+    task, say); their results go under `res["also"][their name]`.
+    """
+    def run(seeds: int) -> dict:
+        res = run_goal(learner, seeds)
+        if also:
+            res["also"] = {extra.name: run_goal(extra, seeds) for extra in also}
+        return res
+
     def job(args) -> dict:
-        res, out = _run_stage(args, learner.name, 6, lambda seeds: run_goal(learner, seeds),
+        res, out = _run_stage(args, learner.name, 6, run,
                               learner.title + ", {} seeds per budget (compiles first)")
         _write(res, out, f"validate_{learner.name}")
         if not (args.quiet or args.json):
-            print(f"LSPI on {learner.title}, uniform random samples ({res['repetitions']} "
-                  f"seeds, {res['n_starts']} starts, cap {res['cap']}, {res['basis']}, "
-                  f"{res['time_s']:.0f} s)")
-            print("  samples  mean steps  95% CI  solved  goal samples  per seed")
-            for i, n in enumerate(res["budgets"]):
-                per = " ".join(f"{v:.0f}" for v in res["steps_per_seed"][i])
-                print(f" {n:8d} {res['mean_steps'][i]:10.0f} {res['ci95'][i]:7.0f} "
-                      f"{100 * res['fraction_solved'][i]:6.0f}% "
-                      f"{res['mean_goal_samples'][i]:12.0f}  {per}")
-            print(f" hand-written pumping policy: {res['pump_policy_mean_steps']:.0f} steps")
+            for r in (res, *res.get("also", {}).values()):
+                _print(r)
         return res
     job.__doc__ = f"CLI: `rbmtransfer validate {learner.name}` (`goal_job`)."
     return job
