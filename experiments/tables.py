@@ -1,6 +1,6 @@
 """Prints the result tables (Markdown) of the README and the docs from experiments/results/*.json.
 
-    python experiments/tables.py [validate|validate_goal NAME|mc3d_transfer|mc3d_online|
+    python experiments/tables.py [validate|validate_goal NAME [ALSO]|mc3d_transfer|mc3d_online|
                                   figures|align|identify|matrix|select|robustness|bench|
                                   headline]
 
@@ -232,12 +232,15 @@ def validate():
               f"{s['mountain_car_reached_goal_fraction']:.1%} of evaluation rollouts)")
 
 
-def validate_goal(name="mc3d"):
-    """`rbmtransfer validate mc3d` / `validate mc` (`validate_goal`): LSPI's steps to the goal
-    per sample budget."""
+def validate_goal(name="mc3d", also=None):
+    """`rbmtransfer validate mc3d` / `validate mc` / `validate acrobot` (`validate_goal`):
+    LSPI's steps to the goal per sample budget; `also`: the result of a further learner the
+    job ran on the same seeds (`validate_goal acrobot acrobot_box`)."""
     d = _load(f"validate_{name}.json")
     if d is None:
         return
+    if also is not None:
+        d = d["also"][also]
     n = d["repetitions"]
     print("| samples | mean steps | 95% CI | solved (every start) | per seed |")
     print("| ---: | ---: | ---: | ---: | --- |")
@@ -245,9 +248,14 @@ def validate_goal(name="mc3d"):
                                d["steps_per_seed"]):
         print(f"| {b:,} | {m:.0f} | {c:.0f} | {round(f * n)}/{n} | "
               + " ".join(f"{x:.0f}" for x in per) + " |")
+    drawn = ""
+    if "samples" in d:       # runs since the samplers were named
+        lo, hi = (f"{g:.0f}" for g in (min(d["mean_goal_samples"]), max(d["mean_goal_samples"])))
+        goal = lo if lo == hi else f"{lo}-{hi}"
+        drawn = f"; samples {d['samples']}, {goal} goal samples per set"
     print(f"\nthe hand-written pump policy: {d['pump_policy_mean_steps']:.0f} steps; cap "
           f"{d['cap']}; basis {d['basis']}, gamma {d['gamma']}, ridge {d['ridge']}; "
-          f"development seeds {d['development_seeds']}")
+          f"development seeds {d['development_seeds']}{drawn}")
 
 
 def mc3d_transfer(name="mc3d_transfer.json"):
@@ -567,6 +575,8 @@ def main(section="all", *args):
         validate()
         validate_goal("mc3d")
         validate_goal("mc")
+        validate_goal("acrobot")
+        validate_goal("acrobot", "acrobot_box")
     if section in ("all", "figures"):
         figures("ip_cp")
         figures("mc_cp")
