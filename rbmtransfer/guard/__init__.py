@@ -4,10 +4,11 @@ A mapping can be right and its samples still useless: source policy samples that
 the target's failure region hold no terminal row, and LSPI learns nothing about failure from
 them. `guarded_mapping` wraps any `rbmtransfer.mapping.Mapping`; its `decide` compares the
 transferred set with real target data and model episodes in a target model fitted on the
-random target triplets, and keeps the one whose greedy policy does best there, among those
-that can teach (`choose`); a transfer the mapping itself refused (`Mapping.verdict`) is not
-among them. `describe_guard` says why, in words. `rank_sources` ranks several candidate
-sources for one target by what the search and the guard say of each; `map_set_mapping`
+random target triplets, and keeps the one whose greedy policy does best there; among
+returns the model cannot tell apart, one that can teach (`choose`). A transfer the mapping
+itself refused (`Mapping.verdict`) is not among them. `describe_guard` says why, in words.
+`rank_sources` ranks several candidate sources for one target by what the search and the
+guard say of each; `map_set_mapping`
 transfers through one map or a union of maps, chosen by what their sets can teach. It sits
 above `align` (the mappings) and `rl` (the learner it solves), beside
 `rbmtransfer.transfer`, which applies it.
