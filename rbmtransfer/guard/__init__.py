@@ -8,10 +8,9 @@ random target triplets, and keeps the one whose greedy policy does best there; a
 returns the model cannot tell apart, one that can teach (`choose`). A transfer the mapping
 itself refused (`Mapping.verdict`) is not among them. `describe_guard` says why, in words.
 `rank_sources` ranks several candidate sources for one target by what the search and the
-guard say of each; `map_set_mapping`
-transfers through one map or a union of maps, chosen by what their sets can teach. It sits
-above `align` (the mappings) and `rl` (the learner it solves), beside
-`rbmtransfer.transfer`, which applies it.
+guard say of each; `map_set_mapping` transfers through one map or a union of maps, chosen
+by what their sets can teach. It sits above `align` (the mappings) and `rl` (the learner it
+solves), beside `rbmtransfer.transfer`, which applies it.
 """
 from rbmtransfer.guard.choice import SPREAD_RTOL, choose, coverage, paired_noise
 from rbmtransfer.guard.describe import describe_guard
