@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rbmtransfer._checks import check_array, check_positive
+from rbmtransfer.tasks import acrobot
 
 Array = jax.Array
 
@@ -219,14 +220,19 @@ def cartpole_basis() -> Basis:
     return rbf_basis(grid_centres(CARTPOLE_CENTRES), np.array(CARTPOLE_SIGMA2), constant=True)
 
 
+def _check_grid(per_dim: int) -> None:
+    """Raises unless `per_dim` is an integer of at least 2 (a grid with a spacing)."""
+    check_positive("per_dim", per_dim, integer=True)
+    if per_dim < 2:
+        raise ValueError(f"per_dim must be at least 2 (a grid with a spacing), got {per_dim}")
+
+
 def _mountain_car_grid(per_dim: int, axes: int) -> Basis:
     """A constant and a `per_dim`^(2 axes) Gaussian RBF grid over `axes` positions, then as
     many velocities, evenly spaced over the whole state box (positions [-1.2, 0.6],
     velocities [-0.07, 0.07], the walls included); per-dimension variances the squared
     centre spacing (neighbours overlap at exp(-1/2) of their peak)."""
-    check_positive("per_dim", per_dim, integer=True)
-    if per_dim < 2:
-        raise ValueError(f"per_dim must be at least 2 (a grid with a spacing), got {per_dim}")
+    _check_grid(per_dim)
     pos = np.linspace(-1.2, 0.6, per_dim)
     vel = np.linspace(-0.07, 0.07, per_dim)
     sigma2 = np.array([(pos[1] - pos[0]) ** 2] * axes + [(vel[1] - vel[0]) ** 2] * axes)
@@ -260,10 +266,6 @@ def mountain_car_3d_basis(per_dim: int = 5) -> Basis:
     return _mountain_car_grid(per_dim, 2)
 
 
-# gymnax's Acrobot-v1 velocity limits (EnvParams.max_vel_1, max_vel_2).
-ACROBOT_MAX_VEL = (4 * math.pi, 9 * math.pi)
-
-
 def acrobot_basis(per_dim: int = 5, velocity_fraction: float = 0.4) -> Basis:
     """The Acrobot basis of `rbmtransfer validate acrobot`: a constant and a `per_dim`^4
     Gaussian RBF grid over the angles on their circles and the two velocities.
@@ -282,15 +284,13 @@ def acrobot_basis(per_dim: int = 5, velocity_fraction: float = 0.4) -> Basis:
     >>> acrobot_basis().num_features
     626
     """
-    check_positive("per_dim", per_dim, integer=True)
-    if per_dim < 2:
-        raise ValueError(f"per_dim must be at least 2 (a grid with a spacing), got {per_dim}")
+    _check_grid(per_dim)
     if not 0 < velocity_fraction <= 1:
         raise ValueError(f"velocity_fraction must be in (0, 1], got {velocity_fraction}")
     angle = -math.pi + 2 * math.pi * np.arange(per_dim) / per_dim
     circle = np.stack([np.cos(angle), np.sin(angle)], 1)           # [per_dim, 2]
     vel = [np.linspace(-velocity_fraction * m, velocity_fraction * m, per_dim)
-           for m in ACROBOT_MAX_VEL]
+           for m in (acrobot.MAX_VEL_1, acrobot.MAX_VEL_2)]
     grid = grid_centres([np.arange(per_dim)] * 2 + vel)            # [per_dim^4, 4]
     i1, i2 = grid[:, 0].astype(int), grid[:, 1].astype(int)
     centres = np.concatenate([circle[i1], circle[i2], grid[:, 2:]], 1)
