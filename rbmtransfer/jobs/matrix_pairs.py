@@ -10,15 +10,17 @@ from rbmtransfer import tasks
 from rbmtransfer.align.search.search import search_mapping
 from rbmtransfer.align.search.settings import SearchConfig
 from rbmtransfer.baselines.hand_coded import hand_coded_mapping
-from rbmtransfer.jobs import validate_mc, validate_mc3d
+from rbmtransfer.jobs import validate_acrobot, validate_mc, validate_mc3d
 from rbmtransfer.jobs.validate import LP_CONFIG
 from rbmtransfer.rl.basis import (
+    acrobot_basis,
     cartpole_basis,
     lp_pendulum_basis,
     mountain_car_3d_basis,
     mountain_car_basis,
 )
 from rbmtransfer.rl.lspi import LSPIConfig
+from rbmtransfer.tasks import acrobot
 
 __all__ = ["DEVELOPMENT", "PAIRS", "ROWS", "SKIPPED", "SMALL", "SOURCES", "TARGETS",
            "MatrixPreset", "PairSetup", "SourceSpec", "TargetSpec", "check_pairs", "learner",
@@ -31,7 +33,7 @@ class SourceSpec(NamedTuple):
     """A source task and how its near-optimal policy is learnt.
 
     Attributes:
-        task: `tasks.make` name; preset "paper".
+        task: its name in reports; the `tasks.make` name (preset "paper") unless `make`.
         policy: "sarsa" (`rl.sarsa.source_policy`, validated by `rbmtransfer validate sarsa`),
           "lspi_random" (LSPI on `lspi_episodes` random episodes, the setting validated by
           `rbmtransfer validate lspi`: about 2850 balancing steps at 1000 episodes) or
@@ -44,6 +46,9 @@ class SourceSpec(NamedTuple):
           steps, so its samples come from 8 environments, long enough to leave the start
           and reach the goal (as `experiments/mc3d_transfer.py` draws Mountain Car 2D's);
           100 environments of a few dozen steps each never leave the valley.
+        make: `make() -> (task, params)` for a task `tasks.make` does not build (None:
+          `tasks.make(task)`).
+        needs: an optional package the source needs (None: none).
     """
     task: str
     policy: str
@@ -51,6 +56,8 @@ class SourceSpec(NamedTuple):
     lspi_episodes: int = 1000
     pump: Callable | None = None
     num_envs: int | None = None
+    make: Callable[[], tuple] | None = None
+    needs: str | None = None
 
 
 class TargetSpec(NamedTuple):
@@ -62,8 +69,10 @@ class TargetSpec(NamedTuple):
         learner: "cartpole" (Cart-Pole's RBF basis, ridge 1e-3, Cholesky, as in `run ip-cp`),
           "lp" (`validate.LP_CONFIG`: the L&P basis, ridge 1e-8, QR; the default ridge
           leaves 1500 random samples near 50 steps), "mc3d" (`validate_mc3d.MC3D_CONFIG`
-          on `mountain_car_3d_basis()`, validated by `rbmtransfer validate mc3d`) or "mc"
-          (`validate_mc.MC_CONFIG` on `mountain_car_basis()`, `rbmtransfer validate mc`).
+          on `mountain_car_3d_basis()`, validated by `rbmtransfer validate mc3d`), "mc"
+          (`validate_mc.MC_CONFIG` on `mountain_car_basis()`, `rbmtransfer validate mc`) or
+          "acrobot" (`validate_acrobot.ACROBOT_CONFIG` on `acrobot_basis()`, `rbmtransfer
+          validate acrobot`).
         n_samples: samples per row (transferred or random).
         n_random: random target triplets the search and the guard learn from.
         num_envs: environments the random target samples are drawn from (L&P: 16, since
@@ -79,7 +88,8 @@ class TargetSpec(NamedTuple):
           horizon, since no policy reaches its goal within the default 200 steps and every
           candidate's model return would tie (seen on `experiments/mc3d_transfer.py`'s
           development seeds). Mountain Car: 1000, the cap it was validated at, since its
-          validated policies reach the goal in 110-520 steps.
+          validated policies reach the goal in 110-520 steps. Acrobot: 500, its own
+          horizon (its validated policies reach the goal in 80-100 steps).
     """
     label: str
     make: Callable[[], tuple]
@@ -111,6 +121,10 @@ SOURCES = {
     # steps to the goal, `rbmtransfer validate mc3d`).
     "mc3d": SourceSpec("mountain_car_3d", "pump", 4000, pump=validate_mc3d.pump_policy,
                        num_envs=8),
+    # gymnax's Acrobot; its source policy pumps the first joint (88 steps to the goal,
+    # `rbmtransfer validate acrobot`). Drawn as the other goal sources are (8 environments).
+    "acrobot": SourceSpec("acrobot", "pump", 4000, pump=validate_acrobot.pump_policy,
+                          num_envs=8, make=acrobot.gymnax_acrobot, needs="gymnax"),
 }
 TARGETS = {
     "cp": TargetSpec("cp", lambda: tasks.make("cartpole"), "cartpole", 5000, 2000, 256),
@@ -128,6 +142,12 @@ TARGETS = {
     # the sizes are Mountain Car 3D's (not chosen on this target).
     "mcgym": TargetSpec("mcgym", lambda: tasks.make("mountain_car", "gymnasium"), "mc", 2000,
                         3000, 8, lower_is_better=True, guard_horizon=1000),
+    # gymnax's Acrobot with validate acrobot's learner and samples (random actions from its
+    # starts in 256 environments); the sizes are Mountain Car 3D's (not chosen on this
+    # target). Random samples alone solve it (about 90 steps at 2000).
+    "acrobot": TargetSpec("acrobot", acrobot.gymnax_acrobot, "acrobot", 2000, 3000,
+                          validate_acrobot.NUM_ENVS, "gymnax", lower_is_better=True,
+                          guard_horizon=500),
 }
 # pair -> (source, target, hand-coded action sign or None). The hand-coded map copies the
 # angle and angular velocity and sets the cart at rest; its sign maps an action to the one
@@ -156,11 +176,22 @@ PAIRS = {
     "mc3d-gxcp": ("mc3d", "gxcp", None),
     "ip-mc3d": ("ip", "mc3d", None),
     "lp-mc3d": ("lp", "mc3d", None),
+    "acrobot-cp": ("acrobot", "cp", None),
+    "acrobot-cpgym": ("acrobot", "cpgym", None),
+    "acrobot-gxcp": ("acrobot", "gxcp", None),
+    "acrobot-lp": ("acrobot", "lp", None),
+    "acrobot-mc3d": ("acrobot", "mc3d", None),
+    "acrobot-mcgym": ("acrobot", "mcgym", None),
+    "ip-acrobot": ("ip", "acrobot", None),
+    "mc-acrobot": ("mc", "acrobot", None),
+    "lp-acrobot": ("lp", "acrobot", None),
+    "mc3d-acrobot": ("mc3d", "acrobot", None),
 }
 # The cells of SOURCES x TARGETS that are not pairs, and why.
 SKIPPED = {
     "lp-lp": "the source is the target task: nothing to transfer",
     "mc3d-mc3d": "the source is the target task: nothing to transfer",
+    "acrobot-acrobot": "the source is the target task: nothing to transfer",
 }
 # The pairs and seeds the guard's rules and settings were chosen on
 # (`experiments/dev_guard.py`; mc3d-mcgym's: the goal sources' 8 environments and the
@@ -203,9 +234,13 @@ SMALL = MatrixPreset(n_eval_starts=2, cap=100, lspi_max_iterations=4, scale=0.08
 
 
 def missing_package(pair: str) -> str | None:
-    """The package a pair needs and this environment lacks (None: it can run)."""
-    needs = TARGETS[PAIRS[pair][1]].needs
-    return needs if needs and importlib.util.find_spec(needs) is None else None
+    """The package a pair needs (its source's or its target's) and this environment lacks
+    (None: it can run)."""
+    s_name, t_name, _ = PAIRS[pair]
+    for needs in (SOURCES[s_name].needs, TARGETS[t_name].needs):
+        if needs and importlib.util.find_spec(needs) is None:
+            return needs
+    return None
 
 
 def check_pairs(pairs) -> tuple[str, ...]:
@@ -246,6 +281,9 @@ def learner(kind: str, p: MatrixPreset) -> tuple[Any, LSPIConfig]:
     if kind == "lp":
         cap = min(LP_CONFIG.max_iterations, p.lspi_max_iterations)
         return lp_pendulum_basis(), LP_CONFIG._replace(max_iterations=cap)
+    if kind == "acrobot":
+        cap = min(validate_acrobot.ACROBOT_CONFIG.max_iterations, p.lspi_max_iterations)
+        return acrobot_basis(), validate_acrobot.ACROBOT_CONFIG._replace(max_iterations=cap)
     if kind in ("mc3d", "mc"):
         basis, config = ((mountain_car_3d_basis(), validate_mc3d.MC3D_CONFIG) if kind == "mc3d"
                          else (mountain_car_basis(), validate_mc.MC_CONFIG))
@@ -259,7 +297,8 @@ def make_pair_setup(pair: str, p: MatrixPreset = MatrixPreset()) -> PairSetup:
     """Builds a pair's tasks, learner and mappings (host side)."""
     s_name, t_name, sign = PAIRS[pair]
     sspec, tspec = SOURCES[s_name], TARGETS[t_name]
-    task_pair = tasks.TaskPair(*tasks.make(sspec.task), *tspec.make())
+    source = tasks.make(sspec.task) if sspec.make is None else sspec.make()
+    task_pair = tasks.TaskPair(*source, *tspec.make())
     basis, config = learner(tspec.learner, p)
     # A source wider than the target: the beam drops its extra variables ("auto" leaves
     # that to the user, who here is the matrix).

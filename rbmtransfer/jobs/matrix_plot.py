@@ -20,7 +20,9 @@ _CODES = {"ip": "paper pendulum (SARSA policy)", "mc": "Mountain Car (SARSA poli
           "cpgym": "gymnasium's Cart-Pole preset", "gxcp": "gymnax Cart-Pole",
           "mc3d": "Mountain Car 3D (as a source, its pump policy; as a target, steps to the "
                   "goal: fewer is better)",
-          "mcgym": "gymnasium's three-action Mountain Car (steps to the goal: fewer is better)"}
+          "mcgym": "gymnasium's three-action Mountain Car (steps to the goal: fewer is better)",
+          "acrobot": "gymnax Acrobot (as a source, its pump policy; as a target, steps to the "
+                     "goal: fewer is better)"}
 
 
 def _cells(res: dict, pairs: list, cols: list) -> tuple[np.ndarray, list]:

@@ -47,17 +47,20 @@ def test_every_cell_of_sources_by_targets_is_a_pair_or_skipped_with_a_reason():
     assert cells == set(matrix.PAIRS) | set(matrix.SKIPPED)
     assert not set(matrix.PAIRS) & set(matrix.SKIPPED)
     assert all(len(why) > 10 for why in matrix.SKIPPED.values())
-    assert len(matrix.SOURCES) >= 4 and len(matrix.TARGETS) >= 6
+    assert len(matrix.SOURCES) >= 5 and len(matrix.TARGETS) >= 7
     # A source wider than its target is searched by the beam, which drops variables.
     setup = matrix.make_pair_setup("mc3d-mcgym", matrix.SMALL)
     assert setup.pair.source.state_dim == 4 and setup.pair.target.state_dim == 2
 
 
-@pytest.mark.parametrize("source", ["mc", "mc3d"])
+@pytest.mark.parametrize("source", ["mc", "mc3d", "acrobot"])
 def test_a_goal_sources_greedy_samples_run_long_enough_to_reach_the_goal(key, source):
     # 2000 samples from 8 environments (250 steps each) reach the goal; from the default
-    # 100 environments (20 steps each) no episode leaves the valley.
-    setup = matrix.make_pair_setup(f"{source}-mc3d" if source == "mc" else "mc3d-mcgym")
+    # 100 environments (20 steps each) no episode leaves the valley (or the bottom).
+    if source == "acrobot":
+        pytest.importorskip("gymnax")
+    setup = matrix.make_pair_setup({"mc": "mc-mc3d", "mc3d": "mc3d-mcgym",
+                                    "acrobot": "acrobot-cp"}[source])
     assert setup.source_spec.num_envs == 8
     k_src, k_pol, k_greedy = jax.random.split(key, 3)
     if source == "mc":  # SARSA's policy: a short training run is enough to pump
@@ -72,13 +75,15 @@ def test_a_goal_sources_greedy_samples_run_long_enough_to_reach_the_goal(key, so
 
 @pytest.mark.parametrize("pair", list(matrix.PAIRS))
 def test_every_pair_builds_with_its_rows(pair):
-    if pair.endswith("gxcp"):
-        pytest.importorskip("gymnax")
+    if matrix.missing_package(pair):
+        pytest.skip(f"needs {matrix.missing_package(pair)}")
     setup = matrix.make_pair_setup(pair, matrix.SMALL)
     has_hand = matrix.PAIRS[pair][2] is not None
     assert setup.rows == tuple(r for r in matrix.ROWS if has_hand or r != "hand_coded")
     if matrix.TARGETS[matrix.PAIRS[pair][1]].learner == "lp":
         assert setup.lspi_config.ridge == 1e-8 and setup.lspi_config.solver == "qr"
+    if matrix.TARGETS[matrix.PAIRS[pair][1]].learner == "acrobot":
+        assert setup.lspi_config.ridge == 3e-3 and setup.basis.num_features == 1 + 5 ** 4
 
 
 def test_the_smoke_run_writes_per_seed_rows_the_guard_and_the_heat_map(smoke):
