@@ -202,6 +202,19 @@ def _load_or_export(jitted, key: str, args: tuple, options: dict) -> Callable | 
     return jax.jit(exported.call, compiler_options=options or None)
 
 
+def compiled(jitted, name: str | None, *args):
+    """`jitted.lower(*args).compile()` (a `_runtime.jit` program compiled ahead of time, so
+    that a timed call excludes the compile), from the saved program of `name` where the
+    cache is on and `name` is given: a later process then skips the trace, as `call` does."""
+    if name is None or not _folder:
+        return jitted.lower(*args).compile()
+    key = program_key(name, args)
+    if key not in _loaded:
+        _loaded[key] = _load_or_export(jitted, key, args, _runtime.compiler_options())
+    program = _loaded[key]
+    return (jitted if program is None else program).lower(*args).compile()
+
+
 def call(jitted, name: str | None, *args):
     """`jitted(*args)` (a `_runtime.jit` program), through the saved program of `name` where
     the cache is on and `name` is given (module docstring)."""

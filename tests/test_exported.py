@@ -59,6 +59,20 @@ def test_a_saved_program_is_loaded_without_tracing_and_gives_the_same_numbers(
     same_math(again, plain, terms=2)
 
 
+def test_a_program_compiled_ahead_is_saved_and_loaded_as_a_called_one(cache, monkeypatch):
+    from rbmtransfer import _runtime
+
+    jitted = _runtime.jit(jax.vmap(lambda k, x: per_seed(jax.random.wrap_key_data(k), x)))
+    keys = jax.random.key_data(jax.random.split(jax.random.key(0), 3))
+    first = _exported.compiled(jitted, "ahead", keys, XS)(keys, XS)
+    assert len(list(cache.glob("*.jaxexport"))) == 1
+    _new_process(monkeypatch)
+    monkeypatch.setattr(jax.export, "export", lambda *a, **k: pytest.fail("exported again"))
+    same_program(_exported.compiled(jitted, "ahead", keys, XS)(keys, XS), first)
+    # Without a name: the plain ahead-of-time compile of the same math.
+    same_math(_exported.compiled(jitted, None, keys, XS)(keys, XS), first, terms=2)
+
+
 def test_the_key_changes_with_the_name_shapes_threefry_lowering_and_package_source(monkeypatch):
     args = (np.zeros(3, np.uint32), XS)
     key = _exported.program_key("t", args)

@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rbmtransfer import _runtime, sweep
+from rbmtransfer import _exported, _runtime, sweep
 from rbmtransfer.jobs import aligned
 from rbmtransfer.jobs.offline import (
     Mappings,
@@ -47,13 +47,16 @@ def _pad(x, n: int):
     return x if len(x) == n else np.concatenate([x, np.repeat(x[-1:], n - len(x), axis=0)])
 
 
-def _online_compiled(setup: Setup, keys, batch, mask):
+def _online_compiled(setup: Setup, key_data, batch, mask):
     # Compiled ahead of time (so the timed calls exclude compilation), once per preset and
-    # number of seeds.
-    cache_key = (setup.preset, keys.shape[0])
+    # number of seeds, through the export cache under the preset's name (as `run_stage`):
+    # the keys go in as their data, which `jax.export` serialises.
+    cache_key = (setup.preset, key_data.shape[0])
     if cache_key not in _ONLINE_COMPILED:
-        online = _runtime.jit(jax.vmap(lambda k, b, m: online_seed(k, setup, b, m)))
-        _ONLINE_COMPILED[cache_key] = online.lower(keys, batch, mask).compile()
+        online = _runtime.jit(jax.vmap(
+            lambda k, b, m: online_seed(jax.random.wrap_key_data(k), setup, b, m)))
+        _ONLINE_COMPILED[cache_key] = _exported.compiled(
+            online, f"figures.online:{setup.preset!r}", key_data, batch, mask)
     return _ONLINE_COMPILED[cache_key]
 
 
@@ -110,8 +113,8 @@ def _online_chunk(setup: Setup, block: np.ndarray, chunk: int, batch, wall: dict
     ahead and timed apart (`wall`), so their wall time per round is a measurement."""
     k = len(block)
     t = time.perf_counter()
-    keys = jax.vmap(lambda s: jax.random.fold_in(jax.random.key(s), 1))(
-        jnp.asarray(_pad(block, chunk), jnp.uint32))
+    keys = jax.random.key_data(jax.vmap(lambda s: jax.random.fold_in(jax.random.key(s), 1))(
+        jnp.asarray(_pad(block, chunk), jnp.uint32)))
     batch = jax.tree.map(lambda x: jnp.asarray(_pad(x, chunk)), batch)
     full = jnp.ones((chunk, setup.preset.online_init), bool)
     compiled = _online_compiled(setup, keys, batch, full)
