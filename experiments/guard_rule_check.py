@@ -8,7 +8,12 @@ model returns, `teaches`, `holds_actions` (all held where a file predates it) an
 `model_return_noise` by the rule `choose` applies: the admissible candidates
 (`choice.admissible`), those tied with the best (`choice.tied`, with the stored noise),
 then the first that teaches, else the first. A transfer the mapping refused (rule 2) leaves
-the source-informed candidates out. The stored noise is the noise of each difference from
+the source-informed candidates out. `teaches` is recomputed for the constant-reward clause
+(`choice.coverage`: a constant reward other than 0 teaches): a set stored without a terminal
+row or a reward spread that holds every action holds one constant reward, which on the goal
+targets (`TargetSpec.lower_is_better`: -1 a step) is negative, so it teaches; elsewhere that
+constant is 0 (L&P) and the stored value stands. Files of pairs the matrix no longer has keep
+their stored `teaches`. The stored noise is the noise of each difference from
 the best admissible return; where the best differs the check is approximate, so it reports
 the seeds that disagree rather than asserting.
 """
@@ -22,17 +27,23 @@ import numpy as np
 
 from rbmtransfer.guard.choice import admissible, tied
 from rbmtransfer.guard.settings import CANDIDATES, SOURCE_INFORMED
+from rbmtransfer.jobs.matrix_pairs import PAIRS, TARGETS
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
 
 
-def recomputed(seed: dict) -> int:
-    """The choice the rule makes from one seed's stored guard fields."""
+def recomputed(seed: dict, goal: bool = False) -> int:
+    """The choice the rule makes from one seed's stored guard fields (`goal`: the target
+    pays -1 a step)."""
     g = lambda k: np.asarray(seed[".guard." + k], dtype=float)
     ret = g("model_returns")
     teaches = g("teaches").astype(bool)
     holds = (g("holds_actions").astype(bool) if ".guard.holds_actions" in seed
              else np.ones(len(CANDIDATES), bool))
+    if goal:
+        constant = (np.nan_to_num(g("terminal_fraction")) == 0) & (
+            np.nan_to_num(g("reward_std")) <= 1e-6)
+        teaches = teaches | (holds & constant)
     if int(seed[".guard.rule"]) == 2:
         ret = np.where([c in SOURCE_INFORMED for c in CANDIDATES], np.nan, ret)
     used = ~np.isnan(ret)
@@ -46,12 +57,15 @@ def main(folders) -> int:
     total = differ = 0
     for folder in folders:
         for f in sorted(glob.glob(str(pathlib.Path(folder) / "matrix_*.json"))):
+            pair = pathlib.Path(f).stem[len("matrix_"):]
+            goal = pair in PAIRS and TARGETS[PAIRS[pair][1]].lower_is_better
             for s, seed in json.loads(pathlib.Path(f).read_text())["per_seed"].items():
                 total += 1
-                if recomputed(seed) != int(seed[".guard.choice"]):
+                choice = recomputed(seed, goal)
+                if choice != int(seed[".guard.choice"]):
                     differ += 1
                     print(f"{f} seed {s}: stored {CANDIDATES[int(seed['.guard.choice'])]}, "
-                          f"the rule gives {CANDIDATES[recomputed(seed)]}")
+                          f"the rule gives {CANDIDATES[choice]}")
     print(f"{total} stored decisions, {differ} differ from the rule")
     return differ
 

@@ -454,11 +454,12 @@ def matrix(folder="matrix", what="Transfer matrix"):
         return
     cols = ("guarded", "unguarded", "search_plus_target", "hand_coded")
     seeds = d.get("seeds") or list(range(d["n_seeds"]))
+    goal = sorted({r["target"] for r in d["pairs"].values() if r.get("lower_is_better")})
     print(f"\n#### {what} ({d['n_seeds']} seeds, {seeds[0]}-{seeds[-1]}): mean control steps, "
           "and the paired difference against random target samples (mean ± 95% CI; in bold "
           "where significantly worse than random); on the L&P target also the seeds at the "
-          "cap; on the Mountain Cars (mc3d, mcgym) the steps are steps to the goal, fewer is "
-          "better\n")
+          "cap" + (f"; on the goal targets ({', '.join(goal)}) the steps are steps to the "
+                   "goal, fewer is better" if goal else "") + "\n")
     print("pair | random | " + " | ".join(cols) + " | search informative | guard kept (seeds)")
     print("---|" * (len(cols) + 4))
     for pair, r in d["pairs"].items():

@@ -20,24 +20,30 @@ def coverage(tr, num_actions: int | None = None) -> tuple[Array, Array, Array, A
 
     A set that holds each of the target's `num_actions` actions (an `a_tm1` row of every index;
     None: not checked, taken as held) teaches when it holds a terminal row, a reward spread,
-    or a constant positive reward (which LSPI imitates; `choose`). A set that lacks one
-    teaches only when every reward in it is positive: LSPI's ridge leaves the missing action
-    at Q ~ 0, above the held actions' Q wherever rewards are negative, so the greedy policy
-    would take it (Mountain Car 3D's -1 a step, goal rows or not).
+    or a constant reward other than 0: a positive one LSPI imitates, and a negative one
+    (-1 a step) leads LSPI's greedy policy out of the states the set visited, since the ridge
+    leaves the states it never saw at Q ~ 0, above the visited ones' r / (1 - gamma) (how
+    random samples with no goal row solve gymnasium's Mountain Car and Acrobot: `rbmtransfer
+    validate mc`, `validate acrobot`). A constant 0 (L&P's reward away from a failure)
+    leaves LSPI's weights at 0 and teaches nothing. A set that lacks an action teaches only
+    when every reward in it is positive: LSPI's ridge leaves the missing action at Q ~ 0,
+    above the held actions' Q wherever rewards are negative, so the greedy policy would take
+    it (Mountain Car 3D's -1 a step, goal rows or not).
 
     >>> from rbmtransfer.tasks import Transitions
-    >>> tr = lambda a, r: Transitions(jnp.zeros((3, 1)), jnp.array(a), jnp.array(r),
-    ...                               jnp.zeros((3, 1)), jnp.array([False, False, True]),
-    ...                               jnp.zeros(3, bool))
-    >>> [[bool(x) for x in coverage(tr(a, r), 3)[2:]] for a, r in [
-    ...     ([0, 1, 2], [-1.0, -1.0, -1.0]), ([0, 1, 1], [-1.0, -1.0, -1.0]),
-    ...     ([0, 1, 1], [1.0, 1.0, 1.0])]]
-    [[True, True], [False, False], [True, False]]
+    >>> tr = lambda a, r, end=True: Transitions(
+    ...     jnp.zeros((3, 1)), jnp.array(a), jnp.array(r), jnp.zeros((3, 1)),
+    ...     jnp.array([False, False, end]), jnp.zeros(3, bool))
+    >>> [[bool(x) for x in coverage(tr(a, r, end), 3)[2:]] for a, r, end in [
+    ...     ([0, 1, 2], [-1.0, -1.0, -1.0], True), ([0, 1, 1], [-1.0, -1.0, -1.0], True),
+    ...     ([0, 1, 1], [1.0, 1.0, 1.0], True), ([0, 1, 2], [-1.0, -1.0, -1.0], False),
+    ...     ([0, 1, 2], [0.0, 0.0, 0.0], False)]]
+    [[True, True], [False, False], [True, False], [True, True], [False, True]]
     """
     term = jnp.mean(tr.terminated_t.astype(jnp.float32))
     mean, std = jnp.mean(tr.r_t), jnp.std(tr.r_t)
     spread = std > SPREAD_RTOL * (1.0 + jnp.abs(mean))
-    teaches = (term > 0) | spread | (mean > SPREAD_RTOL)
+    teaches = (term > 0) | spread | (jnp.abs(mean) > SPREAD_RTOL)
     if num_actions is None:
         return term, std, teaches, jnp.array(True)
     held = jnp.zeros((num_actions,), bool).at[tr.a_tm1].set(True, mode="drop")
@@ -97,8 +103,8 @@ def choose(returns: Array, min_gain: float, teaches: Array | None = None,
         min_gain: a later candidate replaces an earlier one only if it beats it by more than
           `min_gain * max|returns|`.
         teaches: [c] bool, the set can teach (`coverage`: a terminal row, a reward spread or
-          a constant positive reward, and every target action held unless every reward is
-          positive; None: all do).
+          a constant reward other than 0, and every target action held unless every reward
+          is positive; None: all do).
         per_start: [c, k] the returns behind `returns`, one per model start (None: no noise
           test). A candidate whose difference from the best lies within its paired 95%
           interval over the starts ties with it, however narrow `min_gain` is.
@@ -110,11 +116,9 @@ def choose(returns: Array, min_gain: float, teaches: Array | None = None,
     are the admissible ones whose return is within the tolerance of the best admissible return
     (within `min_gain`, or within the noise of the difference); among them the first (ties go
     to the earlier, more source-informed candidate) that teaches, if any does, else the first.
-    So what a set can teach decides only among returns the model cannot tell apart: a set
-    with no terminal row and no reward spread can still teach through LSPI's optimism
-    (unvisited states keep Q ~ 0, above the -1 a step of the visited ones, which leads a
-    Mountain Car's policy out of its valley), and the model returns see that. `rule` is 1
-    where the teaching or the action rule changed the choice of the returns alone, else 0.
+    So what a set can teach decides only among returns the model cannot tell apart. `rule`
+    is 1 where the teaching or the action rule changed the choice of the returns alone,
+    else 0.
 
     Worked by hand: returns 26, 190, 200 keep the second (within 20 of 200); 195, -, 200 keep
     the first; a tie -1, -1, -1 where the first set teaches nothing keeps the second (rule 1);

@@ -44,8 +44,8 @@ def _cannot_teach(d: GuardDecision, i: int) -> str:
         return (f"the {CANDIDATES[i]} set lacks one of the target's actions and not every "
                 f"reward in it is positive (LSPI's ridge leaves a missing action at Q ~ 0, above "
                 f"the actions it holds, so the greedy policy takes it)")
-    return (f"the {CANDIDATES[i]} set never shows the learner a failure and has no reward "
-            f"spread or positive reward to imitate")
+    return (f"the {CANDIDATES[i]} set never shows the learner a failure and its reward is "
+            f"a constant 0 (no spread, nothing to imitate or to leave)")
 
 
 def _verdict(d: GuardDecision, used: list[int], no_failure: bool) -> str:
@@ -79,8 +79,8 @@ def _verdict(d: GuardDecision, used: list[int], no_failure: bool) -> str:
         verdict += (f"; it shows no failure, but its rewards spread (std "
                     f"{float(d.reward_std[0]):.3g}), so LSPI can still rank its states")
     elif no_failure and bool(d.teaches[0]):
-        verdict += ("; it shows no failure, but its constant positive reward makes LSPI "
-                    "imitate its actions")
+        verdict += ("; it shows no failure, but its reward is a constant other than 0, which "
+                    "LSPI's greedy policy imitates (positive) or leads out of (negative)")
     elif no_failure:
         verdict += "; it shows no failure and no reward spread, but neither does any candidate"
     return verdict

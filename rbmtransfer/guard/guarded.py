@@ -174,23 +174,26 @@ def guarded_mapping(mapping, target, target_params, learner: GuardLearner,
     from `n_starts` real target states (rows of the target data), with the target's own
     reward and termination.
 
-    The choice (`choose`) decides by what a set can teach first, then by the model returns. A
-    labelled set *teaches* (`coverage`) when it holds a terminal row, a reward spread
-    (`reward_std > 1e-6 * (1 + |mean reward|)`), or a constant positive reward, and a row of
-    each of the target's `num_actions` actions unless every reward in it is positive. LSPI's
-    algebra says why: with a constant reward r and no terminal row every action the set holds
-    gets Q = r / (1 - gamma) and the ridge pulls the actions it lacks to 0, so r > 0 makes the
-    greedy policy imitate the set's actions (gymnasium's and gymnax's Cart-Pole pay +1 a
-    step), while r = 0 (L&P's reward away from a failure) leaves the weights exactly 0 and r <
-    0 makes the policy shun the set's actions. The same pull makes a set that lacks an action
-    useless wherever its held actions' Q is below 0: on Mountain Car 3D (-1 a step) the greedy
-    policy takes the missing action from the first step, goal rows or not. The eligible
-    candidates are the compared ones that teach, if any does; else those that hold every
-    action, if any does; else all compared; among them the first in `CANDIDATES` order whose
-    mean return is within `min_gain` (relative) of the best eligible return, or within the
+    The choice (`choose`) decides by the model returns, and by what a set can teach only
+    among returns the model cannot tell apart. A labelled set *teaches* (`coverage`) when it
+    holds a terminal row, a reward spread (`reward_std > 1e-6 * (1 + |mean reward|)`), or a
+    constant reward other than 0, and a row of each of the target's `num_actions` actions
+    unless every reward in it is positive. LSPI's algebra says why: with a constant reward r
+    and no terminal row every action the set holds gets Q = r / (1 - gamma) and the ridge
+    pulls what the set never saw (actions it lacks, states it never visited) to Q ~ 0. So
+    r > 0 makes the greedy policy imitate the set's actions (gymnasium's and gymnax's
+    Cart-Pole pay +1 a step); r < 0 leads it out of the states the set visited, which is how
+    random samples with no goal row solve gymnasium's Mountain Car and Acrobot (-1 a step);
+    and r = 0 (L&P's reward away from a failure) leaves the weights exactly 0. The same pull
+    makes a set that lacks an action useless wherever its held actions' Q is below 0: on
+    Mountain Car 3D (-1 a step) the greedy policy takes the missing action from the first
+    step, goal rows or not. Admissible are the compared candidates that hold every action or
+    teach without one, if any does, else all compared; tied are the admissible ones whose
+    mean return is within `min_gain` (relative) of the best admissible return, or within the
     paired 95% interval of its difference from it over the `n_starts` model starts (the model
-    returns' own noise), is kept (ties go to the source). So a tie of the model returns never
-    keeps a set that cannot teach when another candidate can, whichever candidate it is
+    returns' own noise); among the tied the first in `CANDIDATES` order that teaches is kept,
+    else the first (ties go to the source). So a tie of the model returns never keeps a set
+    that cannot teach when a tied candidate can, whichever candidate it is
     ("model_episodes" included), nor one that lacks an action when another holds them all.
     `GuardDecision.holds_actions` [4] records which sets hold every action. Where the inner
     mapping's own verdict refuses the transfer (`Mapping.verdict`, e.g. the search's null

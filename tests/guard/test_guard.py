@@ -235,7 +235,8 @@ def test_bad_inputs_are_named_before_any_compile(data, guarded, compiles):
 def _decision(returns, terminal, spread, choice, rule, imitates=(False, False, False),
               holds=(True, True, True)):
     """A hand-built one-seed decision over the three default candidates (mixed not compared);
-    `imitates`: which sets hold a constant positive reward; `holds`: which hold every action
+    `imitates`: which sets hold a constant positive reward (a constant reward other than 0
+    teaches; a negative one is given as `imitates` too); `holds`: which hold every action
     (one that lacks one teaches only by a positive reward, as `coverage` says)."""
     nan = float("nan")
     ret = jnp.array([returns[0], nan, returns[1], returns[2]], jnp.float32)
@@ -319,11 +320,13 @@ class _Labelled(NamedTuple):
 @pytest.mark.parametrize("reward, failure, teaches", [
     (1.0, False, True),    # gymnasium's Cart-Pole: a constant +1, which LSPI imitates
     (0.0, False, False),   # L&P away from a failure: LSPI's weights stay 0
-    (-1.0, False, False),  # Mountain Car's -1 a step: LSPI shuns the set's actions
+    # -1 a step (gymnasium's Mountain Car, Acrobot): the greedy policy leaves the states the
+    # set visited, where the ridge leaves the rest at Q ~ 0; random samples solve them so.
+    (-1.0, False, True),
     (0.0, True, True),     # a failure row
 ])
-def test_a_set_teaches_by_failures_spread_or_a_positive_reward_to_imitate(reward, failure,
-                                                                          teaches):
+def test_a_set_teaches_by_failures_spread_or_a_constant_reward_other_than_0(reward, failure,
+                                                                           teaches):
     rows = _Labelled(jnp.zeros(100, bool).at[7].set(failure), jnp.full(100, reward))
     tol.exact(bool(guard.coverage(rows)[2]), teaches)
     spread = _Labelled(jnp.zeros(100, bool), jnp.linspace(-1.0, 0.0, 100))
@@ -339,23 +342,27 @@ def _mc3d_like(actions, reward, goal):
 
 def test_a_set_that_lacks_an_action_teaches_only_by_positive_rewards():
     # MC3D: the one-to-many map's set reaches the goal (3 terminal rows) but holds only 4 of
-    # the 5 actions; the random target data and the model episodes hold all 5 and no goal row.
+    # the 5 actions; the random target data and the model episodes hold all 5 and no goal row
+    # (and teach by their -1 a step).
     sets = [_mc3d_like(4, -1.0, 3), _mc3d_like(5, -1.0, 0), _mc3d_like(5, -1.0, 0)]
     cov = [guard.coverage(x, 5) for x in sets]
     tol.exact([(bool(c[2]), bool(c[3])) for c in cov],
-              [(False, False), (False, True), (False, True)])
-    # Without the action test the goal rows alone made it teach (the rule before issue 48).
-    tol.exact([bool(guard.coverage(x)[2]) for x in sets], [True, False, False])
+              [(False, False), (True, True), (True, True)])
+    # Without the action test the goal rows alone make it teach.
+    tol.exact([bool(guard.coverage(x)[2]) for x in sets], [True, True, True])
     teaches = jnp.array([cov[0][2], False, cov[1][2], cov[2][2]])
     holds = jnp.array([cov[0][3], True, cov[1][3], cov[2][3]])
     # A tie of the model returns, and a better model return: neither keeps it.
-    for ret in ([-100.0, jnp.nan, -100.0, -100.0], [-50.0, jnp.nan, -100.0, -100.0]):
+    for ret, without_holds in (([-100.0, jnp.nan, -100.0, -100.0], [2, 1]),
+                               ([-50.0, jnp.nan, -100.0, -100.0], [0, 0])):
         tol.exact([int(x) for x in guard.choose(jnp.array(ret), 0.1, teaches, None, holds)],
                   [2, 1])
-        tol.exact([int(x) for x in guard.choose(jnp.array(ret), 0.1, teaches)], [0, 0])
+        # Without the action test: the teaching rule in the tie, the returns outside it.
+        tol.exact([int(x) for x in guard.choose(jnp.array(ret), 0.1, teaches)], without_holds)
     # Every set lacks an action: the model returns alone decide.
+    none = jnp.zeros(4, bool)  # lacking an action at -1 a step, none teaches
     tol.exact([int(x) for x in guard.choose(jnp.array([-50.0, jnp.nan, -100.0, -100.0]), 0.1,
-                                            teaches, None, jnp.zeros(4, bool))], [0, 0])
+                                            none, None, none)], [0, 0])
     # Nor does a lacking set teach by its failure rows or its reward spread.
     tol.exact(bool(guard.coverage(_Labelled(jnp.arange(100) < 3, jnp.linspace(-1, 0, 100),
                                             jnp.arange(100) % 4), 5)[2]), False)
@@ -365,7 +372,7 @@ def test_a_set_that_lacks_an_action_with_positive_rewards_is_kept():
     # +1 a step: the held actions' Q is above the missing one's 0, so the set still teaches.
     pos, full = _mc3d_like(4, 1.0, 0), _mc3d_like(5, -1.0, 0)
     c_pos, c_full = guard.coverage(pos, 5), guard.coverage(full, 5)
-    tol.exact([bool(c_pos[2]), bool(c_pos[3]), bool(c_full[2])], [True, False, False])
+    tol.exact([bool(c_pos[2]), bool(c_pos[3]), bool(c_full[2])], [True, False, True])
     teaches = jnp.array([c_pos[2], False, c_full[2], c_full[2]])
     holds = jnp.array([c_pos[3], True, c_full[3], c_full[3]])
     tol.exact([int(x) for x in guard.choose(jnp.array([-100.0, jnp.nan, -100.0, -100.0]), 0.1,
@@ -378,7 +385,8 @@ def test_a_set_that_lacks_an_action_with_positive_rewards_is_kept():
 def test_describe_guard_says_which_rule_decided_and_never_keeps_a_set_that_cannot_fail():
     refused = guard.describe_guard(_decision((-1, -1, -1), (0, .06, .1), (0, .2, .3), 2, 1))
     assert "teaching rule" in refused and "used the target_data set" in refused
-    assert "the transferred set never shows the learner a failure and has no reward" in refused
+    assert "the transferred set never shows the learner a failure and its reward is a " \
+           "constant 0" in refused
     assert "kept" not in refused
     # IP->CP: no terminal row, but cos(theta) rewards spread; kept by the model returns.
     kept = guard.describe_guard(_decision((150, 100, 90), (0, .02, .03), (.05, .1, .1), 0, 0))
@@ -388,7 +396,7 @@ def test_describe_guard_says_which_rule_decided_and_never_keeps_a_set_that_canno
     # Gymnasium's Cart-Pole: +1 a step, no terminal row; LSPI imitates its actions.
     gym = guard.describe_guard(_decision((150, 100, 90), (0, .02, .03), (0, 0, .1), 0, 0,
                                          imitates=(True, True, False)))
-    assert "constant positive reward makes LSPI imitate its actions" in gym
+    assert "a constant other than 0, which LSPI's greedy policy imitates" in gym
     assert "never shows the learner a failure" not in gym
     # Nothing teaches: kept, and said so, without claiming a failure it cannot show.
     none = guard.describe_guard(_decision((-1, -1, -1), (0, 0, 0), (0, 0, 0), 0, 0))
