@@ -202,26 +202,25 @@ def _load_or_export(jitted, key: str, args: tuple, options: dict) -> Callable | 
     return jax.jit(exported.call, compiler_options=options or None)
 
 
+def _program(jitted, name: str, args: tuple) -> Callable | None:
+    """The loaded (or newly exported) program of `name` on `args`, once a process; None where
+    its export failed."""
+    key = program_key(name, args)
+    if key not in _loaded:
+        _loaded[key] = _load_or_export(jitted, key, args, _runtime.compiler_options())
+    return _loaded[key]
+
+
 def compiled(jitted, name: str | None, *args):
     """`jitted.lower(*args).compile()` (a `_runtime.jit` program compiled ahead of time, so
     that a timed call excludes the compile), from the saved program of `name` where the
     cache is on and `name` is given: a later process then skips the trace, as `call` does."""
-    if name is None or not _folder:
-        return jitted.lower(*args).compile()
-    key = program_key(name, args)
-    if key not in _loaded:
-        _loaded[key] = _load_or_export(jitted, key, args, _runtime.compiler_options())
-    program = _loaded[key]
+    program = None if name is None or not _folder else _program(jitted, name, args)
     return (jitted if program is None else program).lower(*args).compile()
 
 
 def call(jitted, name: str | None, *args):
     """`jitted(*args)` (a `_runtime.jit` program), through the saved program of `name` where
     the cache is on and `name` is given (module docstring)."""
-    if name is None or not _folder:
-        return jitted(*args)
-    key = program_key(name, args)
-    if key not in _loaded:
-        _loaded[key] = _load_or_export(jitted, key, args, _runtime.compiler_options())
-    program = _loaded[key]
+    program = None if name is None or not _folder else _program(jitted, name, args)
     return jitted(*args) if program is None else program(*args)
