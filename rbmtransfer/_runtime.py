@@ -53,9 +53,7 @@ CACHE_VARIABLE = "RBMTRANSFER_COMPILATION_CACHE"
 # Every program is cached, however fast it compiles: many of the jobs' programs compile in
 # 0.1-1 s (JAX's default threshold of 1 s would leave most of a job's compile time
 # uncached), and the thousands of small ones (eager ops, a test's little jits) compile in
-# 0.03-0.1 s each where loading one takes a few milliseconds. Measured on a 2-core AMD EPYC
-# (AVX-512), tests/rl, tests/guard and tests/test_transfer.py warm: 88 s with a threshold
-# of 0.1 s, 74 s with none (775 entries, 11 MB, against 228 and 8 MB).
+# 0.03-0.1 s each where loading one takes a few milliseconds.
 CACHE_MIN_COMPILE_SECONDS = 0.0
 # The oldest jaxlib whose XLA knows the flag (read from the release wheels' libraries).
 FIRST_JAXLIB_WITH_FLAG = (0, 8, 1)

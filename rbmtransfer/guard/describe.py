@@ -80,7 +80,8 @@ def _verdict(d: GuardDecision, used: list[int], no_failure: bool) -> str:
                     f"{float(d.reward_std[0]):.3g}), so LSPI can still rank its states")
     elif no_failure and bool(d.teaches[0]):
         verdict += ("; it shows no failure, but its reward is a constant other than 0, which "
-                    "LSPI's greedy policy imitates (positive) or leads out of (negative)")
+                    "LSPI's greedy policy imitates (if positive) or uses to leave the states "
+                    "the set visited (if negative)")
     elif no_failure:
         verdict += "; it shows no failure and no reward spread, but neither does any candidate"
     return verdict
