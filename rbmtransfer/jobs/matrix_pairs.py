@@ -276,19 +276,19 @@ class PairSetup(NamedTuple):
         return scaled(n, self.preset)
 
 
+# learner -> (its basis factory, its validated LSPI setting); "cartpole" is `run ip-cp`'s.
+_VALIDATED = {"lp": (lp_pendulum_basis, LP_CONFIG),
+              "mc3d": (mountain_car_3d_basis, validate_mc3d.MC3D_CONFIG),
+              "mc": (mountain_car_basis, validate_mc.MC_CONFIG),
+              "acrobot": (acrobot_basis, validate_acrobot.ACROBOT_CONFIG)}
+
+
 def learner(kind: str, p: MatrixPreset) -> tuple[Any, LSPIConfig]:
     """(basis, config) of a validated learner, its iterations capped by the preset."""
-    if kind == "lp":
-        cap = min(LP_CONFIG.max_iterations, p.lspi_max_iterations)
-        return lp_pendulum_basis(), LP_CONFIG._replace(max_iterations=cap)
-    if kind == "acrobot":
-        cap = min(validate_acrobot.ACROBOT_CONFIG.max_iterations, p.lspi_max_iterations)
-        return acrobot_basis(), validate_acrobot.ACROBOT_CONFIG._replace(max_iterations=cap)
-    if kind in ("mc3d", "mc"):
-        basis, config = ((mountain_car_3d_basis(), validate_mc3d.MC3D_CONFIG) if kind == "mc3d"
-                         else (mountain_car_basis(), validate_mc.MC_CONFIG))
+    if kind in _VALIDATED:
+        basis, config = _VALIDATED[kind]
         cap = min(config.max_iterations, p.lspi_max_iterations)
-        return basis, config._replace(max_iterations=cap)
+        return basis(), config._replace(max_iterations=cap)
     return cartpole_basis(), LSPIConfig(gamma=0.95, max_iterations=p.lspi_max_iterations,
                                         solver="cholesky")
 
