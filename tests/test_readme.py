@@ -101,7 +101,8 @@ def _subprocess_env() -> dict[str, str]:
     cache = os.environ.get(_runtime.CACHE_VARIABLE, "off")
     if cache != "off":
         env.update(JAX_COMPILATION_CACHE_DIR=cache,
-                   JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0.1")
+                   JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=str(
+                       _runtime.CACHE_MIN_COMPILE_SECONDS))
     return env
 
 

@@ -14,9 +14,14 @@ Array = jax.Array
 SPREAD_RTOL = 1e-6
 
 
-def coverage(tr, num_actions: int | None = None) -> tuple[Array, Array, Array, Array]:
+def coverage(tr, num_actions: int | None = None, optimism: bool = True
+             ) -> tuple[Array, Array, Array, Array]:
     """([] share of terminal rows, [] reward standard deviation, [] bool teaches, [] bool
     holds every action) of labelled `Transitions` (`a_tm1`, `r_t`, `terminated_t` [n]).
+
+    `optimism=False` leaves out the clause for a constant negative reward (below): it holds
+    for every set of such a target alike, so a choice among transferred sets that all share
+    it (`guard.mapset`) asks for a terminal row, a spread or a positive constant instead.
 
     A set that holds each of the target's `num_actions` actions (an `a_tm1` row of every index;
     None: not checked, taken as held) teaches when it holds a terminal row, a reward spread,
@@ -43,7 +48,8 @@ def coverage(tr, num_actions: int | None = None) -> tuple[Array, Array, Array, A
     term = jnp.mean(tr.terminated_t.astype(jnp.float32))
     mean, std = jnp.mean(tr.r_t), jnp.std(tr.r_t)
     spread = std > SPREAD_RTOL * (1.0 + jnp.abs(mean))
-    teaches = (term > 0) | spread | (jnp.abs(mean) > SPREAD_RTOL)
+    constant = jnp.abs(mean) if optimism else mean
+    teaches = (term > 0) | spread | (constant > SPREAD_RTOL)
     if num_actions is None:
         return term, std, teaches, jnp.array(True)
     held = jnp.zeros((num_actions,), bool).at[tr.a_tm1].set(True, mode="drop")

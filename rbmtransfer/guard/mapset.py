@@ -17,8 +17,9 @@ p rows out.
 
 The choice, from target data only (the fitted target model and the target's own `reward`
 and `terminated`; no real rollout, no learner): an option is *eligible* when each of its
-maps passed its null test and its transferred set can teach (`guard.coverage`: a terminal
-row, a reward spread or a constant positive reward), relaxed in that order where no option
+maps passed its null test and its transferred set can teach (`guard.coverage` without its
+optimism clause: a terminal row, a reward spread or a constant positive reward; at -1 a step
+every option's set would teach by LSPI's optimism alike), relaxed in that order where no option
 is; among the eligible, the lowest dynamics error (the mean of its maps' scores, each on
 the target model) wins, ties to the earlier option. `describe_map_set` says why in words.
 """
@@ -159,7 +160,7 @@ def _decide(g, key: Array, state: MapSetState, src: Array):
     pair = g[0]
     sets = _option_sets(_transfers(g, key, state, src))
     term, _, teaches, _ = jax.vmap(lambda x: coverage(
-        tasks.label(x, pair.target, pair.target_params)))(sets)
+        tasks.label(x, pair.target, pair.target_params), optimism=False))(sets)
     masks = jnp.asarray(_masks())
     informative = jnp.all(jnp.where(masks > 0, state.map_informative[None], True), axis=1)
     dynamics = masks @ state.map_scores / jnp.sum(masks, axis=1)

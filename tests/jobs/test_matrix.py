@@ -156,8 +156,10 @@ def test_without_gymnax_the_default_pairs_leave_the_gymnax_pair_out(monkeypatch)
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec",
                         lambda name: None if name == "gymnax" else real(name))
-    assert matrix.check_pairs(None) == tuple(p for p in matrix.PAIRS if not p.endswith("gxcp"))
+    assert matrix.check_pairs(None) == tuple(p for p in matrix.PAIRS
+                                             if "gxcp" not in p and "acrobot" not in p)
     assert matrix.missing_package("ip-gxcp") == "gymnax"
+    assert matrix.missing_package("acrobot-cp") == "gymnax"  # a source's package too
     assert matrix.check_pairs("ip-gxcp") == ("ip-gxcp",)  # asked for: its setup says why
 
 
@@ -249,8 +251,9 @@ def test_describe_consistent_catches_a_kept_set_that_never_fails():
     assert matrix.goals(pairs)["describe_consistent"] is False
 
 
-def test_only_the_lp_target_is_bimodal_and_only_the_mountain_cars_count_steps_to_a_goal():
+def test_only_the_lp_target_is_bimodal_and_only_the_goal_tasks_count_steps_to_a_goal():
     tol.exact({t: s.bimodal for t, s in matrix.TARGETS.items()},
               {"cp": False, "cpgym": False, "gxcp": False, "lp": True, "mc3d": False,
-               "mcgym": False})
-    assert [t for t, s in matrix.TARGETS.items() if s.lower_is_better] == ["mc3d", "mcgym"]
+               "mcgym": False, "acrobot": False})
+    assert [t for t, s in matrix.TARGETS.items() if s.lower_is_better] == [
+        "mc3d", "mcgym", "acrobot"]
