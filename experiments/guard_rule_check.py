@@ -25,7 +25,7 @@ import sys
 import jax.numpy as jnp
 import numpy as np
 
-from rbmtransfer.guard.choice import admissible, tied
+from rbmtransfer.guard.choice import SPREAD_RTOL, admissible, tied
 from rbmtransfer.guard.settings import CANDIDATES, SOURCE_INFORMED
 from rbmtransfer.jobs.matrix_pairs import PAIRS, TARGETS
 
@@ -41,8 +41,9 @@ def recomputed(seed: dict, goal: bool = False) -> int:
     holds = (g("holds_actions").astype(bool) if ".guard.holds_actions" in seed
              else np.ones(len(CANDIDATES), bool))
     if goal:
+        # coverage's spread test at a mean reward of -1: SPREAD_RTOL * (1 + |-1|).
         constant = (np.nan_to_num(g("terminal_fraction")) == 0) & (
-            np.nan_to_num(g("reward_std")) <= 1e-6)
+            np.nan_to_num(g("reward_std")) <= 2 * SPREAD_RTOL)
         teaches = teaches | (holds & constant)
     if int(seed[".guard.rule"]) == 2:
         ret = np.where([c in SOURCE_INFORMED for c in CANDIDATES], np.nan, ret)
