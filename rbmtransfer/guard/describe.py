@@ -13,6 +13,9 @@ from rbmtransfer.guard.settings import (
 )
 from rbmtransfer.guard.state import GuardDecision
 
+# A set without a terminal row: no failure, and on a goal task (Mountain Car, Acrobot) no goal.
+NO_END = "never shows the learner a terminal state"
+
 
 def _refused_by_mapping(d: GuardDecision, used: list[int]) -> str:
     """The first clause where the inner mapping's own verdict refused the transfer."""
@@ -44,11 +47,11 @@ def _cannot_teach(d: GuardDecision, i: int) -> str:
         return (f"the {CANDIDATES[i]} set lacks one of the target's actions and not every "
                 f"reward in it is positive (LSPI's ridge leaves a missing action at Q ~ 0, above "
                 f"the actions it holds, so the greedy policy takes it)")
-    return (f"the {CANDIDATES[i]} set never shows the learner a failure and its reward is "
-            f"a constant 0 (no spread, nothing to imitate or to leave)")
+    return (f"the {CANDIDATES[i]} set {NO_END} and its reward is a constant 0 (no spread, "
+            f"nothing to imitate or to leave)")
 
 
-def _verdict(d: GuardDecision, used: list[int], no_failure: bool) -> str:
+def _verdict(d: GuardDecision, used: list[int], no_end: bool) -> str:
     """The first clause of `describe_guard`: what the guard kept, and which rule decided."""
     c = int(d.choice)
     if int(d.rule) == BY_TEACHING:
@@ -75,15 +78,16 @@ def _verdict(d: GuardDecision, used: list[int], no_failure: bool) -> str:
                "model its policy does best" if best == 0 else
                f"guard kept the transferred set by the model returns: in the fitted target "
                f"model its policy ties with the best, within min_gain or the noise ({gap})")
-    if no_failure and bool(d.teaches[0]) and float(d.reward_std[0]) > SPREAD_RTOL:
-        verdict += (f"; it shows no failure, but its rewards spread (std "
+    if no_end and bool(d.teaches[0]) and float(d.reward_std[0]) > SPREAD_RTOL:
+        verdict += (f"; it shows no terminal state, but its rewards spread (std "
                     f"{float(d.reward_std[0]):.3g}), so LSPI can still rank its states")
-    elif no_failure and bool(d.teaches[0]):
-        verdict += ("; it shows no failure, but its reward is a constant other than 0, which "
-                    "LSPI's greedy policy imitates (if positive) or uses to leave the states "
-                    "the set visited (if negative)")
-    elif no_failure:
-        verdict += "; it shows no failure and no reward spread, but neither does any candidate"
+    elif no_end and bool(d.teaches[0]):
+        verdict += ("; it shows no terminal state, but its reward is a constant other than 0, "
+                    "which LSPI's greedy policy imitates (if positive) or uses to leave the "
+                    "states the set visited (if negative)")
+    elif no_end:
+        verdict += ("; it shows no terminal state and no reward spread, but neither does "
+                    "any candidate")
     return verdict
 
 
@@ -92,8 +96,9 @@ def describe_guard(decision: GuardDecision) -> str:
 
     It says which rule decided (`GuardDecision.rule`), whether the transferred set lacks one
     of the target's actions (`GuardDecision.holds_actions`), and never says that the guard
-    kept a set together with "it never shows the learner a failure": a kept set with no
-    terminal row either has a reward spread or no candidate teaches, and is worded as such."""
+    kept a set together with `NO_END` ("it never shows the learner a terminal state": a
+    failure, or on a goal task the goal): a kept set with no terminal row either has a reward
+    spread or no candidate teaches, and is worded as such."""
     d = jax.tree.map(np.asarray, decision)
     if d.choice.ndim:
         raise ValueError(f"describe_guard takes one seed's decision, got a choice of shape "
@@ -105,10 +110,10 @@ def describe_guard(decision: GuardDecision) -> str:
     model_term = d.terminal_fraction[CANDIDATES.index("model_episodes")]
     if bool(d.enabled):
         cover += f" and {pct(model_term)} terminal rows in the model episodes"
-    can_fail = float(d.real_terminal_fraction) > 0 or (bool(d.enabled) and model_term > 0)
-    no_failure = float(d.terminal_fraction[0]) == 0 and can_fail
-    if no_failure and not (bool(d.enabled) and int(d.choice) == 0):
-        cover += ": it never shows the learner a failure"
+    can_end = float(d.real_terminal_fraction) > 0 or (bool(d.enabled) and model_term > 0)
+    no_end = float(d.terminal_fraction[0]) == 0 and can_end
+    if no_end and not (bool(d.enabled) and int(d.choice) == 0):
+        cover += f": it {NO_END}"
     if not bool(d.holds_actions[0]):
         cover += "; it lacks one of the target's actions"
     if not bool(d.enabled):
@@ -117,7 +122,7 @@ def describe_guard(decision: GuardDecision) -> str:
     rets = ", ".join(f"{CANDIDATES[i]} {float(d.model_returns[i]):.3g}" for i in used)
     box = ", ".join(f"{CANDIDATES[i]} {100 * float(d.rollout_in_box[i]):.0f}%" for i in used)
     trust = f"the rollouts' steps inside the model's data box (where it is trusted): {box}"
-    verdict = _verdict(d, used, no_failure)
+    verdict = _verdict(d, used, no_end)
     if not any(bool(d.teaches[i]) for i in used):
         full = all(bool(d.holds_actions[i]) for i in used)
         verdict += (" (no candidate teaches: the model returns alone decided)" if full or not

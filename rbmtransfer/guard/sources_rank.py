@@ -88,7 +88,7 @@ def source_words(name: str, r: SourceRecord, max_null_ratio: float) -> str:
     if int(d.rule) == REFUSED_BY_MAPPING:
         return (f"{name}: refused: {fit}, so the mapping transfers nothing from the source and "
                 f"the guard used the {CANDIDATES[c]} set (model returns: {rets})")
-    lacks = "it lacks an action" if not bool(d.holds_actions[0]) else "no failure, no spread"
+    lacks = "it lacks an action" if not bool(d.holds_actions[0]) else "no terminal state, no spread"
     why = (f"the transferred set cannot teach ({lacks}) where another can"
            if int(d.rule) == BY_TEACHING else
            "in the fitted target model the transferred set's policy does worse")

@@ -8,6 +8,7 @@ import jax
 import numpy as np
 
 from rbmtransfer import guard as _guard
+from rbmtransfer.guard.describe import NO_END
 from rbmtransfer.jobs.matrix_pairs import ROWS, PairSetup
 from rbmtransfer.jobs.matrix_seed import SeedResult
 from rbmtransfer.jobs.report import fmt, stat
@@ -89,9 +90,10 @@ def summarise_pair(setup: PairSetup, r: SeedResult) -> dict:
     }
 
 
-# The words `describe_guard` must never use together (issue 44): keeping a set it says
-# cannot teach.
-_CONTRADICTION = ("kept", "it never shows the learner a failure")
+# The words `describe_guard` must never use together: keeping a set it says cannot teach.
+# Records written before `NO_END` named terminal states say "a failure" instead.
+_KEPT = "kept"
+_NO_END = (f"it {NO_END}", "it never shows the learner a failure")
 
 
 def worse(d: dict) -> bool:
@@ -118,7 +120,7 @@ def goals(pairs: dict) -> dict:
       than random and the guarded one is not;
     - `success_rate_kept`: per bimodal pair, guarded seeds at the cap >= random's;
     - `describe_consistent`: no seed's description says "kept" with "it never shows the
-      learner a failure".
+      learner a terminal state" (`guard.describe.NO_END`).
     """
     d = lambda p, m: pairs[p]["paired_difference_vs_random"].get(m)
     no_negative = not any(worse(d(p, "guarded")) for p in pairs)
@@ -144,7 +146,7 @@ def goals(pairs: dict) -> dict:
             "guard_earns_its_place": earns,
             "success_rate_kept": {p: bool(rate(p, "guarded") >= rate(p, "random"))
                                   for p in pairs if pairs[p].get("bimodal")},
-            "describe_consistent": not any(all(x in w for x in _CONTRADICTION)
+            "describe_consistent": not any(_KEPT in w and any(x in w for x in _NO_END)
                                            for w in words)}
 
 

@@ -83,7 +83,7 @@ def test_samples_that_never_fail_are_refused_or_mixed(data, guarded):
     # of 35 cubic monomials times their weights.
     tol.same_math(out, cands[int(dec.choice)], terms=63 * 35)
     words = guard.describe_guard(dec)
-    assert "REFUSED" in words and "never shows the learner a failure" in words
+    assert "REFUSED" in words and "never shows the learner a terminal state" in words
 
 
 def test_samples_that_cover_the_failures_are_used_as_they_are(data, guarded):
@@ -385,23 +385,23 @@ def test_a_set_that_lacks_an_action_with_positive_rewards_is_kept():
 def test_describe_guard_says_which_rule_decided_and_never_keeps_a_set_that_cannot_fail():
     refused = guard.describe_guard(_decision((-1, -1, -1), (0, .06, .1), (0, .2, .3), 2, 1))
     assert "teaching rule" in refused and "used the target_data set" in refused
-    assert "the transferred set never shows the learner a failure and its reward is a " \
+    assert "the transferred set never shows the learner a terminal state and its reward is a " \
            "constant 0" in refused
     assert "kept" not in refused
     # IP->CP: no terminal row, but cos(theta) rewards spread; kept by the model returns.
     kept = guard.describe_guard(_decision((150, 100, 90), (0, .02, .03), (.05, .1, .1), 0, 0))
     assert "kept the transferred set by the model returns" in kept
-    assert "it shows no failure, but its rewards spread" in kept
-    assert "never shows the learner a failure" not in kept
+    assert "it shows no terminal state, but its rewards spread" in kept
+    assert "never shows the learner a terminal state" not in kept
     # Gymnasium's Cart-Pole: +1 a step, no terminal row; LSPI imitates its actions.
     gym = guard.describe_guard(_decision((150, 100, 90), (0, .02, .03), (0, 0, .1), 0, 0,
                                          imitates=(True, True, False)))
     assert "a constant other than 0, which LSPI's greedy policy imitates" in gym
-    assert "never shows the learner a failure" not in gym
+    assert "never shows the learner a terminal state" not in gym
     # Nothing teaches: kept, and said so, without claiming a failure it cannot show.
     none = guard.describe_guard(_decision((-1, -1, -1), (0, 0, 0), (0, 0, 0), 0, 0))
     assert "kept" in none and "no candidate teaches" in none
-    assert "never shows the learner a failure" not in none
+    assert "never shows the learner a terminal state" not in none
     # MC3D: the transferred set reaches the goal but lacks an action; none teaches, the
     # others hold every action: refused by the teaching rule, and said why.
     lacks = guard.describe_guard(_decision((-50, -100, -100), (.03, 0, 0), (0, 0, 0), 2, 1,

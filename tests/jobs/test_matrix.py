@@ -244,11 +244,16 @@ def test_success_rate_worked_by_hand():
     tol.exact(matrix.success_rate(np.zeros(3), 3000)["low"], 0.0)
 
 
-def test_describe_consistent_catches_a_kept_set_that_never_fails():
+# The words now, and those of records written before they named terminal states.
+@pytest.mark.parametrize("no_end", ["a terminal state", "a failure"])
+def test_describe_consistent_catches_a_kept_set_that_never_fails(no_end):
     pairs = {"ip-lp": _summary((0, -1, 1), (0, -1, 1))}
     pairs["ip-lp"]["guard_describe_per_seed"] = [
-        "guard kept the transferred set ...; it never shows the learner a failure; ..."]
+        f"guard kept the transferred set ...; it never shows the learner {no_end}; ..."]
     assert matrix.goals(pairs)["describe_consistent"] is False
+    pairs["ip-lp"]["guard_describe_per_seed"] = [f"guard REFUSED ...; it never shows the "
+                                                 f"learner {no_end}; ..."]
+    assert matrix.goals(pairs)["describe_consistent"] is True
 
 
 def test_only_the_lp_target_is_bimodal_and_only_the_goal_tasks_count_steps_to_a_goal():
