@@ -14,6 +14,12 @@ Result files understood (`load_result`):
   seeds are `pairs[pair].seeds`, else the top-level `seeds`, else 0..n-1 (what
   `checkpoint.plan` runs without a `first_seed`; `matrix_<pair>.json` records them). A cell is
   "control_steps/row@pair". A pair's own `matrix_<pair>.json` reads as a one-pair matrix.
+- `run select`, one target's `select_<target>.json`: `per_seed[seed]` holds, per source in
+  `sources`, the search's `.score` and `.null_score` and the guard's
+  `.guard.model_returns` per candidate. Cells "score/source@target", "null_score/source@target"
+  and "model_returns/source.candidate@target". The choices in words are not tested (they
+  follow from these values); `select.json`, which holds the summaries only, is refused with
+  a pointer to the per-target files.
 
 The rules, per cell present in both files, on the seeds both hold (matched by number):
 
@@ -42,6 +48,7 @@ from typing import Any
 
 import numpy as np
 
+from rbmtransfer.guard.settings import CANDIDATES
 from rbmtransfer.stats import t_cdf, t_quantile
 
 __all__ = ["ROUNDING_RTOL", "compare_job", "compare_results", "experiment_of", "format_verdict",
@@ -52,7 +59,8 @@ __all__ = ["ROUNDING_RTOL", "compare_job", "compare_results", "experiment_of", "
 ROUNDING_RTOL = 1e-6
 _METRICS = ("control_steps", "lspi_iterations")
 _KNOWN = ("a result JSON of `rbmtransfer run ip-cp`, `mc-cp`, `robustness` or `matrix` "
-          "(per_seed_values with seeds and samples, or the matrix's pairs)")
+          "(per_seed_values with seeds and samples, or the matrix's pairs), or one target's "
+          "select_<target>.json of `run select`")
 
 
 # ------------------------------------------------------------------------------- the files
@@ -82,6 +90,8 @@ def experiment_of(res: dict) -> str | None:
         return None
     if "pair" in res and "per_seed_control_steps" in res:
         return "matrix"
+    if (res.get("config") or {}).get("experiment") == "select":
+        return "select"  # one target's result
     exp = res.get("experiment")
     return exp if isinstance(exp, str) else None
 
@@ -142,6 +152,11 @@ def _cells(res: Any, name: str) -> dict[str, dict[int, float]]:
                 v = _values(x, name, f"pairs[{pair!r}].per_seed_control_steps[{row!r}]", (n,))
                 out[f"control_steps/{row}@{pair}"] = dict(zip(seeds, v.tolist()))
         return out
+    if experiment_of(res) == "select":
+        if "per_seed" not in res:
+            raise ValueError(f"{name}: the summary of `run select` holds no per-seed values; "
+                             f"compare one target's select_<target>.json beside it")
+        return _select_cells(res, name)
     psv, samples = res.get("per_seed_values"), res.get("samples")
     if not isinstance(psv, dict) or not isinstance(samples, list) \
             or not isinstance(res.get("experiment"), str):
@@ -161,6 +176,31 @@ def _cells(res: Any, name: str) -> dict[str, dict[int, float]]:
             v = _values(x, name, f"per_seed_values.{metric}[{method!r}]", (n, len(samples)))
             for j, size in enumerate(samples):
                 out[f"{metric}/{method}@{size}"] = dict(zip(seeds, v[:, j].tolist()))
+    return out
+
+
+def _select_cells(res: dict, name: str) -> dict[str, dict[int, float]]:
+    """The cells of one target's `run select` result (module docstring)."""
+    target, sources, per = res["target"], res.get("sources"), res["per_seed"]
+    if not isinstance(sources, list) or not sources or not isinstance(per, dict):
+        raise ValueError(f"{name}: a select result needs `sources` (a list) and `per_seed` "
+                         f"(seed -> values)")
+    seeds = _seed_list(res.get("seeds"), name, "seeds", len(per))
+    k = len(sources)
+    out = {}
+    for seed in seeds:
+        row = per.get(str(seed))
+        if not isinstance(row, dict):
+            raise ValueError(f"{name}: per_seed has no entry for seed {seed}")
+        for field in ("score", "null_score"):
+            v = _values(row.get(f".{field}"), name, f"per_seed[{seed!r}].{field}", (k,))
+            for src, x in zip(sources, v.tolist()):
+                out.setdefault(f"{field}/{src}@{target}", {})[seed] = x
+        where = f"per_seed[{seed!r}].guard.model_returns"
+        v = _values(row.get(".guard.model_returns"), name, where, (k, len(CANDIDATES)))
+        for src, xs in zip(sources, v.tolist()):
+            for cand, x in zip(CANDIDATES, xs):
+                out.setdefault(f"model_returns/{src}.{cand}@{target}", {})[seed] = x
     return out
 
 

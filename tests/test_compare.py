@@ -197,6 +197,37 @@ def test_matrix_and_robustness_results():
     tol.exact(sorted(c["differing"]), sorted(f"lspi_iterations/500/ftrrbm@{n}" for n in SAMPLES))
 
 
+def _select(seeds) -> dict:
+    """One target's result shaped like experiments/results/select/select_cp.json."""
+    nan = float("nan")
+    per = {str(s): {".score": [_value(s, 0, 0) / 100, _value(s, 1, 0) / 100],
+                    ".null_score": [_value(s, 2, 0) / 100, _value(s, 3, 0) / 100],
+                    ".guard.choice": [0, 2],
+                    ".guard.model_returns": [[_value(s, 4, k), nan, -_value(s, 5, k), nan]
+                                             for k in range(2)]} for s in seeds}
+    return {"target": "cp", "sources": ["ip", "mc"], "seeds": list(seeds), "per_seed": per,
+            "config": {"experiment": "select", "small": False}}
+
+
+def test_one_targets_select_result_compares_the_searches_and_the_guards_returns(tmp_path):
+    ref = _select(range(20))
+    c = compare.compare_results(ref, json.loads(json.dumps(ref)))
+    assert c["agrees"] and c["experiment"] == "select"
+    # 2 sources x (score, null score, the two candidates the guard compared); the two it
+    # did not are null on every seed.
+    tol.exact(c["n_cells"], 8)
+    assert "model_returns/mc.target_data@cp" in c["cells"]
+    assert "model_returns/ip.mixed@cp" in c["untested"]
+    new = json.loads(json.dumps(ref))
+    for v in new["per_seed"].values():
+        v[".score"][1] *= 1.5
+    c = compare.compare_results(new, ref)
+    tol.exact(c["differing"], ["score/mc@cp"])
+    summary = _write(tmp_path, "select.json", {"experiment": "select", "targets": {}})
+    with pytest.raises(ValueError, match="select_<target>.json"):
+        compare.load_result(summary)
+
+
 # ================================================================== bad input
 
 
