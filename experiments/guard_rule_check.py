@@ -15,7 +15,9 @@ targets (`TargetSpec.lower_is_better`: -1 a step) is negative, so it teaches; el
 constant is 0 (L&P) and the stored value stands. Files of pairs the matrix no longer has keep
 their stored `teaches`. The stored noise is the noise of each difference from
 the best admissible return; where the best differs the check is approximate, so it reports
-the seeds that disagree rather than asserting.
+the seeds that disagree rather than asserting. Then the guard arm of
+`experiments/results/mc3d_transfer.json` (`mc3d_transfer_check`): whether the clause could
+change any of its decisions.
 """
 import glob
 import json
@@ -26,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rbmtransfer.guard.choice import SPREAD_RTOL, admissible, tied
-from rbmtransfer.guard.settings import CANDIDATES, SOURCE_INFORMED
+from rbmtransfer.guard.settings import CANDIDATES, REFUSED_BY_MAPPING, RULES, SOURCE_INFORMED
 from rbmtransfer.jobs.matrix_pairs import PAIRS, TARGETS
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
@@ -68,7 +70,44 @@ def main(folders) -> int:
                     print(f"{f} seed {s}: stored {CANDIDATES[int(seed['.guard.choice'])]}, "
                           f"the rule gives {CANDIDATES[choice]}")
     print(f"{total} stored decisions, {differ} differ from the rule")
-    return differ
+    return differ + mc3d_transfer_check()
+
+
+def mc3d_transfer_check(path=RESULTS / "mc3d_transfer.json") -> int:
+    """The guard arm of `experiments/mc3d_transfer.py`, which stores each seed's model
+    returns, `teaches` and `holds_actions` but neither the sets' reward spread nor the
+    returns' noise. The constant-reward clause can only make a set that holds every action
+    teach, so the choice is recomputed at both ends (`teaches` as stored; every set that
+    holds every action teaching), ties by `min_gain` alone (the stored noise is missing, so
+    a tie within the noise can make the stored choice differ from both ends alike). A
+    decision whose two ends agree does not depend on the clause. Returns the number of
+    decisions whose ends differ."""
+    if not pathlib.Path(path).exists():
+        return 0
+    total = depends = unlike_stored = 0
+    for row in json.loads(pathlib.Path(path).read_text())["rows"]:
+        g = row["guard"]
+        field = lambda k: np.asarray([g[k][c] for c in CANDIDATES], dtype=float)
+        ret, holds = field("model_returns"), field("holds_actions").astype(bool)
+        if g["rule"] == RULES[REFUSED_BY_MAPPING]:
+            ret = np.where([c in SOURCE_INFORMED for c in CANDIDATES], np.nan, ret)
+        ends = []
+        for teaches in (field("teaches").astype(bool), field("teaches").astype(bool) | holds):
+            pool = admissible(jnp.asarray(~np.isnan(ret)), jnp.asarray(teaches),
+                              jnp.asarray(holds))
+            close = np.asarray(tied(jnp.asarray(ret), pool, 0.1))
+            ends.append(int(np.argmax(close & teaches) if np.any(close & teaches)
+                            else np.argmax(close)))
+        total += 1
+        unlike_stored += ends[0] != CANDIDATES.index(g["choice"])
+        if ends[0] != ends[1]:
+            depends += 1
+            print(f"{path} seed {row['seed']} budget {row['budget']}: the clause moves the "
+                  f"choice from {CANDIDATES[ends[0]]} to {CANDIDATES[ends[1]]}")
+    print(f"{path}: {total} stored decisions, {depends} that the constant-reward clause "
+          f"could change ({unlike_stored} differ from the stored choice without the stored "
+          f"noise)")
+    return depends
 
 
 if __name__ == "__main__":
