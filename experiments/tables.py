@@ -371,7 +371,7 @@ def select(folder="select", what="Source selection"):
           "mean control steps, and the paired difference against random target samples "
           "(mean ± 95% CI); * the best in hindsight\n")
     print("target | options | chosen (seeds) | chosen row | best minus chosen | within the "
-          "best's interval | said none, rightly")
+          "best's interval | no source helps")
     print("---|" * 7)
     for t, r in d["targets"].items():
         h = r["hindsight"]
