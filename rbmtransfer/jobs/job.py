@@ -105,7 +105,7 @@ class JobSpec(NamedTuple):
           budget (`default_chunk`); None: `chunk`.
         chunk: the default chunk where there is no `seed_bytes`.
         max_chunk: the largest default chunk (None: no limit), so that a chunk, and with it
-          the seed counter and the partial results, ends about once a minute.
+          the seed counter and the partial results, ends about once a minute once compiled.
         least_seeds: the fewest seeds a run may ask for.
         refuse: the options the job does not support (e.g. "save", "load").
         first_seed: whether the job offers `--first-seed`.
