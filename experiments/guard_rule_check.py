@@ -27,11 +27,18 @@ import sys
 import jax.numpy as jnp
 import numpy as np
 
-from rbmtransfer.guard.choice import SPREAD_RTOL, admissible, tied
-from rbmtransfer.guard.settings import CANDIDATES, REFUSED_BY_MAPPING, RULES, SOURCE_INFORMED
+from rbmtransfer.guard.choice import SPREAD_RTOL, admissible, first_teaching, tied
+from rbmtransfer.guard.settings import (
+    CANDIDATES,
+    REFUSED_BY_MAPPING,
+    RULES,
+    SOURCE_INFORMED,
+    GuardConfig,
+)
 from rbmtransfer.jobs.matrix_pairs import PAIRS, TARGETS
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results"
+MIN_GAIN = GuardConfig().min_gain  # the guard's default, which the matrix runs
 
 
 def recomputed(seed: dict, goal: bool = False) -> int:
@@ -47,13 +54,23 @@ def recomputed(seed: dict, goal: bool = False) -> int:
         constant = (np.nan_to_num(g("terminal_fraction")) == 0) & (
             np.nan_to_num(g("reward_std")) <= 2 * SPREAD_RTOL)
         teaches = teaches | (holds & constant)
-    if int(seed[".guard.rule"]) == 2:
-        ret = np.where([c in SOURCE_INFORMED for c in CANDIDATES], np.nan, ret)
-    used = ~np.isnan(ret)
-    pool = admissible(jnp.asarray(used), jnp.asarray(teaches), jnp.asarray(holds))
-    close = np.asarray(tied(jnp.asarray(ret), pool, 0.1,
-                            jnp.asarray(np.nan_to_num(g("model_return_noise")))))
-    return int(np.argmax(close & teaches) if np.any(close & teaches) else np.argmax(close))
+    if int(seed[".guard.rule"]) == REFUSED_BY_MAPPING:
+        ret = _without_source(ret)
+    return _choice(ret, teaches, holds, np.nan_to_num(g("model_return_noise")))
+
+
+def _without_source(ret: np.ndarray) -> np.ndarray:
+    """The returns with the source-informed candidates left out, as where the mapping
+    refused the transfer."""
+    return np.where([c in SOURCE_INFORMED for c in CANDIDATES], np.nan, ret)
+
+
+def _choice(ret, teaches, holds, noise=None) -> int:
+    """The guard's choice (`guard.choose`'s steps) from stored returns [c] (NaN: not
+    compared), `teaches` and `holds` [c] and the stored noise [c] (None: `min_gain` alone)."""
+    pool = admissible(jnp.asarray(~np.isnan(ret)), jnp.asarray(teaches), jnp.asarray(holds))
+    close = tied(jnp.asarray(ret), pool, MIN_GAIN, None if noise is None else jnp.asarray(noise))
+    return int(first_teaching(close, jnp.asarray(teaches)))
 
 
 def main(folders) -> int:
@@ -90,14 +107,9 @@ def mc3d_transfer_check(path=RESULTS / "mc3d_transfer.json") -> int:
         field = lambda k: np.asarray([g[k][c] for c in CANDIDATES], dtype=float)
         ret, holds = field("model_returns"), field("holds_actions").astype(bool)
         if g["rule"] == RULES[REFUSED_BY_MAPPING]:
-            ret = np.where([c in SOURCE_INFORMED for c in CANDIDATES], np.nan, ret)
-        ends = []
-        for teaches in (field("teaches").astype(bool), field("teaches").astype(bool) | holds):
-            pool = admissible(jnp.asarray(~np.isnan(ret)), jnp.asarray(teaches),
-                              jnp.asarray(holds))
-            close = np.asarray(tied(jnp.asarray(ret), pool, 0.1))
-            ends.append(int(np.argmax(close & teaches) if np.any(close & teaches)
-                            else np.argmax(close)))
+            ret = _without_source(ret)
+        stored = field("teaches").astype(bool)
+        ends = [_choice(ret, teaches, holds) for teaches in (stored, stored | holds)]
         total += 1
         unlike_stored += ends[0] != CANDIDATES.index(g["choice"])
         if ends[0] != ends[1]:

@@ -146,8 +146,15 @@ def choose(returns: Array, min_gain: float, teaches: Array | None = None,
         return plain, jnp.int32(0)
     teaches = jnp.ones_like(used) if teaches is None else teaches
     close = _tied_over(returns, admissible(used, teaches, holds), min_gain, per_start)
-    choice = jnp.where(jnp.any(close & teaches), first(close & teaches), first(close))
+    choice = first_teaching(close, teaches)
     return choice, (choice != plain).astype(jnp.int32)
+
+
+def first_teaching(close: Array, teaches: Array) -> Array:
+    """[] int32: among the tied candidates (`close` [c] bool) the first that teaches
+    (`teaches` [c] bool), if any does, else the first (`choose`'s last step)."""
+    first = lambda m: jnp.argmax(m).astype(jnp.int32)
+    return jnp.where(jnp.any(close & teaches), first(close & teaches), first(close))
 
 
 def admissible(used: Array, teaches: Array | None, holds: Array | None = None) -> Array:
