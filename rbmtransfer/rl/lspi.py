@@ -203,6 +203,25 @@ class _Stats(NamedTuple):
     low_inv: Array | None = None   # [A, k, k] L_a^{-1} = R_a^{-T} (cholesky only)
 
 
+def _rows_first(n: int, num_actions: int, k: int) -> bool:
+    """Whether `_prepare` applies `L_a^{-1}` to the n feature rows once (6 A n k^2 flops)
+    rather than `_solve` to the `k x A k` blocks of every iteration (6 A^2 k^3 flops each).
+
+    The rows go first for a wide basis (`A k >= _WIDE`: the 626-feature Mountain Car 3D and
+    Acrobot learners, where the blocks cost about as much as the dense solve) with fewer
+    than `2 A k` rows. Then the rows cost at most two iterations' blocks, and LSPI from zero
+    weights takes at least two (a step, then one whose weight change is below `epsilon`);
+    their `[A, k, n]` product holds at most twice the blocks' memory. A narrower basis or a
+    larger sample set keeps the blocks: for the former either order takes about a
+    millisecond, and the blocks give it one fixed rounding.
+    """
+    width = num_actions * k
+    return width >= _WIDE and n < 2 * width
+
+
+_WIDE = 1024
+
+
 def _prepare(transitions: Transitions, mask: Array, basis: Basis, num_actions: int,
              ridge, solver: str = "cholesky", chunk: int = 128) -> _Stats:
     chex.assert_rank([transitions.s_tm1, transitions.a_tm1, transitions.r_t, mask],
@@ -240,6 +259,11 @@ def _prepare(transitions: Transitions, mask: Array, basis: Basis, num_actions: i
         low_inv = _linalg.lower_inverse(low)
         b_a = jnp.einsum("na,nk->ak", onehot, xs * (transitions.r_t.astype(dtype) * scale)[:, None])
         beta = _lower_solve(low, low_inv, b_a[:, :, None])[:, :, 0]
+        if _rows_first(n, num_actions, k):
+            # q_i = L_{a_i}^{-1} phi(s_i) / sqrt(N), as the QR's rows of Q: each action's
+            # inverse on every row, the row's own action kept (masked rows are 0).
+            rows = _lower_solve(low, low_inv, onehot.T[:, None, :] * xs.T[None, :, :])
+            return _Stats(jnp.einsum("akn->nk", rows), x_t, a, r, beta.reshape(-1), scale)
         return _Stats(xs, x_t, a, r, beta.reshape(-1), scale, low, low_inv)
     else:
         raise ValueError(f"unknown solver {solver!r}; expected 'qr' or 'cholesky'")

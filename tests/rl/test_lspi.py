@@ -1,5 +1,6 @@
 """LSTDQ/LSPI: agreement with a float64 NumPy reference, terminals, masks, a chain MDP."""
 import functools
+import importlib
 
 import jax
 import jax.numpy as jnp
@@ -16,6 +17,9 @@ from rbmtransfer.rl.basis import grid_centres, rbf_basis
 from rbmtransfer.rl.lspi import LSPIConfig, _segment_outer_sum, lspi, lstdq
 from rbmtransfer.rl.policy import greedy_action
 from rbmtransfer.tasks import Transitions
+
+# The module (rbmtransfer.rl re-exports the function lspi under the same name).
+lspi_module = importlib.import_module("rbmtransfer.rl.lspi")
 
 NUM_ACTIONS = 3
 CENTRES = grid_centres([[-1.0, 1.0], [-1.0, 1.0]])
@@ -244,3 +248,26 @@ def test_property_transition_shapes(case, num_actions):
     alternatives = "|".join(rf"transitions\.{f} " for f in bad)
     basis = rl.rbf_basis(np.zeros((1, d)), 1.0)
     fails(alternatives + r"|basis\.features", rl.lspi, tr, basis, num_actions, LSPI)
+
+
+def test_rows_first_only_for_wide_bases_with_few_rows():
+    # The 626-feature learners on the matrix's 2000 rows; Cart-Pole's 82 on its 5000; MC3D's
+    # online buffer of 12000 rows and its largest validation budget.
+    assert lspi_module._rows_first(2000, 5, 626)
+    assert lspi_module._rows_first(2000, 3, 626)
+    assert not lspi_module._rows_first(5000, 3, 82)
+    assert not lspi_module._rows_first(12_000, 5, 626)
+    assert not lspi_module._rows_first(50_000, 5, 626)
+
+
+def test_rows_first_lstdq_matches_numpy_float64(monkeypatch):
+    # A basis "wide" at any width, and fewer rows than weights: the rows-first product.
+    monkeypatch.setattr(lspi_module, "_WIDE", 1)
+    with jax.enable_x64(True):
+        tr, w_pi = _problem(2, n=12, dtype=np.float64)
+        mask = np.ones(len(tr.a_tm1), bool)
+        assert lspi_module._rows_first(12, NUM_ACTIONS, len(CENTRES) + 1)
+        got = _jax_lstdq(tr, mask, w_pi, 0.9, 1e-3, "cholesky")
+    want = _numpy(tr, mask, w_pi, 0.9, 1e-3)
+    # float64 against float64 NumPy, as test_lstdq_matches_numpy_float64 (MIN_TERMS).
+    tol.same_math(got, want, terms=1)
