@@ -203,23 +203,21 @@ class _Stats(NamedTuple):
     low_inv: Array | None = None   # [A, k, k] L_a^{-1} = R_a^{-T} (cholesky only)
 
 
+_WIDE = 1024
+
+
 def _rows_first(n: int, num_actions: int, k: int) -> bool:
     """Whether `_prepare` applies `L_a^{-1}` to the n feature rows once (6 A n k^2 flops)
     rather than `_solve` to the `k x A k` blocks of every iteration (6 A^2 k^3 flops each).
 
-    The rows go first for a wide basis (`A k >= _WIDE`: the 626-feature Mountain Car 3D and
-    Acrobot learners, where the blocks cost about as much as the dense solve) with fewer
-    than `2 A k` rows. Then the rows cost at most two iterations' blocks, and LSPI from zero
-    weights takes at least two (a step, then one whose weight change is below `epsilon`);
-    their `[A, k, n]` product holds at most twice the blocks' memory. A narrower basis or a
-    larger sample set keeps the blocks: for the former either order takes about a
-    millisecond, and the blocks give it one fixed rounding.
+    Yes for a wide basis (`A k >= _WIDE`: the 626-feature Mountain Car 3D and Acrobot
+    learners, where the blocks cost about as much as the dense solve) with fewer than `2 A k`
+    rows: the rows then cost at most two iterations' blocks (LSPI from zero weights takes at
+    least two) and their `[A, k, n]` product at most twice the blocks' memory. Otherwise the
+    blocks: on a narrow basis either order takes about a millisecond.
     """
     width = num_actions * k
     return width >= _WIDE and n < 2 * width
-
-
-_WIDE = 1024
 
 
 def _prepare(transitions: Transitions, mask: Array, basis: Basis, num_actions: int,
@@ -253,9 +251,8 @@ def _prepare(transitions: Transitions, mask: Array, basis: Basis, num_actions: i
              + ridge * jnp.eye(k, dtype=dtype)[None, :, :])
         low = _linalg.cholesky(c)                                      # C_a = L L^T, R = L^T
         r = jnp.swapaxes(low, 1, 2)
-        # R^{-T} = L^{-1} goes onto the k x (A k) blocks in `_solve`, not onto the n feature
-        # rows here: LAPACK's triangular solve with [A, k, n] right-hand sides took 10-45 ms
-        # of a ~130 ms LSPI solve on the 2-core CPU bench.
+        # R^{-T} = L^{-1} goes onto the k x (A k) blocks in `_solve` unless `_rows_first`,
+        # by matmuls with the explicit inverse (`_lower_solve`), not LAPACK's triangular solve.
         low_inv = _linalg.lower_inverse(low)
         b_a = jnp.einsum("na,nk->ak", onehot, xs * (transitions.r_t.astype(dtype) * scale)[:, None])
         beta = _lower_solve(low, low_inv, b_a[:, :, None])[:, :, 0]
