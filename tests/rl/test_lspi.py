@@ -271,3 +271,20 @@ def test_rows_first_lstdq_matches_numpy_float64(monkeypatch):
     want = _numpy(tr, mask, w_pi, 0.9, 1e-3)
     # float64 against float64 NumPy, as test_lstdq_matches_numpy_float64 (MIN_TERMS).
     tol.same_math(got, want, terms=1)
+
+
+def test_rows_first_lspi_equals_the_blocks_in_float64(monkeypatch):
+    # The whole loop (prepare once, then every iteration's solve) in both orders: float64, so
+    # each iteration's greedy choices agree far beyond the orders' rounding.
+    basis = rbf_basis(CENTRES, SIGMA2)
+    config = LSPIConfig(gamma=0.9, ridge=1e-3, max_iterations=4, epsilon=0.0)
+    with jax.enable_x64(True):
+        tr, _ = _problem(3, n=14, dtype=np.float64)
+        tr = jax.tree.map(jnp.asarray, tr)
+        solve = lambda: jax.jit(lambda t: lspi(t, basis, NUM_ACTIONS, config))(tr)
+        blocks = solve()
+        monkeypatch.setattr(lspi_module, "_WIDE", 1)
+        assert lspi_module._rows_first(14, NUM_ACTIONS, basis.num_features)
+        rows = solve()
+    assert int(rows.iterations) == int(blocks.iterations) == 4
+    tol.same_math(rows.weights, blocks.weights, terms=1)
