@@ -210,16 +210,23 @@ def run_job(spec: JobSpec, args: argparse.Namespace) -> dict:
     """Runs the job `spec` with the CLI's options `args`; returns its result (as written).
 
     The shared checks (`check_args`), the job's sweeps (`spec.sweeps`), each run and
-    summarised (`run_sweep`); the result is the one summary, or `spec.gather`'s of all;
-    then its plots, `spec.finish`, and the JSON written beside them with the per-seed
-    records of a one-sweep job (`report.write_results`).
+    summarised (`run_sweep`), JAX's in-memory caches cleared between them; the result is
+    the one summary, or `spec.gather`'s of all; then its plots, `spec.finish`, and the
+    JSON written beside them with the per-seed records of a one-sweep job
+    (`report.write_results`).
     """
     a = check_args(spec, args)
     sweeps = spec.sweeps(a)  # the job's own checks and setup: errors before any seed runs
     check_files(a, sweeps)
     t0 = time.perf_counter()
     plan, summaries = None, []
-    for sweep in sweeps:
+    for i, sweep in enumerate(sweeps):
+        if i:
+            # The finished sweeps' programs are let go (the persistent cache keeps them):
+            # XLA:CPU maps about 7 memory regions per compiled program, and a job of many
+            # sweeps (a cold `run matrix`) builds more programs than Linux's default limit
+            # of 65530 maps (vm.max_map_count) holds, where LLVM aborts the process.
+            jax.clear_caches()
         plan, summary = run_sweep(spec, sweep, a, _resumes(a, sweep, len(sweeps) > 1))
         if spec.gather is not None:  # each sweep's own result, as soon as it is done
             a.out_dir.mkdir(parents=True, exist_ok=True)

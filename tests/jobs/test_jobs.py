@@ -96,6 +96,18 @@ def test_run_job_gathers_several_sweeps(tmp_path):
         assert json.loads((tmp_path / f"{name}.json").read_text())
 
 
+def test_run_job_lets_each_finished_sweeps_programs_go(tmp_path, monkeypatch):
+    # A job of many sweeps must not hold every program it compiled (each maps memory
+    # regions, and the process has a limit on them), so the caches are cleared between.
+    import jax
+
+    calls = []
+    monkeypatch.setattr(jax, "clear_caches", lambda: calls.append("cleared"))
+    run_job(_toy_spec(calls, names=("toy_a", "toy_b", "toy_c"), gather=lambda a, s, t: {}),
+            _args(tmp_path))
+    assert calls == [[0, 1], [2], "cleared", [0, 1], [2], "cleared", [0, 1], [2]]
+
+
 @pytest.mark.parametrize("kw, spec_kw, message", [
     ({"seeds": 0}, {}, "^--seeds must be a positive integer, got 0$"),
     ({"seeds": 1}, {"least_seeds": 2}, "^--seeds must be at least 2 for a paired interval"),
